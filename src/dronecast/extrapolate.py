@@ -1,0 +1,21 @@
+"""The last-four linear extrapolator (SPEC §4): per channel, a least-squares line through the
+last four history boxes, propagated from the last box: b̂(t_k) = b(t0) + v̂ (t_k − t0)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def last_four_forecast(
+    history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor, points: int = 4
+) -> torch.Tensor:
+    """history_boxes [N,S,4], history_t_s [N,S], future_t_s [N,T] (s, relative) → boxes [N,T,4].
+
+    Not clamped: the paper's formula is a plain line.
+    """
+    b = history_boxes[:, -points:]
+    t = history_t_s[:, -points:]
+    t_c = t - t.mean(1, keepdim=True)
+    slope = (t_c[..., None] * (b - b.mean(1, keepdim=True))).sum(1) / (t_c**2).sum(1)[:, None]
+    lead = future_t_s - history_t_s[:, -1:]
+    return history_boxes[:, -1:, :] + slope[:, None, :] * lead[..., None]

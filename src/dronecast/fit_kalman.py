@@ -1,0 +1,126 @@
+"""Tuning the Kalman noise by backpropagation through the filter (SPEC §4).
+
+The log standard deviations are optimized with Adam on J = FDE_C + 0.25·ADE_C − 100·mIoU over the
+training windows (full batch, deterministic). Windows are split by (recording, track) into an
+internal fit and validation part; the parameters with the best validation J are kept and the
+optimization stops after ``patience`` steps without improvement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from dronecast.errors import DronecastError
+from dronecast.kalman import kalman_forecast
+from dronecast.kalman_params import KalmanParams
+from dronecast.metrics import kalman_objective
+from dronecast.windows import Windows
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Optimizer settings; ``horizon_steps`` future boxes enter J (24 = 800 ms)."""
+
+    horizon_steps: int = 24
+    max_steps: int = 400
+    learning_rate: float = 0.05
+    patience: int = 40
+    validation_fraction: float = 0.2
+    seed: int = 0
+
+
+@dataclass
+class FitResult:
+    params: KalmanParams
+    best_validation_j: float
+    initial_validation_j: float
+    steps: int
+    fit_windows: int
+    validation_windows: int
+    trace: list[dict] = field(default_factory=list)
+
+    def meta(self) -> dict:
+        return {
+            "objective": "FDE_C + 0.25*ADE_C - 100*mIoU (px)",
+            "initial_validation_j": self.initial_validation_j,
+            "best_validation_j": self.best_validation_j,
+            "steps": self.steps,
+            "fit_windows": self.fit_windows,
+            "validation_windows": self.validation_windows,
+        }
+
+
+def track_holdout(windows: Windows, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean masks (fit, validation) holding out whole (recording, track) pairs."""
+    keys = windows.recording * 1_000_003 + windows.track
+    pairs, inverse = np.unique(keys, return_inverse=True)
+    if len(pairs) < 2:
+        raise DronecastError(
+            f"fitting needs windows from at least 2 tracks for early stopping, got {len(pairs)}"
+        )
+    n_val = min(max(1, int(round(fraction * len(pairs)))), len(pairs) - 1)
+    val_pairs = np.random.default_rng(seed).permutation(len(pairs))[:n_val]
+    val = np.isin(inverse, val_pairs)
+    return ~val, val
+
+
+def _tensors(windows: Windows, steps: int) -> tuple[torch.Tensor, ...]:
+    w = windows.horizon(steps)
+    return tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in
+                 (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
+
+
+def fit_kalman_noise(
+    windows: Windows, init: KalmanParams, config: FitConfig = FitConfig(), progress: bool = True
+) -> FitResult:
+    """Optimize the noise of ``init``'s model on ``windows``; returns the best-validation parameters."""
+    if len(windows) == 0:
+        raise DronecastError("no windows to fit the Kalman filter on")
+    fit_mask, val_mask = track_holdout(windows, config.validation_fraction, config.seed)
+    fit = _tensors(windows.take(fit_mask), config.horizon_steps)
+    val = _tensors(windows.take(val_mask), config.horizon_steps)
+    log_std = init.log_std(torch.float64).requires_grad_(True)
+    optimizer = torch.optim.Adam([log_std], lr=config.learning_rate)
+
+    def objective(data) -> torch.Tensor:
+        hb, ht, ft, fb = data
+        return kalman_objective(kalman_forecast(hb, ht, ft, init, log_std), fb)
+
+    with torch.no_grad():
+        best_val = initial_val = float(objective(val))
+    best = log_std.detach().clone()
+    since_best = 0
+    trace = []
+    bar = tqdm(range(config.max_steps), desc=f"fit {init.model} Kalman", disable=not progress, leave=False)
+    step = 0
+    for step in bar:
+        optimizer.zero_grad()
+        loss = objective(fit)
+        if not torch.isfinite(loss):
+            raise DronecastError(f"the fitting objective became {float(loss)} at step {step}; lower --lr")
+        loss.backward()
+        optimizer.step()
+        with torch.no_grad():
+            val_j = float(objective(val))
+        fit_j = float(loss.detach())
+        trace.append({"step": step, "fit_j": fit_j, "validation_j": val_j})
+        bar.set_postfix(fit_j=f"{fit_j:.3f}", val_j=f"{val_j:.3f}")
+        if val_j < best_val - 1e-9:
+            best_val, best, since_best = val_j, log_std.detach().clone(), 0
+        else:
+            since_best += 1
+            if since_best >= config.patience:
+                break
+    return FitResult(
+        params=KalmanParams.from_log_std(init.model, best),
+        best_validation_j=best_val,
+        initial_validation_j=initial_val,
+        steps=step + 1,
+        fit_windows=int(fit_mask.sum()),
+        validation_windows=int(val_mask.sum()),
+        trace=trace,
+    )

@@ -1,0 +1,76 @@
+"""Forecasting for users who bring their own tracker: boxes in pixels, times in seconds.
+
+>>> import numpy as np
+>>> t = np.arange(13) / 30
+>>> boxes = np.stack([600 + 90 * t, 350 + 0 * t, 640 + 90 * t, 380 + 0 * t], 1)  # x1 y1 x2 y2 moving right at 90 px/s
+>>> future = forecast_boxes(boxes, t, t[-1] + np.array([0.5]))
+>>> np.round(future, 0).tolist()
+[[680.0, 350.0, 720.0, 380.0]]
+>>> np.round(forecast_boxes(boxes, t, t[-1] + np.array([0.5]), method="last_four"), 0).tolist()
+[[681.0, 350.0, 721.0, 380.0]]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from dronecast.errors import DronecastError
+from dronecast.extrapolate import last_four_forecast
+from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
+from dronecast.kalman import kalman_forecast
+from dronecast.kalman_params import KalmanParams, load_kalman_params
+
+METHODS = ("cv", "ca", "last_four")
+
+
+def forecast_boxes(
+    history_xyxy_px: np.ndarray,
+    history_t_s: np.ndarray,
+    future_t_s: np.ndarray,
+    method: str = "cv",
+    params: KalmanParams | str = "fred-paper",
+    frame_size_px: tuple[int, int] = (FRAME_WIDTH_PX, FRAME_HEIGHT_PX),
+) -> np.ndarray:
+    """Forecast corner boxes (x1, y1, x2, y2) in pixels at ``future_t_s``.
+
+    history_xyxy_px [S,4] or [N,S,4] (oldest first); history_t_s [S] or [N,S] and future_t_s
+    [T] or [N,T] on one clock (any origin, seconds). ``method`` is "cv", "ca" (Kalman filters
+    with ``params``: a preset name, a parameter file or :class:`KalmanParams`) or "last_four".
+    Returns [T,4] or [N,T,4] in pixels of a frame of ``frame_size_px`` (width, height).
+    """
+    if method not in METHODS:
+        raise DronecastError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    boxes = np.asarray(history_xyxy_px, dtype=np.float64)
+    single = boxes.ndim == 2
+    boxes = boxes[None] if single else boxes
+    n = boxes.shape[0]
+    ht = np.broadcast_to(np.asarray(history_t_s, dtype=np.float64), boxes.shape[:2])
+    ft = np.asarray(future_t_s, dtype=np.float64)
+    ft = np.broadcast_to(ft if ft.ndim == 2 else ft[None], (n, ft.shape[-1]))
+    if boxes.shape[-1] != 4 or boxes.shape[1] < 1:
+        raise DronecastError(f"history boxes must be [S,4] or [N,S,4] with S >= 1, got {boxes.shape}")
+    if not (np.isfinite(boxes).all() and np.isfinite(ht).all() and np.isfinite(ft).all()):
+        raise DronecastError("history boxes and times must be finite")
+    if (np.diff(ht, axis=1) <= 0).any():
+        raise DronecastError("history times must increase strictly")
+    width, height = frame_size_px
+    scale = np.array([width, height, width, height], dtype=np.float64)
+    x1, y1, x2, y2 = np.moveaxis(boxes, -1, 0)
+    norm = np.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1) / scale
+    t_last = ht[:, -1:]
+    args = [torch.from_numpy(np.ascontiguousarray(a)) for a in (norm, ht - t_last, ft - t_last)]
+    with torch.no_grad():
+        if method == "last_four":
+            if boxes.shape[1] < 2:
+                raise DronecastError("the last-four extrapolator needs at least 2 history boxes")
+            pred = last_four_forecast(*args)
+        else:
+            chosen = params if isinstance(params, KalmanParams) else load_kalman_params(params).get(method)
+            if chosen is None or chosen.model != method:
+                raise DronecastError(f"no {method} Kalman parameters in {params}")
+            pred = kalman_forecast(*args, chosen)
+    c = pred.numpy() * scale
+    half = c[..., 2:] / 2
+    out = np.concatenate([c[..., :2] - half, c[..., :2] + half], -1)
+    return out[0] if single else out

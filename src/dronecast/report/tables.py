@@ -1,0 +1,33 @@
+"""Results → tables in the paper's Table 1 layout (Markdown)."""
+
+from __future__ import annotations
+
+METHOD_ROWS = {
+    "cv_kalman": ("CV Opt. Kalman", "Boxes"),
+    "ca_kalman": ("CA Opt. Kalman", "Boxes"),
+    "last_four": ("CV Lin. Approx.", "Last 4 boxes"),
+}
+
+
+def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """One row per method: (ADE/FDE)_BB, (ADE/FDE)_C and mIoU per horizon, in px."""
+    horizons = sorted(results, key=float)
+    head = ["Method", "Inputs"]
+    for h in horizons:
+        ms = int(round(float(h) * 1000))
+        head += [f"{ms} ms (ADE/FDE)_BB", f"{ms} ms (ADE/FDE)_C", f"{ms} ms mIoU"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    methods = list(results[horizons[0]])
+    for method in methods:
+        label, inputs = METHOD_ROWS.get(method, (method, ""))
+        cells = [label, inputs]
+        for h in horizons:
+            m = results[h][method]
+            cells += [
+                f"{m['ade_bb_px']:.2f}/{m['fde_bb_px']:.2f}",
+                f"{m['ade_center_px']:.2f}/{m['fde_center_px']:.2f}",
+                f"{m['miou']:.3f}",
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    n = results[horizons[0]][methods[0]]["windows"]
+    return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at 1280×720.\n"
