@@ -1,9 +1,9 @@
 """Tuning the Kalman noise by backpropagation through the filter (SPEC §4).
 
 The log standard deviations are optimized with Adam on J = FDE_C + 0.25·ADE_C − 100·mIoU over the
-training windows (full batch, deterministic). Windows are split by (recording, track) into an
-internal fit and validation part; the parameters with the best validation J are kept and the
-optimization stops after ``patience`` steps without improvement.
+training windows (full batch, deterministic; the CV objective runs as a fused kernel). Windows are
+split by (recording, track) into an internal fit and validation part; the parameters with the
+best validation J are kept and the optimization stops after ``patience`` steps without improvement.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dronecast.cv_objective import cv_forecast_objective
 from dronecast.errors import DronecastError
-from dronecast.kalman import kalman_forecast
+from dronecast.kalman import filter_history, kalman_forecast
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import kalman_objective
 from dronecast.windows import Windows
@@ -88,6 +89,8 @@ def fit_kalman_noise(
 
     def objective(data) -> torch.Tensor:
         hb, ht, ft, fb = data
+        if init.model == "cv":  # fused kernel with its own gradient; same value as the torch path
+            return cv_forecast_objective(filter_history(hb, ht, init, log_std), ft - ht[:, -1:], fb)
         return kalman_objective(kalman_forecast(hb, ht, ft, init, log_std), fb)
 
     with torch.no_grad():

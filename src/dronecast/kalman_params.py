@@ -99,10 +99,26 @@ FRED_PAPER_CV = KalmanParams(
     measurement_pos_std=0.010384851,
     measurement_size_std=0.11314614,
 )
-# No CA parameters are published. These were tuned by ``dronecast fit-kalman --model ca`` on the
-# real annotations of FRED recordings 0 and 132 (shared/fred-sample), started from the CV preset;
-# see docs/kalman.md. Refit on the full train split for paper-scale work.
-FRED_SAMPLE_CA = FRED_PAPER_CV.with_model("ca", initial_acc_std=0.05, process_acc_std=0.05)
+# No CA parameters are published. These were tuned by dronecast itself:
+#   dronecast fit-kalman --data ROOT --split train-all --model ca --init CV.json
+# where CV.json holds only the "cv" set below (so the fit starts from it, with both acceleration
+# stds at 0.05) and ROOT the real annotations of FRED recordings 0 and 132 (shared/fred-sample) as
+# its train list (fitted on 132, early-stopped on 0). Two recordings are a small sample: refit on
+# the full train split for paper-scale work.
+FRED_SAMPLE_CA = KalmanParams(
+    model="ca",
+    initial_pos_std=2.1693227e-06,
+    initial_size_std=0.03187878,
+    initial_vel_std=0.00011569585,
+    process_pos_std=2.5732126e-06,
+    process_size_std=2.1440083,
+    process_vel_std=0.059250668,
+    process_size_vel_std=0.001912279,
+    measurement_pos_std=0.0065718037,
+    measurement_size_std=0.088787879,
+    initial_acc_std=0.01473441,
+    process_acc_std=0.2372996,
+)
 
 PRESETS: dict[str, dict[str, KalmanParams]] = {
     "fred-paper": {"cv": FRED_PAPER_CV, "ca": FRED_SAMPLE_CA},

@@ -1,0 +1,219 @@
+"""The ``dronecast`` command: a thin layer over the library. Bad input → one line on stderr, exit 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
+from dronecast.errors import DronecastError
+from dronecast.fit_kalman import FitConfig, fit_kalman_noise
+from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
+from dronecast.report.tables import table1_markdown
+from dronecast.synth.write import SynthConfig, write_synthetic_fred
+from dronecast.windows import SplitConfig, WindowReport, split_windows
+
+PARTS = ("train", "train-eval", "test", "train-all")
+
+
+def _add_data_args(p: argparse.ArgumentParser, default_part: str) -> None:
+    p.add_argument("--data", required=True, type=Path, help="FRED root (flat <id>/ or train/<id>, test/<id>)")
+    p.add_argument("--split", default=default_part, choices=PARTS,
+                   help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
+                        f"test or train-all (whole train list); default {default_part}")
+    p.add_argument("--split-list", default="canonical", choices=("canonical", "challenging"),
+                   help="split lists under dataset_splits/ (default canonical)")
+    p.add_argument("--train-cap", type=int, default=80_000, help="max train windows, seeded draw (default 80000)")
+    p.add_argument("--train-eval-cap", type=int, default=20_000, help="max train-eval windows (default 20000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the holdout and the caps (default 0)")
+    p.add_argument("--skip-bad-lines", action="store_true",
+                   help="skip malformed annotation lines and too-short tracks, and count them, instead of stopping")
+
+
+def _windows(args: argparse.Namespace, part: str | None = None):
+    config = SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
+                         seed=args.seed, skip_bad_lines=args.skip_bad_lines)
+    return split_windows(args.data, part or args.split, config)
+
+
+def _print_report(report: WindowReport) -> None:
+    text = report.summary()
+    if text:
+        print(text, file=sys.stderr)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def run_baselines(windows, kalman: dict[str, KalmanParams], horizons: list[float], json_out: Path | None) -> str:
+    results = evaluate(baseline_forecasters(kalman), windows, horizons)
+    if json_out is not None:
+        curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
+        _write_json(json_out, results)
+        _write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
+    else:
+        for by_method in results.values():
+            for r in by_method.values():
+                r.pop("curves")
+    return table1_markdown(results)
+
+
+def cmd_baselines(args: argparse.Namespace) -> None:
+    for h in args.horizons:
+        horizon_steps(h)
+    windows, report = _windows(args)
+    table = run_baselines(windows, load_kalman_params(args.kalman_params), args.horizons, args.json)
+    print(table)
+    if args.json:
+        print(f"results written to {args.json}")
+    _print_report(report)
+
+
+def cmd_fit_kalman(args: argparse.Namespace) -> None:
+    windows, report = _windows(args)
+    init = load_kalman_params(args.init)
+    config = FitConfig(horizon_steps=horizon_steps(args.horizon), max_steps=args.steps,
+                       learning_rate=args.lr, seed=args.seed)
+    fitted, meta = {}, {"data": str(args.data), "split": args.split, "horizon_s": args.horizon}
+    for model in args.model:
+        start = _start_params(init, model, args.init)
+        t0 = time.perf_counter()
+        result = fit_kalman_noise(windows, start, config)
+        fitted[model] = result.params
+        meta[model] = result.meta() | {"seconds": round(time.perf_counter() - t0, 2)}
+        print(f"{model}: validation J {result.initial_validation_j:.3f} → {result.best_validation_j:.3f} "
+              f"after {result.steps} steps on {result.fit_windows} + {result.validation_windows} windows")
+        for name, value in result.params.values().items():
+            print(f"  {name:22s} {value:.8g}")
+    save_kalman_params(args.out, fitted, meta)
+    print(f"parameters written to {args.out}")
+    _print_report(report)
+
+
+def _start_params(init: dict[str, KalmanParams], model: str, source: str) -> KalmanParams:
+    """The starting point of a fit: the model's own set, or for CA the CV set plus acceleration noise."""
+    if model in init:
+        return init[model]
+    if model == "ca" and "cv" in init:
+        return init["cv"].with_model("ca", initial_acc_std=0.05, process_acc_std=0.05)
+    raise DronecastError(f"{source} has no {model} parameters to start from")
+
+
+def cmd_synth(args: argparse.Namespace) -> None:
+    cfg = SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed)
+    write_synthetic_fred(args.out, cfg)
+    print(f"synthetic FRED ({args.recordings} recordings × {args.seconds:g} s) written to {args.out}")
+
+
+def cmd_windows(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    windows, report = _windows(args)
+    recs = np.unique(windows.recording)
+    print(f"{len(windows)} windows from {len(recs)} recordings ({args.split_list} {args.split})")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(args.out, **vars(windows))
+        print(f"windows written to {args.out}")
+    _print_report(report)
+
+
+def cmd_demo(args: argparse.Namespace) -> None:
+    out: Path = args.out
+    data = out / "synthetic-fred"
+    if not (data / "dataset_splits").is_dir():
+        print(f"writing a small synthetic FRED to {data} …")
+        write_synthetic_fred(data, SynthConfig(recordings=8, duration_s=60.0, seed=args.seed))
+    split = SplitConfig(seed=args.seed)
+    train, _ = split_windows(data, "train-all", split)
+    test, _ = split_windows(data, "test", split)
+    print(f"fitting CV and CA Kalman noise on {len(train)} train windows …")
+    fitted = {}
+    for model in ("cv", "ca"):
+        start = PRESETS["fred-paper"][model]
+        fitted[model] = fit_kalman_noise(train, start, FitConfig(max_steps=150), progress=True).params
+    save_kalman_params(out / "kalman_params.json", fitted, {"data": str(data), "split": "train-all"})
+    table = run_baselines(test, fitted, [0.4, 0.8], out / "baselines.json")
+    (out / "table1.md").write_text(table)
+    print(table)
+    print(f"results in {out}/ (baselines.json, table1.md, kalman_params.json)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dronecast",
+        description="Forecast drone bounding boxes on FRED: optimized Kalman baselines, residual models, diagnostics.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="generate a small synthetic FRED, fit the Kalman baselines and evaluate them",
+                       description="Run the main job on the embedded default: synthetic FRED in FRED's layout, "
+                                   "Kalman noise fitted on its train split, Table 1 baselines on its test split.")
+    p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("baselines", help="evaluate last-four, CV and CA Kalman on a split (Table 1 rows)",
+                       description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
+                                   "writes metrics per horizon and method, and per-step curves to <stem>_curves.json.")
+    _add_data_args(p, "test")
+    p.add_argument("--horizons", type=float, nargs="+", default=[0.4, 0.8], help="seconds (default 0.4 0.8)")
+    p.add_argument("--kalman-params", default="fred-paper",
+                   help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
+    p.add_argument("--json", type=Path, help="write the results as JSON here")
+    p.set_defaults(func=cmd_baselines)
+
+    p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
+                       description="Optimize the log standard deviations of the CV and/or CA filter with Adam on a "
+                                   "split, early-stopping on held-out (recording, track) pairs; writes JSON.")
+    _add_data_args(p, "train-all")
+    p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca"), help="filters to fit (default cv)")
+    p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
+    p.add_argument("--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
+    p.add_argument("--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")
+    p.add_argument("--lr", type=float, default=FitConfig.learning_rate, help="Adam learning rate (log space)")
+    p.add_argument("--out", type=Path, default=Path("kalman_params.json"), help="output JSON")
+    p.set_defaults(func=cmd_fit_kalman)
+
+    p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
+                       description="Build the 13+24-box windows of a split and report their number.")
+    _add_data_args(p, "train")
+    p.add_argument("--out", type=Path, help="save the window arrays as .npz")
+    p.set_defaults(func=cmd_windows)
+
+    p = sub.add_parser("synth", help="write a synthetic FRED root (annotations and split lists)",
+                       description="Simulate multirotor flights and write them in FRED's layout: "
+                                   "<id>/coordinates.txt and dataset_splits/.")
+    p.add_argument("out", type=Path)
+    p.add_argument("--recordings", type=int, default=16)
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_synth)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except DronecastError as exc:
+        print(f"dronecast: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"dronecast: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dronecast: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
