@@ -21,14 +21,15 @@ from dronecast.windows import Windows
 
 # history [N,S,4], history times [N,S], future times [N,T] → boxes [N,T,4]
 Forecaster = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
-CHUNK_WINDOWS = 65_536
+CHUNK_WINDOWS = 32_768
 
 
 def horizon_steps(horizon_s: float) -> int:
     """Future boxes in a horizon: 0.4 s → 12, 0.8 s → 24."""
     steps = int(round(horizon_s / LABEL_PERIOD_S))
-    if steps < 1 or abs(steps * LABEL_PERIOD_S - horizon_s) > 0.5 * LABEL_PERIOD_S:
-        raise DronecastError(f"horizon {horizon_s} s is not a positive multiple of the label period")
+    if steps < 1 or abs(steps * LABEL_PERIOD_S - horizon_s) > 1e-3:
+        raise DronecastError(f"horizon {horizon_s} s is not a positive multiple of the label period "
+                             f"{LABEL_PERIOD_S} s (e.g. 0.4 or 0.8)")
     return steps
 
 

@@ -9,13 +9,15 @@ and gains depend only on the Δt sequence, not on the boxes. This module therefo
 - :func:`filter_history`: the fast filter. When all windows share one Δt sequence, the filtered
   state is a fixed linear map of the history boxes (one GEMM); windows for which the [0, 1] clamp
   might bind are re-run through the exact channel recursion;
-- :func:`filter_history_full`: the textbook 8×8 / 12×12 batched filter, kept as the test oracle.
+- :mod:`dronecast.kalman_oracle`: the textbook 8×8 / 12×12 batched filter, kept as the test oracle.
 
 All functions are batched torch code and differentiable in the noise parameters.
 """
 
 from __future__ import annotations
 
+import numba
+import numpy as np
 import torch
 
 from dronecast.kalman_params import KalmanParams
@@ -79,10 +81,56 @@ def channel_gains(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> torc
 
 def _history_steps(history_t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Distinct Δt rows [G,S-1] of the windows and each window's row index [N]."""
-    dt = history_t_s.diff(dim=1)
-    if len(dt) == 0 or bool((dt == dt[:1]).all()):
-        return dt[:1], torch.zeros(len(dt), dtype=torch.long)
-    return torch.unique(dt, dim=0, return_inverse=True)
+    if _rows_shared(history_t_s):
+        dt = history_t_s[:1].diff(dim=1)
+        return dt, torch.zeros(len(history_t_s), dtype=torch.long)
+    return torch.unique(history_t_s.diff(dim=1), dim=0, return_inverse=True)
+
+
+@numba.njit(cache=True)
+def _rows_equal(a: np.ndarray) -> bool:
+    for i in range(1, a.shape[0]):
+        for j in range(a.shape[1]):
+            if a[i, j] != a[0, j]:
+                return False
+    return True
+
+
+def _rows_shared(x: torch.Tensor) -> bool:
+    """Whether every row of x [N,K] equals the first (windows on one time grid)."""
+    if len(x) == 0:
+        return True
+    if x.device.type == "cpu":
+        return bool(_rows_equal(x.detach().numpy()))
+    return bool((x == x[:1]).all())
+
+
+@numba.njit(cache=True)
+def _clamp_risk_kernel(boxes: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    n, steps, channels = boxes.shape
+    risky = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        for c in range(channels):
+            lo = hi = boxes[i, 0, c]
+            for j in range(1, steps):
+                v = boxes[i, j, c]
+                lo = min(lo, v)
+                hi = max(hi, v)
+            mid, reach = (hi + lo) / 2, bound[c] * (hi - lo) / 2
+            if mid - reach < 0 or mid + reach > 1:
+                risky[i] = True
+                break
+    return risky
+
+
+def _clamp_risk(boxes: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
+    """[N] bool: windows whose filtered positions might leave [0, 1] (see :func:`linear_map`)."""
+    bound = bound.detach()
+    if boxes.device.type == "cpu":
+        return torch.from_numpy(_clamp_risk_kernel(boxes.detach().numpy(), bound.to(boxes.dtype).numpy()))
+    hi, lo = boxes.amax(1), boxes.amin(1)
+    reach = bound * (hi - lo) / 2
+    return (((hi + lo) / 2 - reach < 0) | ((hi + lo) / 2 + reach > 1)).any(-1)
 
 
 def channel_recursion(
@@ -90,17 +138,27 @@ def channel_recursion(
 ) -> torch.Tensor:
     """Exact decoupled filter: boxes [N,S,4], per-window dt_s [N,S-1] and gains [N,4,S,n] → state [N,4,n].
 
-    x ← F x; x ← x + K (z − x_pos); clamp x_pos to [0, 1] — for the four channels at once.
+    Per step, for the four channels at once: predict (p += v·Δt (+ ½a·Δt²), v += a·Δt), update
+    with the gain (x += K·(z − p)), clamp p to [0, 1].
     """
     order = gains.shape[-1]
-    x = torch.zeros(boxes.shape[0], 4, order, dtype=boxes.dtype)
-    x = torch.cat([boxes[:, 0, :, None].clamp(0.0, 1.0), x[..., 1:]], -1)
+    pos = boxes[:, 0].clamp(0.0, 1.0)
+    vel = torch.zeros_like(pos)
+    acc = torch.zeros_like(pos) if order == 3 else None
     for j in range(1, boxes.shape[1]):
-        F = transition(dt_s[:, j - 1], order)[:, None]  # [N,1,n,n]
-        x = (F @ x[..., None])[..., 0]
-        x = x + gains[:, :, j] * (boxes[:, j, :] - x[..., 0])[..., None]
-        x = torch.cat([x[..., :1].clamp(0.0, 1.0), x[..., 1:]], -1)
-    return x
+        dt = dt_s[:, j - 1, None]
+        if acc is None:
+            pos = pos + vel * dt
+        else:
+            pos = pos + vel * dt + 0.5 * acc * dt * dt
+            vel = vel + acc * dt
+        innovation = boxes[:, j] - pos
+        k = gains[:, :, j]
+        pos = (pos + k[..., 0] * innovation).clamp(0.0, 1.0)
+        vel = vel + k[..., 1] * innovation
+        if acc is not None:
+            acc = acc + k[..., 2] * innovation
+    return torch.stack([pos, vel] if acc is None else [pos, vel, acc], -1)
 
 
 def linear_map(dt_s: torch.Tensor, gains: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,6 +185,35 @@ def linear_map(dt_s: torch.Tensor, gains: torch.Tensor) -> tuple[torch.Tensor, t
     return M.transpose(1, 2), bound
 
 
+def shared_operator(dt_s: torch.Tensor, log_std: torch.Tensor, model: str):
+    """Gains [4,S,n], the channel-block GEMM matrix [4S, 4n] and the clamp bound [4] for one Δt row.
+
+    They depend only on Δt and the noise, so without gradients they are memoized: forecasting
+    many chunks of windows computes them once.
+    """
+    if log_std.requires_grad or dt_s.requires_grad:
+        return _operator(dt_s, log_std, model)
+    key = (tuple(dt_s.tolist()), tuple(log_std.tolist()), model, dt_s.dtype, str(dt_s.device))
+    if key not in _OPERATORS:
+        if len(_OPERATORS) >= 16:
+            _OPERATORS.clear()
+        _OPERATORS[key] = _operator(dt_s, log_std, model)
+    return _OPERATORS[key]
+
+
+_OPERATORS: dict = {}
+
+
+def _operator(dt_s: torch.Tensor, log_std: torch.Tensor, model: str):
+    gains = channel_gains(dt_s[None], log_std, model)[0]
+    W, bound = linear_map(dt_s, gains)
+    n_steps, order = W.shape[1], W.shape[2]
+    # x[n, c, k] = Σ_i boxes[n, i, c] W[c, i, k]: one GEMM of the flattened boxes [N, 4S]
+    blocks = torch.zeros(n_steps, 4, 4, order, dtype=W.dtype, device=W.device)
+    blocks[:, torch.arange(4), torch.arange(4)] = W.transpose(0, 1)
+    return gains, blocks.reshape(n_steps * 4, 4 * order), bound
+
+
 def filter_history(
     history_boxes: torch.Tensor, history_t_s: torch.Tensor, params: KalmanParams,
     log_std: torch.Tensor | None = None,
@@ -138,24 +225,17 @@ def filter_history(
     if log_std is None:
         log_std = params.log_std(history_boxes.dtype)
     dt_rows, group = _history_steps(history_t_s)
-    gains = channel_gains(dt_rows, log_std, params.model)  # [G,4,S,n]
     if len(dt_rows) != 1:
+        gains = channel_gains(dt_rows, log_std, params.model)  # [G,4,S,n]
         return channel_recursion(history_boxes, history_t_s.diff(dim=1), gains[group])
-    W, bound = linear_map(dt_rows[0], gains[0])
-    n_win, n_steps = history_boxes.shape[:2]
-    # x[n, c, k] = Σ_i boxes[n, i, c] W[c, i, k], as one GEMM against a channel-block matrix
-    blocks = torch.zeros(n_steps, 4, 4, W.shape[-1], dtype=W.dtype)
-    blocks[:, torch.arange(4), torch.arange(4)] = W.transpose(0, 1)
-    state = (history_boxes.reshape(n_win, -1) @ blocks.reshape(n_steps * 4, -1)).reshape(n_win, 4, -1)
+    gains, blocks, bound = shared_operator(dt_rows[0], log_std, params.model)
+    n_win = history_boxes.shape[0]
+    state = (history_boxes.reshape(n_win, -1) @ blocks).reshape(n_win, 4, -1)
     # windows whose positions may leave [0, 1] while filtering go through the exact recursion
-    hi, lo = history_boxes.amax(1), history_boxes.amin(1)
-    mid, radius = (hi + lo) / 2, (hi - lo) / 2
-    reach = bound.detach() * radius
-    risky = ((mid - reach) < 0) | ((mid + reach) > 1)
-    rows = torch.nonzero(risky.any(-1)).squeeze(-1)
+    rows = torch.nonzero(_clamp_risk(history_boxes, bound)).squeeze(-1)
     if len(rows):
         exact = channel_recursion(history_boxes[rows], history_t_s[rows].diff(dim=1),
-                                  gains[0].expand(len(rows), -1, -1, -1))
+                                  gains.expand(len(rows), -1, -1, -1))
         state = state.index_copy(0, rows, exact)
     return state
 
@@ -167,6 +247,15 @@ def forecast_states(state: torch.Tensor, future_t_s: torch.Tensor) -> torch.Tens
     CV that equals clamping p + v·t, since the velocity is constant.
     """
     order = state.shape[-1]
+    n_win, n_future = future_t_s.shape
+    if order == 2 and _rows_shared(future_t_s):
+        # boxes[n, k, c] = p[n, c] + v[n, c]·t_k for all windows at once: one GEMM [N, 8] @ [8, 4T]
+        weights = torch.zeros(4, 2, n_future, 4, dtype=state.dtype, device=state.device)
+        channel = torch.arange(4)
+        weights[channel, 0, :, channel] = 1.0
+        weights[channel, 1, :, channel] = future_t_s[0].to(state.dtype)
+        out = state.reshape(n_win, 8) @ weights.reshape(8, 4 * n_future)
+        return out.reshape(n_win, n_future, 4).clamp_(0.0, 1.0)
     if order == 2:
         pos, vel = state[..., 0], state[..., 1]
         return torch.addcmul(pos[:, None, :], vel[:, None, :], future_t_s[:, :, None]).clamp_(0.0, 1.0)
@@ -186,69 +275,5 @@ def kalman_forecast(
 ) -> torch.Tensor:
     """Forecast boxes [N,T,4] from history boxes [N,S,4] at times [N,S] for future times [N,T] (s, relative)."""
     state = filter_history(history_boxes, history_t_s, params, log_std)
-    return forecast_states(state, future_t_s - history_t_s[:, -1:])
-
-
-# ---------------------------------------------------------------------------------------------
-# Oracle: the textbook filter on the full 8-D / 12-D state, batched over windows.
-
-
-def full_model(params: KalmanParams, dtype: torch.dtype = torch.float64):
-    """Diagonal std vectors of the full filter: (init [D], process per-Δt mask and std [D], meas [4])."""
-    init, proc, meas = channel_noise(params.log_std(dtype), params.model)
-    # state layout [cx, cy, w, h, vx, vy, vw, vh(, ax, ay, aw, ah)]: channel-major → block-major
-    init_full = init.transpose(0, 1).reshape(-1)
-    proc_full = proc.transpose(0, 1).reshape(-1)
-    scaled = torch.zeros_like(proc_full, dtype=torch.bool)
-    scaled[:4] = True
-    return init_full, proc_full, scaled, meas
-
-
-def block_transition(small: torch.Tensor) -> torch.Tensor:
-    """[N, 4n, 4n] full transition from per-channel ones [N,n,n]: F ⊗ I₄ in the block-major layout."""
-    n = small.shape[-1]
-    eye = torch.eye(4, dtype=small.dtype)
-    return (small[:, :, None, :, None] * eye[None, None, :, None, :]).reshape(len(small), 4 * n, 4 * n)
-
-
-def filter_history_full(history_boxes: torch.Tensor, history_t_s: torch.Tensor, params: KalmanParams) -> torch.Tensor:
-    """Oracle filter: the full state [N, 4n] after the history, with 4n×4n matrices throughout."""
-    n_win, n_steps = history_boxes.shape[:2]
-    dtype = history_boxes.dtype
-    init, proc, scaled, meas = full_model(params, dtype)
-    dim = init.shape[0]
-    H = torch.zeros(4, dim, dtype=dtype)
-    H[:, :4] = torch.eye(4, dtype=dtype)
-    R = torch.diag(meas**2)
-    eye = torch.eye(dim, dtype=dtype)
-    x = torch.zeros(n_win, dim, dtype=dtype)
-    x[:, :4] = history_boxes[:, 0]
-    P = torch.diag(init**2).expand(n_win, dim, dim)
-    for j in range(n_steps):
-        if j > 0:
-            dt = history_t_s[:, j] - history_t_s[:, j - 1]
-            F = block_transition(transition(dt, params.order))
-            std = torch.where(scaled, proc * dt[:, None], proc)
-            x = (F @ x[..., None])[..., 0]
-            P = F @ P @ F.transpose(1, 2) + torch.diag_embed(std**2)
-        S = H @ P @ H.T + R
-        K = torch.linalg.solve(S, H @ P).transpose(1, 2)  # P Hᵀ S⁻¹ (S, P symmetric)
-        x = x + (K @ (history_boxes[:, j] - x[:, :4])[..., None])[..., 0]
-        IKH = eye - K @ H
-        P = IKH @ P @ IKH.transpose(1, 2) + K @ R @ K.transpose(1, 2)
-        x = torch.cat([x[:, :4].clamp(0.0, 1.0), x[:, 4:]], 1)
-    return x
-
-
-def forecast_full(state: torch.Tensor, future_t_s: torch.Tensor, order: int) -> torch.Tensor:
-    """Oracle roll-forward: full states [N, 4n], future times relative to the last box [N,T] → [N,T,4]."""
-    out = []
-    prev = torch.zeros_like(future_t_s[:, 0])
-    x = state
-    for k in range(future_t_s.shape[1]):
-        F = block_transition(transition(future_t_s[:, k] - prev, order))
-        prev = future_t_s[:, k]
-        x = (F @ x[..., None])[..., 0]
-        x = torch.cat([x[:, :4].clamp(0.0, 1.0), x[:, 4:]], 1)
-        out.append(x[:, :4])
-    return torch.stack(out, 1)
+    anchored = bool((history_t_s[:, -1] == 0).all())  # windows: times already relative to the last box
+    return forecast_states(state, future_t_s if anchored else future_t_s - history_t_s[:, -1:])

@@ -1,0 +1,94 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dronecast.cli import main
+
+
+def test_help_lists_subcommands():
+    out = subprocess.run([sys.executable, "-m", "dronecast.cli", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    for cmd in ("demo", "baselines", "fit-kalman", "windows", "synth"):
+        assert cmd in out.stdout
+
+
+def _run(args):
+    return subprocess.run([sys.executable, "-m", "dronecast.cli", *args], capture_output=True, text=True)
+
+
+def test_bad_line_is_one_line_error_or_counted_skip(real_root):
+    path = real_root / "132" / "coordinates.txt"
+    lines = path.read_text().splitlines(keepends=True)
+    lines[4] = "10.099899: 93.9, NaN, 265.5, 247.1\n"
+    path.write_text("".join(lines))
+    out = _run(["baselines", "--data", str(real_root)])
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"dronecast: error: {path}:5: NaN or infinite value: '10.099899: 93.9, NaN, 265.5, 247.1'"
+    assert "Traceback" not in out.stderr
+    out = _run(["baselines", "--data", str(real_root), "--skip-bad-lines"])
+    assert out.returncode == 0, out.stderr
+    assert "skipped 1 bad annotation line(s): 1 not finite" in out.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["baselines", "--data", "/nonexistent/fred"], "FRED root folder not found"),
+        (["baselines", "--data", "ROOT", "--kalman-params", "nope.json"], "not a preset"),
+        (["baselines", "--data", "ROOT", "--horizons", "0.41"], "not a positive multiple"),
+        (["baselines", "--data", "ROOT", "--horizons", "1.0"], "future boxes"),
+    ],
+)
+def test_errors_are_one_line(real_root, args, message):
+    out = _run([str(real_root) if a == "ROOT" else a for a in args])
+    assert out.returncode == 2 and message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_missing_coordinates(real_root):
+    (real_root / "132" / "coordinates.txt").unlink()
+    out = _run(["baselines", "--data", str(real_root)])
+    assert out.returncode == 2 and "132/coordinates.txt: coordinates.txt not found" in out.stderr
+
+
+def test_bad_params_file(real_root, tmp_path):
+    bad = tmp_path / "k.json"
+    bad.write_text('{"cv": {"initial_pos_std": -1}}')
+    out = _run(["baselines", "--data", str(real_root), "--kalman-params", str(bad)])
+    assert out.returncode == 2 and "missing" in out.stderr
+    bad.write_text("{not json")
+    out = _run(["baselines", "--data", str(real_root), "--kalman-params", str(bad)])
+    assert out.returncode == 2 and f"{bad}:1: invalid JSON" in out.stderr
+
+
+def test_fit_kalman_writes_named_parameters(tmp_path):
+    data = tmp_path / "synth"
+    assert main(["synth", str(data), "--recordings", "4", "--seconds", "20"]) == 0
+    out = tmp_path / "k.json"
+    assert main(["fit-kalman", "--data", str(data), "--model", "cv", "ca", "--steps", "5", "--out", str(out)]) == 0
+    saved = json.loads(out.read_text())
+    assert set(saved["cv"]) == {
+        "initial_pos_std", "initial_size_std", "initial_vel_std", "process_pos_std", "process_size_std",
+        "process_vel_std", "process_size_vel_std", "measurement_pos_std", "measurement_size_std"}
+    assert set(saved["ca"]) == set(saved["cv"]) | {"initial_acc_std", "process_acc_std"}
+    assert main(["baselines", "--data", str(data), "--kalman-params", str(out)]) == 0
+
+
+def test_windows_command_saves_arrays(real_root, tmp_path):
+    import numpy as np
+
+    out = tmp_path / "w.npz"
+    assert main(["windows", "--data", str(real_root), "--split", "test", "--out", str(out)]) == 0
+    saved = np.load(out)
+    assert saved["history_boxes"].shape == (994, 13, 4) and saved["future_boxes"].shape == (994, 24, 4)
+
+
+def test_demo(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    results = json.loads((tmp_path / "demo" / "baselines.json").read_text())
+    assert set(results["0.4"]) == {"cv_kalman", "ca_kalman", "last_four"}
+    assert "CV Opt. Kalman" in (tmp_path / "demo" / "table1.md").read_text()

@@ -1,0 +1,50 @@
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from conftest import make_root
+from dronecast.errors import DronecastError
+from dronecast.fred.layout import find_recordings, read_split_list, split_recordings, validation_holdout
+
+
+def test_official_split_lists(sample, tmp_path):
+    shutil.copytree(sample / "dataset_splits", tmp_path / "dataset_splits")
+    train = read_split_list(tmp_path, "canonical", "train")
+    test = read_split_list(tmp_path, "canonical", "test")
+    assert len(train) == 184 and len(test) == 47
+    assert set(train).isdisjoint(test) and set(train) | set(test) == set(range(231))
+    ctrain = read_split_list(tmp_path, "challenging", "train")
+    ctest = read_split_list(tmp_path, "challenging", "test")  # no final newline in the file
+    assert len(ctrain) == 172 and len(ctest) == 59 and ctest[-1] == 195
+
+
+@pytest.mark.parametrize("layout", ["flat", "split"])
+def test_both_layouts(tmp_path, sample, layout):
+    root = make_root(tmp_path, sample, train=[0], test=[132], layout=layout)
+    found = find_recordings(root)
+    assert sorted(found) == [0, 132]
+    assert split_recordings(root, "canonical", "test") == {132: found[132]}
+
+
+def test_listed_id_without_folder(tmp_path, sample):
+    root = make_root(tmp_path, sample, train=[0], test=[132])
+    (root / "dataset_splits/canonical/train_split.txt").write_text("0/\n7/\n")
+    with pytest.raises(DronecastError, match=r"train_split.txt: 1 listed recording\(s\) have no folder.*: 7"):
+        split_recordings(root, "canonical", "train")
+
+
+def test_bad_split_line(tmp_path, sample):
+    root = make_root(tmp_path, sample, train=[0], test=[132])
+    (root / "dataset_splits/canonical/test_split.txt").write_text("132/\nabc/\n")
+    with pytest.raises(DronecastError, match=r"test_split.txt:2: expected a recording id"):
+        read_split_list(root, "canonical", "test")
+
+
+def test_holdout_is_folder_level_and_seeded():
+    ids = list(range(184))
+    train, held = validation_holdout(ids, 0.2, seed=3)
+    assert len(held) == 37 and set(train).isdisjoint(held) and sorted(train + held) == ids
+    assert validation_holdout(list(reversed(ids)), 0.2, seed=3) == (train, held)
+    assert validation_holdout(ids, 0.2, seed=4)[1] != held

@@ -1,0 +1,60 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dronecast.errors import DronecastError
+from dronecast.fred.annotations import read_coordinates
+from dronecast.windows import SplitConfig, annotation_windows, cap_windows, split_windows
+from reference import reference_windows
+
+
+@pytest.mark.parametrize("rec", [0, 132])
+def test_windows_match_reference_walk(sample, rec):
+    path = sample / f"recordings/{rec}/coordinates.txt"
+    win, short = annotation_windows(read_coordinates(path), rec)
+    ref = reference_windows(path)
+    assert len(win) == len(ref) and not short
+    assert len(win) == (1078 if rec == 0 else 994)
+    hb, ht, fb, ft = (np.array([r[i] for r in ref]) for i in range(4))
+    np.testing.assert_allclose(win.history_boxes, hb, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(win.future_boxes, fb, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(win.history_t_s, ht, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(win.future_t_s, ft, rtol=0, atol=1e-9)
+    assert (win.recording == rec).all()
+    # anchors are label times of the file, history ends at 0
+    assert (win.history_t_s[:, -1] == 0).all()
+    assert np.isin(win.anchor_t_us, read_coordinates(path).t_us).all()
+
+
+def test_horizon_uses_the_same_windows(sample):
+    win, _ = annotation_windows(read_coordinates(sample / "recordings/0/coordinates.txt"), 0)
+    short = win.horizon(12)
+    assert len(short) == len(win)
+    assert np.array_equal(short.future_boxes, win.future_boxes[:, :12])
+
+
+def test_track_too_short(tmp_path):
+    path = tmp_path / "coordinates.txt"
+    path.write_text("".join(f"{k * 0.033333:.6f}: 10, 10, 20, 20\n" for k in range(40) if k != 20))
+    with pytest.raises(DronecastError, match=r"coordinates.txt:1: track 0 \(lines 1-39\) is too short"):
+        annotation_windows(read_coordinates(path), 5)
+    win, short = annotation_windows(read_coordinates(path), 5, skip_short_tracks=True)
+    assert len(win) == 0 and len(short) == 1
+
+
+def test_cap_is_seeded_and_keeps_order(sample):
+    win, _ = annotation_windows(read_coordinates(sample / "recordings/132/coordinates.txt"), 132)
+    a = cap_windows(win, 100, seed=1)
+    assert len(a) == 100 and np.all(np.diff(a.anchor_t_us) > 0)
+    assert np.array_equal(a.anchor_t_us, cap_windows(win, 100, seed=1).anchor_t_us)
+    assert not np.array_equal(a.anchor_t_us, cap_windows(win, 100, seed=2).anchor_t_us)
+
+
+def test_split_windows_on_a_fred_root(real_root):
+    test, _ = split_windows(real_root, "test")
+    assert len(test) == 994 and set(test.recording.tolist()) == {132}
+    train_all, _ = split_windows(real_root, "train-all")
+    assert set(train_all.recording.tolist()) == {0}
+    capped, _ = split_windows(real_root, "train", SplitConfig(holdout_fraction=0.0, train_cap=500))
+    assert len(capped) == 500
