@@ -57,10 +57,10 @@ def channel_gains(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> torc
     Step 0 updates the initial covariance with the first box; step j >= 1 predicts over
     dt_s[:, j-1] and updates. Covariance update in Joseph form.
     """
-    init, proc, meas = channel_noise(log_std.to(dt_s.dtype), model)
+    init, proc, meas = channel_noise(log_std.to(dt_s), model)
     order = init.shape[-1]
     n_groups, n_steps = dt_s.shape[0], dt_s.shape[1] + 1
-    eye = torch.eye(order, dtype=dt_s.dtype)
+    eye = torch.eye(order, dtype=dt_s.dtype, device=dt_s.device)
     P = torch.diag_embed(init**2).expand(n_groups, 4, order, order)
     r2 = (meas**2)[None, :]
     gains = []
@@ -68,7 +68,7 @@ def channel_gains(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> torc
         if j > 0:
             dt = dt_s[:, j - 1]
             F = transition(dt, order)[:, None]  # [G,1,n,n]
-            scale = torch.ones(n_groups, order, dtype=dt.dtype)
+            scale = torch.ones(n_groups, order, dtype=dt.dtype, device=dt.device)
             scale[:, 0] = dt
             Q = torch.diag_embed((proc[None] * scale[:, None, :]) ** 2)  # [G,4,n,n]
             P = F @ P @ F.transpose(-1, -2) + Q
@@ -83,7 +83,7 @@ def _history_steps(history_t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
     """Distinct Δt rows [G,S-1] of the windows and each window's row index [N]."""
     if _rows_shared(history_t_s):
         dt = history_t_s[:1].diff(dim=1)
-        return dt, torch.zeros(len(history_t_s), dtype=torch.long)
+        return dt, torch.zeros(len(history_t_s), dtype=torch.long, device=dt.device)
     return torch.unique(history_t_s.diff(dim=1), dim=0, return_inverse=True)
 
 
@@ -169,15 +169,15 @@ def linear_map(dt_s: torch.Tensor, gains: torch.Tensor) -> tuple[torch.Tensor, t
     Each row of C sums to 1, so |p_j − m| <= L·ρ when the boxes lie in [m − ρ, m + ρ].
     """
     order, n_steps = gains.shape[-1], gains.shape[1]
-    eye = torch.eye(order, dtype=gains.dtype)
-    M = torch.zeros(4, order, n_steps, dtype=gains.dtype)  # state weights over z_0..z_{S-1}
-    M = M.index_put((torch.arange(4), torch.zeros(4, dtype=torch.long), torch.zeros(4, dtype=torch.long)),
-                    torch.ones(4, dtype=gains.dtype))
+    like = {"dtype": gains.dtype, "device": gains.device}
+    eye = torch.eye(order, **like)
+    M = torch.zeros(4, order, n_steps, **like)  # state weights over z_0..z_{S-1}
+    M[:, 0, 0] = 1.0  # x_0 = [z_0, 0(, 0)]
     pos_weights = [M[:, 0, :]]
     for j in range(1, n_steps):
         K = gains[:, j]  # [4,n]
         A = (eye - K[..., :, None] * eye[0]) @ transition(dt_s[j - 1], order)
-        step = torch.zeros(n_steps, dtype=gains.dtype)
+        step = torch.zeros(n_steps, **like)
         step[j] = 1.0
         M = A @ M + K[..., None] * step
         pos_weights.append(M[:, 0, :])
@@ -210,7 +210,8 @@ def _operator(dt_s: torch.Tensor, log_std: torch.Tensor, model: str):
     n_steps, order = W.shape[1], W.shape[2]
     # x[n, c, k] = Σ_i boxes[n, i, c] W[c, i, k]: one GEMM of the flattened boxes [N, 4S]
     blocks = torch.zeros(n_steps, 4, 4, order, dtype=W.dtype, device=W.device)
-    blocks[:, torch.arange(4), torch.arange(4)] = W.transpose(0, 1)
+    channel = torch.arange(4, device=W.device)
+    blocks[:, channel, channel] = W.transpose(0, 1)
     return gains, blocks.reshape(n_steps * 4, 4 * order), bound
 
 
@@ -251,7 +252,7 @@ def forecast_states(state: torch.Tensor, future_t_s: torch.Tensor) -> torch.Tens
     if order == 2 and _rows_shared(future_t_s):
         # boxes[n, k, c] = p[n, c] + v[n, c]·t_k for all windows at once: one GEMM [N, 8] @ [8, 4T]
         weights = torch.zeros(4, 2, n_future, 4, dtype=state.dtype, device=state.device)
-        channel = torch.arange(4)
+        channel = torch.arange(4, device=state.device)
         weights[channel, 0, :, channel] = 1.0
         weights[channel, 1, :, channel] = future_t_s[0].to(state.dtype)
         out = state.reshape(n_win, 8) @ weights.reshape(8, 4 * n_future)

@@ -26,7 +26,7 @@ def full_model(params: KalmanParams, log_std: torch.Tensor):
 def block_transition(small: torch.Tensor) -> torch.Tensor:
     """[N, 4n, 4n] full transition from per-channel ones [N,n,n]: F ⊗ I₄ in the block-major layout."""
     n = small.shape[-1]
-    eye = torch.eye(4, dtype=small.dtype)
+    eye = torch.eye(4, dtype=small.dtype, device=small.device)
     return (small[:, :, None, :, None] * eye[None, None, :, None, :]).reshape(len(small), 4 * n, 4 * n)
 
 
@@ -36,13 +36,16 @@ def filter_history_full(
     """Oracle filter: the full state [N, 4n] after the history, with 4n×4n matrices throughout."""
     n_win, n_steps = history_boxes.shape[:2]
     dtype = history_boxes.dtype
-    init, proc, scaled, meas = full_model(params, params.log_std(dtype) if log_std is None else log_std)
+    if log_std is None:
+        log_std = params.log_std(dtype).to(history_boxes.device)
+    init, proc, scaled, meas = full_model(params, log_std)
     dim = init.shape[0]
-    H = torch.zeros(4, dim, dtype=dtype)
-    H[:, :4] = torch.eye(4, dtype=dtype)
+    like = {"dtype": dtype, "device": history_boxes.device}
+    H = torch.zeros(4, dim, **like)
+    H[:, :4] = torch.eye(4, **like)
     R = torch.diag(meas**2)
-    eye = torch.eye(dim, dtype=dtype)
-    x = torch.cat([history_boxes[:, 0], torch.zeros(n_win, dim - 4, dtype=dtype)], 1)
+    eye = torch.eye(dim, **like)
+    x = torch.cat([history_boxes[:, 0], torch.zeros(n_win, dim - 4, **like)], 1)
     P = torch.diag(init**2).expand(n_win, dim, dim)
     for j in range(n_steps):
         if j > 0:

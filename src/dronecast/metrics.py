@@ -15,7 +15,8 @@ METRIC_NAMES = ("ade_bb_px", "fde_bb_px", "ade_center_px", "fde_center_px", "mio
 
 def to_pixels(boxes: torch.Tensor) -> torch.Tensor:
     """Normalized (cx, cy, w, h) [...,4] → pixels."""
-    scale = torch.tensor([FRAME_WIDTH_PX, FRAME_HEIGHT_PX, FRAME_WIDTH_PX, FRAME_HEIGHT_PX], dtype=boxes.dtype)
+    scale = torch.tensor([FRAME_WIDTH_PX, FRAME_HEIGHT_PX, FRAME_WIDTH_PX, FRAME_HEIGHT_PX], dtype=boxes.dtype,
+                         device=boxes.device)
     return boxes * scale
 
 
