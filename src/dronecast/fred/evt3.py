@@ -1,0 +1,201 @@
+"""Prophesee EVT 3.0 decoding (numba), with OpenEB's ``.tmp_index`` side file.
+
+EVT3 is a stream of little-endian 16-bit words; the top 4 bits give the type:
+ADDR_Y (0x0: y), ADDR_X (0x2: x, polarity → one event), VECT_BASE_X (0x3: x base, polarity),
+VECT_12 / VECT_8 (0x4 / 0x5: bit masks of events at x base + i, then the base advances),
+TIME_LOW / TIME_HIGH (0x6 / 0x8: the low and high 12 bits of a 24-bit µs clock), EXT_TRIGGER (0xA),
+OTHERS (0xE) and CONTINUED (0x7, 0xF). The 24-bit clock wraps every 2²⁴ µs: a TIME_HIGH that
+falls by more than half its range starts a new wrap, counted once. Types 0x1, 0x9, 0xB, 0xC and 0xD
+do not exist and mean a corrupt file.
+
+The header is the leading lines that start with ``%``: FRED's ``% format EVT3;height=720;width=1280``
+form (with ``% end``) and the older ``% evt 3.0`` form without it are both accepted.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from dronecast.errors import DronecastError
+
+DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
+INDEX_RECORD = np.dtype([("t_us", "<i8"), ("offset", "<i8"), ("count", "<i4")])
+
+
+@dataclass(frozen=True)
+class RawHeader:
+    """What the ``%`` lines say, and where the data starts (byte offset)."""
+
+    data_offset: int
+    width: int
+    height: int
+    lines: tuple[str, ...]
+
+
+def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
+    """Parse the leading ``%`` lines of an EVT3 file (``raw``: its first bytes or the whole file)."""
+    pos = 0
+    lines = []
+    view = memoryview(raw).cast("B") if not isinstance(raw, bytes) else raw
+    while pos < len(view) and view[pos] == ord("%"):
+        end = bytes(view[pos : pos + 4096]).find(b"\n")
+        if end < 0:
+            raise DronecastError(f"header line at byte {pos} has no end of line", path)
+        text = bytes(view[pos : pos + end]).decode("latin-1").rstrip("\r")
+        lines.append(text)
+        pos += end + 1
+        if text.strip() == "% end":
+            break
+    fmt = next((ln for ln in lines if ln.startswith("% format")), None)
+    evt = next((ln for ln in lines if ln.startswith("% evt")), None)
+    if fmt is not None and "EVT3" not in fmt.upper():
+        raise DronecastError(f"not an EVT3 file: header says {fmt!r}", path)
+    if fmt is None and (evt is None or "3.0" not in evt):
+        raise DronecastError("not an EVT3 file: no '% format EVT3' or '% evt 3.0' header line", path)
+    width, height = DEFAULT_WIDTH, DEFAULT_HEIGHT
+    for line in lines:
+        if m := re.search(r"width=(\d+)", line):
+            width = int(m.group(1))
+        if m := re.search(r"height=(\d+)", line):
+            height = int(m.group(1))
+        if m := re.match(r"% geometry (\d+)x(\d+)", line):
+            width, height = int(m.group(1)), int(m.group(2))
+    return RawHeader(pos, width, height, tuple(lines))
+
+
+@numba.njit(cache=True)
+def _decode(words, width, height, fill, xs, ys, ps, ts):
+    """One pass over the words; with ``fill`` writes events, else only counts.
+
+    Returns (events, outside_geometry, before_first_time, bad_word_index or -1).
+    """
+    n = 0
+    outside = 0
+    early = 0
+    y = 0
+    base_x = 0
+    vect_pol = 0
+    time_high = 0
+    have_high = False
+    wraps = 0
+    t = 0
+    for i in range(words.shape[0]):
+        w = words[i]
+        kind = w >> 12
+        if kind == 0x0:
+            y = w & 0x7FF
+        elif kind == 0x2 or kind == 0x4 or kind == 0x5:
+            if kind == 0x2:
+                first, mask, span, pol = w & 0x7FF, 1, 1, (w >> 11) & 1
+            elif kind == 0x4:
+                first, mask, span, pol = base_x, w & 0xFFF, 12, vect_pol
+                base_x += 12
+            else:
+                first, mask, span, pol = base_x, w & 0xFF, 8, vect_pol
+                base_x += 8
+            for b in range(span):
+                if (mask >> b) & 1:
+                    x = first + b
+                    if not have_high:
+                        early += 1
+                    elif x >= width or y >= height:
+                        outside += 1
+                    else:
+                        if fill:
+                            xs[n] = x
+                            ys[n] = y
+                            ps[n] = pol
+                            ts[n] = t
+                        n += 1
+        elif kind == 0x3:
+            base_x = w & 0x7FF
+            vect_pol = (w >> 11) & 1
+        elif kind == 0x6:
+            t = (wraps << 24) | (time_high << 12) | (w & 0xFFF)
+        elif kind == 0x8:
+            high = w & 0xFFF
+            if have_high and high < time_high and time_high - high > 2048:
+                wraps += 1
+            time_high = high
+            have_high = True
+            t = (wraps << 24) | (time_high << 12)
+        elif kind == 0xA or kind == 0xE or kind == 0x7 or kind == 0xF:
+            pass
+        else:
+            return n, outside, early, i
+    return n, outside, early, -1
+
+
+@dataclass
+class DecodedEVT3:
+    """Events of one EVT3 file on the sensor clock: x, y (uint16), p (uint8: 0 off, 1 on), t_us (int64)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    p: np.ndarray
+    t_us: np.ndarray
+    width: int
+    height: int
+    outside_geometry: int
+    before_first_time: int
+
+
+def decode_evt3(path: str | Path) -> DecodedEVT3:
+    """Decode a whole EVT3 file. Events outside the header's geometry and events before the first
+    TIME_HIGH word (no clock yet) are dropped and counted; truncated data or a word of a
+    nonexistent type is an error naming the byte offset."""
+    path = Path(path)
+    if not path.is_file():
+        raise DronecastError("EVT3 file not found", path)
+    raw = np.memmap(path, dtype=np.uint8, mode="r") if path.stat().st_size else np.zeros(0, np.uint8)
+    header = read_header(path, raw[: 1 << 16].tobytes())
+    body = raw[header.data_offset :]
+    if len(body) == 0:
+        raise DronecastError(f"header ends at byte {header.data_offset} and no event data follows", path)
+    if len(body) % 2:
+        raise DronecastError(
+            f"truncated: {len(body)} data bytes after the header at byte {header.data_offset} is not a whole "
+            f"number of 16-bit words (cut at byte {len(raw) - 1})", path)
+    words = body.view("<u2")
+    empty16, empty8, empty64 = np.zeros(0, np.uint16), np.zeros(0, np.uint8), np.zeros(0, np.int64)
+    count, _, _, bad = _decode(words, header.width, header.height, False, empty16, empty16, empty8, empty64)
+    if bad >= 0:
+        offset = header.data_offset + 2 * bad
+        raise DronecastError(f"invalid EVT3 word 0x{int(words[bad]):04x} (type 0x{int(words[bad]) >> 12:x}) "
+                             f"at byte {offset}", path)
+    x, y = np.empty(count, np.uint16), np.empty(count, np.uint16)
+    p, t = np.empty(count, np.uint8), np.empty(count, np.int64)
+    _, outside, early, _ = _decode(words, header.width, header.height, True, x, y, p, t)
+    return DecodedEVT3(x, y, p, t, header.width, header.height, int(outside), int(early))
+
+
+def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:
+    """OpenEB's ``events.raw.tmp_index``: (ts_shift_us, records of (t_us, offset, count)).
+
+    Header lines start with ``%`` and must include ``% ts_shift_us <int>``; 20-byte records follow.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DronecastError("index file not found", path)
+    raw = path.read_bytes()
+    pos, shift = 0, None
+    while pos < len(raw) and raw[pos : pos + 1] == b"%":
+        end = raw.find(b"\n", pos)
+        if end < 0:
+            raise DronecastError(f"index header line at byte {pos} has no end of line", path)
+        line = raw[pos:end].decode("latin-1").strip()
+        if m := re.match(r"% ts_shift_us (-?\d+)$", line):
+            shift = int(m.group(1))
+        pos = end + 1
+    if shift is None:
+        raise DronecastError("index header has no '% ts_shift_us <int>' line", path)
+    body = len(raw) - pos
+    if body % INDEX_RECORD.itemsize:
+        raise DronecastError(f"index data of {body} bytes after byte {pos} is not a whole number of "
+                             f"{INDEX_RECORD.itemsize}-byte records", path)
+    return shift, np.frombuffer(raw, dtype=INDEX_RECORD, offset=pos).copy()
