@@ -160,7 +160,7 @@ def decode_evt3(path: str | Path) -> DecodedEVT3:
     if len(body) % 2:
         raise DronecastError(
             f"truncated: {len(body)} data bytes after the header at byte {header.data_offset} is not a whole "
-            f"number of 16-bit words (cut at byte {len(raw) - 1})", path)
+            f"number of 16-bit words (the last word, at byte {len(raw) - 1}, is cut)", path)
     words = body.view("<u2")
     empty16, empty8, empty64 = np.zeros(0, np.uint16), np.zeros(0, np.uint8), np.zeros(0, np.int64)
     count, _, _, bad = _decode(words, header.width, header.height, False, empty16, empty16, empty8, empty64)
@@ -199,3 +199,48 @@ def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:
         raise DronecastError(f"index data of {body} bytes after byte {pos} is not a whole number of "
                              f"{INDEX_RECORD.itemsize}-byte records", path)
     return shift, np.frombuffer(raw, dtype=INDEX_RECORD, offset=pos).copy()
+
+
+@numba.njit(cache=True)
+def _encode(x, y, p, t, words):
+    """Time-ordered events → EVT3 words (TIME_HIGH/LOW when the clock moves, ADDR_Y when the row
+    changes, one ADDR_X per event); returns the word count."""
+    n = 0
+    last_high = -1
+    last_low = -1
+    last_y = -1
+    for i in range(t.shape[0]):
+        high = (t[i] >> 12) & 0xFFF
+        low = t[i] & 0xFFF
+        coarse = t[i] >> 12
+        if coarse != last_high:
+            words[n] = 0x8000 | high
+            n += 1
+            last_high = coarse
+            last_low = -1
+        if low != last_low:
+            words[n] = 0x6000 | low
+            n += 1
+            last_low = low
+        if y[i] != last_y:
+            words[n] = 0x0000 | y[i]
+            n += 1
+            last_y = y[i]
+        words[n] = 0x2000 | (np.uint16(p[i] & 1) << 11) | x[i]
+        n += 1
+    return n
+
+
+def encode_evt3(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, width: int = DEFAULT_WIDTH,
+                height: int = DEFAULT_HEIGHT) -> bytes:
+    """EVT3 bytes (FRED's header form) of events sorted by time, t_us >= 0 on the sensor clock.
+
+    A TIME_HIGH is written at least every 4096 µs of event time, so wraps of the 24-bit clock
+    are seen by any decoder that counts a falling TIME_HIGH as one wrap.
+    """
+    if len(t_us) and ((np.diff(t_us) < 0).any() or t_us[0] < 0):
+        raise DronecastError("events to encode must have non-negative, non-decreasing times")
+    words = np.empty(4 * len(t_us), dtype=np.uint16)
+    count = _encode(x.astype(np.uint16), y.astype(np.uint16), p.astype(np.uint16), t_us.astype(np.int64), words)
+    header = f"% format EVT3;height={height};width={width}\n% end\n".encode()
+    return header + words[:count].tobytes()

@@ -1,0 +1,137 @@
+"""EVT3 on real Prophesee recordings (SPEC §9), a plain reference decoder, and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dronecast.errors import DronecastError
+from dronecast.fred.evt3 import decode_evt3, encode_evt3, read_tmp_index
+
+
+def reference_decode(path):
+    """Word by word in plain Python, from the EVT 3.0 format description."""
+    data = open(path, "rb").read()
+    pos = 0
+    while data[pos : pos + 1] == b"%":
+        pos = data.index(b"\n", pos) + 1
+    words = [int.from_bytes(data[i : i + 2], "little") for i in range(pos, len(data) - 1, 2)]
+    out, y, base, vpol, high, wraps, t, seen = [], 0, 0, 0, 0, 0, 0, False
+    for w in words:
+        kind, v = w >> 12, w & 0xFFF
+        if kind == 0:
+            y = w & 0x7FF
+        elif kind == 2 and seen:
+            out.append((w & 0x7FF, y, (w >> 11) & 1, t))
+        elif kind == 3:
+            base, vpol = w & 0x7FF, (w >> 11) & 1
+        elif kind in (4, 5):
+            bits = 12 if kind == 4 else 8
+            out += [(base + b, y, vpol, t) for b in range(bits) if seen and v >> b & 1]
+            base += bits
+        elif kind == 6:
+            t = wraps * 2**24 + high * 4096 + v
+        elif kind == 8:
+            if seen and v < high and high - v > 2048:
+                wraps += 1
+            high, seen = v, True
+            t = wraps * 2**24 + high * 4096
+    return out
+
+
+def test_evk3_sample_counts(sample):
+    d = decode_evt3(sample / "evt3/gen41_evk3_sample.raw")  # old '% evt 3.0' header, no '% end'
+    assert len(d.t_us) == 219_596
+    assert (d.p == 0).sum() == 104_064 and (d.p == 1).sum() == 115_532
+    assert d.t_us[0] == 11_718_656 and d.t_us[-1] == 11_727_457
+    assert (d.width, d.height) == (1280, 720) and d.outside_geometry == 0
+
+
+def test_pedestrians_first_and_last(sample):
+    d = decode_evt3(sample / "evt3/gen41_pedestrians_5000.raw")
+    assert len(d.t_us) == 5000
+    assert (d.t_us[0], d.x[0], d.y[0], d.p[0]) == (5_840_504, 707, 297, 0)
+    assert (d.t_us[-1], d.x[-1], d.y[-1], d.p[-1]) == (5_885_714, 598, 260, 0)
+
+
+@pytest.mark.parametrize("name", ["gen41_pedestrians_5000.raw", "gen41_evk3_sample.raw"])
+def test_matches_reference_decoder(sample, name):
+    d = decode_evt3(sample / "evt3" / name)
+    ref = np.array(reference_decode(sample / "evt3" / name))
+    assert np.array_equal(np.stack([d.x, d.y, d.p, d.t_us], 1), ref)
+
+
+def test_roundtrip_through_time_wraps(tmp_path):
+    rng = np.random.default_rng(1)
+    t = np.sort(rng.integers(0, 3 * 2**24, 20_000))  # three wraps of the 24-bit clock
+    x, y, p = rng.integers(0, 1280, 20_000), rng.integers(0, 720, 20_000), rng.integers(0, 2, 20_000)
+    path = tmp_path / "e.raw"
+    path.write_bytes(encode_evt3(x, y, p, t))
+    d = decode_evt3(path)
+    assert np.array_equal(d.t_us, t) and np.array_equal(d.x, x) and np.array_equal(d.y, y) and np.array_equal(d.p, p)
+    assert np.array_equal(np.array(reference_decode(path)), np.stack([x, y, p, t], 1))
+
+
+def _file(tmp_path, data: bytes):
+    path = tmp_path / "events.raw"
+    path.write_bytes(data)
+    return path
+
+
+def test_truncated_mid_word(tmp_path, sample):
+    data = (sample / "evt3/gen41_pedestrians_5000.raw").read_bytes()
+    with pytest.raises(DronecastError, match=r"events.raw: truncated: .* \(the last word, at byte 36918, is cut\)"):
+        decode_evt3(_file(tmp_path, data[:-1]))
+
+
+def test_header_without_data(tmp_path):
+    with pytest.raises(DronecastError, match="header ends at byte 42 and no event data follows"):
+        decode_evt3(_file(tmp_path, b"% format EVT3;height=720;width=1280\n% end\n"))
+    with pytest.raises(DronecastError, match="not an EVT3 file"):
+        decode_evt3(_file(tmp_path, b"% format EVT2;height=720;width=1280\n% end\n\x00\x00"))
+
+
+def test_invalid_word_names_byte(tmp_path):
+    head = b"% format EVT3;height=720;width=1280\n% end\n"
+    words = np.array([0x8001, 0x6002, 0x0010, 0x2005, 0x9ABC], dtype="<u2").tobytes()
+    with pytest.raises(DronecastError, match=rf"invalid EVT3 word 0x9abc \(type 0x9\) at byte {len(head) + 8}"):
+        decode_evt3(_file(tmp_path, head + words))
+
+
+def test_events_outside_geometry_are_counted(tmp_path):
+    head = b"% format EVT3;height=720;width=1280\n% end\n"
+    words = np.array([0x8001, 0x6002, 0x0010, 0x2005, 0x2000 | 1300, 0x02FF, 0x2006], dtype="<u2").tobytes()
+    d = decode_evt3(_file(tmp_path, head + words))  # x 1300 and y 767 are off the sensor
+    assert len(d.t_us) == 1 and d.outside_geometry == 2
+
+
+def test_tmp_index(tmp_path):
+    records = np.array([(0, 44, 0), (1000, 100, 50)], dtype=[("t", "<i8"), ("o", "<i8"), ("c", "<i4")])
+    path = tmp_path / "events.raw.tmp_index"
+    path.write_bytes(b"% ts_shift_us 1163264\n% end\n" + records.tobytes())
+    shift, got = read_tmp_index(path)
+    assert shift == 1_163_264 and got["offset"].tolist() == [44, 100]
+    path.write_bytes(b"% ts_shift_us 5\n" + records.tobytes()[:-3])
+    with pytest.raises(DronecastError, match="not a whole number of 20-byte records"):
+        read_tmp_index(path)
+    path.write_bytes(records.tobytes())
+    with pytest.raises(DronecastError, match="no '% ts_shift_us <int>' line"):
+        read_tmp_index(path)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzz_mutated_files_raise_only_our_error(tmp_path, sample, data):
+    original = bytearray((sample / "evt3/gen41_pedestrians_5000.raw").read_bytes()[:4000])
+    for _ in range(data.draw(st.integers(1, 8))):
+        original[data.draw(st.integers(0, len(original) - 1))] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(0, len(original)))
+    path = _file(tmp_path, bytes(original[:cut]))
+    try:
+        d = decode_evt3(path)
+    except DronecastError as exc:
+        assert str(exc).startswith(str(path))
+    else:
+        assert len(d.x) == len(d.t_us) and (d.x < 1280).all() and (d.y < 720).all()
