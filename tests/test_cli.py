@@ -67,7 +67,7 @@ def test_bad_params_file(real_root, tmp_path):
 
 def test_fit_kalman_writes_named_parameters(tmp_path):
     data = tmp_path / "synth"
-    assert main(["synth", str(data), "--recordings", "4", "--seconds", "20"]) == 0
+    assert main(["synth", str(data), "--recordings", "4", "--seconds", "20", "--annotations-only"]) == 0
     out = tmp_path / "k.json"
     assert main(["fit-kalman", "--data", str(data), "--model", "cv", "ca", "--steps", "5", "--out", str(out)]) == 0
     saved = json.loads(out.read_text())
@@ -88,7 +88,7 @@ def test_windows_command_saves_arrays(real_root, tmp_path):
 
 
 def test_demo(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--recordings", "4", "--seconds", "30"]) == 0
     results = json.loads((tmp_path / "demo" / "baselines.json").read_text())
     assert set(results["0.4"]) == {"cv_kalman", "ca_kalman", "last_four"}
     assert "CV Opt. Kalman" in (tmp_path / "demo" / "table1.md").read_text()

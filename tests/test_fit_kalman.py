@@ -12,7 +12,7 @@ from dronecast.windows import split_windows
 
 @pytest.fixture(scope="module")
 def synth_windows(tmp_path_factory):
-    root = write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=6, duration_s=30.0, seed=5))
+    root = write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=6, duration_s=30.0, seed=5, events=False))
     return split_windows(root, "train-all")[0]
 
 

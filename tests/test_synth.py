@@ -9,7 +9,7 @@ from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
 
 def test_deterministic_and_readable(tmp_path):
-    cfg = SynthConfig(recordings=4, duration_s=20.0, seed=7)
+    cfg = SynthConfig(recordings=4, duration_s=20.0, seed=7, events=False)
     a = write_synthetic_fred(tmp_path / "a", cfg)
     b = write_synthetic_fred(tmp_path / "b", cfg)
     for rec in range(4):

@@ -13,6 +13,7 @@ from dronecast.errors import DronecastError
 from dronecast.fit_kalman import FitConfig, fit_kalman_noise
 from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
 from dronecast.report.tables import table1_markdown
+from dronecast.synth.sensor import SensorConfig
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig, WindowReport, split_windows
 
@@ -107,8 +108,10 @@ def _start_params(init: dict[str, KalmanParams], model: str, source: str) -> Kal
 
 
 def cmd_synth(args: argparse.Namespace) -> None:
-    cfg = SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed)
-    write_synthetic_fred(args.out, cfg)
+    sensor = SensorConfig(noise_rate_hz=args.noise_rate)
+    cfg = SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed, sensor=sensor,
+                      events=not args.annotations_only)
+    write_synthetic_fred(args.out, cfg, progress=True)
     print(f"synthetic FRED ({args.recordings} recordings × {args.seconds:g} s) written to {args.out}")
 
 
@@ -130,7 +133,8 @@ def cmd_demo(args: argparse.Namespace) -> None:
     data = out / "synthetic-fred"
     if not (data / "dataset_splits").is_dir():
         print(f"writing a small synthetic FRED to {data} …")
-        write_synthetic_fred(data, SynthConfig(recordings=8, duration_s=60.0, seed=args.seed))
+        write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed),
+                             progress=True)
     split = SplitConfig(seed=args.seed)
     train, _ = split_windows(data, "train-all", split)
     test, _ = split_windows(data, "test", split)
@@ -157,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the main job on the embedded default: synthetic FRED in FRED's layout, "
                                    "Kalman noise fitted on its train split, Table 1 baselines on its test split.")
     p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
+    p.add_argument("--recordings", type=int, default=8, help="synthetic recordings (default 8)")
+    p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)
 
@@ -188,12 +194,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="save the window arrays as .npz")
     p.set_defaults(func=cmd_windows)
 
-    p = sub.add_parser("synth", help="write a synthetic FRED root (annotations and split lists)",
-                       description="Simulate multirotor flights and write them in FRED's layout: "
-                                   "<id>/coordinates.txt and dataset_splits/.")
+    p = sub.add_parser("synth", help="write a synthetic FRED root (annotations, events, frames, splits)",
+                       description="Simulate multirotor flights and their events and write them in FRED's layout: "
+                                   "<id>/coordinates.txt, Event/events.raw (+ .tmp_index), Event/Frames/*.png, "
+                                   "Event_YOLO/*.txt and dataset_splits/. See docs/synthetic.md.")
     p.add_argument("out", type=Path)
-    p.add_argument("--recordings", type=int, default=16)
-    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--recordings", type=int, default=16, help="number of recordings (default 16)")
+    p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    p.add_argument("--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
+                   help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
+    p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_synth)
     return parser

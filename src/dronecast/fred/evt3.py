@@ -202,9 +202,9 @@ def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:
 
 
 @numba.njit(cache=True)
-def _encode(x, y, p, t, words):
+def _encode(x, y, p, t, words, first_word):
     """Time-ordered events → EVT3 words (TIME_HIGH/LOW when the clock moves, ADDR_Y when the row
-    changes, one ADDR_X per event); returns the word count."""
+    changes, one ADDR_X per event); returns the word count. first_word[i]: where event i starts."""
     n = 0
     last_high = -1
     last_low = -1
@@ -213,6 +213,7 @@ def _encode(x, y, p, t, words):
         high = (t[i] >> 12) & 0xFFF
         low = t[i] & 0xFFF
         coarse = t[i] >> 12
+        first_word[i] = n
         if coarse != last_high:
             words[n] = 0x8000 | high
             n += 1
@@ -232,15 +233,19 @@ def _encode(x, y, p, t, words):
 
 
 def encode_evt3(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, width: int = DEFAULT_WIDTH,
-                height: int = DEFAULT_HEIGHT) -> bytes:
+                height: int = DEFAULT_HEIGHT, with_offsets: bool = False):
     """EVT3 bytes (FRED's header form) of events sorted by time, t_us >= 0 on the sensor clock.
 
-    A TIME_HIGH is written at least every 4096 µs of event time, so wraps of the 24-bit clock
-    are seen by any decoder that counts a falling TIME_HIGH as one wrap.
+    A TIME_HIGH is written whenever the clock's upper bits change, so wraps of the 24-bit clock
+    are seen by any decoder that counts a falling TIME_HIGH as one wrap. With ``with_offsets``,
+    returns (bytes, index of each event's first word, header size in bytes).
     """
     if len(t_us) and ((np.diff(t_us) < 0).any() or t_us[0] < 0):
         raise DronecastError("events to encode must have non-negative, non-decreasing times")
     words = np.empty(4 * len(t_us), dtype=np.uint16)
-    count = _encode(x.astype(np.uint16), y.astype(np.uint16), p.astype(np.uint16), t_us.astype(np.int64), words)
+    first_word = np.empty(len(t_us), dtype=np.int64)
+    count = _encode(x.astype(np.uint16), y.astype(np.uint16), p.astype(np.uint16), t_us.astype(np.int64), words,
+                    first_word)
     header = f"% format EVT3;height={height};width={width}\n% end\n".encode()
-    return header + words[:count].tobytes()
+    data = header + words[:count].tobytes()
+    return (data, first_word, len(header)) if with_offsets else data

@@ -30,14 +30,16 @@ def read_event_frame(path: str | Path, width: int = 1280, height: int = 720) -> 
     path = Path(path)
     try:
         with Image.open(path) as im:
+            if im.size != (width, height):
+                raise DronecastError(f"event frame is {im.size[0]}x{im.size[1]}, expected {width}x{height}", path)
             rgb = np.asarray(im.convert("RGB"))
     except (OSError, ValueError) as exc:
         raise DronecastError(f"not a readable PNG ({exc})", path) from None
-    if rgb.shape[:2] != (height, width):
-        raise DronecastError(f"event frame is {rgb.shape[1]}x{rgb.shape[0]}, expected {width}x{height}", path)
-    negative = (rgb == NEGATIVE_RGB).all(-1)
-    positive = (rgb == POSITIVE_RGB).all(-1)
-    other = ~(negative | positive | (rgb == BACKGROUND_RGB).all(-1))
+    # one 24-bit code per pixel; the palette's three colours are the only ones allowed
+    code = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+    negative = code == _code(NEGATIVE_RGB)
+    positive = code == _code(POSITIVE_RGB)
+    other = ~(negative | positive | (code == _code(BACKGROUND_RGB)))
     if other.any():
         y, x = np.argwhere(other)[0]
         raise DronecastError(f"pixel ({x}, {y}) has colour {tuple(rgb[y, x])}, not one of FRED's event-frame "
@@ -45,13 +47,16 @@ def read_event_frame(path: str | Path, width: int = 1280, height: int = 720) -> 
     return np.stack([negative, positive]).astype(np.uint8)
 
 
-def write_event_frame(path: str | Path, negative: np.ndarray, positive: np.ndarray) -> None:
-    """Write [H, W] boolean masks as a FRED palette PNG (positive drawn over negative)."""
-    rgb = np.empty((*negative.shape, 3), dtype=np.uint8)
-    rgb[...] = BACKGROUND_RGB
-    rgb[negative.astype(bool)] = NEGATIVE_RGB
-    rgb[positive.astype(bool)] = POSITIVE_RGB
-    Image.fromarray(rgb).save(path, optimize=False, compress_level=1)
+def _code(rgb: tuple[int, int, int]) -> int:
+    return (rgb[0] << 16) | (rgb[1] << 8) | rgb[2]
+
+
+def write_event_frame(path: str | Path, polarity: np.ndarray) -> None:
+    """Write a [H, W] uint8 image (0: no event, 1: negative, 2: positive) as a PNG in FRED's
+    palette; an indexed-colour PNG, which decodes to the same RGB as FRED's and writes faster."""
+    image = Image.fromarray(np.asarray(polarity, dtype=np.uint8), mode="P")
+    image.putpalette([*BACKGROUND_RGB, *NEGATIVE_RGB, *POSITIVE_RGB])
+    image.save(path, compress_level=1)
 
 
 def list_event_frames(folder: str | Path) -> tuple[np.ndarray, list[Path]]:
@@ -70,7 +75,7 @@ def list_event_frames(folder: str | Path) -> tuple[np.ndarray, list[Path]]:
 
 def frame_clock_offset(frame_t_us: np.ndarray, label_t_us: np.ndarray) -> int:
     """Offset (µs) to add to frame-name times to reach the label clock: the difference of the
-    first times when it makes more names match a label time (within 1 ms), else 0."""
+    first times when it makes clearly more names match a label time (within 1 ms), else 0."""
     if len(frame_t_us) == 0 or len(label_t_us) == 0:
         return 0
     labels = np.unique(label_t_us)
@@ -82,7 +87,8 @@ def frame_clock_offset(frame_t_us: np.ndarray, label_t_us: np.ndarray) -> int:
         return int((nearest <= MATCH_TOLERANCE_US).sum())
 
     candidate = int(labels[0] - frame_t_us[0])
-    return candidate if matches(candidate) > matches(0) else 0
+    # a clear gain only: with frames and labels on one grid, shifting by one period gains an end frame
+    return candidate if matches(candidate) > matches(0) + max(2, len(frame_t_us) // 100) else 0
 
 
 def frame_at(frame_label_t_us: np.ndarray, anchor_t_us: np.ndarray) -> np.ndarray:

@@ -1,21 +1,34 @@
-"""Writing a synthetic FRED root in FRED's own layout (Drive-release flavour).
+"""Writing a synthetic FRED root in FRED's own layout (Drive-release flavour, SPEC §8).
 
-For now this writes the annotation side: ``<id>/coordinates.txt`` (5 columns: time, corners, id)
-and ``dataset_splits/`` (canonical and challenging lists). Boxes are the projected airframe with
-label noise, clipped to the frame like FRED's, dropped while the drone is mostly out of view, with
-occasional missed labels and longer gaps; some recordings have a second drone.
+Per recording: ``coordinates.txt`` (5 columns: time, corners, id), ``Event/events.raw`` (EVT3 on a
+sensor clock shifted by a non-zero ``ts_shift_us``) with ``events.raw.tmp_index``,
+``Event/Frames/Video_<id>_frame_<t_us>.png`` (33.333 ms of events in FRED's palette, named by the
+label time that ends the accumulation) and ``Event_YOLO/Video_<id>_frame_<t_us>.txt``; then
+``dataset_splits/``. Boxes are the projected airframe with label noise, clipped to the frame like
+FRED's, dropped while the drone is mostly out of view, with occasional missed labels and longer
+gaps; some recordings have a second drone. Recordings are written in parallel; the output depends
+only on the seed.
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from dronecast.fred.annotations import LABEL_PERIOD_S
-from dronecast.synth.flight import Camera, FlightConfig, flight_boxes, simulate_flights
+from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
+from dronecast.fred.frames import write_event_frame
+from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
+from dronecast.synth.sensor import SensorConfig, recording_events
 from dronecast.windows import WindowConfig
+
+FRAME_PERIOD_US = 33_333
+INDEX_PERIOD_US = 10_000
 
 
 @dataclass(frozen=True)
@@ -29,8 +42,10 @@ class SynthConfig:
     label_noise_px: float = 1.0
     missed_label_probability: float = 0.01
     gap_start_probability: float = 0.002  # per label: start a 5–30 label gap
+    events: bool = True  # write Event/ and Event_YOLO/ (False: annotations only)
     seed: int = 0
     flight: FlightConfig = field(default_factory=FlightConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
 
 
 def _labels(boxes_px: np.ndarray, present: np.ndarray, rng: np.random.Generator, cfg: SynthConfig,
@@ -54,41 +69,103 @@ def _longest_run(mask: np.ndarray) -> int:
     return int((ends - starts).max(initial=0))
 
 
-def write_synthetic_fred(root: str | Path, cfg: SynthConfig = SynthConfig()) -> Path:
-    """Write ``cfg.recordings`` recordings and the split lists under ``root``; deterministic for a seed."""
-    root = Path(root)
+def _write_recording(folder: Path, rec: int, flight: Flight, cfg: SynthConfig, seed: np.random.SeedSequence) -> None:
+    """One recording folder from its two simulated flights (the second used only when present)."""
     cam = Camera()
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(seed)
     n_labels = int(cfg.duration_s / LABEL_PERIOD_S)
     label_t = np.arange(n_labels) * LABEL_PERIOD_S
-    flights = simulate_flights(2 * cfg.recordings, cfg.duration_s, rng, cfg.flight, cam)
-    sample = np.minimum(np.round(label_t / cfg.flight.step_s).astype(int), len(flights.t_s) - 1)
-    boxes = flight_boxes(flights, cfg.flight, cam)[:, sample]
-    for rec in range(cfg.recordings):
-        lines = []
-        for drone in (0, 1):
-            present = np.ones(n_labels, dtype=bool)
-            if drone == 1:
-                if rng.random() >= cfg.second_drone_probability:
-                    continue
-                first = rng.integers(0, n_labels // 2)
-                present[:first] = False  # the second drone enters later and stays a third or more
-                present[first + rng.integers(n_labels // 3, n_labels // 2) :] = False
-            b_px = boxes[2 * rec + drone] + rng.normal(0.0, cfg.label_noise_px, (n_labels, 4))
-            b_px[:, 2:] = np.maximum(b_px[:, 2:], b_px[:, :2] + 1.0)
-            keep = _labels(b_px, present, rng, cfg, cam)
-            if _longest_run(keep) < WindowConfig().length:
-                continue  # a drone seen too briefly to give a window is left out, as FRED's labels do
-            clipped = np.clip(b_px, 0, [cam.width_px, cam.height_px] * 2)
-            for k in np.flatnonzero(keep):
-                x1, y1, x2, y2 = clipped[k]
-                lines.append((k, drone, f"{label_t[k]:.6f}: {x1:.3f}, {y1:.3f}, {x2:.3f}, {y2:.3f}, {drone + 1}.0"))
-        lines.sort()
-        folder = root / str(rec)
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "coordinates.txt").write_text("".join(line + "\n" for *_, line in lines))
-    _write_splits(root, cfg.recordings, cfg.test_fraction, rng)
+    label_us = np.round(label_t * 1e6).astype(np.int64)
+    sample = np.minimum(np.round(label_t / cfg.flight.step_s).astype(int), len(flight.t_s) - 1)
+    boxes = flight_boxes(flight, cfg.flight, cam)[:, sample]
+    lines, drones, yolo = [], [], {}
+    for drone in (0, 1):
+        present = np.ones(n_labels, dtype=bool)
+        if drone == 1:
+            if rng.random() >= cfg.second_drone_probability:
+                continue
+            first = rng.integers(0, n_labels // 2)
+            present[:first] = False  # the second drone enters later and stays a third or more
+            present[first + rng.integers(n_labels // 3, n_labels // 2) :] = False
+        steps_present = np.zeros(len(flight.t_s), dtype=bool)
+        on = np.flatnonzero(present)
+        steps_present[sample[on[0]] : sample[on[-1]] + 1] = True
+        drones.append((flight, drone, steps_present))
+        b_px = boxes[drone] + rng.normal(0.0, cfg.label_noise_px, (n_labels, 4))
+        b_px[:, 2:] = np.maximum(b_px[:, 2:], b_px[:, :2] + 1.0)
+        keep = _labels(b_px, present, rng, cfg, cam)
+        if _longest_run(keep) < WindowConfig().length:
+            continue  # a drone seen too briefly to give a window is left out, as FRED's labels do
+        clipped = np.clip(b_px, 0, [cam.width_px, cam.height_px] * 2)
+        for k in np.flatnonzero(keep):
+            x1, y1, x2, y2 = clipped[k]
+            lines.append((k, drone, f"{label_t[k]:.6f}: {x1:.3f}, {y1:.3f}, {x2:.3f}, {y2:.3f}, {drone + 1}.0"))
+            box = ((x1 + x2) / 2 / cam.width_px, (y1 + y2) / 2 / cam.height_px,
+                   (x2 - x1) / cam.width_px, (y2 - y1) / cam.height_px)
+            yolo.setdefault(int(label_us[k]), []).append("0 " + " ".join(f"{v:.6f}" for v in box))
+    lines.sort()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "coordinates.txt").write_text("".join(line + "\n" for *_, line in lines))
+    if cfg.events:
+        _write_events(folder, rec, drones, yolo, cfg, rng, cam)
+
+
+def _write_events(folder: Path, rec: int, drones, yolo: dict, cfg: SynthConfig, rng: np.random.Generator,
+                  cam: Camera) -> None:
+    x, y, p, t = recording_events(drones, cfg.duration_s, rng, cfg.sensor, cfg.flight, cam)
+    shift = int(rng.integers(64, 512)) * 4096  # sensor clock = label clock + shift, as in FRED
+    event_dir = folder / "Event"
+    (event_dir / "Frames").mkdir(parents=True, exist_ok=True)
+    raw, word_of_event, header_bytes = encode_evt3(x, y, p, t + shift, with_offsets=True)
+    (event_dir / "events.raw").write_bytes(raw)
+    marks = np.arange(shift, shift + int(cfg.duration_s * 1e6), INDEX_PERIOD_US)
+    first = np.searchsorted(t + shift, marks)
+    records = np.zeros(len(marks), dtype=INDEX_RECORD)
+    records["t_us"] = marks
+    records["offset"] = header_bytes + 2 * np.append(word_of_event, len(raw) // 2)[first]
+    records["count"] = first
+    (event_dir / "events.raw.tmp_index").write_bytes(f"% ts_shift_us {shift}\n% end\n".encode() + records.tobytes())
+    # frames: the polarity of each pixel's last event in the 33.333 ms before the frame time
+    bounds = np.searchsorted(t, np.arange(0, int(cfg.duration_s * 1e6) + 1, FRAME_PERIOD_US))
+    yolo_dir = folder / "Event_YOLO"
+    yolo_dir.mkdir(exist_ok=True)
+    image = np.zeros((cam.height_px, cam.width_px), dtype=np.uint8)
+    for k in range(1, len(bounds)):
+        a, b = bounds[k - 1], bounds[k]
+        image[:] = 0
+        image[y[a:b], x[a:b]] = p[a:b] + 1  # later events overwrite earlier ones
+        write_event_frame(event_dir / "Frames" / f"Video_{rec}_frame_{k * FRAME_PERIOD_US}.png", image)
+    for t_us, rows in yolo.items():
+        (yolo_dir / f"Video_{rec}_frame_{t_us}.txt").write_text("\n".join(rows) + "\n")
+
+
+def write_synthetic_fred(root: str | Path, cfg: SynthConfig = SynthConfig(), workers: int | None = None,
+                         progress: bool = False) -> Path:
+    """Write ``cfg.recordings`` recordings and the split lists under ``root``; deterministic for a seed."""
+    root = Path(root)
+    seeds = np.random.SeedSequence(cfg.seed).spawn(cfg.recordings + 2)
+    flights = simulate_flights(2 * cfg.recordings, cfg.duration_s, np.random.default_rng(seeds[0]), cfg.flight)
+    per_recording = [Flight(flights.t_s, *(a[2 * r : 2 * r + 2] for a in (flights.pos_m, flights.vel_m_s,
+                                                                        flights.acc_m_s2, flights.tilt_rad)))
+                     for r in range(cfg.recordings)]
+    jobs = [(root / str(r), r, per_recording[r], cfg, seeds[r + 2]) for r in range(cfg.recordings)]
+    workers = workers or min(os.cpu_count() or 1, cfg.recordings, 4)
+    bar = tqdm(total=len(jobs), desc="synthetic recordings", disable=not progress)
+    if workers > 1 and cfg.events:
+        with ProcessPoolExecutor(workers) as pool:
+            for _ in pool.map(_write_job, jobs):
+                bar.update()
+    else:
+        for job in jobs:
+            _write_job(job)
+            bar.update()
+    bar.close()
+    _write_splits(root, cfg.recordings, cfg.test_fraction, np.random.default_rng(seeds[1]))
     return root
+
+
+def _write_job(job) -> None:
+    _write_recording(*job)
 
 
 def _write_splits(root: Path, n: int, test_fraction: float, rng: np.random.Generator) -> None:

@@ -1,0 +1,68 @@
+"""Synthetic FRED with events: read through the readers used for real FRED, and FRED-like where it matters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_evt3 import reference_decode
+
+from dronecast.fred.annotations import read_coordinates
+from dronecast.fred.events import read_recording_events
+from dronecast.fred.evt3 import decode_evt3, read_tmp_index
+from dronecast.fred.frames import frame_clock_offset, list_event_frames, read_event_frame
+from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory):
+    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=2, duration_s=8.0, seed=3))
+
+
+def test_layout_and_clock(synth_root):
+    folder = synth_root / "0"
+    shift, records = read_tmp_index(folder / "Event" / "events.raw.tmp_index")
+    assert shift > 0
+    raw = decode_evt3(folder / "Event" / "events.raw")
+    events = read_recording_events(folder)
+    assert np.array_equal(events.t_us, raw.t_us - shift) and "ts_shift_us" in events.clock
+    # every index record points at the first event at or after its time
+    assert (records["t_us"][1:] >= records["t_us"][:-1]).all()
+    assert 0 <= events.t_us[0] and events.t_us[-1] < 8_000_000
+    times, paths = list_event_frames(folder)
+    assert len(paths) == 240 and frame_clock_offset(times, read_coordinates(folder / "coordinates.txt").t_us) == 0
+    yolo = sorted((folder / "Event_YOLO").iterdir())
+    cls, cx, cy, w, h = map(float, yolo[0].read_text().split())
+    assert cls == 0 and 0 < cx < 1 and 0 < w < 0.5
+
+
+def test_evt3_decodes_identically_with_reference(synth_root):
+    path = synth_root / "1" / "Event" / "events.raw"
+    ours = decode_evt3(path)
+    ref = np.array(reference_decode(path))
+    assert np.array_equal(np.stack([ours.x, ours.y, ours.p, ours.t_us], 1), ref)
+
+
+def test_frames_look_like_fred(synth_root, sample):
+    folder = synth_root / "0"
+    ann = read_coordinates(folder / "coordinates.txt")
+    times, paths = list_event_frames(folder)
+    k = len(ann) // 2
+    frame = read_event_frame(paths[int(np.searchsorted(times, ann.t_us[k]))])  # FRED's palette or an error
+    real = read_event_frame(sample / "event_frames" / "indoor_event_frame.png")
+    active = frame.any(0)
+    # background noise everywhere: every quarter of the frame has events, as in the real frame
+    for img in (active, real.any(0)):
+        quarters = [img[:360, :640], img[:360, 640:], img[360:, :640], img[360:, 640:]]
+        assert all(q.mean() > 1e-4 for q in quarters)
+    # a compact blob: around the box, events are far denser than in the frame at large
+    x1, y1, x2, y2 = ann.boxes_px[k].astype(int)
+    around = active[max(y1 - 10, 0) : y2 + 10, max(x1 - 10, 0) : x2 + 10]
+    assert around.mean() > 20 * active.mean()
+    assert frame[0].any() and frame[1].any()
+
+
+def test_deterministic(tmp_path):
+    cfg = SynthConfig(recordings=1, duration_s=2.0, seed=11)
+    a = write_synthetic_fred(tmp_path / "a", cfg, workers=1)
+    b = write_synthetic_fred(tmp_path / "b", cfg, workers=1)
+    assert (a / "0/Event/events.raw").read_bytes() == (b / "0/Event/events.raw").read_bytes()
