@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_evt3 import reference_decode
 
 from dronecast.fred.annotations import read_coordinates
 from dronecast.fred.events import read_recording_events
 from dronecast.fred.evt3 import decode_evt3, read_tmp_index
 from dronecast.fred.frames import frame_clock_offset, list_event_frames, read_event_frame
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
+from test_evt3 import reference_decode
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_layout_and_clock(synth_root):
     assert len(paths) == 240 and frame_clock_offset(times, read_coordinates(folder / "coordinates.txt").t_us) == 0
     yolo = sorted((folder / "Event_YOLO").iterdir())
     cls, cx, cy, w, h = map(float, yolo[0].read_text().split())
-    assert cls == 0 and 0 < cx < 1 and 0 < w < 0.5
+    assert cls == 0 and 0 < cx < 1 and 0 < cy < 1 and 0 < w < 0.5 and 0 < h < 0.5
 
 
 def test_evt3_decodes_identically_with_reference(synth_root):

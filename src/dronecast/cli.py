@@ -128,6 +128,22 @@ def cmd_windows(args: argparse.Namespace) -> None:
     _print_report(report)
 
 
+def cmd_prepare(args: argparse.Namespace) -> None:
+    from dronecast.inputs.cstr import CutoutConfig
+    from dronecast.inputs.prepare import PrepareConfig, prepare
+
+    split = SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
+                        seed=args.seed, skip_bad_lines=args.skip_bad_lines)
+    config = PrepareConfig(part=args.split, split=split, inputs=tuple(args.inputs),
+                           cutout=CutoutConfig(window_s=args.window_s))
+    manifest = prepare(args.data, args.out, config, workers=args.workers)
+    print(f"{manifest['total_windows']} windows of {len(manifest['windows'])} recordings prepared in {args.out}")
+    for rec, note in sorted(manifest["notes"].items(), key=lambda kv: int(kv[0])):
+        print(f"  recording {rec}: {note}")
+    if manifest["skipped"]:
+        print(manifest["skipped"], file=sys.stderr)
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     out: Path = args.out
     data = out / "synthetic-fred"
@@ -187,6 +203,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=FitConfig.learning_rate, help="Adam learning rate (log space)")
     p.add_argument("--out", type=Path, default=Path("kalman_params.json"), help="output JSON")
     p.set_defaults(func=cmd_fit_kalman)
+
+    p = sub.add_parser("prepare", help="compute windows and their CSTR / event-frame cutouts for a split",
+                       description="Compute the windows of a split and their event inputs (64x64 cutouts of CSTR "
+                                   "and event frames), stored as memory-mapped uint8 arrays with a manifest. "
+                                   "Parallel over recordings; rerunning resumes; a changed configuration is refused.")
+    _add_data_args(p, "train")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"))
+    p.add_argument("--window-s", type=float, default=0.4, help="CSTR trailing window, s (default 0.4)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
+    p.set_defaults(func=cmd_prepare)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
                        description="Build the 13+24-box windows of a split and report their number.")

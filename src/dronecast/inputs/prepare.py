@@ -1,0 +1,227 @@
+"""Windows plus their event inputs for one split, stored for training (``dronecast prepare``).
+
+Layout of the output folder::
+
+    manifest.json        configuration, source fingerprints, per-recording window counts, complete flag
+    shards/<id>/         one finished recording: windows.npz, cstr.npy, ef.npy (uint8, value × 255)
+    windows.npz          all windows (the arrays of :class:`dronecast.windows.Windows`, plus has_events)
+    cstr.npy, ef.npy     [N,3,64,64] uint8 cutouts in the same order, memory-mappable
+
+Recordings are processed in parallel; each shard is written under a temporary name and renamed
+when complete, so a killed run never leaves a shard that looks finished, and a rerun skips the
+finished ones. A folder prepared with another configuration, or from changed source files, is
+refused instead of silently reused. A recording without an event file keeps its windows with
+``has_events`` false and zero inputs, and is reported.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from dronecast.errors import DronecastError
+from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
+from dronecast.fred.events import find_event_file, read_recording_events
+from dronecast.fred.frames import frame_clock_offset, list_event_frames
+from dronecast.fred.layout import find_recordings
+from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
+from dronecast.inputs.event_frames import event_frame_cutouts
+from dronecast.windows import SplitConfig, Windows, split_windows
+
+FORMAT_VERSION = 1
+INPUTS = ("cstr", "ef")
+
+
+@dataclass(frozen=True)
+class PrepareConfig:
+    """What to prepare: a split part, which inputs, and their geometry."""
+
+    part: str = "train"
+    split: SplitConfig = field(default_factory=SplitConfig)
+    inputs: tuple[str, ...] = INPUTS
+    cutout: CutoutConfig = field(default_factory=CutoutConfig)
+
+    def as_dict(self) -> dict:
+        out = asdict(self)
+        out["inputs"] = list(self.inputs)
+        return out
+
+
+def _fingerprint(paths: list[Path]) -> str:
+    h = hashlib.sha1()
+    for path in paths:
+        stat = path.stat()
+        h.update(f"{path.name}|{stat.st_size}|{stat.st_mtime_ns};".encode())
+    return h.hexdigest()[:16]
+
+
+def _sources(folder: Path) -> list[Path]:
+    event_file = find_event_file(folder)
+    return [folder / "coordinates.txt"] + ([event_file] if event_file else [])
+
+
+def _quantize(x: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
+
+
+def _prepare_recording(job) -> tuple[int, int, str]:
+    """Compute and write one recording's shard; returns (recording, windows, note)."""
+    folder, windows, config, shard = job
+    folder, shard = Path(folder), Path(shard)
+    tmp = shard.with_name(shard.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    n = len(windows)
+    last = windows.history_boxes[:, -1]
+    center_px = np.stack([last[:, 0] * FRAME_WIDTH_PX, last[:, 1] * FRAME_HEIGHT_PX], 1)
+    notes = []
+    has_events = np.ones(n, dtype=bool)  # every requested input was available
+    cut = config.cutout
+    outputs = {name: np.zeros((n, 3, cut.size, cut.size), dtype=np.uint8) for name in config.inputs}
+    if "cstr" in config.inputs:
+        if find_event_file(folder) is None:
+            notes.append("no event file: windows kept without CSTR inputs")
+            has_events[:] = False
+        else:
+            ev = read_recording_events(folder)
+            outputs["cstr"] = _quantize(cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, windows.anchor_t_us, center_px, cut,
+                                                     ev.width, ev.height))
+    if "ef" in config.inputs:
+        frame_t, paths = list_event_frames(folder)
+        if not paths:
+            notes.append("no event frames: windows kept without EF inputs")
+            has_events[:] = False
+        else:
+            offset = frame_clock_offset(frame_t, windows.anchor_t_us)
+            cutouts, found = event_frame_cutouts(frame_t + offset, paths, windows.anchor_t_us, center_px, cut)
+            outputs["ef"] = _quantize(cutouts)
+            has_events &= found
+            notes.append(f"frame-name clock offset {offset} µs")
+    np.savez(tmp / "windows.npz", has_events=has_events, **{f.name: getattr(windows, f.name) for f in fields(Windows)})
+    for name, arr in outputs.items():
+        np.save(tmp / f"{name}.npy", arr)
+    shutil.rmtree(shard, ignore_errors=True)
+    tmp.replace(shard)
+    return int(windows.recording[0]) if n else -1, n, "; ".join(notes)
+
+
+def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareConfig(), workers: int | None = None,
+            progress: bool = True) -> dict:
+    """Prepare (or resume preparing) ``config.part`` of the FRED root into ``out``; returns the manifest."""
+    root, out = Path(root), Path(out)
+    unknown = set(config.inputs) - set(INPUTS)
+    if unknown:
+        raise DronecastError(f"unknown inputs {sorted(unknown)}; expected some of {', '.join(INPUTS)}")
+    windows, report = split_windows(root, config.part, config.split)
+    folders = find_recordings(root)
+    recordings = sorted(set(windows.recording.tolist()))
+    sources = {rec: _fingerprint(_sources(folders[rec])) for rec in recordings}
+    manifest_path = out / "manifest.json"
+    wanted = {"version": FORMAT_VERSION, "root": str(root.resolve()), "config": config.as_dict()}
+    if manifest_path.is_file():
+        old = json.loads(manifest_path.read_text())
+        if {k: old.get(k) for k in wanted} != wanted:
+            raise DronecastError("prepared with another configuration or dataset; choose a new output folder "
+                                 "or delete this one", manifest_path)
+        changed = [r for r in recordings if old.get("sources", {}).get(str(r)) not in (None, sources[r])]
+        if changed:
+            raise DronecastError(f"source files of recording(s) {changed} changed since they were prepared; "
+                                 "delete the folder to prepare again", manifest_path)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = {**wanted, "part": config.part, "sources": {str(r): sources[r] for r in recordings},
+                "windows": {}, "notes": {}, "complete": False}
+    _write_json(manifest_path, manifest)
+    jobs = []
+    for rec in recordings:
+        shard = out / "shards" / str(rec)
+        mine = windows.take(windows.recording == rec)
+        if (shard / "windows.npz").is_file():
+            manifest["windows"][str(rec)] = len(mine)
+            continue
+        jobs.append((folders[rec], mine, config, shard))
+    bar = tqdm(total=len(recordings), initial=len(recordings) - len(jobs), desc=f"prepare {config.part}",
+               unit="rec", disable=not progress)
+    workers = workers or min(os.cpu_count() or 1, 4)
+    runner = ProcessPoolExecutor(workers) if workers > 1 and len(jobs) > 1 else None
+    try:
+        results = runner.map(_prepare_recording, jobs) if runner else map(_prepare_recording, jobs)
+        for rec, n, note in results:
+            manifest["windows"][str(rec)] = n
+            if note:
+                manifest["notes"][str(rec)] = note
+            _write_json(manifest_path, manifest)  # progress survives a kill
+            bar.update()
+    finally:
+        if runner:
+            runner.shutdown(cancel_futures=True)
+        bar.close()
+    _assemble(out, recordings, config)
+    manifest["complete"] = True
+    manifest["total_windows"] = int(sum(manifest["windows"].values()))
+    manifest["skipped"] = report.summary()
+    _write_json(manifest_path, manifest)
+    return manifest
+
+
+def _assemble(out: Path, recordings: list[int], config: PrepareConfig) -> None:
+    """Concatenate the shards in recording order into the memory-mappable top-level arrays."""
+    shards = [out / "shards" / str(r) for r in recordings]
+    parts = [dict(np.load(s / "windows.npz")) for s in shards]
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
+    np.savez(out / "windows.npz.tmp.npz", **merged)
+    os.replace(out / "windows.npz.tmp.npz", out / "windows.npz")
+    total = len(merged.get("anchor_t_us", []))
+    for name in config.inputs:
+        tmp = out / f"{name}.npy.tmp"
+        arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
+                                        shape=(total, 3, config.cutout.size, config.cutout.size))
+        at = 0
+        for s in shards:
+            part = np.load(s / f"{name}.npy", mmap_mode="r")
+            arr[at : at + len(part)] = part
+            at += len(part)
+        arr.flush()
+        del arr
+        os.replace(tmp, out / f"{name}.npy")
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+@dataclass
+class PreparedSplit:
+    """A prepared folder opened for reading: windows and memory-mapped uint8 inputs by name."""
+
+    windows: Windows
+    has_events: np.ndarray
+    inputs: dict[str, np.ndarray]
+    manifest: dict
+
+
+def open_prepared(out: str | Path) -> PreparedSplit:
+    """Open a folder written by :func:`prepare`; an unfinished or missing one is an error saying what to run."""
+    out = Path(out)
+    manifest_path = out / "manifest.json"
+    if not manifest_path.is_file():
+        raise DronecastError("no prepared inputs here; run 'dronecast prepare' first", out)
+    manifest = json.loads(manifest_path.read_text())
+    if not manifest.get("complete"):
+        raise DronecastError("preparation did not finish; rerun the same 'dronecast prepare' command to resume", out)
+    if manifest.get("version") != FORMAT_VERSION:
+        raise DronecastError(f"prepared by format version {manifest.get('version')}, this dronecast reads "
+                             f"{FORMAT_VERSION}; prepare again", out)
+    data = dict(np.load(out / "windows.npz"))
+    has_events = data.pop("has_events")
+    inputs = {name: np.load(out / f"{name}.npy", mmap_mode="r") for name in manifest["config"]["inputs"]}
+    return PreparedSplit(Windows(**data), has_events, inputs, manifest)

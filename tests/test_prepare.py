@@ -1,0 +1,80 @@
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from dronecast.errors import DronecastError
+from dronecast.fred.events import read_recording_events
+from dronecast.fred.layout import read_split_list
+from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
+from dronecast.inputs.prepare import PrepareConfig, open_prepared, prepare
+from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=4, duration_s=6.0, seed=2))
+
+
+def test_prepare_matches_direct_computation(root, tmp_path):
+    manifest = prepare(root, tmp_path / "p", PrepareConfig(part="train-all"), workers=2, progress=False)
+    data = open_prepared(tmp_path / "p")
+    assert manifest["complete"] and len(data.windows) == manifest["total_windows"] > 0
+    assert data.inputs["cstr"].shape == (len(data.windows), 3, 64, 64) and data.inputs["cstr"].dtype == np.uint8
+    assert data.has_events.all()
+    rec = int(data.windows.recording[0])
+    mine = data.windows.recording == rec
+    ev = read_recording_events(root / str(rec))
+    last = data.windows.history_boxes[mine, -1]
+    direct = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, data.windows.anchor_t_us[mine],
+                          np.stack([last[:, 0] * 1280, last[:, 1] * 720], 1), CutoutConfig())
+    assert np.array_equal(np.asarray(data.inputs["cstr"][mine]), np.clip(np.rint(direct * 255), 0, 255))
+    assert np.asarray(data.inputs["ef"]).any()
+
+
+def test_resume_skips_finished_and_ignores_partial(root, tmp_path):
+    out = tmp_path / "p"
+    prepare(root, out, PrepareConfig(part="train-all"), workers=1, progress=False)
+    first = np.asarray(open_prepared(out).inputs["cstr"]).copy()
+    # a killed run: one shard never renamed from .partial, the manifest not complete
+    shards = sorted((out / "shards").iterdir())
+    victim = shards[0]
+    victim.rename(victim.with_name(victim.name + ".partial"))
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["complete"] = False
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DronecastError, match="did not finish; rerun"):
+        open_prepared(out)
+    kept = shards[1] / "windows.npz"
+    mtime = kept.stat().st_mtime_ns
+    prepare(root, out, PrepareConfig(part="train-all"), workers=1, progress=False)
+    assert kept.stat().st_mtime_ns == mtime  # finished shards are not redone
+    assert np.array_equal(np.asarray(open_prepared(out).inputs["cstr"]), first)
+
+
+def test_changed_configuration_is_refused(root, tmp_path):
+    out = tmp_path / "p"
+    prepare(root, out, PrepareConfig(part="train-all", inputs=("cstr",)), workers=1, progress=False)
+    with pytest.raises(DronecastError, match="another configuration"):
+        prepare(root, out, PrepareConfig(part="train-all", inputs=("cstr",), cutout=CutoutConfig(window_s=0.2)),
+                workers=1, progress=False)
+
+
+def test_recording_without_events_is_reported(root, tmp_path):
+    copy = tmp_path / "fred"
+    shutil.copytree(root, copy)
+    rec = str(read_split_list(copy, "canonical", "train")[0])
+    shutil.rmtree(copy / rec / "Event")
+    manifest = prepare(copy, tmp_path / "p", PrepareConfig(part="train-all"), workers=1, progress=False)
+    data = open_prepared(tmp_path / "p")
+    assert "no event file" in manifest["notes"][rec]
+    assert not data.has_events[data.windows.recording == int(rec)].any()
+    assert data.has_events[data.windows.recording != int(rec)].all()
+
+
+def test_open_missing(tmp_path):
+    with pytest.raises(DronecastError, match="run 'dronecast prepare' first"):
+        open_prepared(tmp_path)
