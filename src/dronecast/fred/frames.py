@@ -32,23 +32,31 @@ def read_event_frame(path: str | Path, width: int = 1280, height: int = 720) -> 
         with Image.open(path) as im:
             if im.size != (width, height):
                 raise DronecastError(f"event frame is {im.size[0]}x{im.size[1]}, expected {width}x{height}", path)
-            rgb = np.asarray(im.convert("RGB"))
+            if im.mode == "P":  # indexed colour: classify the palette entries, then look pixels up
+                index = np.asarray(im)
+                palette = np.array(im.getpalette()[: 3 * (int(index.max()) + 1)], dtype=np.int32).reshape(-1, 3)
+                kind = np.array([_KINDS.get(tuple(c), -1) for c in palette], dtype=np.int8)
+                classes = kind[index]
+            else:
+                classes = _classify_rgb(np.asarray(im.convert("RGB")))
     except (OSError, ValueError) as exc:
         raise DronecastError(f"not a readable PNG ({exc})", path) from None
-    # one 24-bit code per pixel; the palette's three colours are the only ones allowed
-    code = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
-    negative = code == _code(NEGATIVE_RGB)
-    positive = code == _code(POSITIVE_RGB)
-    other = ~(negative | positive | (code == _code(BACKGROUND_RGB)))
-    if other.any():
-        y, x = np.argwhere(other)[0]
-        raise DronecastError(f"pixel ({x}, {y}) has colour {tuple(rgb[y, x])}, not one of FRED's event-frame "
-                             "palette", path)
-    return np.stack([negative, positive]).astype(np.uint8)
+    if (classes < 0).any():
+        y, x = np.argwhere(classes < 0)[0]
+        raise DronecastError(f"pixel ({x}, {y}) has a colour that is not one of FRED's event-frame palette", path)
+    return np.stack([classes == 1, classes == 2]).astype(np.uint8)
 
 
-def _code(rgb: tuple[int, int, int]) -> int:
-    return (rgb[0] << 16) | (rgb[1] << 8) | rgb[2]
+_KINDS = {BACKGROUND_RGB: 0, NEGATIVE_RGB: 1, POSITIVE_RGB: 2}
+
+
+def _classify_rgb(rgb: np.ndarray) -> np.ndarray:
+    """[H,W] int8: 0 background, 1 negative, 2 positive, −1 any other colour."""
+    out = np.full(rgb.shape[:2], -1, dtype=np.int8)
+    for colour, kind in _KINDS.items():
+        match = (rgb[..., 0] == colour[0]) & (rgb[..., 1] == colour[1]) & (rgb[..., 2] == colour[2])
+        out[match] = kind
+    return out
 
 
 def write_event_frame(path: str | Path, polarity: np.ndarray) -> None:

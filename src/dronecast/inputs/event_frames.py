@@ -12,18 +12,23 @@ from dronecast.fred.frames import frame_at, read_event_frame
 from dronecast.inputs.cstr import CutoutConfig, cutout_origin
 
 
-def halve_and_cut(image: np.ndarray, origin: np.ndarray, config: CutoutConfig) -> np.ndarray:
-    """[C,H,W] full-resolution image → [C,size,size] cutout at 1/scale with top-left ``origin``."""
+def cutout_region(image: np.ndarray, origin: np.ndarray, config: CutoutConfig) -> np.ndarray:
+    """The full-resolution region [C, size·scale, size·scale] of a cutout whose top-left is ``origin``
+    (reduced-scale pixels), zero outside the image; only that part of the image is read."""
     c, h, w = image.shape
-    s = config.scale
-    reduced = image.reshape(c, h // s, s, w // s, s).mean((2, 4), dtype=np.float64)
-    out = np.zeros((c, config.size, config.size), dtype=np.float32)
-    ox, oy = int(origin[0]), int(origin[1])
-    x0, y0 = max(ox, 0), max(oy, 0)
-    x1, y1 = min(ox + config.size, w // s), min(oy + config.size, h // s)
+    s, side = config.scale, config.size * config.scale
+    region = np.zeros((c, side, side), dtype=np.float32)
+    ox, oy = int(origin[0]) * s, int(origin[1]) * s
+    x0, y0, x1, y1 = max(ox, 0), max(oy, 0), min(ox + side, w), min(oy + side, h)
     if x1 > x0 and y1 > y0:
-        out[:, y0 - oy : y1 - oy, x0 - ox : x1 - ox] = reduced[:, y0:y1, x0:x1]
-    return out
+        region[:, y0 - oy : y1 - oy, x0 - ox : x1 - ox] = image[:, y0:y1, x0:x1]
+    return region
+
+
+def halve(region: np.ndarray, config: CutoutConfig) -> np.ndarray:
+    """Reduce a [C, size·scale, size·scale] region by scale×scale means."""
+    s, n = config.scale, config.size
+    return region.reshape(region.shape[0], n, s, n, s).mean((2, 4))
 
 
 def event_frame_cutouts(
@@ -37,8 +42,8 @@ def event_frame_cutouts(
     origins = cutout_origin(center_px, config)
     out = np.zeros((len(index), 3, config.size, config.size), dtype=np.float32)
     for frame in np.unique(index[index >= 0]):
-        masks = read_event_frame(frame_paths[frame]).astype(np.float32)
-        channels = np.stack([masks[0], np.maximum(masks[0], masks[1]), masks[1]])
+        masks = read_event_frame(frame_paths[frame])
         for w in np.flatnonzero(index == frame):
-            out[w] = halve_and_cut(channels, origins[w], config)
+            neg, pos = cutout_region(masks, origins[w], config)
+            out[w] = halve(np.stack([neg, np.maximum(neg, pos), pos]), config)
     return out, index >= 0
