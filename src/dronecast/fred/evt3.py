@@ -69,11 +69,10 @@ def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
 
 
 @numba.njit(cache=True)
-def _decode(words, width, height, fill, xs, ys, ps, ts):
-    """One pass over the words; with ``fill`` writes events, else only counts.
+def _decode(words, width, height, xs, ys, ps, ts):
+    """One pass over the words into xs, ys, ps, ts (sized for every event the words can hold).
 
-    Returns (events, outside_geometry, before_first_time, bad_word_index or -1).
-    """
+    Returns (events, outside_geometry, before_first_time, bad_word_index or -1)."""
     n = 0
     outside = 0
     early = 0
@@ -106,11 +105,10 @@ def _decode(words, width, height, fill, xs, ys, ps, ts):
                     elif x >= width or y >= height:
                         outside += 1
                     else:
-                        if fill:
-                            xs[n] = x
-                            ys[n] = y
-                            ps[n] = pol
-                            ts[n] = t
+                        xs[n] = x
+                        ys[n] = y
+                        ps[n] = pol
+                        ts[n] = t
                         n += 1
         elif kind == 0x3:
             base_x = w & 0x7FF
@@ -162,15 +160,18 @@ def decode_evt3(path: str | Path) -> DecodedEVT3:
             f"truncated: {len(body)} data bytes after the header at byte {header.data_offset} is not a whole "
             f"number of 16-bit words (the last word, at byte {len(raw) - 1}, is cut)", path)
     words = body.view("<u2")
-    empty16, empty8, empty64 = np.zeros(0, np.uint16), np.zeros(0, np.uint8), np.zeros(0, np.int64)
-    count, _, _, bad = _decode(words, header.width, header.height, False, empty16, empty16, empty8, empty64)
+    # upper bound of the events: one per ADDR_X word, one per set bit of the vector masks
+    kind = words >> 12
+    bound = int(np.count_nonzero(kind == 0x2)) + int(np.bitwise_count(words[kind == 0x4] & 0xFFF).sum()) \
+        + int(np.bitwise_count(words[kind == 0x5] & 0xFF).sum())
+    x, y = np.empty(bound, np.uint16), np.empty(bound, np.uint16)
+    p, t = np.empty(bound, np.uint8), np.empty(bound, np.int64)
+    count, outside, early, bad = _decode(words, header.width, header.height, x, y, p, t)
+    x, y, p, t = x[:count], y[:count], p[:count], t[:count]
     if bad >= 0:
         offset = header.data_offset + 2 * bad
         raise DronecastError(f"invalid EVT3 word 0x{int(words[bad]):04x} (type 0x{int(words[bad]) >> 12:x}) "
                              f"at byte {offset}", path)
-    x, y = np.empty(count, np.uint16), np.empty(count, np.uint16)
-    p, t = np.empty(count, np.uint8), np.empty(count, np.int64)
-    _, outside, early, _ = _decode(words, header.width, header.height, True, x, y, p, t)
     return DecodedEVT3(x, y, p, t, header.width, header.height, int(outside), int(early))
 
 
