@@ -9,7 +9,7 @@ cutout centred on the final history box is taken (128×128 px of the sensor), ze
 
 "The image" whose largest count normalizes channel 1 is the cutout's own 128×128 px region: a
 full-frame maximum would need every event of the frame per window (about a million at FRED's
-rates), while the cutout needs only the events of its region. Events are bucketed into 64×64 px
+rates), while the cutout needs only the events of its region. Events are bucketed into 32×32 px
 tiles in time order (packed one per 64-bit word), block by block of anchors, so each cutout reads
 only the events of the tiles it overlaps within its time window.
 """
@@ -42,7 +42,7 @@ def cutout_origin(center_px: np.ndarray, config: CutoutConfig) -> np.ndarray:
     return np.round(np.asarray(center_px, dtype=np.float64) / config.scale).astype(np.int64) - config.size // 2
 
 
-TILE_SHIFT = 6  # 64×64 px tiles
+TILE_SHIFT = 5  # 32×32 px tiles
 BLOCK_US = 2_000_000  # anchors handled per tiling pass
 # an event packed in one uint64, time first so that packed values sort by time:
 # (t − block origin) << 23 | x << 12 | y << 1 | p
@@ -50,28 +50,34 @@ T_SHIFT, X_SHIFT, Y_SHIFT = 23, 12, 1
 
 
 @numba.njit(cache=True)
-def _tile_events(x, y, p, t, first, last, origin, needed, width, height):
+def _tile_events(x, y, p, t, first, last, origin, needed, width, height, chosen, tiles):
     """Counting sort of events [first, last) by tile, keeping time order inside each tile, for the
-    tiles marked ``needed`` (the others stay empty).
+    tiles marked ``needed`` (the others stay empty). ``chosen`` and ``tiles`` are scratch buffers of
+    at least last − first entries.
 
     Returns the packed events grouped by tile and the start offset of each tile [n_tiles + 1]."""
     tiles_x = (width + (1 << TILE_SHIFT) - 1) >> TILE_SHIFT
     n_tiles = tiles_x * ((height + (1 << TILE_SHIFT) - 1) >> TILE_SHIFT)
     offsets = np.zeros(n_tiles + 1, dtype=np.int64)
+    m = 0  # events in needed tiles so far, kept in time order in chosen / tiles
     for e in range(first, last):
+        if e > first and t[e] < t[e - 1]:
+            return np.zeros(0, dtype=np.int64), offsets[:0]  # unsorted: reported by the caller
         tile = (np.int32(y[e]) >> TILE_SHIFT) * tiles_x + (np.int32(x[e]) >> TILE_SHIFT)
         if needed[tile]:
             offsets[tile + 1] += 1
+            chosen[m] = e - first
+            tiles[m] = tile
+            m += 1
     for k in range(n_tiles):
         offsets[k + 1] += offsets[k]
     fill = offsets[:-1].copy()
-    packed = np.empty(offsets[-1], dtype=np.int64)
-    for e in range(first, last):
-        tile = (np.int32(y[e]) >> TILE_SHIFT) * tiles_x + (np.int32(x[e]) >> TILE_SHIFT)
-        if needed[tile]:
-            packed[fill[tile]] = ((t[e] - origin) << T_SHIFT) | (np.int64(x[e]) << X_SHIFT) \
-                | (np.int64(y[e]) << Y_SHIFT) | np.int64(p[e])
-            fill[tile] += 1
+    packed = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        e, tile = first + chosen[i], tiles[i]
+        packed[fill[tile]] = ((t[e] - origin) << T_SHIFT) | (np.int64(x[e]) << X_SHIFT) \
+            | (np.int64(y[e]) << Y_SHIFT) | np.int64(p[e])
+        fill[tile] += 1
     return packed, offsets
 
 
@@ -153,6 +159,8 @@ def _cstr_kernel(x, y, p, t, order, anchors, origins, width, height, window_us, 
     side = size * scale
     count = np.zeros((2, side, side), dtype=np.int32)
     rel_sum = np.zeros((2, side, side), dtype=np.int64)
+    chosen = np.empty(0, dtype=np.int32)
+    tiles = np.empty(0, dtype=np.int16)
     k = 0
     while k < order.shape[0]:
         block_start = anchors[order[k]]
@@ -163,12 +171,18 @@ def _cstr_kernel(x, y, p, t, order, anchors, origins, width, height, window_us, 
         first = np.searchsorted(t, origin, side="left")
         last = np.searchsorted(t, anchors[order[end - 1]], side="right")
         needed = _needed_tiles(origins, order[k:end], scale, scale * size, width, height)
-        packed, offsets = _tile_events(x, y, p, t, first, last, origin, needed, width, height)
+        if last - first > chosen.shape[0]:
+            chosen = np.empty(2 * (last - first), dtype=np.int32)
+            tiles = np.empty(2 * (last - first), dtype=np.int16)
+        packed, offsets = _tile_events(x, y, p, t, first, last, origin, needed, width, height, chosen, tiles)
+        if offsets.shape[0] == 0:
+            return False
         for m in range(k, end):
             w = order[m]
             _cutout(packed, offsets, anchors[w] - origin, window_us, origins[w, 0] * scale, origins[w, 1] * scale,
                     width, height, scale, size, count, rel_sum, out[w])
         k = end
+    return True
 
 
 def cstr_cutouts(
@@ -177,14 +191,14 @@ def cstr_cutouts(
 ) -> np.ndarray:
     """CSTR cutouts [N,3,size,size] float32 for anchors [N] (µs, label clock) and final-box centres
     [N,2] (px). Events (x, y, p ∈ {0, 1}, t_us sorted) are one recording's, on the label clock."""
-    if len(t_us) > 1 and (np.diff(t_us) < 0).any():
-        raise DronecastError("events must be sorted by time")
     anchors = np.asarray(anchor_t_us, dtype=np.int64)
     out = np.zeros((len(anchors), 3, config.size, config.size), dtype=np.float32)
     if len(anchors) == 0:
         return out
     order = np.argsort(anchors, kind="stable")
-    _cstr_kernel(np.asarray(x, np.uint16), np.asarray(y, np.uint16), np.asarray(p, np.uint8),
-                 np.asarray(t_us, np.int64), order, anchors, cutout_origin(center_px, config), width, height,
-                 config.window_us, config.scale, config.size, out)
+    ok = _cstr_kernel(np.asarray(x, np.uint16), np.asarray(y, np.uint16), np.asarray(p, np.uint8),
+                      np.asarray(t_us, np.int64), order, anchors, cutout_origin(center_px, config), width, height,
+                      config.window_us, config.scale, config.size, out)
+    if not ok:
+        raise DronecastError("events must be sorted by time")
     return out
