@@ -1,0 +1,165 @@
+"""Residual Kalman forecasters (SPEC §5; the paper's "Residual Kalman Forecaster").
+
+From the final filtered state of the optimized CV Kalman filter, a learned head predicts a
+4-channel acceleration a_k at every forecast step and the state is rolled forward:
+b_{k+1} = b_k + v_k Δt_k + ½ a_k Δt_k², v_{k+1} = v_k + a_k Δt_k, boxes clamped to [0, 1].
+One module covers the rows of Table 1, switched by :class:`ResidualConfig`:
+
+- ``linear``: a_k is one linear map of the filtered centre position and velocity, x_k and Δt_k;
+- ``mlp``: a 2-layer head (hidden 256) on [φ_h, FS, x_k, Δt_k] (boxes and filter state);
+- ``cnn``: the same head with φ_R, a ResNet-18-style encoder of the 64×64 event cutout (CSTR or EF).
+
+φ_h encodes the final 12 history boxes relative to the final box plus their relative times; FS is
+the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from dronecast.errors import DronecastError
+from dronecast.kalman import filter_history
+from dronecast.kalman_params import KalmanParams
+
+VARIANTS = ("linear", "mlp", "cnn")
+IMAGES = ("cstr", "ef")
+
+
+@dataclass(frozen=True)
+class ResidualConfig:
+    """Which Table 1 row: ``variant`` (linear | mlp | cnn) and, for cnn, ``image`` (cstr | ef)."""
+
+    variant: str = "mlp"
+    image: str | None = None
+    history_steps: int = 12
+    hidden: int = 256
+    history_dim: int = 128
+    image_dim: int = 128
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise DronecastError(f"unknown model variant {self.variant!r}; expected one of {', '.join(VARIANTS)}")
+        if (self.variant == "cnn") != (self.image is not None):
+            raise DronecastError("a cnn model needs an image input (cstr or ef); linear and mlp take none")
+        if self.image is not None and self.image not in IMAGES:
+            raise DronecastError(f"unknown image input {self.image!r}; expected cstr or ef")
+
+    @property
+    def name(self) -> str:
+        return self.variant if self.image is None else f"{self.variant}-{self.image}"
+
+    @classmethod
+    def from_name(cls, name: str) -> ResidualConfig:
+        """'linear', 'mlp', 'cnn-cstr' or 'cnn-ef'."""
+        variant, _, image = name.partition("-")
+        return cls(variant=variant, image=image or None)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block: two 3×3 convolutions with batch norm and a shortcut."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(c_out)
+        self.conv2 = nn.Conv2d(c_out, c_out, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(c_out)
+        self.shortcut = nn.Sequential()
+        if stride != 1 or c_in != c_out:
+            self.shortcut = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), nn.BatchNorm2d(c_out))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = torch.relu(self.bn1(self.conv1(x)))
+        return torch.relu(self.bn2(self.conv2(out)) + self.shortcut(x))
+
+
+class ResNet18Encoder(nn.Module):
+    """ResNet-18 (torchvision's layout: 7×7 stride-2 stem, max-pool, 2-2-2-2 basic blocks,
+    64→512 channels) on 3×64×64 cutouts, average-pooled and projected to ``out_dim`` features."""
+
+    def __init__(self, out_dim: int = 128):
+        super().__init__()
+        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(),
+                                  nn.MaxPool2d(3, 2, 1))
+        layers, c_in = [], 64
+        for c_out, stride in ((64, 1), (128, 2), (256, 2), (512, 2)):
+            layers += [BasicBlock(c_in, c_out, stride), BasicBlock(c_out, c_out, 1)]
+            c_in = c_out
+        self.blocks = nn.Sequential(*layers)
+        self.project = nn.Linear(512, out_dim)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """image [B,3,64,64] in [0, 1] → [B, out_dim]."""
+        return self.project(self.blocks(self.stem(image)).mean((2, 3)))
+
+
+def filter_state_features(state: torch.Tensor) -> torch.Tensor:
+    """[B,4,2] channel-major CV state → [B,8] (cx, cy, w, h, vx, vy, vw, vh), centre in [−1, 1]."""
+    pos, vel = state[..., 0], state[..., 1]
+    centred = torch.cat([2 * pos[:, :2] - 1, pos[:, 2:]], 1)
+    return torch.cat([centred, vel], 1)
+
+
+def history_features(history_boxes: torch.Tensor, history_t_s: torch.Tensor, steps: int) -> torch.Tensor:
+    """[B, steps·5]: the final ``steps`` boxes relative to the final box, with their relative times."""
+    boxes = history_boxes[:, -steps:] - history_boxes[:, -1:]
+    times = (history_t_s[:, -steps:] - history_t_s[:, -1:])[..., None]
+    return torch.cat([boxes, times], -1).flatten(1)
+
+
+class ResidualForecaster(nn.Module):
+    """Acceleration-residual rollout on top of a CV Kalman filter with fixed noise ``kalman``."""
+
+    def __init__(self, config: ResidualConfig, kalman: KalmanParams):
+        super().__init__()
+        if kalman.model != "cv":
+            raise DronecastError("the residual forecaster starts from a CV Kalman filter; got CA parameters")
+        self.config = config
+        self.kalman = kalman
+        step_dim = 8 + 1  # x_k and Δt_k
+        if config.variant == "linear":
+            self.head = nn.Linear(4 + step_dim, 4)  # filtered centre position and velocity
+        else:
+            self.history = nn.Sequential(nn.Linear(config.history_steps * 5, config.history_dim), nn.ReLU(),
+                                         nn.Linear(config.history_dim, config.history_dim), nn.ReLU())
+            self.image = ResNet18Encoder(config.image_dim) if config.variant == "cnn" else None
+            width = config.history_dim + 8 + step_dim + (config.image_dim if self.image is not None else 0)
+            self.head = nn.Sequential(nn.Linear(width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 4))
+        last = self.head if isinstance(self.head, nn.Linear) else self.head[-1]
+        nn.init.zeros_(last.weight)  # start as the plain CV filter
+        nn.init.zeros_(last.bias)
+
+    def forward(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
+                image: torch.Tensor | None = None) -> torch.Tensor:
+        """Boxes [B,T,4] at future_t_s [B,T] (s after the anchor) from history [B,S,4], [B,S]
+        and, for cnn models, the cutout [B,3,64,64] in [0, 1]."""
+        with torch.no_grad():
+            state = filter_history(history_boxes, history_t_s, self.kalman)
+        fs = filter_state_features(state)
+        if self.config.variant == "linear":
+            context = torch.cat([fs[:, :2], fs[:, 4:6]], 1)
+        else:
+            parts = [self.history(history_features(history_boxes, history_t_s, self.config.history_steps)), fs]
+            if self.image is not None:
+                if image is None:
+                    raise DronecastError(f"model {self.config.name} needs {self.config.image} inputs")
+                parts.append(self.image(image))
+            context = torch.cat(parts, 1)
+        pos, vel = state[..., 0], state[..., 1]
+        lead = future_t_s - history_t_s[:, -1:]
+        dt = torch.diff(lead, dim=1, prepend=torch.zeros_like(lead[:, :1]))
+        out = []
+        for k in range(lead.shape[1]):
+            x_k = filter_state_features(torch.stack([pos, vel], -1))
+            step = dt[:, k : k + 1]
+            acc = self.head(torch.cat([context, x_k, step], 1))
+            pos = (pos + vel * step + 0.5 * acc * step * step).clamp(0.0, 1.0)
+            vel = vel + acc * step
+            out.append(pos)
+        return torch.stack(out, 1)
