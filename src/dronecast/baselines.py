@@ -45,9 +45,10 @@ def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, Forecaste
 
 
 def evaluate(
-    forecasters: dict[str, Forecaster], windows: Windows, horizons_s: Iterable[float] = (0.4, 0.8)
+    forecasters: dict[str, Forecaster | torch.Tensor], windows: Windows, horizons_s: Iterable[float] = (0.4, 0.8)
 ) -> dict[str, dict[str, dict]]:
-    """Metrics per horizon ("0.4", "0.8") and method, with per-step curves.
+    """Metrics per horizon ("0.4", "0.8") and method, with per-step curves. A method may also be
+    given as its forecasts [N,T,4] for ``windows`` (e.g. a trained model's).
 
     Returns ``{horizon: {method: {ade_bb_px, fde_bb_px, ade_center_px, fde_center_px, miou,
     windows, curves: {center_px, bb_px, iou}}}}``.
@@ -65,7 +66,11 @@ def evaluate(
             hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a)) for a in
                               (part.history_boxes, part.history_t_s, part.future_t_s, part.future_boxes))
             for name, forecast in forecasters.items():
-                for key, err in step_errors(forecast(hb, ht, ft), fb).items():
+                if isinstance(forecast, torch.Tensor):
+                    pred = forecast[start : start + CHUNK_WINDOWS, :longest].to(fb.dtype)
+                else:
+                    pred = forecast(hb, ht, ft)
+                for key, err in step_errors(pred, fb).items():
                     sums[name][key] += err.sum(0).numpy()
     n = len(windows)
     results: dict[str, dict[str, dict]] = {}

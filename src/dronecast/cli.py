@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -11,8 +12,10 @@ from pathlib import Path
 from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
 from dronecast.errors import DronecastError
 from dronecast.fit_kalman import FitConfig, fit_kalman_noise
+from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
 from dronecast.report.tables import table1_markdown
+from dronecast.residual.train import TrainConfig
 from dronecast.synth.sensor import SensorConfig
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig, WindowReport, split_windows
@@ -20,8 +23,9 @@ from dronecast.windows import SplitConfig, WindowReport, split_windows
 PARTS = ("train", "train-eval", "test", "train-all")
 
 
-def _add_data_args(p: argparse.ArgumentParser, default_part: str) -> None:
-    p.add_argument("--data", required=True, type=Path, help="FRED root (flat <id>/ or train/<id>, test/<id>)")
+def _add_data_args(p: argparse.ArgumentParser, default_part: str, data_required: bool = True) -> None:
+    p.add_argument("--data", required=data_required, type=Path,
+                   help="FRED root (flat <id>/ or train/<id>, test/<id>)")
     p.add_argument("--split", default=default_part, choices=PARTS,
                    help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
                         f"test or train-all (whole train list); default {default_part}")
@@ -53,8 +57,9 @@ def _write_json(path: Path, data: dict) -> None:
     tmp.replace(path)
 
 
-def run_baselines(windows, kalman: dict[str, KalmanParams], horizons: list[float], json_out: Path | None) -> str:
-    results = evaluate(baseline_forecasters(kalman), windows, horizons)
+def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: Path | None) -> str:
+    """Evaluate, write the JSON (and the per-step curves beside it), return the Markdown table."""
+    results = evaluate(forecasters, windows, horizons)
     if json_out is not None:
         curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
         _write_json(json_out, results)
@@ -70,7 +75,8 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     for h in args.horizons:
         horizon_steps(h)
     windows, report = _windows(args)
-    table = run_baselines(windows, load_kalman_params(args.kalman_params), args.horizons, args.json)
+    forecasters = baseline_forecasters(load_kalman_params(args.kalman_params))
+    table = run_evaluation(windows, forecasters, args.horizons, args.json)
     print(table)
     if args.json:
         print(f"results written to {args.json}")
@@ -144,6 +150,63 @@ def cmd_prepare(args: argparse.Namespace) -> None:
         print(manifest["skipped"], file=sys.stderr)
 
 
+def _split_config(args: argparse.Namespace) -> SplitConfig:
+    return SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
+                       seed=args.seed, skip_bad_lines=args.skip_bad_lines)
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from dronecast.residual.data import load_split
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.train import evaluate_model, load_model, train_model
+
+    model_config = ResidualConfig.from_name(args.model)
+    steps = horizon_steps(args.horizon)
+    split = _split_config(args)
+    load = {"data": args.data, "prepared": args.prepared, "split": split}
+    train = load_split(model_config, "train", steps, **load)
+    held = load_split(model_config, "train-eval", steps, **load)
+    kalman = load_kalman_params(args.kalman_params).get("cv")
+    if kalman is None:
+        raise DronecastError(f"{args.kalman_params} has no CV parameters for the residual model's filter")
+    config = TrainConfig(epochs=args.epochs, horizon_steps=steps, seed=args.seed)
+    source = {"data": str(args.data) if args.data else None, "prepared": str(args.prepared) if args.prepared else None,
+              "split": split.__dict__, "kalman_params": args.kalman_params}
+    print(f"training {model_config.name} on {len(train)} windows, checkpoint selection on {len(held)}")
+    best = train_model(args.out, model_config, kalman, train, held, config, source, resume=args.resume,
+                       device=args.device)
+    if int(os.environ.get("RANK", "0")) != 0:
+        return
+    print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
+    model, _ = load_model(args.out)
+    test = load_split(model_config, "test", steps, **load)
+    results = {f"{args.horizon:g}": {model_config.name: {k: v for k, v in evaluate_model(model, test).items()
+                                                          if k != "loss"}}}
+    _write_json(args.out / "test_metrics.json", results)
+    print(f"test metrics written to {args.out / 'test_metrics.json'}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from dronecast.residual.data import load_split
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.train import load_model, predict
+
+    model, desc = load_model(args.run)
+    source = desc["source"]
+    split = SplitConfig(**source["split"])
+    steps = desc["train"]["horizon_steps"]
+    data = load_split(ResidualConfig(**desc["model"]), args.split, steps, source.get("data"), source.get("prepared"),
+                      split)
+    pred = predict(model, data)
+    kalman = load_kalman_params(source["kalman_params"])
+    forecasters = {model.config.name: pred} | baseline_forecasters(kalman)
+    horizon = round(steps * LABEL_PERIOD_S, 1)
+    table = run_evaluation(data.windows, forecasters, [horizon], args.json)
+    print(table)
+    if args.json:
+        print(f"results written to {args.json}")
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     out: Path = args.out
     data = out / "synthetic-fred"
@@ -160,7 +223,7 @@ def cmd_demo(args: argparse.Namespace) -> None:
         start = PRESETS["fred-paper"][model]
         fitted[model] = fit_kalman_noise(train, start, FitConfig(max_steps=150), progress=True).params
     save_kalman_params(out / "kalman_params.json", fitted, {"data": str(data), "split": "train-all"})
-    table = run_baselines(test, fitted, [0.4, 0.8], out / "baselines.json")
+    table = run_evaluation(test, baseline_forecasters(fitted), [0.4, 0.8], out / "baselines.json")
     (out / "table1.md").write_text(table)
     print(table)
     print(f"results in {out}/ (baselines.json, table1.md, kalman_params.json)")
@@ -214,6 +277,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window-s", type=float, default=0.4, help="CSTR trailing window, s (default 0.4)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
     p.set_defaults(func=cmd_prepare)
+
+    p = sub.add_parser("train", help="train a residual forecaster (linear, mlp, cnn-cstr, cnn-ef)",
+                       description="Train a residual Kalman forecaster: AdamW, batch 128, Smooth-L1, clipping at 10; "
+                                   "best checkpoint on train-eval; test metrics at the end. Box-only models read "
+                                   "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
+                                   "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
+    _add_data_args(p, "train", data_required=False)
+    p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
+    p.add_argument("--model", required=True, choices=("linear", "mlp", "cnn-cstr", "cnn-ef"))
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
+    p.add_argument("--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
+    p.add_argument("--kalman-params", default="fred-paper", help="CV filter the residual starts from")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
+                       description="Evaluate a run's best checkpoint and the baselines on the same windows.")
+    p.add_argument("run", type=Path)
+    p.add_argument("--split", default="test", choices=PARTS)
+    p.add_argument("--json", type=Path, help="write the results as JSON here")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
                        description="Build the 13+24-box windows of a split and report their number.")

@@ -6,6 +6,10 @@ METHOD_ROWS = {
     "cv_kalman": ("CV Opt. Kalman", "Boxes"),
     "ca_kalman": ("CA Opt. Kalman", "Boxes"),
     "last_four": ("CV Lin. Approx.", "Last 4 boxes"),
+    "linear": ("Lin. Regr.→Acc", "FS center pos+vel"),
+    "mlp": ("MLP→Acc", "Boxes+FS"),
+    "cnn-ef": ("CNN→Acc", "EF+Boxes+FS"),
+    "cnn-cstr": ("CNN→Acc", "CSTR+Boxes+FS"),
 }
 
 

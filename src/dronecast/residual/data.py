@@ -1,0 +1,79 @@
+"""Training and evaluation data for the residual models: windows, and event cutouts when needed.
+
+Box-only models (``linear``, ``mlp``) read windows straight from a FRED root's annotations; event
+models read a folder prepared by ``dronecast prepare``, whose uint8 cutouts stay memory-mapped and
+are gathered batch by batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dronecast.errors import DronecastError
+from dronecast.inputs.prepare import open_prepared
+from dronecast.residual.model import ResidualConfig
+from dronecast.windows import SplitConfig, Windows, split_windows
+
+
+@dataclass
+class ForecastData:
+    """Windows cut to the training horizon, and the [N,3,64,64] uint8 cutouts of the model's input."""
+
+    windows: Windows
+    images: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def batch(self, index: np.ndarray, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+        """Tensors (float32) of the windows at ``index``: history_boxes, history_t_s, future_t_s,
+        future_boxes and, when present, image (cutouts scaled to [0, 1])."""
+        index = np.sort(index)  # memory-mapped reads in file order
+        w = self.windows
+        out = {name: torch.from_numpy(np.ascontiguousarray(getattr(w, name)[index], dtype=np.float32)).to(device)
+               for name in ("history_boxes", "history_t_s", "future_t_s", "future_boxes")}
+        if self.images is not None:
+            out["image"] = torch.from_numpy(np.asarray(self.images[index])).to(device).float().div_(255.0)
+        return out
+
+
+def batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1) -> Iterator[np.ndarray]:
+    """Shuffled index batches of one epoch, the same for a given (seed, epoch) wherever training
+    resumes; under DDP each rank takes every world-th window of the permutation."""
+    order = np.random.default_rng([seed, epoch]).permutation(n)[rank::world]
+    for start in range(0, len(order), batch_size):
+        yield order[start : start + batch_size]
+
+
+def load_split(
+    config: ResidualConfig, part: str, horizon_steps: int, data: str | Path | None = None,
+    prepared: str | Path | None = None, split: SplitConfig = SplitConfig(),
+) -> ForecastData:
+    """One part (train, train-eval, test) from a FRED root (``data``) or prepared folders
+    (``prepared``/<part>, each written by ``dronecast prepare --split <part>``)."""
+    if prepared is not None:
+        folder = Path(prepared) / part
+        store = open_prepared(folder)
+        images = None
+        if config.image is not None:
+            if config.image not in store.inputs:
+                raise DronecastError(f"model {config.name} needs {config.image} inputs; this folder has "
+                                     f"{', '.join(store.inputs) or 'none'}: run 'dronecast prepare --inputs "
+                                     f"{config.image}'", folder)
+            if not store.has_events.all():
+                raise DronecastError(f"{int((~store.has_events).sum())} windows have no event inputs (recordings "
+                                     f"without event files): model {config.name} cannot use them", folder)
+            images = store.inputs[config.image]
+        return ForecastData(store.windows.horizon(horizon_steps), images)
+    if data is None:
+        raise DronecastError("give a FRED root (--data) or prepared inputs (--prepared)")
+    if config.image is not None:
+        raise DronecastError(f"model {config.name} needs event inputs: run 'dronecast prepare' for train, "
+                             "train-eval and test, then pass --prepared")
+    windows, _ = split_windows(data, part, split)
+    return ForecastData(windows.horizon(horizon_steps))

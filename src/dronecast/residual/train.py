@@ -1,0 +1,186 @@
+"""Training a residual forecaster (paper's protocol): AdamW (lr 1e-3, weight decay 1e-4), batch 128,
+Smooth-L1 on the future boxes, gradient clipping at norm 10, seeded; evaluated on train-eval after
+every epoch, the best checkpoint kept.
+
+A run folder holds ``run.json`` (configuration), ``metrics.jsonl`` (one line per epoch),
+``last.pt`` (model, optimizer, epoch; written atomically after every epoch) and ``best.pt``.
+``resume=True`` continues from ``last.pt`` and, since each epoch's shuffle depends only on
+(seed, epoch), reaches the same result as an uninterrupted run. Under ``torchrun`` the model runs
+in DistributedDataParallel (gloo on CPU, nccl on CUDA); rank 0 evaluates and writes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from dronecast.errors import DronecastError
+from dronecast.kalman_params import KalmanParams
+from dronecast.metrics import summarize
+from dronecast.residual.data import ForecastData, batches
+from dronecast.residual.model import ResidualConfig, ResidualForecaster
+
+RUN_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 20
+    batch_size: int = 128
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    horizon_steps: int = 24
+    seed: int = 0
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size), starting the process group when run under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def predict(model: ResidualForecaster, data: ForecastData, device: str = "cpu", batch_size: int = 1024) -> torch.Tensor:
+    """Forecast boxes [N,T,4] (float32, CPU) for all windows of ``data``, in order."""
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(data), batch_size):
+            b = data.batch(torch.arange(start, min(start + batch_size, len(data))).numpy(), device)
+            out.append(model(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image")).cpu())
+    return torch.cat(out) if out else torch.zeros(0, data.windows.future_boxes.shape[1], 4)
+
+
+def evaluate_model(model: ResidualForecaster, data: ForecastData, device: str = "cpu") -> dict[str, float]:
+    """Smooth-L1 loss and the forecast metrics of ``model`` on ``data``."""
+    pred = predict(model, data, device)
+    true = torch.from_numpy(data.windows.future_boxes).float()
+    return {"loss": float(torch.nn.functional.smooth_l1_loss(pred, true))} | summarize(pred.double(), true.double())
+
+
+def run_description(model_config: ResidualConfig, kalman: KalmanParams, config: TrainConfig, source: dict) -> dict:
+    return {"version": RUN_VERSION, "model": model_config.as_dict(), "kalman": kalman.values(),
+            "train": asdict(config), "source": source}
+
+
+def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[ResidualForecaster, dict]:
+    """The model of a run folder, with the weights of ``checkpoint``; errors say what is wrong."""
+    run_dir = Path(run_dir)
+    desc_path = run_dir / "run.json"
+    if not desc_path.is_file():
+        raise DronecastError("not a training run folder (no run.json); run 'dronecast train' first", run_dir)
+    desc = json.loads(desc_path.read_text())
+    if desc.get("version") != RUN_VERSION:
+        raise DronecastError(f"run written by format version {desc.get('version')}, this dronecast reads "
+                             f"{RUN_VERSION}; train again", desc_path)
+    model = ResidualForecaster(ResidualConfig(**desc["model"]), KalmanParams(model="cv", **desc["kalman"]))
+    path = run_dir / checkpoint
+    if not path.is_file():
+        raise DronecastError(f"no {checkpoint}: the run has not finished an epoch", run_dir)
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        raise DronecastError(f"checkpoint does not fit model {model.config.name}: {str(exc).splitlines()[0]}",
+                             path) from None
+    return model, desc
+
+
+def train_model(
+    run_dir: str | Path, model_config: ResidualConfig, kalman: KalmanParams, train_data: ForecastData,
+    eval_data: ForecastData, config: TrainConfig = TrainConfig(), source: dict | None = None,
+    resume: bool = False, device: str = "cpu", progress: bool = True,
+) -> dict:
+    """Train (or resume) a run; returns the best train-eval metrics."""
+    run_dir = Path(run_dir)
+    rank, world = _distributed()
+    desc = run_description(model_config, kalman, config, source or {})
+    desc_path = run_dir / "run.json"
+    if desc_path.is_file():
+        old = json.loads(desc_path.read_text())
+        if old != desc:
+            raise DronecastError("this run folder holds a run with another configuration; choose a new --out",
+                                 desc_path)
+        if not resume and (run_dir / "last.pt").is_file():
+            raise DronecastError("this run folder already has checkpoints; pass --resume to continue", run_dir)
+    elif resume:
+        raise DronecastError("nothing to resume: no run.json here", run_dir)
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        desc_path.write_text(json.dumps(desc, indent=2) + "\n")
+    torch.manual_seed(config.seed)
+    model = ResidualForecaster(model_config, kalman).to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    start_epoch, best = 0, {"loss": float("inf"), "epoch": -1}
+    if resume and (run_dir / "last.pt").is_file():
+        state = torch.load(run_dir / "last.pt", map_location=device, weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        start_epoch, best = state["epoch"] + 1, state["best"]
+        _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
+    trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    loss_fn = torch.nn.SmoothL1Loss()
+    for epoch in range(start_epoch, config.epochs):
+        model.train()
+        t0, seen, total = time.perf_counter(), 0, 0.0
+        steps = list(batches(len(train_data), config.batch_size, config.seed, epoch, rank, world))
+        bar = tqdm(steps, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress or rank != 0, leave=False)
+        for step, index in enumerate(bar):
+            b = train_data.batch(index, device)
+            pred = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
+            loss = loss_fn(pred, b["future_boxes"])
+            if not torch.isfinite(loss):
+                kept = f"last.pt keeps epoch {epoch}" if epoch else "no epoch had finished"
+                raise DronecastError(f"the loss became {float(loss)} at epoch {epoch + 1}, step {step + 1}; stopped "
+                                     f"({kept})", run_dir)
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            seen += len(index)
+            total += float(loss.detach()) * len(index)
+            bar.set_postfix(loss=f"{total / seen:.2e}", windows_s=f"{seen / (time.perf_counter() - t0):.0f}")
+        if rank != 0:
+            continue
+        metrics = evaluate_model(model, eval_data, device)
+        record = {"epoch": epoch + 1, "train_loss": total / max(seen, 1),
+                  "train_windows_per_s": seen * world / (time.perf_counter() - t0)} | \
+                 {f"eval_{k}": v for k, v in metrics.items()}
+        if metrics["loss"] < best["loss"]:
+            best = metrics | {"epoch": epoch + 1}
+            _atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
+        # the metrics line before the checkpoint: a kill in between redoes the epoch, and resuming
+        # drops the line the redone epoch writes again
+        with open(run_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        _atomic_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
+                      "best": best}, run_dir / "last.pt")
+        if progress:
+            print(f"epoch {epoch + 1}: train loss {record['train_loss']:.3e}, eval ADE_C "
+                  f"{metrics['ade_center_px']:.2f} px, FDE_C {metrics['fde_center_px']:.2f} px")
+    if world > 1:
+        dist.barrier()
+    return best
+
+
+def _truncate_metrics(path: Path, last_epoch: int) -> None:
+    """Drop metric lines of epochs after the checkpoint's (0-based ``last_epoch``), written before a kill."""
+    if not path.is_file():
+        return
+    keep = [line for line in path.read_text().splitlines() if line and json.loads(line)["epoch"] <= last_epoch + 1]
+    path.write_text("".join(line + "\n" for line in keep))
