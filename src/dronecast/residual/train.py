@@ -144,9 +144,9 @@ def train_model(
             b = train_data.batch(index, device)
             pred = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
             loss = loss_fn(pred, b["future_boxes"])
-            if not torch.isfinite(loss):
+            if not torch.isfinite(loss.detach()):
                 kept = f"last.pt keeps epoch {epoch}" if epoch else "no epoch had finished"
-                raise DronecastError(f"the loss became {float(loss)} at epoch {epoch + 1}, step {step + 1}; stopped "
+                raise DronecastError(f"the loss became {loss.item()} at epoch {epoch + 1}, step {step + 1}; stopped "
                                      f"({kept})", run_dir)
             optimizer.zero_grad()
             loss.backward()

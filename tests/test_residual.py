@@ -1,0 +1,170 @@
+"""Residual forecasters: the rollout, training, resume after a kill, DDP, evaluation, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from dronecast.cli import main
+from dronecast.errors import DronecastError
+from dronecast.kalman import kalman_forecast
+from dronecast.kalman_params import FRED_PAPER_CV
+from dronecast.residual.data import ForecastData, load_split
+from dronecast.residual.model import ResidualConfig, ResidualForecaster
+from dronecast.residual.train import TrainConfig, load_model, train_model
+from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=6, duration_s=12.0, seed=8),
+                                workers=2)
+
+
+def _data(root, part, name="mlp", steps=12):
+    return load_split(ResidualConfig.from_name(name), part, steps, data=root)
+
+
+@pytest.mark.parametrize("name", ["linear", "mlp", "cnn-cstr"])
+def test_untrained_model_is_the_cv_filter(root, name):
+    data = _data(root, "test", "mlp")
+    b = data.batch(np.arange(40))
+    model = ResidualForecaster(ResidualConfig.from_name(name), FRED_PAPER_CV)
+    image = torch.rand(40, 3, 64, 64) if name.startswith("cnn") else None
+    out = model(b["history_boxes"], b["history_t_s"], b["future_t_s"], image)
+    ref = kalman_forecast(b["history_boxes"].double(), b["history_t_s"].double(), b["future_t_s"].double(),
+                          FRED_PAPER_CV)
+    np.testing.assert_allclose(out.detach().double(), ref, atol=1e-5)
+
+
+def test_rollout_by_hand():
+    """With a constant learned acceleration the rollout is b + v t + ½ a t² (clamped)."""
+    model = ResidualForecaster(ResidualConfig.from_name("linear"), FRED_PAPER_CV)
+    with torch.no_grad():
+        model.head.bias[:] = torch.tensor([0.2, -0.1, 0.0, 0.0])
+    hb = torch.full((1, 13, 4), 0.5)
+    hb[..., 2:] = 0.1
+    ht = (torch.arange(13.0) - 12) * 0.033333
+    ft = torch.arange(1, 5.0) * 0.033333
+    out = model(hb, ht[None], ft[None])
+    expected = 0.5 + 0.5 * torch.tensor([0.2, -0.1])[None] * ft[:, None] ** 2
+    np.testing.assert_allclose(out[0, :, :2].detach(), expected, atol=1e-6)
+
+
+def test_training_improves_over_the_filter_and_resume_matches(root, tmp_path):
+    train, held = _data(root, "train"), _data(root, "train-eval")
+    config = TrainConfig(epochs=3, horizon_steps=12, seed=1)
+    cfg = ResidualConfig.from_name("mlp")
+    full = train_model(tmp_path / "a", cfg, FRED_PAPER_CV, train, held, config, progress=False)
+    # interrupted after one epoch (a run with epochs=1), then resumed to three
+    train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, TrainConfig(epochs=1, horizon_steps=12, seed=1),
+                progress=False)
+    desc = json.loads((tmp_path / "b" / "run.json").read_text())
+    desc["train"]["epochs"] = 3
+    (tmp_path / "b" / "run.json").write_text(json.dumps(desc, indent=2) + "\n")
+    resumed = train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, config, resume=True, progress=False)
+    assert resumed == full
+    a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False)["model"] for d in ("a", "b"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [x["epoch"] for x in lines] == [1, 2, 3]
+    untrained = ResidualForecaster(cfg, FRED_PAPER_CV)
+    from dronecast.residual.train import evaluate_model
+    assert full["loss"] < evaluate_model(untrained, held)["loss"]
+
+
+def test_killed_run_resumes_to_the_same_result(root, tmp_path):
+    args = ["train", "--model", "linear", "--data", str(root), "--out", str(tmp_path / "run"), "--epochs", "6",
+            "--horizon", "0.4"]
+    ref = ["train", "--model", "linear", "--data", str(root), "--out", str(tmp_path / "ref"), "--epochs", "6",
+           "--horizon", "0.4"]
+    assert main(ref) == 0
+    proc = subprocess.Popen([sys.executable, "-m", "dronecast.cli", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (tmp_path / "run" / "last.pt").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=False)["epoch"] < 5  # killed mid-run
+    assert not (tmp_path / "run" / "test_metrics.json").exists()
+    assert main([*args, "--resume"]) == 0
+    a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False) for d in ("ref", "run"))
+    assert a["epoch"] == b["epoch"] == 5
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert json.loads((tmp_path / "run" / "test_metrics.json").read_text()) == \
+        json.loads((tmp_path / "ref" / "test_metrics.json").read_text())
+
+
+def test_run_folder_errors(root, tmp_path):
+    train, held = _data(root, "train"), _data(root, "train-eval")
+    config = TrainConfig(epochs=1, horizon_steps=12)
+    train_model(tmp_path / "r", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held, config, progress=False)
+    with pytest.raises(DronecastError, match="another configuration"):
+        train_model(tmp_path / "r", ResidualConfig.from_name("mlp"), FRED_PAPER_CV, train, held, config,
+                    progress=False)
+    with pytest.raises(DronecastError, match="pass --resume"):
+        train_model(tmp_path / "r", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held, config,
+                    progress=False)
+    with pytest.raises(DronecastError, match="nothing to resume"):
+        train_model(tmp_path / "new", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held, config,
+                    resume=True, progress=False)
+    # a checkpoint of another model
+    desc = json.loads((tmp_path / "r" / "run.json").read_text())
+    desc["model"] = ResidualConfig.from_name("mlp").as_dict()
+    (tmp_path / "r" / "run.json").write_text(json.dumps(desc))
+    with pytest.raises(DronecastError, match="does not fit model mlp"):
+        load_model(tmp_path / "r")
+    with pytest.raises(DronecastError, match="no run.json"):
+        load_model(tmp_path / "missing")
+
+
+def test_nan_loss_stops_with_the_step(root, tmp_path):
+    train, held = _data(root, "train"), _data(root, "train-eval")
+    bad = ForecastData(train.windows.take(np.arange(len(train))))
+    bad.windows.future_boxes = bad.windows.future_boxes.copy()
+    bad.windows.future_boxes[:] = np.nan
+    with pytest.raises(DronecastError, match=r"loss became nan at epoch 1, step 1"):
+        train_model(tmp_path / "r", ResidualConfig.from_name("mlp"), FRED_PAPER_CV, bad, held,
+                    TrainConfig(epochs=1, horizon_steps=12), progress=False)
+
+
+def test_event_model_needs_event_inputs(root):
+    with pytest.raises(DronecastError, match="needs event inputs: run 'dronecast prepare'"):
+        _data(root, "train", "cnn-cstr")
+
+
+def test_cnn_trains_on_prepared_inputs_and_evaluates(root, tmp_path, capsys):
+    prepared = tmp_path / "prepared"
+    for part in ("train", "train-eval", "test"):
+        assert main(["prepare", "--data", str(root), "--split", part, "--out", str(prepared / part),
+                     "--inputs", "cstr", "--workers", "1"]) == 0
+    run = tmp_path / "run"
+    assert main(["train", "--model", "cnn-cstr", "--prepared", str(prepared), "--out", str(run), "--epochs", "1",
+                 "--horizon", "0.4", "--train-cap", "256"]) == 0
+    assert main(["evaluate", str(run), "--json", str(tmp_path / "eval.json")]) == 0
+    results = json.loads((tmp_path / "eval.json").read_text())
+    assert set(results["0.4"]) == {"cnn-cstr", "cv_kalman", "ca_kalman", "last_four"}
+    assert "| CNN→Acc | CSTR+Boxes+FS |" in capsys.readouterr().out
+    with pytest.raises(DronecastError, match="needs ef inputs"):
+        load_split(ResidualConfig.from_name("cnn-ef"), "train", 12, prepared=prepared)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="torchrun test on Linux")
+def test_ddp_two_processes_on_gloo(root, tmp_path):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533", "-m",
+           "dronecast.cli", "train", "--model", "mlp", "--data", str(root), "--out", str(tmp_path / "ddp"),
+           "--epochs", "1", "--horizon", "0.4"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and (tmp_path / "ddp" / "test_metrics.json").is_file()
