@@ -168,3 +168,17 @@ def test_ddp_two_processes_on_gloo(root, tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     lines = (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 1 and (tmp_path / "ddp" / "test_metrics.json").is_file()
+
+
+def test_table1_runner_writes_tables_and_caches(root, tmp_path):
+    from dronecast.report.table1 import run_table1, scaled
+
+    config = scaled("small", rows=("linear", "mlp"), epochs=1)
+    results = run_table1(root, tmp_path / "t1", config, workers=1, progress=False)
+    assert set(results) == {"0.4", "0.8"}
+    assert set(results["0.8"]) == {"cv_kalman", "ca_kalman", "last_four", "linear", "mlp"}
+    md, tex = (tmp_path / "t1" / "table1.md").read_text(), (tmp_path / "t1" / "table1.tex").read_text()
+    assert "| MLP→Acc | Boxes+FS |" in md and "\\begin{tabular}" in tex and "MLP$\\rightarrow$Acc" in tex
+    stamp = (tmp_path / "t1" / "runs" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
+    assert run_table1(root, tmp_path / "t1", config, workers=1, progress=False) == results
+    assert (tmp_path / "t1" / "runs" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained

@@ -207,6 +207,17 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         print(f"results written to {args.json}")
 
 
+def cmd_table1(args: argparse.Namespace) -> None:
+    from dronecast.report.table1 import ROWS, run_table1, scaled
+
+    split = _split_config(args) if args.scale == "paper" else scaled(args.scale).split
+    config = scaled(args.scale, rows=tuple(args.rows or ROWS), epochs=args.epochs or scaled(args.scale).epochs,
+                    split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed)
+    results = run_table1(args.data, args.out, config, workers=args.workers)
+    print(table1_markdown(results))
+    print(f"tables written to {args.out}/table1.md and table1.tex")
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
     out: Path = args.out
     data = out / "synthetic-fred"
@@ -300,6 +311,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", choices=PARTS)
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("table1", help="train every Table 1 row for both horizons and write the table",
+                       description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
+                                   "evaluate them beside the baselines on the test split; every stage is cached in "
+                                   "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
+    _add_data_args(p, "test")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--scale", choices=("small", "paper"), default="small")
+    p.add_argument("--rows", nargs="+", choices=("linear", "mlp", "cnn-ef", "cnn-cstr"))
+    p.add_argument("--epochs", type=int, help="override the scale's epochs")
+    p.add_argument("--kalman-params", default="fred-paper")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--workers", type=int, default=None)
+    p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
                        description="Build the 13+24-box windows of a split and report their number.")

@@ -13,6 +13,11 @@ METHOD_ROWS = {
 }
 
 
+def _metric_cells(m: dict) -> list[str]:
+    return [f"{m['ade_bb_px']:.2f}/{m['fde_bb_px']:.2f}", f"{m['ade_center_px']:.2f}/{m['fde_center_px']:.2f}",
+            f"{m['miou']:.3f}"]
+
+
 def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
     """One row per method: (ADE/FDE)_BB, (ADE/FDE)_C and mIoU per horizon, in px."""
     horizons = sorted(results, key=float)
@@ -26,12 +31,26 @@ def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
         label, inputs = METHOD_ROWS.get(method, (method, ""))
         cells = [label, inputs]
         for h in horizons:
-            m = results[h][method]
-            cells += [
-                f"{m['ade_bb_px']:.2f}/{m['fde_bb_px']:.2f}",
-                f"{m['ade_center_px']:.2f}/{m['fde_center_px']:.2f}",
-                f"{m['miou']:.3f}",
-            ]
+            cells += _metric_cells(results[h][method])
         lines.append("| " + " | ".join(cells) + " |")
     n = results[horizons[0]][methods[0]]["windows"]
     return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at 1280×720.\n"
+
+
+def table1_latex(results: dict[str, dict[str, dict]]) -> str:
+    """The same table as a LaTeX tabular in the paper's layout (booktabs)."""
+    horizons = sorted(results, key=float)
+    methods = list(results[horizons[0]])
+    cols = "ll" + "ccc" * len(horizons)
+    head = " & ".join(f"\\multicolumn{{3}}{{c}}{{{round(float(h) * 1000)} ms}}" for h in horizons)
+    sub = " & ".join(["(ADE/FDE)$_{BB}$ & (ADE/FDE)$_{C}$ & mIoU"] * len(horizons))
+    lines = [f"\\begin{{tabular}}{{{cols}}}", "\\toprule", f" & & {head} \\\\", f"Method & Inputs & {sub} \\\\",
+             "\\midrule"]
+    for method in methods:
+        label, inputs = METHOD_ROWS.get(method, (method, ""))
+        cells = [label.replace("→", "$\\rightarrow$"), inputs]
+        for h in horizons:
+            cells += _metric_cells(results[h][method])
+        lines.append(" & ".join(cells) + " \\\\")
+    lines += ["\\bottomrule", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
