@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -28,18 +27,9 @@ from dronecast.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.inputs.cstr import cstr_cutouts
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
+from timing import median_time
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def evt3_rows(path: Path, repeats: int) -> list[tuple[str, int, float, str]]:

@@ -12,7 +12,6 @@ The fit is timed on synthetic FRED windows with two threads.
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from dronecast.kalman_oracle import filter_history_full, forecast_full
 from dronecast.kalman_params import FRED_PAPER_CV
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import Windows, annotation_windows, split_windows
+from timing import median_time
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
 CHUNK = 32_768
@@ -38,17 +38,6 @@ def real_windows(n: int) -> list[torch.Tensor]:
     w = Windows.concat(parts)
     idx = np.arange(n) % len(w)
     return [torch.from_numpy(np.ascontiguousarray(a[idx])) for a in (w.history_boxes, w.history_t_s, w.future_t_s)]
-
-
-def timed(fn, repeats: int) -> float:
-    """Median wall time of ``repeats`` calls after one warm-up."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def fast_all(hb, ht, ft):
@@ -107,15 +96,16 @@ def main() -> None:
     torch.set_num_threads(1)
     hb, ht, ft = real_windows(args.windows)
     rows = []
-    t_fast = timed(lambda: fast_all(hb, ht, ft), args.repeats)
+    t_fast = median_time(lambda: fast_all(hb, ht, ft), args.repeats)
     rows.append(("fast formulation, float64", args.windows, t_fast))
     hb32, ht32, ft32 = hb.float(), ht.float(), ft.float()
-    rows.append(("fast formulation, float32", args.windows, timed(lambda: fast_all(hb32, ht32, ft32), args.repeats)))
+    t_fast32 = median_time(lambda: fast_all(hb32, ht32, ft32), args.repeats)
+    rows.append(("fast formulation, float32", args.windows, t_fast32))
     n = args.full_windows
     rows.append(("batched 8×8 filter (torch), float64", n,
-                 timed(lambda: full_all(hb[:n], ht[:n], ft[:n]), max(1, args.repeats // 2))))
+                 median_time(lambda: full_all(hb[:n], ht[:n], ft[:n]), max(1, args.repeats // 2))))
     m = args.filterpy_windows
-    rows.append(("per-window filterpy loop", m, timed(lambda: filterpy_loop(hb[:m], ht[:m], ft[:m]), 1)))
+    rows.append(("per-window filterpy loop", m, median_time(lambda: filterpy_loop(hb[:m], ht[:m], ft[:m]), 1)))
 
     fast_rate = args.windows / t_fast
     print(f"CV Kalman forecasting, 13 history + 24 future boxes, 1 thread, median of {args.repeats}\n")
