@@ -166,3 +166,16 @@ def test_constant_boxes_stay_put():
     ft = 0.033333 * torch.arange(1, 25, dtype=torch.float64).expand(3, 24)
     for params in PRESETS:
         np.testing.assert_allclose(kalman_forecast(hb, ht, ft, params), 0.25, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fused_kernel_equals_torch_path(sample, dtype):
+    """Without gradients CV windows on one grid take the numba kernel; with log_std given, the torch path."""
+    hb, ht, ft, _ = _real(sample, 0)
+    rb, rt, rf = _random_windows(300, seed=4)
+    hb, ht, ft = (torch.cat(p).to(dtype) for p in ((hb, rb), (ht, rt), (ft, rf)))
+    fused = kalman_forecast(hb, ht, ft, FRED_PAPER_CV)
+    torch_path = kalman_forecast(hb, ht, ft, FRED_PAPER_CV, FRED_PAPER_CV.log_std(dtype))
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    np.testing.assert_allclose(fused, torch_path, rtol=0, atol=tol)
+    assert ((fused == 0) | (fused == 1)).any()  # clamped windows included

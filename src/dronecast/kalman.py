@@ -274,7 +274,57 @@ def kalman_forecast(
     history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor, params: KalmanParams,
     log_std: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Forecast boxes [N,T,4] from history boxes [N,S,4] at times [N,S] for future times [N,T] (s, relative)."""
+    """Forecast boxes [N,T,4] from history boxes [N,S,4] at times [N,S] for future times [N,T] (s, relative).
+
+    Without gradients, CV windows on one time grid take a fused numba kernel (filter, clamp check,
+    roll-forward in one pass over each window); everything else the differentiable torch path.
+    """
+    needs_grad = torch.is_grad_enabled() and (history_boxes.requires_grad or log_std is not None)
+    if (params.model == "cv" and not needs_grad and history_boxes.device.type == "cpu" and len(history_boxes)
+            and _rows_shared(history_t_s) and _rows_shared(future_t_s)):
+        return _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params)
     state = filter_history(history_boxes, history_t_s, params, log_std)
     anchored = bool((history_t_s[:, -1] == 0).all())  # windows: times already relative to the last box
     return forecast_states(state, future_t_s if anchored else future_t_s - history_t_s[:, -1:])
+
+
+def _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params) -> torch.Tensor:
+    dtype = history_boxes.dtype
+    dt = history_t_s[0].diff()
+    gains, blocks, bound = shared_operator(dt, params.log_std(dtype), "cv")
+    weights = blocks.reshape(-1, 4, 4, 2)[:, torch.arange(4), torch.arange(4)].transpose(0, 1)  # [4,S,2]
+    lead = (future_t_s[0] - history_t_s[0, -1]).to(dtype)
+    out = torch.empty(len(history_boxes), len(lead), 4, dtype=dtype)
+    _fused_cv_kernel(history_boxes.detach().contiguous().numpy(), weights.contiguous().numpy(),
+                     bound.to(dtype).numpy(), gains.contiguous().numpy(), dt.numpy(), lead.numpy(), out.numpy())
+    return out
+
+
+@numba.njit(cache=True, fastmath=False)
+def _fused_cv_kernel(boxes, weights, bound, gains, dt, lead, out):
+    """Per window: the linear map when no clamp can bind during filtering (see :func:`linear_map`),
+    else the exact channel recursion; then clamp(p + v·t) at every future time."""
+    n, steps, _ = boxes.shape
+    for i in range(n):
+        for c in range(4):
+            lo = hi = boxes[i, 0, c]
+            for j in range(1, steps):
+                lo = min(lo, boxes[i, j, c])
+                hi = max(hi, boxes[i, j, c])
+            reach = bound[c] * (hi - lo) / 2
+            if (hi + lo) / 2 - reach < 0 or (hi + lo) / 2 + reach > 1:
+                pos = min(max(boxes[i, 0, c], 0.0), 1.0)
+                vel = 0.0 * pos
+                for j in range(1, steps):
+                    pos = pos + vel * dt[j - 1]
+                    innovation = boxes[i, j, c] - pos
+                    pos = min(max(pos + gains[c, j, 0] * innovation, 0.0), 1.0)
+                    vel = vel + gains[c, j, 1] * innovation
+            else:
+                pos = 0.0 * boxes[i, 0, c]
+                vel = 0.0 * pos
+                for j in range(steps):
+                    pos += weights[c, j, 0] * boxes[i, j, c]
+                    vel += weights[c, j, 1] * boxes[i, j, c]
+            for k in range(lead.shape[0]):
+                out[i, k, c] = min(max(pos + vel * lead[k], 0.0), 1.0)
