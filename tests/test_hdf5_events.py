@@ -73,3 +73,22 @@ def test_fuzz_corrupt_chunks_raise_only_our_error(tmp_path, sample, data):
         assert str(exc).startswith(str(path))
     else:
         assert len(events) == 16385
+
+
+def test_windowed_read_with_cd_indexes(sample, tmp_path):
+    path = tmp_path / "indexed.hdf5"
+    shutil.copy(sample / "hdf5" / "ecf_xs_ps_packed.hdf5", path)
+    truth = np.load(sample / "hdf5" / "ecf_xs_ps_packed.truth.npy")
+    marks = np.arange(0, int(truth["t"].max()) + 2000, 2000)
+    ids = np.searchsorted(truth["t"], marks, side="left")
+    with h5py.File(path, "r+") as h5:
+        h5.create_dataset("CD/indexes", data=np.array(list(zip(ids, marks)), dtype=[("id", "<i8"), ("ts", "<i8")]))
+    lo, hi = 50_111, 120_777
+    part = read_hdf5_events(path, lo, hi)
+    mask = (truth["t"] >= lo) & (truth["t"] < hi)
+    assert np.array_equal(part.t_us, truth["t"][mask]) and np.array_equal(part.x, truth["x"][mask])
+    with h5py.File(path, "r+") as h5:
+        del h5["CD/indexes"]
+        h5.create_dataset("CD/indexes", data=np.array([(10**9, 0)], dtype=[("id", "<i8"), ("ts", "<i8")]))
+    with pytest.raises(DronecastError, match="CD/indexes does not match CD/events"):
+        read_hdf5_events(path, lo, hi)

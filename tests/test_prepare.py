@@ -78,3 +78,15 @@ def test_recording_without_events_is_reported(root, tmp_path):
 def test_open_missing(tmp_path):
     with pytest.raises(DronecastError, match="run 'dronecast prepare' first"):
         open_prepared(tmp_path)
+
+
+def test_stale_store_is_refused(root, tmp_path):
+    copy = tmp_path / "fred"
+    shutil.copytree(root, copy)
+    prepare(copy, tmp_path / "p", PrepareConfig(part="test", inputs=("cstr",)), workers=1, progress=False)
+    open_prepared(tmp_path / "p")
+    rec = read_split_list(copy, "canonical", "test")[0]
+    with open(copy / str(rec) / "coordinates.txt", "a") as f:
+        f.write("\n")
+    with pytest.raises(DronecastError, match=rf"stale: the source files of recording\(s\) {rec} changed"):
+        open_prepared(tmp_path / "p")

@@ -73,7 +73,8 @@ def read_evt3_events(raw_path: str | Path, index_path: str | Path | None = None)
 
 def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: int | None = None) -> Events:
     """``CD/events`` of a Prophesee HDF5 file, decoding only the chunks that overlap
-    [t_start_us, t_end_us) when given (sensor clock; each ECF chunk starts with its first time)."""
+    [t_start_us, t_end_us) when given (sensor clock): found with the ``CD/indexes`` bookmarks when
+    the file has them, else from the first timestamp each ECF chunk starts with."""
     import h5py
 
     path = Path(path)
@@ -96,7 +97,8 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
             rows = dset[...]
             events = _from_rows(rows)
         else:
-            events = _read_ecf(path, dset, total, t_start_us, t_end_us)
+            bookmarks = h5["CD/indexes"][...] if "CD/indexes" in h5 else None
+            events = _read_ecf(path, dset, total, t_start_us, t_end_us, bookmarks)
     x, y, p, t = events
     _check_geometry(x, y, width, height, path)
     out = Events(x, y, p, t, width, height, "sensor clock")
@@ -119,7 +121,26 @@ def _from_rows(rows: np.ndarray):
             rows["t"].astype(np.int64))
 
 
-def _read_ecf(path: Path, dset, total: int, t_start_us, t_end_us):
+def _bookmark_chunks(path: Path, bookmarks: np.ndarray, total: int, chunk_len: int, t_start_us: int,
+                     t_end_us: int) -> tuple[int, int]:
+    """Chunk range [lo, hi) holding [t_start_us, t_end_us) from ``CD/indexes`` (fields id, ts: the
+    index of the first event at or after each bookmark time)."""
+    if bookmarks.dtype.names is None or not {"id", "ts"} <= set(bookmarks.dtype.names):
+        raise DronecastError(f"CD/indexes has fields {bookmarks.dtype.names}, expected id and ts", path)
+    ids, ts = bookmarks["id"].astype(np.int64), bookmarks["ts"].astype(np.int64)
+    valid = ids >= 0
+    ids, ts = ids[valid], ts[valid]
+    if len(ids) and (ids.max() > total or (np.diff(ids) < 0).any() or (np.diff(ts) < 0).any()):
+        raise DronecastError(f"CD/indexes does not match CD/events ({total} events): bookmarks out of order or "
+                             "past the end", path)
+    k0 = int(np.searchsorted(ts, t_start_us, side="right")) - 1
+    k1 = int(np.searchsorted(ts, t_end_us, side="left"))
+    first_event = int(ids[k0]) if k0 >= 0 else 0
+    end_event = int(ids[k1]) if k1 < len(ids) else total
+    return first_event // chunk_len, -(-end_event // chunk_len)
+
+
+def _read_ecf(path: Path, dset, total: int, t_start_us, t_end_us, bookmarks: np.ndarray | None = None):
     chunk_len = dset.chunks[0]
     infos = []
     dset.id.chunk_iter(lambda info: infos.append((info.chunk_offset[0], info.byte_offset, info.size,
@@ -135,10 +156,15 @@ def _read_ecf(path: Path, dset, total: int, t_start_us, t_end_us):
     if len(starts) and int((starts + sizes).max()) > len(buf):
         raise DronecastError("a CD/events chunk lies past the end of the file: file truncated", path)
     keep = np.ones(len(first), dtype=bool)
-    if t_start_us is not None and t_end_us is not None and not raw_mask.any():
-        t0 = np.array([int(np.frombuffer(buf[s + 4 : s + 12], "<i8")[0]) for s in starts], dtype=np.int64)
-        lo = max(int(np.searchsorted(t0, t_start_us, side="right")) - 1, 0)
-        hi = int(np.searchsorted(t0, t_end_us, side="left"))
+    if t_start_us is not None and t_end_us is not None:
+        if bookmarks is not None:
+            lo, hi = _bookmark_chunks(path, bookmarks, total, chunk_len, t_start_us, t_end_us)
+        elif not raw_mask.any():  # no index: every ECF chunk starts with its first timestamp
+            t0 = np.array([int(np.frombuffer(buf[s + 4 : s + 12], "<i8")[0]) for s in starts], dtype=np.int64)
+            lo = max(int(np.searchsorted(t0, t_start_us, side="right")) - 1, 0)
+            hi = int(np.searchsorted(t0, t_end_us, side="left"))
+        else:
+            lo, hi = 0, len(first)
         keep[:] = False
         keep[lo:hi] = True
     expected = np.minimum(chunk_len, total - first)

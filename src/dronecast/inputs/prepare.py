@@ -210,7 +210,8 @@ class PreparedSplit:
 
 
 def open_prepared(out: str | Path) -> PreparedSplit:
-    """Open a folder written by :func:`prepare`; an unfinished or missing one is an error saying what to run."""
+    """Open a folder written by :func:`prepare`; an unfinished, missing or stale one (its sources
+    changed since) is an error saying what to run."""
     out = Path(out)
     manifest_path = out / "manifest.json"
     if not manifest_path.is_file():
@@ -221,6 +222,14 @@ def open_prepared(out: str | Path) -> PreparedSplit:
     if manifest.get("version") != FORMAT_VERSION:
         raise DronecastError(f"prepared by format version {manifest.get('version')}, this dronecast reads "
                              f"{FORMAT_VERSION}; prepare again", out)
+    root = Path(manifest["root"])
+    if root.is_dir():  # the dataset may have moved; then the store is used as it is
+        folders = find_recordings(root)
+        stale = [rec for rec, fp in manifest["sources"].items()
+                 if int(rec) not in folders or _fingerprint(_sources(folders[int(rec)])) != fp]
+        if stale:
+            raise DronecastError(f"stale: the source files of recording(s) {', '.join(stale)} changed since they were "
+                                 "prepared; delete this folder and run 'dronecast prepare' again", out)
     data = dict(np.load(out / "windows.npz"))
     has_events = data.pop("has_events")
     inputs = {name: np.load(out / f"{name}.npy", mmap_mode="r") for name in manifest["config"]["inputs"]}
