@@ -76,3 +76,34 @@ def test_pool_too_small_and_bad_fraction():
         greedy_decorrelate(np.zeros((2, 6)), np.zeros((2, 2)), DecorrelationConfig(keep_fraction=0.5))
     with pytest.raises(DronecastError, match=r"keep fraction must be in \(0, 1\]"):
         greedy_decorrelate(np.zeros((30, 6)), np.zeros((30, 2)), DecorrelationConfig(keep_fraction=1.5))
+
+
+def test_decorrelate_analyze_and_train_on_a_subset(tmp_path):
+    import json
+
+    from dronecast.cli import main
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=6, duration_s=15.0, seed=9, events=False))
+    subsets = tmp_path / "subsets"
+    for part in ("train", "test"):
+        assert main(["decorrelate", "--data", str(root), "--split", part, "--out", str(subsets / part),
+                     "--candidates", "16"]) == 0
+    stats = json.loads((subsets / "train" / "stats.json").read_text())
+    assert stats["score_after"] < stats["score_before"]
+    subset = json.loads((subsets / "train" / "decorrelated.json").read_text())
+    assert subset["part"] == "train" and len(subset["windows"]) > 10
+    assert main(["analyze", "--data", str(root), "--subsets", str(subsets), "--out", str(tmp_path / "an")]) == 0
+    table = (tmp_path / "an" / "table2.md").read_text()
+    assert "| train |" in table and "→" in table
+    assert (tmp_path / "an" / "acceleration_by_position_train.png").stat().st_size > 10_000
+    run = tmp_path / "run"
+    assert main(["train", "--model", "linear", "--data", str(root), "--out", str(run), "--epochs", "1",
+                 "--subset", str(subsets / "train" / "decorrelated.json")]) == 0
+    assert main(["evaluate", str(run), "--subset", str(subsets / "test" / "decorrelated.json"),
+                 "--json", str(tmp_path / "e.json")]) == 0
+    n_test = json.loads((tmp_path / "e.json").read_text())["0.8"]["linear"]["windows"]
+    assert n_test == len(json.loads((subsets / "test" / "decorrelated.json").read_text())["windows"])
+    # a subset of the test part cannot select training windows
+    assert main(["train", "--model", "linear", "--data", str(root), "--out", str(tmp_path / "bad"), "--epochs", "1",
+                 "--subset", str(subsets / "test" / "decorrelated.json")]) == 2

@@ -164,7 +164,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     steps = horizon_steps(args.horizon)
     split = _split_config(args)
     load = {"data": args.data, "prepared": args.prepared, "split": split}
-    train = load_split(model_config, "train", steps, **load)
+    train = load_split(model_config, "train", steps, **load, subset=args.subset)
     held = load_split(model_config, "train-eval", steps, **load)
     kalman = load_kalman_params(args.kalman_params).get("cv")
     if kalman is None:
@@ -196,7 +196,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     split = SplitConfig(**source["split"])
     steps = desc["train"]["horizon_steps"]
     data = load_split(ResidualConfig(**desc["model"]), args.split, steps, source.get("data"), source.get("prepared"),
-                      split)
+                      split, subset=args.subset)
     pred = predict(model, data)
     kalman = load_kalman_params(source["kalman_params"])
     forecasters = {model.config.name: pred} | baseline_forecasters(kalman)
@@ -216,6 +216,58 @@ def cmd_table1(args: argparse.Namespace) -> None:
     results = run_table1(args.data, args.out, config, workers=args.workers)
     print(table1_markdown(results))
     print(f"tables written to {args.out}/table1.md and table1.tex")
+
+
+def cmd_decorrelate(args: argparse.Namespace) -> None:
+    from dataclasses import asdict
+
+    from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
+    from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
+    from dronecast.diagnostics.subsets import save_subset
+
+    windows, report = _windows(args)
+    c0, v0, acc = fit_constant_acceleration(windows)
+    features = prior_features(c0, v0)
+    config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
+    print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
+    kept, scores = greedy_decorrelate(features, acc, config)
+    reference = random_subset(len(windows), len(kept), seed=args.seed + 1)
+    meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split, "config": asdict(config)}
+    save_subset(args.out / "decorrelated.json", windows, kept, meta | {"method": "greedy decorrelation"})
+    save_subset(args.out / "random.json", windows, reference, meta | {"method": "random"})
+    stats = {"pool": predictability(features, acc), "decorrelated": predictability(features[kept], acc[kept]),
+             "random": predictability(features[reference], acc[reference]),
+             "score_before": float(scores[0]), "score_after": float(scores[-1])}
+    _write_json(args.out / "stats.json", stats)
+    for name in ("pool", "decorrelated", "random"):
+        print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
+    print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
+    _print_report(report)
+
+
+def cmd_analyze(args: argparse.Namespace) -> None:
+    from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
+    from dronecast.diagnostics.subsets import subset_mask
+    from dronecast.report.figures import acceleration_fields
+    from dronecast.report.tables import table2_latex, table2_markdown
+
+    stats = {}
+    for part in args.parts:
+        windows, _ = _windows(args, part)
+        c0, v0, acc = fit_constant_acceleration(windows)
+        features = prior_features(c0, v0)
+        stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
+        acceleration_fields(c0, v0, acc, args.out, part)
+        subset = args.subsets / part / "decorrelated.json" if args.subsets else None
+        if subset is not None and subset.is_file():
+            mask = subset_mask(subset, windows, args.data.resolve(), args.split_list, part)
+            stats[part]["after"] = predictability(features[mask], acc[mask])
+            acceleration_fields(c0[mask], v0[mask], acc[mask], args.out, f"{part}_decorrelated")
+    _write_json(args.out / "motion_prior.json", stats)
+    (args.out / "table2.md").write_text(table2_markdown(stats))
+    (args.out / "table2.tex").write_text(table2_latex(stats))
+    print(table2_markdown(stats))
+    print(f"figures and tables written to {args.out}")
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
@@ -303,12 +355,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kalman-params", default="fred-paper", help="CV filter the residual starts from")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--subset", type=Path, help="train only on the windows of this subset file (dronecast decorrelate)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
                        description="Evaluate a run's best checkpoint and the baselines on the same windows.")
     p.add_argument("run", type=Path)
     p.add_argument("--split", default="test", choices=PARTS)
+    p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.set_defaults(func=cmd_evaluate)
 
@@ -325,6 +379,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--workers", type=int, default=None)
     p.set_defaults(func=cmd_table1)
+
+    p = sub.add_parser("decorrelate", help="greedy decorrelation of a split's windows (and a random reference)",
+                       description="Remove windows greedily until the motion-prior score (mean |rho| + mean R2 of "
+                                   "the prior features for the fitted accelerations) is lowest at the keep fraction; "
+                                   "writes OUT/decorrelated.json, OUT/random.json (same size) and OUT/stats.json.")
+    _add_data_args(p, "train")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--keep", type=float, default=0.5, help="fraction of the windows kept (default 0.5)")
+    p.add_argument("--candidates", type=int, default=64, help="candidates per step (default 64)")
+    p.set_defaults(func=cmd_decorrelate)
+
+    p = sub.add_parser("analyze", help="motion-prior analysis: mean |rho|, R2, acceleration fields, Table 2",
+                       description="Fit constant accelerations per window, report mean |rho| and ridge R2 of the "
+                                   "prior features, draw the acceleration fields (PNG) and Table 2; with --subsets "
+                                   "DIR (holding DIR/<part>/decorrelated.json) also after decorrelation.")
+    _add_data_args(p, "train")
+    p.add_argument("--parts", nargs="+", default=["train", "test"], choices=PARTS)
+    p.add_argument("--subsets", type=Path, help="folder of 'dronecast decorrelate' outputs, one per part")
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
                        description="Build the 13+24-box windows of a split and report their number.")

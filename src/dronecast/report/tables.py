@@ -54,3 +54,27 @@ def table1_latex(results: dict[str, dict[str, dict]]) -> str:
         lines.append(" & ".join(cells) + " \\\\")
     lines += ["\\bottomrule", "\\end{tabular}"]
     return "\n".join(lines) + "\n"
+
+
+def table2_rows(stats: dict[str, dict[str, dict]]) -> list[list[str]]:
+    """Rows (split, mean |ρ| before → after, R² before → after) from ``{part: {"before": p, "after": p}}``."""
+    rows = []
+    for part, s in stats.items():
+        after = s.get("after")
+        rho = f"{s['before']['mean_abs_rho']:.3f}" + (f" → {after['mean_abs_rho']:.3f}" if after else "")
+        r2 = f"{s['before']['mean_r2']:.3f}" + (f" → {after['mean_r2']:.3f}" if after else "")
+        rows.append([part, rho, r2])
+    return rows
+
+
+def table2_markdown(stats: dict[str, dict[str, dict]]) -> str:
+    """Table 2: motion-prior predictability before → after decorrelation, per split part."""
+    lines = ["| Split | mean \\|ρ\\| | R² |", "|---|---|---|"]
+    lines += ["| " + " | ".join(r) + " |" for r in table2_rows(stats)]
+    return "\n".join(lines) + "\n"
+
+
+def table2_latex(stats: dict[str, dict[str, dict]]) -> str:
+    lines = ["\\begin{tabular}{lcc}", "\\toprule", "Split & mean $|\\rho|$ & $R^2$ \\\\", "\\midrule"]
+    lines += [" & ".join(c.replace("→", "$\\rightarrow$") for c in r) + " \\\\" for r in table2_rows(stats)]
+    return "\n".join([*lines, "\\bottomrule", "\\end{tabular}"]) + "\n"

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
 from dronecast.inputs.prepare import open_prepared
 from dronecast.residual.model import ResidualConfig
@@ -26,6 +27,7 @@ class ForecastData:
 
     windows: Windows
     images: np.ndarray | None = None
+    image_rows: np.ndarray | None = None  # row of each window in ``images`` (a subset of a store)
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -38,7 +40,8 @@ class ForecastData:
         out = {name: torch.from_numpy(np.ascontiguousarray(getattr(w, name)[index], dtype=np.float32)).to(device)
                for name in ("history_boxes", "history_t_s", "future_t_s", "future_boxes")}
         if self.images is not None:
-            out["image"] = torch.from_numpy(np.asarray(self.images[index])).to(device).float().div_(255.0)
+            rows = index if self.image_rows is None else self.image_rows[index]
+            out["image"] = torch.from_numpy(np.asarray(self.images[rows])).to(device).float().div_(255.0)
         return out
 
 
@@ -52,10 +55,22 @@ def batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world
 
 def load_split(
     config: ResidualConfig, part: str, horizon_steps: int, data: str | Path | None = None,
-    prepared: str | Path | None = None, split: SplitConfig = SplitConfig(),
+    prepared: str | Path | None = None, split: SplitConfig = SplitConfig(), subset: str | Path | None = None,
 ) -> ForecastData:
     """One part (train, train-eval, test) from a FRED root (``data``) or prepared folders
-    (``prepared``/<part>, each written by ``dronecast prepare --split <part>``)."""
+    (``prepared``/<part>, each written by ``dronecast prepare --split <part>``), optionally only the
+    windows of a subset file (``dronecast decorrelate``)."""
+    full = _load_part(config, part, horizon_steps, data, prepared, split)
+    if subset is None:
+        return full
+    root = data if data is not None else open_prepared(Path(prepared) / part).manifest["root"]
+    mask = subset_mask(subset, full.windows, root, split.split, part)
+    rows = np.flatnonzero(mask)
+    return ForecastData(full.windows.take(rows), full.images,
+                        rows if full.image_rows is None else full.image_rows[rows])
+
+
+def _load_part(config, part, horizon_steps, data, prepared, split) -> ForecastData:
     if prepared is not None:
         folder = Path(prepared) / part
         store = open_prepared(folder)

@@ -1,0 +1,73 @@
+"""Window subsets written to files (decorrelated or random), and applying them to windows.
+
+A subset file names the dataset, split list and part it was drawn from, and its windows by
+(recording, track, anchor time in µs), so ``train``, ``evaluate`` and ``analyze`` select exactly
+those windows again, or refuse a file that belongs to another dataset or split.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dronecast.errors import DronecastError
+from dronecast.windows import Windows
+
+SUBSET_VERSION = 1
+
+
+def window_keys(windows: Windows) -> np.ndarray:
+    """[N,3] int64 (recording, track, anchor_t_us): what identifies a window across runs."""
+    return np.column_stack([windows.recording, windows.track, windows.anchor_t_us]).astype(np.int64)
+
+
+def save_subset(path: str | Path, windows: Windows, index: np.ndarray, meta: dict) -> None:
+    """Write the windows at ``index`` with ``meta`` (root, split, part, method, configuration)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"version": SUBSET_VERSION, **meta, "windows": window_keys(windows)[np.sort(index)].tolist()}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data) + "\n")
+    tmp.replace(path)
+
+
+def load_subset(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise DronecastError("subset file not found", path)
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DronecastError(f"invalid JSON at line {exc.lineno}: {exc.msg}", path, exc.lineno) from None
+    if data.get("version") != SUBSET_VERSION or "windows" not in data:
+        raise DronecastError("not a dronecast subset file (written by 'dronecast decorrelate')", path)
+    return data
+
+
+def subset_mask(path: str | Path, windows: Windows, root: str | Path, split: str, part: str) -> np.ndarray:
+    """Boolean mask of ``windows`` in the subset file; the file must come from the same root,
+    split list and part, and every window it names must be among ``windows``."""
+    data = load_subset(path)
+    here = {"root": str(Path(root).resolve()), "split": split, "part": part}
+    there = {k: data.get(k) for k in here}
+    if there != here:
+        diff = ", ".join(f"{k} {there[k]!r} (here {here[k]!r})" for k in here if there[k] != here[k])
+        raise DronecastError(f"subset was drawn from another dataset or split: {diff}", path)
+    keys = _packed(window_keys(windows))
+    wanted = _packed(np.array(data["windows"], dtype=np.int64).reshape(-1, 3))
+    order = np.argsort(keys)
+    pos = np.minimum(np.searchsorted(keys[order], wanted), max(len(keys) - 1, 0))
+    found = keys[order][pos] == wanted if len(keys) else np.zeros(len(wanted), bool)
+    if not found.all():
+        raise DronecastError(f"{int((~found).sum())} windows of the subset are not among these windows "
+                             "(different caps or seed?)", path)
+    mask = np.zeros(len(windows), dtype=bool)
+    mask[order[pos]] = True
+    return mask
+
+
+def _packed(keys: np.ndarray) -> np.ndarray:
+    """One sortable key per row (recording < 2^12, track < 2^8, anchor < 2^43 µs)."""
+    return (keys[:, 0] << 51) | (keys[:, 1] << 43) | keys[:, 2]
