@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from dronecast.cli import main
+from dronecast.errors import DronecastError
 
 
 def test_help_lists_subcommands():
@@ -87,8 +88,25 @@ def test_windows_command_saves_arrays(real_root, tmp_path):
     assert saved["history_boxes"].shape == (994, 13, 4) and saved["future_boxes"].shape == (994, 24, 4)
 
 
-def test_demo(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "demo"), "--recordings", "4", "--seconds", "30"]) == 0
-    results = json.loads((tmp_path / "demo" / "baselines.json").read_text())
-    assert set(results["0.4"]) == {"cv_kalman", "ca_kalman", "last_four"}
-    assert "CV Opt. Kalman" in (tmp_path / "demo" / "table1.md").read_text()
+def test_reproduce_writes_the_report(tmp_path):
+    """Every stage of reproduce on tiny synthetic data, box-only rows (event rows: see test_residual)."""
+    from dronecast.report.reproduce import reproduce
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=5, duration_s=20.0, seed=2), workers=2)
+    report = reproduce(root, tmp_path / "out", "demo", rows=("linear", "mlp"), progress=False)
+    text = report.read_text()
+    for heading in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "Figure 1", "Figure 2", "Figure 3"):
+        assert heading in text
+    for name in ("table1", "table2", "table3", "table4"):
+        assert (tmp_path / "out" / f"{name}.tex").is_file()
+    assert (tmp_path / "out" / "figures" / "figure1_forecasts.png").stat().st_size > 10_000
+    assert (tmp_path / "out" / "figures" / "figure2_frame_cstr.png").is_file()
+    table3 = (tmp_path / "out" / "table3.md").read_text()
+    assert table3.count("| Short (400 ms) |") == 2 and "%" in table3
+    # a rerun redoes nothing: the cached stages are reused
+    stamp = (tmp_path / "out" / "runs" / "random" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
+    reproduce(root, tmp_path / "out", "demo", rows=("linear", "mlp"), progress=False)
+    assert (tmp_path / "out" / "runs" / "random" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp
+    with pytest.raises(DronecastError, match="another configuration"):
+        reproduce(root, tmp_path / "out", "small", rows=("linear", "mlp"), progress=False)

@@ -179,6 +179,6 @@ def test_table1_runner_writes_tables_and_caches(root, tmp_path):
     assert set(results["0.8"]) == {"cv_kalman", "ca_kalman", "last_four", "linear", "mlp"}
     md, tex = (tmp_path / "t1" / "table1.md").read_text(), (tmp_path / "t1" / "table1.tex").read_text()
     assert "| MLP→Acc | Boxes+FS |" in md and "\\begin{tabular}" in tex and "MLP$\\rightarrow$Acc" in tex
-    stamp = (tmp_path / "t1" / "runs" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
+    stamp = (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
     assert run_table1(root, tmp_path / "t1", config, workers=1, progress=False) == results
-    assert (tmp_path / "t1" / "runs" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained
+    assert (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained

@@ -270,26 +270,24 @@ def cmd_analyze(args: argparse.Namespace) -> None:
     print(f"figures and tables written to {args.out}")
 
 
+def cmd_reproduce(args: argparse.Namespace) -> None:
+    from dronecast.report.reproduce import reproduce
+
+    report = reproduce(args.data, args.out, args.scale, args.device, args.workers)
+    print(f"report written to {report}")
+
+
 def cmd_demo(args: argparse.Namespace) -> None:
+    from dronecast.report.reproduce import reproduce
+
     out: Path = args.out
     data = out / "synthetic-fred"
     if not (data / "dataset_splits").is_dir():
         print(f"writing a small synthetic FRED to {data} …")
         write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed),
                              progress=True)
-    split = SplitConfig(seed=args.seed)
-    train, _ = split_windows(data, "train-all", split)
-    test, _ = split_windows(data, "test", split)
-    print(f"fitting CV and CA Kalman noise on {len(train)} train windows …")
-    fitted = {}
-    for model in ("cv", "ca"):
-        start = PRESETS["fred-paper"][model]
-        fitted[model] = fit_kalman_noise(train, start, FitConfig(max_steps=150), progress=True).params
-    save_kalman_params(out / "kalman_params.json", fitted, {"data": str(data), "split": "train-all"})
-    table = run_evaluation(test, baseline_forecasters(fitted), [0.4, 0.8], out / "baselines.json")
-    (out / "table1.md").write_text(table)
-    print(table)
-    print(f"results in {out}/ (baselines.json, table1.md, kalman_params.json)")
+    report = reproduce(data, out / "reproduction", "demo", workers=args.workers)
+    print(f"\nthe whole paper on synthetic FRED: open {report}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -299,14 +297,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("demo", help="generate a small synthetic FRED, fit the Kalman baselines and evaluate them",
-                       description="Run the main job on the embedded default: synthetic FRED in FRED's layout, "
-                                   "Kalman noise fitted on its train split, Table 1 baselines on its test split.")
+    p = sub.add_parser("demo", help="reproduce the paper on a freshly generated small synthetic FRED",
+                       description="Run the main job on the embedded default: write a small synthetic FRED in "
+                                   "FRED's layout and run 'dronecast reproduce --scale demo' on it (Tables 1-4, "
+                                   "Figures 1-3, report.md).")
     p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
     p.add_argument("--recordings", type=int, default=8, help="synthetic recordings (default 8)")
     p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    p.add_argument("--workers", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("reproduce", help="the whole paper on a FRED root: Tables 1-4, Figures 1-3, report.md",
+                       description="Fit the Kalman baselines, prepare inputs, train every row for both horizons, "
+                                   "run the motion-prior diagnostics, decorrelation and the decorrelated experiments, "
+                                   "and write OUT/report.md with the tables (Markdown and LaTeX) and figures. Every "
+                                   "stage is cached: rerunning redoes only unfinished stages. --scale paper uses the "
+                                   "paper's protocol (80k/20k caps, 20 epochs; meant for a GPU), small and demo less.")
+    p.add_argument("--data", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--workers", type=int, default=None)
+    p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("baselines", help="evaluate last-four, CV and CA Kalman on a split (Table 1 rows)",
                        description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
@@ -372,7 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
     _add_data_args(p, "test")
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--scale", choices=("small", "paper"), default="small")
+    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small")
     p.add_argument("--rows", nargs="+", choices=("linear", "mlp", "cnn-ef", "cnn-cstr"))
     p.add_argument("--epochs", type=int, help="override the scale's epochs")
     p.add_argument("--kalman-params", default="fred-paper")

@@ -66,3 +66,58 @@ def acceleration_fields(c0_px: np.ndarray, v0_px_s: np.ndarray, acc_px_s2: np.nd
     _field_plot(velocity, ev, ev, mean_v, count_v, "anchor vx (px/s)", "anchor vy (px/s)",
                 f"Mean fitted acceleration by anchor velocity {label}".strip(), invert_y=False)
     return [position, velocity]
+
+
+HISTORY, TRUTH, KALMAN, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
+
+
+def _box_patch(ax, box, colour, width=1.2):
+    cx, cy, w, h = box
+    ax.add_patch(plt.Rectangle((cx - w / 2, cy - h / 2), w, h, fill=False, edgecolor=colour, linewidth=width))
+
+
+def forecast_examples(path: str | Path, examples: list[dict]) -> Path:
+    """Figure 1: forecasts over event-frame backdrops. Each example holds ``backdrop`` (RGB or None),
+    boxes in px (cx, cy, w, h): ``history`` [S,4], ``truth``, ``kalman``, ``residual`` [T,4], and ``title``."""
+    path = Path(path)
+    fig, axes = plt.subplots(1, len(examples), figsize=(4 * len(examples), 3.2), dpi=120, squeeze=False)
+    for ax, ex in zip(axes[0], examples, strict=True):
+        pts = np.concatenate([ex["history"], ex["truth"], ex["kalman"], ex["residual"]])[:, :2]
+        lo, hi = pts.min(0) - 60, pts.max(0) + 60
+        if ex["backdrop"] is not None:
+            ax.imshow(ex["backdrop"])
+        else:
+            ax.set_facecolor((30 / 255, 37 / 255, 52 / 255))
+        for key, colour in (("history", HISTORY), ("truth", TRUTH), ("kalman", KALMAN), ("residual", RESIDUAL)):
+            boxes = ex[key]
+            ax.plot(boxes[:, 0], boxes[:, 1], "-", color=colour, linewidth=1.5, label=key)
+            _box_patch(ax, boxes[-1], colour)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(hi[1], lo[1])
+        ax.set_title(ex["title"], fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes[0, 0].legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def frame_and_cstr(path: str | Path, frame_rgb: np.ndarray, cstr: np.ndarray, title: str = "") -> Path:
+    """Figure 2: an event frame beside the CSTR [3,H,W] of the same trailing window."""
+    path = Path(path)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3), dpi=120)
+    axes[0].imshow(frame_rgb)
+    axes[0].set_title("event frame")
+    axes[1].imshow(np.clip(cstr.transpose(1, 2, 0), 0, 1))
+    axes[1].set_title("CSTR (R: mean t̃ negative, G: count, B: mean t̃ positive)")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -78,3 +78,44 @@ def table2_latex(stats: dict[str, dict[str, dict]]) -> str:
     lines = ["\\begin{tabular}{lcc}", "\\toprule", "Split & mean $|\\rho|$ & $R^2$ \\\\", "\\midrule"]
     lines += [" & ".join(c.replace("→", "$\\rightarrow$") for c in r) + " \\\\" for r in table2_rows(stats)]
     return "\n".join([*lines, "\\bottomrule", "\\end{tabular}"]) + "\n"
+
+
+METRIC_COLUMNS = (("ade_bb_px", "ADE_BB"), ("fde_bb_px", "FDE_BB"), ("ade_center_px", "ADE_C"),
+                  ("fde_center_px", "FDE_C"), ("miou", "mIoU"))
+
+
+def relative_change(value: dict, reference: dict) -> dict[str, float]:
+    """Relative change in % per metric; positive means worse (higher error, lower IoU)."""
+    out = {}
+    for key, _ in METRIC_COLUMNS:
+        ref = reference[key]
+        change = (value[key] - ref) / ref * 100 if ref else 0.0
+        out[key] = -change if key == "miou" else change
+    return out
+
+
+def relative_rows(entries: list[tuple[str, str, dict, dict]]) -> list[list[str]]:
+    """(horizon label, row label, value, reference) → cells "value (±x%)"."""
+    rows = []
+    for horizon, label, value, reference in entries:
+        change = relative_change(value, reference)
+        cells = [horizon, label]
+        for key, _ in METRIC_COLUMNS:
+            digits = 3 if key == "miou" else 2
+            cells.append(f"{value[key]:.{digits}f} ({change[key]:+.1f}%)")
+        rows.append(cells)
+    return rows
+
+
+def relative_markdown(entries: list[tuple[str, str, dict, dict]]) -> str:
+    head = ["Horizon", "Inputs"] + [name for _, name in METRIC_COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in relative_rows(entries)]
+    return "\n".join(lines) + "\n"
+
+
+def relative_latex(entries: list[tuple[str, str, dict, dict]]) -> str:
+    head = "Horizon & Inputs & ADE$_{BB}$ & FDE$_{BB}$ & ADE$_{C}$ & FDE$_{C}$ & mIoU \\\\"
+    lines = ["\\begin{tabular}{llccccc}", "\\toprule", head, "\\midrule"]
+    lines += [" & ".join(c.replace("%", "\\%") for c in r) + " \\\\" for r in relative_rows(entries)]
+    return "\n".join([*lines, "\\bottomrule", "\\end{tabular}"]) + "\n"

@@ -1,0 +1,97 @@
+"""Training and scoring the residual rows under one protocol, with every run cached on disk.
+
+An :class:`Experiment` owns an output folder: prepared inputs under ``prepared/<part>`` and one run
+folder per (training set, row, horizon) under ``runs/<training>/<row>-<horizon>``. A finished run is
+reused, an unfinished one resumed, so the tables built from it can be rebuilt at no cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
+from dronecast.inputs.prepare import PrepareConfig, prepare
+from dronecast.kalman_params import load_kalman_params
+from dronecast.residual.data import ForecastData, load_split
+from dronecast.residual.model import ResidualConfig, ResidualForecaster
+from dronecast.residual.train import TrainConfig, load_model, predict, train_model
+from dronecast.windows import SplitConfig
+
+ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Rows, horizons and training budget; ``split`` holds the window caps."""
+
+    rows: tuple[str, ...] = ROWS
+    horizons: tuple[float, ...] = (0.4, 0.8)
+    epochs: int = 20
+    split: SplitConfig = field(default_factory=SplitConfig)
+    kalman_params: str = "fred-paper"
+    device: str = "cpu"
+    seed: int = 0
+
+
+@dataclass
+class Experiment:
+    root: Path
+    out: Path
+    config: ExperimentConfig
+    workers: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        self.root, self.out = Path(self.root), Path(self.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.kalman = load_kalman_params(self.config.kalman_params)
+        images = sorted({ResidualConfig.from_name(r).image for r in self.config.rows} - {None})
+        self.prepared = self.out / "prepared" if images else None
+        if self.prepared is not None:
+            for part in ("train", "train-eval", "test"):
+                prepare(self.root, self.prepared / part, PrepareConfig(part=part, split=self.config.split,
+                                                                      inputs=tuple(images)),
+                        workers=self.workers, progress=self.progress)
+
+    def data(self, row: str, part: str, horizon: float, subset: Path | None = None, *,
+             scored: bool = False) -> ForecastData:
+        """A part for a row; ``scored`` data comes from the prepared windows when there are any, so
+        that every row is scored on the same windows."""
+        config = ResidualConfig.from_name(row)
+        prepared = self.prepared if (config.image or (scored and self.prepared)) else None
+        return load_split(config, part, horizon_steps(horizon), data=self.root, prepared=prepared,
+                          split=self.config.split, subset=subset)
+
+    def model(self, row: str, horizon: float, training: str = "canonical",
+              train_subset: Path | None = None) -> ResidualForecaster:
+        """The trained model of a row (trained now unless its run has finished)."""
+        run = self.out / "runs" / training / f"{row}-{horizon:g}"
+        if not _finished(run, self.config.epochs):
+            steps = horizon_steps(horizon)
+            source = {"data": str(self.root), "prepared": str(self.prepared) if self.prepared else None,
+                      "split": asdict(self.config.split), "kalman_params": self.config.kalman_params}
+            train_model(run, ResidualConfig.from_name(row), self.kalman["cv"],
+                        self.data(row, "train", horizon, train_subset), self.data(row, "train-eval", horizon),
+                        TrainConfig(epochs=self.config.epochs, horizon_steps=steps, seed=self.config.seed), source,
+                        resume=(run / "run.json").is_file(), device=self.config.device, progress=self.progress)
+        return load_model(run)[0]
+
+    def score(self, models: dict[str, ResidualForecaster], horizon: float, test_subset: Path | None = None,
+              baselines: bool = True) -> dict[str, dict]:
+        """Metrics of the models (and the baselines) on the test windows (or a subset of them)."""
+        predictions, windows = {}, None
+        for row, model in models.items():
+            test = self.data(row, "test", horizon, test_subset, scored=True)
+            windows = test.windows if windows is None else windows
+            predictions[row] = predict(model, test, self.config.device)
+        if windows is None:
+            windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
+        forecasters = {**(baseline_forecasters(self.kalman) if baselines else {}), **predictions}
+        results = evaluate(forecasters, windows, [horizon])[f"{horizon:g}"]
+        return {name: {k: v for k, v in m.items() if k != "curves"} for name, m in results.items()}
+
+
+def _finished(run: Path, epochs: int) -> bool:
+    metrics = run / "metrics.jsonl"
+    return metrics.is_file() and len(metrics.read_text().splitlines()) >= epochs and (run / "best.pt").is_file()
