@@ -172,12 +172,17 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig) -
     err = lambda p: torch.linalg.vector_norm(to_pixels(p - fb)[..., :2], dim=-1).mean(1)  # noqa: E731
     gain = (err(cv) - err(residual)).numpy()
     folders = find_recordings(root)
-    examples, used = [], set()
-    for i in np.argsort(-gain):
+    # the four windows the residual improves most, from distinct recordings first
+    order = np.argsort(-gain)
+    picked, seen = [], set()
+    for i in order:
+        if int(w.recording[i]) not in seen:
+            picked.append(int(i))
+            seen.add(int(w.recording[i]))
+    picked = (picked + [int(i) for i in order if int(i) not in picked])[:4]
+    examples = []
+    for i in picked:
         rec = int(w.recording[i])
-        if rec in used:
-            continue
-        used.add(rec)
         times, paths = list_event_frames(folders[rec])
         k = int(frame_at(times, np.array([w.anchor_t_us[i]]))[0]) if len(times) else -1
         backdrop = np.asarray(Image.open(paths[k]).convert("RGB")) if k >= 0 else None
@@ -185,8 +190,6 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig) -
                  (("history", hb), ("truth", fb), ("kalman", cv), ("residual", residual))}
         title = f"recording {rec}, t0 = {w.anchor_t_us[i] / 1e6:.2f} s"
         examples.append({"backdrop": backdrop, **boxes, "title": title})
-        if len(examples) == 4:
-            break
     figures = {"figure1": forecast_examples(fig_dir / "figure1_forecasts.png", examples)}
     i = int(np.argsort(-gain)[0])
     folder = folders[int(w.recording[i])]
