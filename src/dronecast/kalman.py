@@ -9,9 +9,11 @@ and gains depend only on the Δt sequence, not on the boxes. This module therefo
 - :func:`filter_history`: the fast filter. When all windows share one Δt sequence, the filtered
   state is a fixed linear map of the history boxes (one GEMM); windows for which the [0, 1] clamp
   might bind are re-run through the exact channel recursion;
+- :func:`kalman_forecast`: filter and roll forward; without gradients, CV windows on one time grid
+  take a fused numba kernel doing the same per window in one pass;
 - :mod:`dronecast.kalman_oracle`: the textbook 8×8 / 12×12 batched filter, kept as the test oracle.
 
-All functions are batched torch code and differentiable in the noise parameters.
+The torch functions are batched and differentiable in the noise parameters.
 """
 
 from __future__ import annotations
