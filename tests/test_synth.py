@@ -23,16 +23,17 @@ def test_deterministic_and_readable(tmp_path):
 
 
 def test_tilt_leads_acceleration():
-    """Horizontal acceleration follows the tilt: it correlates best with the tilt of ~now, and the
-    tilt correlates with the acceleration that comes after it, not before."""
+    """The tilt seen now predicts the coming 400 ms of acceleration better than the acceleration of
+    the past 400 ms does (the best a box history could reveal): the attitude leads the motion."""
     cfg = FlightConfig()
     f = simulate_flights(8, 30.0, np.random.default_rng(0), cfg)
     ax = f.acc_m_s2[:, :, 0]
-    tilt = np.tan(f.tilt_rad[:, :, 0]) * 9.81
-    lag = int(0.1 / cfg.step_s)
-    now = np.corrcoef(tilt[:, :-lag].ravel(), ax[:, :-lag].ravel())[0, 1]
-    assert now > 0.9
-    # the commanded tilt of "now" shows in the acceleration later: tilt(t) vs ax(t + lag) beats ax(t − lag)
-    ahead = np.corrcoef(tilt[:, :-lag].ravel(), ax[:, lag:].ravel())[0, 1]
-    behind = np.corrcoef(tilt[:, lag:].ravel(), ax[:, :-lag].ravel())[0, 1]
-    assert ahead > 0.5 and behind > 0.5
+    tilt = 9.81 * np.tan(f.tilt_rad[:, :, 0])
+    w = int(0.4 / cfg.step_s)
+    at = np.arange(w, ax.shape[1] - w, 10)
+    future = np.stack([ax[:, i + 1 : i + 1 + w].mean(1) for i in at], 1).ravel()
+    past = np.stack([ax[:, i - w : i].mean(1) for i in at], 1).ravel()
+    now = tilt[:, at].ravel()
+    tilt_corr = np.corrcoef(now, future)[0, 1]
+    past_corr = np.corrcoef(past, future)[0, 1]
+    assert tilt_corr > 0.8 and tilt_corr > past_corr + 0.05
