@@ -121,7 +121,8 @@ def test_tmp_index(tmp_path):
         read_tmp_index(path)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_fuzz_mutated_files_raise_only_our_error(tmp_path, sample, data):
     original = bytearray((sample / "evt3/gen41_pedestrians_5000.raw").read_bytes()[:4000])

@@ -54,7 +54,8 @@ def test_not_hdf5_and_missing_dataset(tmp_path):
         read_hdf5_events(tmp_path / "other.hdf5")
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_fuzz_corrupt_chunks_raise_only_our_error(tmp_path, sample, data):
     source = sample / "hdf5" / "ecf_n16385.hdf5"
