@@ -61,8 +61,6 @@ def _tile_events(x, y, p, t, first, last, origin, needed, width, height, chosen,
     offsets = np.zeros(n_tiles + 1, dtype=np.int64)
     m = 0  # events in needed tiles so far, kept in time order in chosen / tiles
     for e in range(first, last):
-        if e > first and t[e] < t[e - 1]:
-            return np.zeros(0, dtype=np.int64), offsets[:0]  # unsorted: reported by the caller
         tile = (np.int32(y[e]) >> TILE_SHIFT) * tiles_x + (np.int32(x[e]) >> TILE_SHIFT)
         if needed[tile]:
             offsets[tile + 1] += 1
@@ -75,6 +73,8 @@ def _tile_events(x, y, p, t, first, last, origin, needed, width, height, chosen,
     packed = np.empty(m, dtype=np.int64)
     for i in range(m):
         e, tile = first + chosen[i], tiles[i]
+        if i > 0 and t[e] < t[first + chosen[i - 1]]:
+            return np.zeros(0, dtype=np.int64), offsets[:0]  # unsorted: reported by the caller
         packed[fill[tile]] = ((t[e] - origin) << T_SHIFT) | (np.int64(x[e]) << X_SHIFT) \
             | (np.int64(y[e]) << Y_SHIFT) | np.int64(p[e])
         fill[tile] += 1
