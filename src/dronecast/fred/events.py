@@ -273,6 +273,7 @@ def read_recording_events(folder: str | Path) -> Events:
 
 
 def fingerprint(path: Path) -> str:
+    """A short hash of a file's resolved path, size and modification time."""
     stat = path.stat()
     return hashlib.sha1(f"{path.resolve()}|{stat.st_size}|{stat.st_mtime_ns}".encode()).hexdigest()[:16]
 

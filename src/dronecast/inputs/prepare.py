@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from dronecast.errors import DronecastError
 from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
-from dronecast.fred.events import find_event_file, read_recording_events
+from dronecast.fred.events import find_event_file, fingerprint, read_recording_events
 from dronecast.fred.frames import frame_clock_offset, list_event_frames
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
@@ -56,11 +56,8 @@ class PrepareConfig:
 
 
 def _fingerprint(paths: list[Path]) -> str:
-    h = hashlib.sha1()
-    for path in paths:
-        stat = path.stat()
-        h.update(f"{path.name}|{stat.st_size}|{stat.st_mtime_ns};".encode())
-    return h.hexdigest()[:16]
+    """One fingerprint of a recording's source files (each: path, size, modification time)."""
+    return hashlib.sha1("".join(fingerprint(p) for p in paths).encode()).hexdigest()[:16]
 
 
 def _sources(folder: Path) -> list[Path]:
