@@ -66,3 +66,30 @@ def test_deterministic(tmp_path):
     a = write_synthetic_fred(tmp_path / "a", cfg, workers=1)
     b = write_synthetic_fred(tmp_path / "b", cfg, workers=1)
     assert (a / "0/Event/events.raw").read_bytes() == (b / "0/Event/events.raw").read_bytes()
+
+
+def test_events_show_the_tilt_that_leads_acceleration():
+    """The rotor layout in the events (the x-y covariance of the last 10 ms of events around the
+    box centre, a sideways lean turning it) follows the tilt and predicts the coming 400 ms of
+    lateral acceleration."""
+    from dronecast.synth.flight import Camera, FlightConfig, flight_boxes, simulate_flights
+    from dronecast.synth.sensor import SensorConfig, recording_events
+
+    cfg, cam, rng = FlightConfig(), Camera(), np.random.default_rng(0)
+    flight = simulate_flights(1, 20.0, rng, cfg)
+    x, y, _, t = recording_events([(flight, 0, np.ones(len(flight.t_s), bool))], 20.0, rng,
+                                  SensorConfig(noise_rate_hz=0.0))
+    boxes = flight_boxes(flight, cfg, cam)[0]
+    rows = []
+    for k in range(300, len(flight.t_s) - 300, 15):
+        a, b = np.searchsorted(t, [flight.t_s[k] * 1e6 - 10_000, flight.t_s[k] * 1e6])
+        if b - a < 50:
+            continue
+        dx = x[a:b] - (boxes[k, 0] + boxes[k, 2]) / 2
+        dy = y[a:b] - (boxes[k, 1] + boxes[k, 3]) / 2
+        layout = np.mean(dx * dy) / np.mean(dx * dx)
+        rows.append((layout, np.tan(flight.tilt_rad[0, k, 0]), flight.acc_m_s2[0, k : k + 120, 0].mean()))
+    rows = np.array(rows)
+    assert len(rows) > 100
+    assert np.corrcoef(rows[:, 0], rows[:, 1])[0, 1] > 0.8
+    assert np.corrcoef(rows[:, 0], rows[:, 2])[0, 1] > 0.6
