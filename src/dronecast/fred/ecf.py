@@ -33,6 +33,17 @@ def _u32(buf, pos):
     return _u16(buf, pos) | (_u16(buf, pos + 2) << 16)
 
 
+@numba.njit(cache=True, inline="always")
+def _run_count(buf, pos, end, c, escape):
+    """The count of a byte run at ``pos`` whose short count is ``c``: ``escape`` means the next two
+    bytes hold it (little-endian). Returns (count, position after the run) or (ERR_OVERRUN, pos)."""
+    if c != escape:
+        return c, pos + 1
+    if pos + 2 >= end:
+        return ERR_OVERRUN, pos
+    return _u16(buf, pos + 1), pos + 3
+
+
 @numba.njit(cache=True)
 def _decode_chunk(buf, start, end, x, y, p, t, out):
     """Decode buf[start:end] into x, y, p, t from index ``out``; returns the event count or an error."""
@@ -57,17 +68,14 @@ def _decode_chunk(buf, start, end, x, y, p, t, out):
         dt, c = v >> 4, v & 0xF
         if dt != 0xF:
             clock += dt
-            if c == 0xF:
-                if pos + 2 >= end:
-                    return ERR_OVERRUN
-                c = _u16(buf, pos + 1)
-                pos += 2
+            c, pos = _run_count(buf, pos, end, c, 0xF)
+            if c < 0:
+                return ERR_OVERRUN
             if i + c > n:
                 return ERR_COUNT
             for j in range(c):
                 t[out + i + j] = clock
             i += c
-            pos += 1
         else:
             big = np.int64(0)
             shift = 0
@@ -147,17 +155,14 @@ def _decode_chunk(buf, start, end, x, y, p, t, out):
             return ERR_OVERRUN
         v = np.int64(buf[pos])
         pol, c = v >> 7, v & 0x7F
-        if c == 0x7F:
-            if pos + 2 >= end:
-                return ERR_OVERRUN
-            c = _u16(buf, pos + 1)
-            pos += 2
+        c, pos = _run_count(buf, pos, end, c, 0x7F)
+        if c < 0:
+            return ERR_OVERRUN
         if i + c > n:
             return ERR_COUNT
         for j in range(c):
             p[out + i + j] = pol
         i += c
-        pos += 1
     return n
 
 
