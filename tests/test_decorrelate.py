@@ -107,3 +107,20 @@ def test_decorrelate_analyze_and_train_on_a_subset(tmp_path):
     # a subset of the test part cannot select training windows
     assert main(["train", "--model", "linear", "--data", str(root), "--out", str(tmp_path / "bad"), "--epochs", "1",
                  "--subset", str(subsets / "test" / "decorrelated.json")]) == 2
+
+
+def test_runs_without_scipy(tmp_path):
+    """numba's np.linalg and @ load scipy's BLAS at run time; scipy is not a dependency of dronecast."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['scipy'] = None\n"
+            "import numpy as np\n"
+            "from dronecast.diagnostics.decorrelate import greedy_decorrelate\n"
+            "rng = np.random.default_rng(0); x = rng.normal(size=(50, 6)); y = x[:, :2] + rng.normal(size=(50, 2))\n"
+            "kept, scores = greedy_decorrelate(x, y)\n"
+            "print(len(kept), scores[-1] < scores[0])\n")
+    env = {**__import__("os").environ, "NUMBA_CACHE_DIR": str(tmp_path)}  # compile afresh, no cached code
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["25", "True"]

@@ -33,52 +33,81 @@ class DecorrelationConfig:
 
 
 @numba.njit(cache=True)
-def _score(n, total, products, n_feat, alpha, beta, ridge):
-    """Score from the count, sums [D] and products [D,D] of a subset (features first, then targets)."""
+def _score(count, total, products, w, n_feat, alpha, beta, ridge):
+    """Score of the subset whose statistics are ``total - w`` and ``products - w wᵀ`` over ``count``
+    windows (features first, then targets; ``w`` = 0 scores the statistics as they are).
+
+    Plain loops and a 6×6 Cholesky factorization: numba's ``np.linalg`` and ``@`` need scipy's
+    BLAS at run time, and at this size loops are faster than a library call."""
     d = total.shape[0]
-    mean = total / n
-    cov = products / n - np.outer(mean, mean)
-    std = np.zeros(d)
+    n_tgt = d - n_feat
+    mean = np.empty(d)
+    for k in range(d):
+        mean[k] = (total[k] - w[k]) / count
+    cov = np.empty((d, d))
+    for i in range(d):
+        for j in range(d):
+            cov[i, j] = (products[i, j] - w[i] * w[j]) / count - mean[i] * mean[j]
+    std = np.empty(d)
     for k in range(d):
         std[k] = np.sqrt(cov[k, k]) if cov[k, k] > 0 else 0.0
-    n_tgt = d - n_feat
-    rho_sum = 0.0
-    gram = np.zeros((n_feat, n_feat))
+    # Cholesky factor L of the ridge Gram matrix of the subset-standardized features
+    chol = np.zeros((n_feat, n_feat))
     for i in range(n_feat):
-        for j in range(n_feat):
-            if std[i] > 0 and std[j] > 0:
-                gram[i, j] = n * cov[i, j] / (std[i] * std[j])
-        gram[i, i] += ridge
+        for j in range(i + 1):
+            g = count * cov[i, j] / (std[i] * std[j]) if std[i] > 0 and std[j] > 0 else 0.0
+            if i == j:
+                g += ridge
+            for k in range(j):
+                g -= chol[i, k] * chol[j, k]
+            chol[i, j] = np.sqrt(g) if i == j else g / chol[j, j]
+    rho_sum = 0.0
     r2_sum = 0.0
+    half = np.empty(n_feat)
+    sol = np.empty(n_feat)
     for t in range(n_tgt):
         ty = n_feat + t
-        rhs = np.zeros(n_feat)
         for f in range(n_feat):
             if std[f] > 0 and std[ty] > 0:
                 rho_sum += abs(cov[f, ty] / (std[f] * std[ty]))
-            if std[f] > 0:
-                rhs[f] = n * cov[f, ty] / std[f]
-        ss_tot = n * cov[ty, ty]
-        if ss_tot > 0:
-            sol = np.linalg.solve(gram, rhs)  # ridge weights on the subset-standardized features
-            # Σ (y − ȳ − x̃·β)² with x̃ᵀx̃ = gram − λI
-            ss_res = ss_tot - 2 * np.dot(sol, rhs) + np.dot(sol, gram @ sol) - ridge * np.dot(sol, sol)
-            r2 = 1.0 - ss_res / ss_tot
-            if r2 > 0:
-                r2_sum += r2
+        ss_tot = count * cov[ty, ty]
+        if ss_tot <= 0:
+            continue
+        for i in range(n_feat):  # L half = rhs, then Lᵀ sol = half
+            acc = count * cov[i, ty] / std[i] if std[i] > 0 else 0.0
+            for k in range(i):
+                acc -= chol[i, k] * half[k]
+            half[i] = acc / chol[i, i]
+        fit, norm = 0.0, 0.0
+        for i in range(n_feat - 1, -1, -1):
+            acc = half[i]
+            for k in range(i + 1, n_feat):
+                acc -= chol[k, i] * sol[k]
+            sol[i] = acc / chol[i, i]
+            fit += half[i] * half[i]  # solᵀ rhs = ‖half‖²
+            norm += sol[i] * sol[i]
+        # Σ (y − ȳ − x̃·β)² = ss_tot − βᵀ rhs − λ βᵀβ, since (x̃ᵀx̃ + λI) β = rhs
+        r2 = 1.0 - (ss_tot - fit - ridge * norm) / ss_tot
+        if r2 > 0:
+            r2_sum += r2
     return alpha * rho_sum / (n_feat * n_tgt) + beta * r2_sum / n_tgt
 
 
 @numba.njit(cache=True)
 def _greedy(z, n_feat, uniforms, alpha, beta, ridge):
     """Remove one window per row of ``uniforms``; returns (kept, removed in order, scores)."""
-    n = z.shape[0]
-    total = z.sum(0)
-    products = z.T @ z
+    n, d = z.shape
+    total = np.zeros(d)
+    products = np.zeros((d, d))
+    for r in range(n):
+        for i in range(d):
+            total[i] += z[r, i]
+            for j in range(d):
+                products[i, j] += z[r, i] * z[r, j]
     remaining = np.arange(n)
     m = n
     scores = np.empty(uniforms.shape[0] + 1)
-    scores[0] = _score(n, total, products, n_feat, alpha, beta, ridge)
+    scores[0] = _score(n, total, products, np.zeros(d), n_feat, alpha, beta, ridge)
     removed = np.empty(uniforms.shape[0], dtype=np.int64)
     for step in range(uniforms.shape[0]):
         c = min(uniforms.shape[1], m)
@@ -86,14 +115,14 @@ def _greedy(z, n_feat, uniforms, alpha, beta, ridge):
         for j in range(c):  # partial Fisher–Yates: candidates are remaining[0:c]
             k = j + int(uniforms[step, j] * (m - j))
             remaining[j], remaining[k] = remaining[k], remaining[j]
-            w = z[remaining[j]]
-            s = _score(m - 1, total - w, products - np.outer(w, w), n_feat, alpha, beta, ridge)
+            s = _score(m - 1, total, products, z[remaining[j]], n_feat, alpha, beta, ridge)
             if s < best:
                 best, best_pos = s, j
         w_index = remaining[best_pos]
-        w = z[w_index]
-        total = total - w
-        products = products - np.outer(w, w)
+        for i in range(d):
+            total[i] -= z[w_index, i]
+            for j in range(d):
+                products[i, j] -= z[w_index, i] * z[w_index, j]
         remaining[best_pos] = remaining[m - 1]
         m -= 1
         removed[step] = w_index
