@@ -20,7 +20,8 @@ import numba
 import numpy as np
 import torch
 
-from dronecast.fit_kalman import FitConfig, fit_kalman_noise
+from dronecast.configs import FitConfig
+from dronecast.fit_kalman import fit_kalman_noise
 from dronecast.fred.annotations import read_coordinates
 from dronecast.kalman import kalman_forecast
 from dronecast.kalman_oracle import filter_history_full, forecast_full

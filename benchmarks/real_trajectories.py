@@ -16,12 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.baselines import baseline_forecasters, evaluate
+from dronecast.configs import TrainConfig
 from dronecast.fred.annotations import read_coordinates
 from dronecast.kalman_params import PRESETS
 from dronecast.report.tables import table1_markdown
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.train import TrainConfig, load_model, predict, train_model
+from dronecast.residual.train import load_model, predict, train_model
 from dronecast.windows import annotation_windows
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"

@@ -110,3 +110,33 @@ def test_reproduce_writes_the_report(tmp_path):
     assert (tmp_path / "out" / "runs" / "random" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp
     with pytest.raises(DronecastError, match="another configuration"):
         reproduce(root, tmp_path / "out", "small", rows=("linear", "mlp"), progress=False)
+
+
+def test_help_and_argument_errors_load_neither_torch_nor_numba():
+    """--help and argument errors must answer at once: the heavy imports wait for a command to run."""
+    code = (
+        "import sys\n"
+        "from dronecast.cli import build_parser\n"
+        "parser = build_parser()\n"
+        "commands = parser._subparsers._group_actions[0].choices\n"
+        "for argv in [['--help']] + [[c, '--help'] for c in commands] + [['train', '--model', 'nope']]:\n"
+        "    try:\n"
+        "        parser.parse_args(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted(m for m in ('torch', 'numba', 'matplotlib') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_every_option_has_a_help_text():
+    import argparse
+
+    from dronecast.cli import build_parser
+
+    parser = build_parser()
+    missing = [f"{name} {a.option_strings or a.dest}" for name, sub in parser._subparsers._group_actions[0].choices.items()
+               for a in sub._actions if not a.help and not isinstance(a, argparse._HelpAction)]
+    assert missing == []

@@ -14,12 +14,13 @@ import pytest
 import torch
 
 from dronecast.cli import main
+from dronecast.configs import TrainConfig
 from dronecast.errors import DronecastError
 from dronecast.kalman import kalman_forecast
 from dronecast.kalman_params import FRED_PAPER_CV
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.train import TrainConfig, load_model, train_model
+from dronecast.residual.train import load_model, train_model
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
 

@@ -72,8 +72,9 @@ def test_events_show_the_tilt_that_leads_acceleration():
     """The rotor layout in the events (the x-y covariance of the last 10 ms of events around the
     box centre, a sideways lean turning it) follows the tilt and predicts the coming 400 ms of
     lateral acceleration."""
+    from dronecast.configs import SensorConfig
     from dronecast.synth.flight import Camera, FlightConfig, flight_boxes, simulate_flights
-    from dronecast.synth.sensor import SensorConfig, recording_events
+    from dronecast.synth.sensor import recording_events
 
     cfg, cam, rng = FlightConfig(), Camera(), np.random.default_rng(0)
     flight = simulate_flights(1, 20.0, rng, cfg)

@@ -3,26 +3,42 @@
 Readers, windows, filters, metrics and baselines, usable without the CLI::
 
     from dronecast import read_coordinates, split_windows, kalman_forecast, FRED_PAPER_CV, summarize
+
+Names load on first use (PEP 562), so that importing the package, and ``dronecast --help``, do not
+wait for torch and numba.
 """
 
-from dronecast.baselines import baseline_forecasters, evaluate
-from dronecast.errors import DronecastError
-from dronecast.extrapolate import last_four_forecast
-from dronecast.fit_kalman import FitConfig, fit_kalman_noise
-from dronecast.forecast import forecast_boxes
-from dronecast.fred.annotations import Annotations, read_coordinates, segment_tracks
-from dronecast.fred.layout import find_recordings, read_split_list, split_recordings, validation_holdout
-from dronecast.kalman import filter_history, forecast_states, kalman_forecast
-from dronecast.kalman_params import FRED_PAPER_CV, FRED_SAMPLE_CA, PRESETS, KalmanParams, load_kalman_params
-from dronecast.metrics import forecast_metrics, metric_curves, summarize
-from dronecast.windows import SplitConfig, WindowConfig, Windows, annotation_windows, split_windows
+from __future__ import annotations
 
-__all__ = [
-    "FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "Annotations", "DronecastError", "FitConfig", "KalmanParams",
-    "SplitConfig", "WindowConfig", "Windows", "annotation_windows", "baseline_forecasters", "evaluate",
-    "filter_history", "find_recordings", "fit_kalman_noise", "forecast_boxes", "forecast_metrics",
-    "forecast_states", "kalman_forecast", "last_four_forecast", "load_kalman_params", "metric_curves",
-    "read_coordinates", "read_split_list", "segment_tracks", "split_recordings", "split_windows", "summarize",
-    "validation_holdout",
-]
+import importlib
+
+_SOURCES = {
+    "dronecast.baselines": ("baseline_forecasters", "evaluate"),
+    "dronecast.configs": ("FitConfig", "SensorConfig", "TrainConfig"),
+    "dronecast.errors": ("DronecastError",),
+    "dronecast.extrapolate": ("last_four_forecast",),
+    "dronecast.fit_kalman": ("fit_kalman_noise",),
+    "dronecast.forecast": ("forecast_boxes",),
+    "dronecast.fred.annotations": ("Annotations", "read_coordinates", "segment_tracks"),
+    "dronecast.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
+    "dronecast.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
+    "dronecast.kalman_params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
+    "dronecast.metrics": ("forecast_metrics", "metric_curves", "summarize"),
+    "dronecast.windows": ("SplitConfig", "WindowConfig", "Windows", "annotation_windows", "split_windows"),
+}
+_MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}
+__all__ = sorted(_MODULE_OF)
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dronecast' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -9,16 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
+from dronecast.configs import FitConfig, SensorConfig, TrainConfig
 from dronecast.errors import DronecastError
-from dronecast.fit_kalman import FitConfig, fit_kalman_noise
-from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
-from dronecast.report.tables import table1_markdown
-from dronecast.residual.train import TrainConfig
-from dronecast.synth.sensor import SensorConfig
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
-from dronecast.windows import SplitConfig, WindowReport, split_windows
+
+# torch and numba load inside the commands that need them, so --help and argument errors answer at once
 
 PARTS = ("train", "train-eval", "test", "train-all")
 
@@ -38,13 +33,20 @@ def _add_data_args(p: argparse.ArgumentParser, default_part: str, data_required:
                    help="skip malformed annotation lines and too-short tracks, and count them, instead of stopping")
 
 
+def _split_config(args: argparse.Namespace):
+    from dronecast.windows import SplitConfig
+
+    return SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
+                       seed=args.seed, skip_bad_lines=args.skip_bad_lines)
+
+
 def _windows(args: argparse.Namespace, part: str | None = None):
-    config = SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
-                         seed=args.seed, skip_bad_lines=args.skip_bad_lines)
-    return split_windows(args.data, part or args.split, config)
+    from dronecast.windows import split_windows
+
+    return split_windows(args.data, part or args.split, _split_config(args))
 
 
-def _print_report(report: WindowReport) -> None:
+def _print_report(report) -> None:
     text = report.summary()
     if text:
         print(text, file=sys.stderr)
@@ -59,6 +61,9 @@ def _write_json(path: Path, data: dict) -> None:
 
 def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: Path | None) -> str:
     """Evaluate, write the JSON (and the per-step curves beside it), return the Markdown table."""
+    from dronecast.baselines import evaluate
+    from dronecast.report.tables import table1_markdown
+
     results = evaluate(forecasters, windows, horizons)
     if json_out is not None:
         curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
@@ -72,6 +77,8 @@ def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: 
 
 
 def cmd_baselines(args: argparse.Namespace) -> None:
+    from dronecast.baselines import baseline_forecasters, horizon_steps
+
     for h in args.horizons:
         horizon_steps(h)
     windows, report = _windows(args)
@@ -84,10 +91,13 @@ def cmd_baselines(args: argparse.Namespace) -> None:
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
-    windows, report = _windows(args)
-    init = load_kalman_params(args.init)
+    from dronecast.baselines import horizon_steps
+    from dronecast.fit_kalman import fit_kalman_noise
+
     config = FitConfig(horizon_steps=horizon_steps(args.horizon), max_steps=args.steps,
                        learning_rate=args.lr, seed=args.seed)
+    windows, report = _windows(args)
+    init = load_kalman_params(args.init)
     fitted, meta = {}, {"data": str(args.data), "split": args.split, "horizon_s": args.horizon}
     for model in args.model:
         start = _start_params(init, model, args.init)
@@ -114,6 +124,8 @@ def _start_params(init: dict[str, KalmanParams], model: str, source: str) -> Kal
 
 
 def cmd_synth(args: argparse.Namespace) -> None:
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
     sensor = SensorConfig(noise_rate_hz=args.noise_rate)
     cfg = SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed, sensor=sensor,
                       events=not args.annotations_only)
@@ -138,9 +150,7 @@ def cmd_prepare(args: argparse.Namespace) -> None:
     from dronecast.inputs.cstr import CutoutConfig
     from dronecast.inputs.prepare import PrepareConfig, prepare
 
-    split = SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
-                        seed=args.seed, skip_bad_lines=args.skip_bad_lines)
-    config = PrepareConfig(part=args.split, split=split, inputs=tuple(args.inputs),
+    config = PrepareConfig(part=args.split, split=_split_config(args), inputs=tuple(args.inputs),
                            cutout=CutoutConfig(window_s=args.window_s))
     manifest = prepare(args.data, args.out, config, workers=args.workers)
     print(f"{manifest['total_windows']} windows of {len(manifest['windows'])} recordings prepared in {args.out}")
@@ -150,46 +160,46 @@ def cmd_prepare(args: argparse.Namespace) -> None:
         print(manifest["skipped"], file=sys.stderr)
 
 
-def _split_config(args: argparse.Namespace) -> SplitConfig:
-    return SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
-                       seed=args.seed, skip_bad_lines=args.skip_bad_lines)
-
-
 def cmd_train(args: argparse.Namespace) -> None:
+    from dronecast.baselines import baseline_forecasters, horizon_steps
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
-    from dronecast.residual.train import evaluate_model, load_model, train_model
+    from dronecast.residual.train import load_model, predict, train_model
 
     model_config = ResidualConfig.from_name(args.model)
     steps = horizon_steps(args.horizon)
+    kalman = load_kalman_params(args.kalman_params)
+    if "cv" not in kalman:
+        raise DronecastError(f"{args.kalman_params} has no CV parameters for the residual model's filter")
     split = _split_config(args)
     load = {"data": args.data, "prepared": args.prepared, "split": split}
     train = load_split(model_config, "train", steps, **load, subset=args.subset)
     held = load_split(model_config, "train-eval", steps, **load)
-    kalman = load_kalman_params(args.kalman_params).get("cv")
-    if kalman is None:
-        raise DronecastError(f"{args.kalman_params} has no CV parameters for the residual model's filter")
     config = TrainConfig(epochs=args.epochs, horizon_steps=steps, seed=args.seed)
     source = {"data": str(args.data) if args.data else None, "prepared": str(args.prepared) if args.prepared else None,
               "split": split.__dict__, "kalman_params": args.kalman_params}
-    print(f"training {model_config.name} on {len(train)} windows, checkpoint selection on {len(held)}")
-    best = train_model(args.out, model_config, kalman, train, held, config, source, resume=args.resume,
+    print(f"training {model_config.name} ({args.horizon:g} s) on {len(train)} windows, checkpoint selection on "
+          f"{len(held)}")
+    best = train_model(args.out, model_config, kalman["cv"], train, held, config, source, resume=args.resume,
                        device=args.device)
     if int(os.environ.get("RANK", "0")) != 0:
         return
     print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
     model, _ = load_model(args.out)
     test = load_split(model_config, "test", steps, **load)
-    results = {f"{args.horizon:g}": {model_config.name: {k: v for k, v in evaluate_model(model, test).items()
-                                                          if k != "loss"}}}
-    _write_json(args.out / "test_metrics.json", results)
+    forecasters = {model_config.name: predict(model, test)} | baseline_forecasters(kalman)
+    print(f"\ntest split ({len(test)} windows), beside the baselines:\n")
+    print(run_evaluation(test.windows, forecasters, [args.horizon], args.out / "test_metrics.json"))
     print(f"test metrics written to {args.out / 'test_metrics.json'}")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
+    from dronecast.baselines import baseline_forecasters
+    from dronecast.fred.annotations import LABEL_PERIOD_S
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.train import load_model, predict
+    from dronecast.windows import SplitConfig
 
     model, desc = load_model(args.run)
     source = desc["source"]
@@ -209,6 +219,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 def cmd_table1(args: argparse.Namespace) -> None:
     from dronecast.report.table1 import ROWS, run_table1, scaled
+    from dronecast.report.tables import table1_markdown
 
     split = _split_config(args) if args.scale == "paper" else scaled(args.scale).split
     config = scaled(args.scale, rows=tuple(args.rows or ROWS), epochs=args.epochs or scaled(args.scale).epochs,
@@ -225,10 +236,10 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
     from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
     from dronecast.diagnostics.subsets import save_subset
 
+    config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     windows, report = _windows(args)
     c0, v0, acc = fit_constant_acceleration(windows)
     features = prior_features(c0, v0)
-    config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
     kept, scores = greedy_decorrelate(features, acc, config)
     reference = random_subset(len(windows), len(kept), seed=args.seed + 1)
@@ -251,6 +262,13 @@ def cmd_analyze(args: argparse.Namespace) -> None:
     from dronecast.report.figures import acceleration_fields
     from dronecast.report.tables import table2_latex, table2_markdown
 
+    subsets = {}
+    if args.subsets is not None:
+        subsets = {part: args.subsets / part / "decorrelated.json" for part in args.parts}
+        missing = [str(path) for path in subsets.values() if not path.is_file()]
+        if missing:
+            raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
+                                 f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
     stats = {}
     for part in args.parts:
         windows, _ = _windows(args, part)
@@ -258,9 +276,8 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         features = prior_features(c0, v0)
         stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
         acceleration_fields(c0, v0, acc, args.out, part)
-        subset = args.subsets / part / "decorrelated.json" if args.subsets else None
-        if subset is not None and subset.is_file():
-            mask = subset_mask(subset, windows, args.data.resolve(), args.split_list, part)
+        if part in subsets:
+            mask = subset_mask(subsets[part], windows, args.data.resolve(), args.split_list, part)
             stats[part]["after"] = predictability(features[mask], acc[mask])
             acceleration_fields(c0[mask], v0[mask], acc[mask], args.out, f"{part}_decorrelated")
     _write_json(args.out / "motion_prior.json", stats)
@@ -279,13 +296,14 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
 def cmd_demo(args: argparse.Namespace) -> None:
     from dronecast.report.reproduce import reproduce
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
     out: Path = args.out
     data = out / "synthetic-fred"
     if not (data / "dataset_splits").is_dir():
         print(f"writing a small synthetic FRED to {data} …")
         write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed),
-                             progress=True)
+                             workers=args.workers, progress=True)
     report = reproduce(data, out / "reproduction", "demo", workers=args.workers)
     print(f"\nthe whole paper on synthetic FRED: open {report}")
 
@@ -304,8 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
     p.add_argument("--recordings", type=int, default=8, help="synthetic recordings (default 8)")
     p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for writing the data and preparing inputs (default: up to 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("reproduce", help="the whole paper on a FRED root: Tables 1-4, Figures 1-3, report.md",
@@ -314,11 +333,14 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and write OUT/report.md with the tables (Markdown and LaTeX) and figures. Every "
                                    "stage is cached: rerunning redoes only unfinished stages. --scale paper uses the "
                                    "paper's protocol (80k/20k caps, 20 epochs; meant for a GPU), small and demo less.")
-    p.add_argument("--data", required=True, type=Path)
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--data", required=True, type=Path, help="FRED root (flat <id>/ or train/<id>, test/<id>)")
+    p.add_argument("--out", required=True, type=Path,
+                   help="output folder; rerunning with the same one resumes, another configuration is refused")
+    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
+                   help="demo: 2k/500 windows, 3 epochs; small: 4k/1k, 4 epochs; paper: 80k/20k, 20 epochs "
+                        "(default small)")
+    p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
+    p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("baselines", help="evaluate last-four, CV and CA Kalman on a split (Table 1 rows)",
@@ -349,7 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Parallel over recordings; rerunning resumes; a changed configuration is refused.")
     _add_data_args(p, "train")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"))
+    p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
+                   help="CSTR and/or event-frame cutouts (default both)")
     p.add_argument("--window-s", type=float, default=0.4, help="CSTR trailing window, s (default 0.4)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
     p.set_defaults(func=cmd_prepare)
@@ -361,11 +384,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
     _add_data_args(p, "train", data_required=False)
     p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
-    p.add_argument("--model", required=True, choices=("linear", "mlp", "cnn-cstr", "cnn-ef"))
+    p.add_argument("--model", required=True, choices=("linear", "mlp", "cnn-cstr", "cnn-ef"),
+                   help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too)")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
     p.add_argument("--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
-    p.add_argument("--kalman-params", default="fred-paper", help="CV filter the residual starts from")
+    p.add_argument("--kalman-params", default="fred-paper",
+                   help="CV filter the residual starts from: preset or fit-kalman JSON (default fred-paper)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--subset", type=Path, help="train only on the windows of this subset file (dronecast decorrelate)")
@@ -373,8 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
                        description="Evaluate a run's best checkpoint and the baselines on the same windows.")
-    p.add_argument("run", type=Path)
-    p.add_argument("--split", default="test", choices=PARTS)
+    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
+    p.add_argument("--split", default="test", choices=PARTS,
+                   help="part to evaluate on, with the run's own split configuration (default test)")
     p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.set_defaults(func=cmd_evaluate)
@@ -384,13 +410,17 @@ def build_parser() -> argparse.ArgumentParser:
                                    "evaluate them beside the baselines on the test split; every stage is cached in "
                                    "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
     _add_data_args(p, "test")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small")
-    p.add_argument("--rows", nargs="+", choices=("linear", "mlp", "cnn-ef", "cnn-cstr"))
+    p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
+    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
+                   help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 with the split options "
+                        "(default small)")
+    p.add_argument("--rows", nargs="+", choices=("linear", "mlp", "cnn-ef", "cnn-cstr"),
+                   help="learned rows to train (default all four)")
     p.add_argument("--epochs", type=int, help="override the scale's epochs")
-    p.add_argument("--kalman-params", default="fred-paper")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--kalman-params", default="fred-paper",
+                   help="filter parameters: preset or fit-kalman JSON (default fred-paper)")
+    p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
+    p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("decorrelate", help="greedy decorrelation of a split's windows (and a random reference)",
@@ -398,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the prior features for the fitted accelerations) is lowest at the keep fraction; "
                                    "writes OUT/decorrelated.json, OUT/random.json (same size) and OUT/stats.json.")
     _add_data_args(p, "train")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="folder for decorrelated.json, random.json, stats.json")
     p.add_argument("--keep", type=float, default=0.5, help="fraction of the windows kept (default 0.5)")
     p.add_argument("--candidates", type=int, default=64, help="candidates per step (default 64)")
     p.set_defaults(func=cmd_decorrelate)
@@ -408,9 +438,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "prior features, draw the acceleration fields (PNG) and Table 2; with --subsets "
                                    "DIR (holding DIR/<part>/decorrelated.json) also after decorrelation.")
     _add_data_args(p, "train")
-    p.add_argument("--parts", nargs="+", default=["train", "test"], choices=PARTS)
+    p.add_argument("--parts", nargs="+", default=["train", "test"], choices=PARTS,
+                   help="split parts to analyze (default train test)")
     p.add_argument("--subsets", type=Path, help="folder of 'dronecast decorrelate' outputs, one per part")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="folder for the figures, table2.md/.tex, motion_prior.json")
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
@@ -423,13 +454,13 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Simulate multirotor flights and their events and write them in FRED's layout: "
                                    "<id>/coordinates.txt, Event/events.raw (+ .tmp_index), Event/Frames/*.png, "
                                    "Event_YOLO/*.txt and dataset_splits/. See docs/synthetic.md.")
-    p.add_argument("out", type=Path)
+    p.add_argument("out", type=Path, help="folder to write the FRED root into")
     p.add_argument("--recordings", type=int, default=16, help="number of recordings (default 16)")
     p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
     p.add_argument("--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
                    help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
     p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the flights and events (default 0)")
     p.set_defaults(func=cmd_synth)
     return parser
 

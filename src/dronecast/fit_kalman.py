@@ -14,24 +14,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dronecast.configs import FitConfig
 from dronecast.cv_objective import cv_forecast_objective
 from dronecast.errors import DronecastError
 from dronecast.kalman import filter_history, kalman_forecast
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import kalman_objective
 from dronecast.windows import Windows
-
-
-@dataclass(frozen=True)
-class FitConfig:
-    """Optimizer settings; ``horizon_steps`` future boxes enter J (24 = 800 ms)."""
-
-    horizon_steps: int = 24
-    max_steps: int = 400
-    learning_rate: float = 0.05
-    patience: int = 40
-    validation_fraction: float = 0.2
-    seed: int = 0
 
 
 @dataclass

@@ -6,10 +6,12 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from dronecast.errors import DronecastError
+
+if TYPE_CHECKING:  # torch loads only when a tensor is asked for: the CLI reads the presets at start-up
+    import torch
 
 CV_NAMES = (
     "initial_pos_std",
@@ -68,13 +70,16 @@ class KalmanParams:
         """The parameters by their SPEC names."""
         return {name: getattr(self, name) for name in self.names}
 
-    def log_std(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-        """[P] log standard deviations in ``names`` order (the space the optimizer works in)."""
-        return torch.tensor([math.log(v) for v in self.values().values()], dtype=dtype)
+    def log_std(self, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """[P] log standard deviations in ``names`` order (the space the optimizer works in; float64
+        unless ``dtype`` is given)."""
+        import torch
+
+        return torch.tensor([math.log(v) for v in self.values().values()], dtype=dtype or torch.float64)
 
     @classmethod
     def from_log_std(cls, model: str, log_std: torch.Tensor) -> KalmanParams:
-        values = torch.exp(log_std.detach().double()).tolist()
+        values = log_std.detach().double().exp().tolist()
         return cls(model=model, **dict(zip(MODELS[model], values, strict=True)))
 
     def with_model(self, model: str, **extra: float) -> KalmanParams:

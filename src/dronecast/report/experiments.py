@@ -11,11 +11,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
+from dronecast.configs import TrainConfig
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.kalman_params import load_kalman_params
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.train import TrainConfig, load_model, predict, train_model
+from dronecast.residual.train import load_model, predict, train_model
 from dronecast.windows import SplitConfig
 
 ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")

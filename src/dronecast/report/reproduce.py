@@ -19,11 +19,12 @@ import numpy as np
 import torch
 from PIL import Image
 
+from dronecast.configs import FitConfig
 from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.subsets import save_subset, subset_mask
 from dronecast.errors import DronecastError
-from dronecast.fit_kalman import FitConfig, fit_kalman_noise
+from dronecast.fit_kalman import fit_kalman_noise
 from dronecast.fred.events import find_event_file, read_recording_events
 from dronecast.fred.frames import frame_at, list_event_frames
 from dronecast.fred.layout import find_recordings

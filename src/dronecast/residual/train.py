@@ -14,13 +14,14 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from dronecast.configs import TrainConfig
 from dronecast.errors import DronecastError
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import summarize
@@ -28,17 +29,6 @@ from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 
 RUN_VERSION = 1
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    epochs: int = 20
-    batch_size: int = 128
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-4
-    grad_clip: float = 10.0
-    horizon_steps: int = 24
-    seed: int = 0
 
 
 def _atomic_save(obj, path: Path) -> None:

@@ -18,31 +18,11 @@ drops events that follow the previous one too closely.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numba
 import numpy as np
 
+from dronecast.configs import SensorConfig
 from dronecast.synth.flight import GRAVITY_M_S2, Camera, Flight, FlightConfig
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Event-camera and airframe appearance parameters."""
-
-    threshold: float = 0.2  # log-intensity contrast threshold, mean over pixels
-    threshold_sigma: float = 0.04  # its spread across pixels
-    refractory_us: int = 100
-    noise_rate_hz: float = 30_000.0  # background events per second, whole frame
-    blade_contrast: float = 0.35  # log contrast of a blade over the sky
-    body_contrast: float = 0.5  # log contrast of the body edge
-    blades: int = 2
-    hover_rpm: float = 6_000.0
-    rotor_radius_m: float = 0.06
-    rotor_offset_m: float = 0.15
-    rotor_height_m: float = 0.04
-    blade_fire_probability: float = 0.35  # share of disc pixels a blade pass triggers
-    edge_density: float = 0.6  # events per px of outline per px swept, before the threshold
 
 
 @numba.njit(cache=True)

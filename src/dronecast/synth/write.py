@@ -20,11 +20,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from dronecast.configs import SensorConfig
 from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
 from dronecast.fred.frames import write_event_frame
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
-from dronecast.synth.sensor import SensorConfig, recording_events
+from dronecast.synth.sensor import recording_events
 from dronecast.windows import WindowConfig
 
 FRAME_PERIOD_US = 33_333

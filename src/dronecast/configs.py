@@ -1,0 +1,48 @@
+"""Stage configurations whose defaults the command line shows: plain dataclasses, importable
+without torch or numba, so that ``dronecast --help`` and argument errors answer at once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Optimizer settings; ``horizon_steps`` future boxes enter J (24 = 800 ms)."""
+
+    horizon_steps: int = 24
+    max_steps: int = 400
+    learning_rate: float = 0.05
+    patience: int = 40
+    validation_fraction: float = 0.2
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 20
+    batch_size: int = 128
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    horizon_steps: int = 24
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Event-camera and airframe appearance parameters."""
+
+    threshold: float = 0.2  # log-intensity contrast threshold, mean over pixels
+    threshold_sigma: float = 0.04  # its spread across pixels
+    refractory_us: int = 100
+    noise_rate_hz: float = 30_000.0  # background events per second, whole frame
+    blade_contrast: float = 0.35  # log contrast of a blade over the sky
+    body_contrast: float = 0.5  # log contrast of the body edge
+    blades: int = 2
+    hover_rpm: float = 6_000.0
+    rotor_radius_m: float = 0.06
+    rotor_offset_m: float = 0.15
+    rotor_height_m: float = 0.04
+    blade_fire_probability: float = 0.35  # share of disc pixels a blade pass triggers
+    edge_density: float = 0.6  # events per px of outline per px swept, before the threshold
