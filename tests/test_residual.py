@@ -60,23 +60,42 @@ def test_rollout_by_hand():
     np.testing.assert_allclose(out[0, :, :2].detach(), expected, atol=1e-6)
 
 
+class _Interrupted(ForecastData):
+    """Training data whose ``stop_after``-th batch raises KeyboardInterrupt, as a Ctrl-C would."""
+
+    def __init__(self, data, stop_after):
+        super().__init__(data.windows, data.images, data.image_rows)
+        self.calls, self.stop_after = 0, stop_after
+
+    def batch(self, index, device="cpu"):
+        self.calls += 1
+        if self.calls == self.stop_after:
+            raise KeyboardInterrupt
+        return super().batch(index, device)
+
+
 def test_training_improves_over_the_filter_and_resume_matches(root, tmp_path):
     train, held = _data(root, "train"), _data(root, "train-eval")
     config = TrainConfig(epochs=3, horizon_steps=12, seed=1)
     cfg = ResidualConfig.from_name("mlp")
     full = train_model(tmp_path / "a", cfg, FRED_PAPER_CV, train, held, config, progress=False)
-    # interrupted after one epoch (a run with epochs=1), then resumed to three
-    train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, TrainConfig(epochs=1, horizon_steps=12, seed=1),
-                progress=False)
-    desc = json.loads((tmp_path / "b" / "run.json").read_text())
-    desc["train"]["epochs"] = 3
-    (tmp_path / "b" / "run.json").write_text(json.dumps(desc, indent=2) + "\n")
+    # interrupted in the second epoch, then resumed
+    steps_per_epoch = -(-len(train) // config.batch_size)
+    with pytest.raises(KeyboardInterrupt):
+        train_model(tmp_path / "b", cfg, FRED_PAPER_CV, _Interrupted(train, steps_per_epoch + 2), held, config,
+                    progress=False)
+    assert torch.load(tmp_path / "b" / "last.pt", weights_only=False)["epoch"] == 0
     resumed = train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, config, resume=True, progress=False)
     assert resumed == full
-    a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False)["model"] for d in ("a", "b"))
+    a, b = (torch.load(tmp_path / d / "best.pt", weights_only=True)["model"] for d in ("a", "b"))
     assert all(torch.equal(a[k], b[k]) for k in a)
     lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     assert [x["epoch"] for x in lines] == [1, 2, 3]
+    # finished: the best metrics are kept, the optimizer-laden resume state is gone
+    for d in ("a", "b"):
+        assert not (tmp_path / d / "last.pt").exists()
+        assert json.loads((tmp_path / d / "finished.json").read_text()) == full
+    assert train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, config, resume=True, progress=False) == full
     untrained = ResidualForecaster(cfg, FRED_PAPER_CV)
     from dronecast.residual.train import evaluate_model
     assert full["loss"] < evaluate_model(untrained, held)["loss"]
@@ -98,9 +117,10 @@ def test_killed_run_resumes_to_the_same_result(root, tmp_path):
     assert torch.load(tmp_path / "run" / "last.pt", weights_only=False)["epoch"] < 5  # killed mid-run
     assert not (tmp_path / "run" / "test_metrics.json").exists()
     assert main([*args, "--resume"]) == 0
-    a, b = (torch.load(tmp_path / d / "last.pt", weights_only=False) for d in ("ref", "run"))
-    assert a["epoch"] == b["epoch"] == 5
+    a, b = (torch.load(tmp_path / d / "best.pt", weights_only=True) for d in ("ref", "run"))
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert not (tmp_path / "run" / "last.pt").exists()
+    assert (tmp_path / "run" / "finished.json").read_text() == (tmp_path / "ref" / "finished.json").read_text()
     assert json.loads((tmp_path / "run" / "test_metrics.json").read_text()) == \
         json.loads((tmp_path / "ref" / "test_metrics.json").read_text())
 
@@ -164,11 +184,34 @@ def test_ddp_two_processes_on_gloo(root, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533", "-m",
            "dronecast.cli", "train", "--model", "mlp", "--data", str(root), "--out", str(tmp_path / "ddp"),
-           "--epochs", "1", "--horizon", "0.4"]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+           "--epochs", "1", "--horizon", "0.4", "--train-cap", "257"]  # 257 = 2 × 128 + 1: unequal rank shares
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 1 and (tmp_path / "ddp" / "test_metrics.json").is_file()
+
+
+@pytest.mark.parametrize(("n", "world", "batch"), [(257, 2, 128), (1000, 3, 128), (5, 4, 2), (130, 1, 64)])
+def test_every_rank_runs_the_same_number_of_equal_steps(n, world, batch):
+    from dronecast.residual.data import batches
+
+    per_rank = [list(batches(n, batch, seed=3, epoch=1, rank=r, world=world)) for r in range(world)]
+    assert len({len(b) for b in per_rank}) == 1  # the same number of steps
+    assert len({tuple(len(x) for x in b) for b in per_rank}) == 1  # of the same sizes
+    seen = np.concatenate([np.concatenate(b) for b in per_rank if b])
+    assert len(seen) == len(set(seen.tolist())) == world * (n // world)  # disjoint, at most world − 1 dropped
+    if world == 1:  # one process sees every window, in the epoch's own order
+        assert sorted(seen.tolist()) == list(range(n))
+
+
+def test_rank_device_follows_local_rank():
+    from dronecast.residual.train import rank_device
+
+    torchrun = {"WORLD_SIZE": "4", "RANK": "5", "LOCAL_RANK": "1"}
+    assert rank_device("cuda", torchrun) == "cuda:1"
+    assert rank_device("cuda:3", torchrun) == "cuda:3"  # an explicit device is honoured
+    assert rank_device("cpu", torchrun) == "cpu"
+    assert rank_device("cuda", {}) == "cuda"
 
 
 def test_table1_runner_writes_tables_and_caches(root, tmp_path):

@@ -16,7 +16,7 @@ from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.kalman_params import load_kalman_params
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.train import load_model, predict, train_model
+from dronecast.residual.train import load_model, predict, run_finished, train_model
 from dronecast.windows import SplitConfig
 
 ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")
@@ -68,7 +68,7 @@ class Experiment:
               train_subset: Path | None = None) -> ResidualForecaster:
         """The trained model of a row (trained now unless its run has finished)."""
         run = self.out / "runs" / training / f"{row}-{horizon:g}"
-        if not _finished(run, self.config.epochs):
+        if not run_finished(run):
             steps = horizon_steps(horizon)
             source = {"data": str(self.root), "prepared": str(self.prepared) if self.prepared else None,
                       "split": asdict(self.config.split), "kalman_params": self.config.kalman_params}
@@ -93,6 +93,3 @@ class Experiment:
         return {name: {k: v for k, v in m.items() if k != "curves"} for name, m in results.items()}
 
 
-def _finished(run: Path, epochs: int) -> bool:
-    metrics = run / "metrics.jsonl"
-    return metrics.is_file() and len(metrics.read_text().splitlines()) >= epochs and (run / "best.pt").is_file()

@@ -47,8 +47,11 @@ class ForecastData:
 
 def batches(n: int, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1) -> Iterator[np.ndarray]:
     """Shuffled index batches of one epoch, the same for a given (seed, epoch) wherever training
-    resumes; under DDP each rank takes every world-th window of the permutation."""
-    order = np.random.default_rng([seed, epoch]).permutation(n)[rank::world]
+    resumes. Under DDP each rank takes every world-th window of the permutation, cut to a multiple of
+    ``world`` (as ``DistributedSampler(drop_last=True)`` does): every rank runs the same number of
+    steps, so no rank waits in an all-reduce that the others never reach."""
+    per_rank = n // world
+    order = np.random.default_rng([seed, epoch]).permutation(n)[: per_rank * world][rank::world]
     for start in range(0, len(order), batch_size):
         yield order[start : start + batch_size]
 

@@ -3,7 +3,9 @@ Smooth-L1 on the future boxes, gradient clipping at norm 10, seeded; evaluated o
 every epoch, the best checkpoint kept.
 
 A run folder holds ``run.json`` (configuration), ``metrics.jsonl`` (one line per epoch),
-``last.pt`` (model, optimizer, epoch; written atomically after every epoch) and ``best.pt``.
+``last.pt`` (model, optimizer, epoch; written atomically after every epoch while the run is
+unfinished), ``best.pt`` and, once the last epoch is done, ``finished.json`` (the best metrics;
+``last.pt`` is then removed).
 ``resume=True`` continues from ``last.pt`` and, since each epoch's shuffle depends only on
 (seed, epoch), reaches the same result as an uninterrupted run. Under ``torchrun`` the model runs
 in DistributedDataParallel (gloo on CPU, nccl on CUDA); rank 0 evaluates and writes.
@@ -23,12 +25,14 @@ from tqdm import tqdm
 
 from dronecast.configs import TrainConfig
 from dronecast.errors import DronecastError
+from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import summarize
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 
 RUN_VERSION = 1
+FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
 
 
 def _atomic_save(obj, path: Path) -> None:
@@ -37,12 +41,24 @@ def _atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _distributed() -> tuple[int, int]:
-    """(rank, world size), starting the process group when run under torchrun."""
+def rank_device(device: str, env: dict[str, str] | None = None) -> str:
+    """The device of this process: under torchrun (``WORLD_SIZE`` > 1) a bare ``cuda`` becomes
+    ``cuda:<LOCAL_RANK>``, one GPU per process as PyTorch's DDP conventions have it."""
+    env = os.environ if env is None else env
+    if int(env.get("WORLD_SIZE", "1")) > 1 and device == "cuda":
+        return f"cuda:{int(env.get('LOCAL_RANK', '0'))}"
+    return device
+
+
+def _distributed(device: str) -> tuple[int, int, str]:
+    """(rank, world size, device), starting the process group when run under torchrun."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
+    device = rank_device(device)
     if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-    return (dist.get_rank(), world) if world > 1 else (0, 1)
+        if device.startswith("cuda"):
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    return (dist.get_rank(), world, device) if world > 1 else (0, 1, device)
 
 
 def predict(model: ResidualForecaster, data: ForecastData, device: str = "cpu", batch_size: int = 1024) -> torch.Tensor:
@@ -98,7 +114,7 @@ def train_model(
 ) -> dict:
     """Train (or resume) a run; returns the best train-eval metrics."""
     run_dir = Path(run_dir)
-    rank, world = _distributed()
+    rank, world, device = _distributed(device)
     desc = run_description(model_config, kalman, config, source or {})
     desc_path = run_dir / "run.json"
     if desc_path.is_file():
@@ -106,8 +122,10 @@ def train_model(
         if old != desc:
             raise DronecastError("this run folder holds a run with another configuration; choose a new --out",
                                  desc_path)
-        if not resume and (run_dir / "last.pt").is_file():
+        if not resume and ((run_dir / "last.pt").is_file() or (run_dir / FINISHED).is_file()):
             raise DronecastError("this run folder already has checkpoints; pass --resume to continue", run_dir)
+        if (run_dir / FINISHED).is_file():  # resuming a finished run: nothing left to do
+            return json.loads((run_dir / FINISHED).read_text())
     elif resume:
         raise DronecastError("nothing to resume: no run.json here", run_dir)
     if rank == 0:
@@ -124,12 +142,14 @@ def train_model(
         start_epoch, best = state["epoch"] + 1, state["best"]
         _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
     trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    label = f"{model_config.name} {config.horizon_steps * LABEL_PERIOD_S:.1f} s"
     loss_fn = torch.nn.SmoothL1Loss()
     for epoch in range(start_epoch, config.epochs):
         model.train()
         t0, seen, total = time.perf_counter(), 0, 0.0
         steps = list(batches(len(train_data), config.batch_size, config.seed, epoch, rank, world))
-        bar = tqdm(steps, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress or rank != 0, leave=False)
+        bar = tqdm(steps, desc=f"{label} epoch {epoch + 1}/{config.epochs}", disable=not progress or rank != 0,
+                   leave=False)
         for step, index in enumerate(bar):
             b = train_data.batch(index, device)
             pred = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
@@ -146,6 +166,7 @@ def train_model(
             total += float(loss.detach()) * len(index)
             bar.set_postfix(loss=f"{total / seen:.2e}", windows_s=f"{seen / (time.perf_counter() - t0):.0f}")
         if rank != 0:
+            dist.barrier()  # rank 0 evaluates and writes this epoch's checkpoint
             continue
         metrics = evaluate_model(model, eval_data, device)
         record = {"epoch": epoch + 1, "train_loss": total / max(seen, 1),
@@ -160,12 +181,27 @@ def train_model(
             f.write(json.dumps(record) + "\n")
         _atomic_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
                       "best": best}, run_dir / "last.pt")
+        if world > 1:
+            dist.barrier()
         if progress:
-            print(f"epoch {epoch + 1}: train loss {record['train_loss']:.3e}, eval ADE_C "
+            print(f"{label} epoch {epoch + 1}/{config.epochs}: train loss {record['train_loss']:.3e}, eval ADE_C "
                   f"{metrics['ade_center_px']:.2f} px, FDE_C {metrics['fde_center_px']:.2f} px")
-    if world > 1:
-        dist.barrier()
+    if rank == 0:
+        # finished: the marker first, then the resume state goes (an optimizer-laden last.pt is 3× best.pt)
+        _atomic_write_text(run_dir / FINISHED, json.dumps(best, indent=2) + "\n")
+        (run_dir / "last.pt").unlink(missing_ok=True)
     return best
+
+
+def run_finished(run_dir: str | Path) -> bool:
+    """Whether a run folder holds a finished run (its best checkpoint chosen, nothing to resume)."""
+    return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file()
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _truncate_metrics(path: Path, last_epoch: int) -> None:
