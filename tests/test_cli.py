@@ -96,14 +96,22 @@ def test_reproduce_writes_the_report(tmp_path):
     root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=5, duration_s=20.0, seed=2), workers=2)
     report = reproduce(root, tmp_path / "out", "demo", rows=("linear", "mlp"), progress=False)
     text = report.read_text()
-    for heading in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "Figure 1", "Figure 2", "Figure 3"):
+    assert text.startswith("# Residual Kalman Dynamics on synthetic FRED")
+    for heading in ("## The paper's claims", "## Table 1 — synthetic FRED", "## Table 2 — synthetic FRED",
+                    "## Table 3 — synthetic FRED", "## Table 4 — synthetic FRED", "Figure 1", "Figure 2", "Figure 3"):
         assert heading in text
+    assert "Where the measurements differ from the paper" in text
     for name in ("table1", "table2", "table3", "table4"):
         assert (tmp_path / "out" / f"{name}.tex").is_file()
     assert (tmp_path / "out" / "figures" / "figure1_forecasts.png").stat().st_size > 10_000
-    assert (tmp_path / "out" / "figures" / "figure2_frame_cstr.png").is_file()
+    assert (tmp_path / "out" / "figures" / "figure2_model_inputs.png").is_file()
+    assert (tmp_path / "out" / "figures" / "acceleration_by_velocity_test_decorrelated.png").is_file()
     table3 = (tmp_path / "out" / "table3.md").read_text()
-    assert table3.count("| Short (400 ms) |") == 2 and "%" in table3
+    # the CV and CA filters (fitted on each half) and the two learned rows
+    assert table3.count("| Short (400 ms) |") == 4 and "| Short (400 ms) | CA Opt. Kalman |" in table3
+    table4 = (tmp_path / "out" / "table4.md").read_text()
+    assert table4.count("| Mid (800 ms) |") == 8 and "CV Opt. Kalman (decorrelated training)" in table4
+    assert (tmp_path / "out" / "kalman_params_decorrelated.json").is_file()
     # a rerun redoes nothing: the cached stages are reused
     stamp = (tmp_path / "out" / "runs" / "random" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
     reproduce(root, tmp_path / "out", "demo", rows=("linear", "mlp"), progress=False)
@@ -140,3 +148,11 @@ def test_every_option_has_a_help_text():
     missing = [f"{name} {a.option_strings or a.dest}" for name, sub in parser._subparsers._group_actions[0].choices.items()
                for a in sub._actions if not a.help and not isinstance(a, argparse._HelpAction)]
     assert missing == []
+
+
+def test_analyze_refuses_a_missing_subset_folder(real_root, tmp_path):
+    out = _run(["analyze", "--data", str(real_root), "--parts", "train", "--subsets", str(tmp_path / "nosuch"),
+                "--out", str(tmp_path / "a")])
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+    assert "nosuch/train/decorrelated.json" in out.stderr and "dronecast decorrelate" in out.stderr
+    assert not (tmp_path / "a").exists()

@@ -63,7 +63,7 @@ def test_changed_configuration_is_refused(root, tmp_path):
                 workers=1, progress=False)
 
 
-def test_recording_without_events_is_reported(root, tmp_path):
+def test_recording_without_events_is_reported(root, tmp_path, capsys):
     copy = tmp_path / "fred"
     shutil.copytree(root, copy)
     rec = str(read_split_list(copy, "canonical", "train")[0])
@@ -73,6 +73,17 @@ def test_recording_without_events_is_reported(root, tmp_path):
     assert "no event file" in manifest["notes"][rec]
     assert not data.has_events[data.windows.recording == int(rec)].any()
     assert data.has_events[data.windows.recording != int(rec)].all()
+    # a model on this store skips those windows, counts them, and reads the right cutouts for the rest
+    from dronecast.residual.data import load_split
+    from dronecast.residual.model import ResidualConfig
+
+    shutil.copytree(tmp_path / "p", tmp_path / "stores" / "train-all")
+    loaded = load_split(ResidualConfig.from_name("cnn-cstr"), "train-all", 12, prepared=tmp_path / "stores")
+    kept = data.windows.recording != int(rec)
+    assert len(loaded) == int(kept.sum()) and not (loaded.windows.recording == int(rec)).any()
+    batch = loaded.batch(np.arange(len(loaded)))
+    np.testing.assert_array_equal(batch["image"].numpy(), data.inputs["cstr"][kept] / np.float32(255))
+    assert f"skipping {int((~kept).sum())} of {len(kept)} windows" in capsys.readouterr().err
 
 
 def test_open_missing(tmp_path):

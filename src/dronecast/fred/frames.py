@@ -5,7 +5,8 @@ darker blue for OFF (negative) and white for ON, as Prophesee's dark palette dra
 
 The ``<t_us>`` in the names is meant to be the label clock; as public FRED readers do, a constant
 offset (the difference of the first frame time and the first label time) is kept when it makes
-more frame names match label times (SPEC §1).
+more frame names match label times (SPEC §1). Whether a name marks the start or the end of its
+frame's 33 ms is not documented either; :func:`frame_at` picks frames that are safe under both.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ NEGATIVE_RGB = (64, 126, 200)
 POSITIVE_RGB = (255, 255, 255)
 FRAME_NAME = re.compile(r"Video_(\d+)_frame_(\d+)\.png$")
 MATCH_TOLERANCE_US = 1_000
+FRAME_PERIOD_US = 33_333  # one frame per label period
 
 
 def read_event_frame(path: str | Path, width: int = 1280, height: int = 720) -> np.ndarray:
@@ -99,6 +101,30 @@ def frame_clock_offset(frame_t_us: np.ndarray, label_t_us: np.ndarray) -> int:
     return candidate if matches(candidate) > matches(0) + max(2, len(frame_t_us) // 100) else 0
 
 
+def frames_on_label_clock(folder: str | Path, label_t_us: np.ndarray) -> tuple[np.ndarray, list[Path], int]:
+    """A recording's frame times moved onto the label clock, their paths, and the offset used (µs),
+    as :func:`frame_clock_offset` finds it against the recording's label times ``label_t_us``."""
+    frame_t, paths = list_event_frames(folder)
+    offset = frame_clock_offset(frame_t, np.asarray(label_t_us))
+    return frame_t + offset, paths, offset
+
+
+def frame_period_us(frame_t_us: np.ndarray) -> int:
+    """The accumulation period of a recording's frames: the median step between frame names (µs),
+    FRED's 33,333 µs when there are fewer than two frames."""
+    steps = np.diff(np.asarray(frame_t_us, dtype=np.int64))
+    steps = steps[steps > 0]
+    return int(np.median(steps)) if len(steps) else FRAME_PERIOD_US
+
+
 def frame_at(frame_label_t_us: np.ndarray, anchor_t_us: np.ndarray) -> np.ndarray:
-    """Index of the last frame at or before each anchor (−1 where there is none)."""
-    return np.searchsorted(frame_label_t_us, anchor_t_us, side="right") - 1
+    """Index of the latest frame that holds no event after each anchor (−1 where there is none).
+
+    FRED does not say whether a frame's name marks the start or the end of its accumulation. If it
+    were the start, the frame named at or just before t0 would hold up to one period of events after
+    t0. So a frame is usable only once its name plus one period is at or before t0: under the start
+    convention that is the newest frame that has ended; under the end convention it is one frame
+    older than necessary (≤ 33 ms staler), and under neither does an input see the future."""
+    frame_label_t_us = np.asarray(frame_label_t_us, dtype=np.int64)
+    ends = frame_label_t_us + frame_period_us(frame_label_t_us)
+    return np.searchsorted(ends, np.asarray(anchor_t_us, dtype=np.int64), side="right") - 1

@@ -20,6 +20,15 @@ SPLIT_FILES = {
 }
 
 
+SYNTHETIC_MARKER = "dronecast_synthetic.json"  # written by ``dronecast synth`` at the root it makes
+
+
+def dataset_label(root: str | Path) -> str:
+    """"synthetic FRED" for a root written by ``dronecast synth``, else "FRED": every report says
+    which one its numbers come from."""
+    return "synthetic FRED" if (Path(root) / SYNTHETIC_MARKER).is_file() else "FRED"
+
+
 def find_recordings(root: str | Path) -> dict[int, Path]:
     """Map recording id → recording folder, for both FRED layouts.
 

@@ -1,6 +1,7 @@
-"""Event-frame cutouts (SPEC §5): the FRED event frame at the anchor (the last one at or before
-t0), as three channels [negative, either, positive] (binary), halved to 640×360 by 2×2 means and
-cut to 64×64 around the final history box, zero outside the frame."""
+"""Event-frame cutouts (SPEC §5): the FRED event frame at the anchor (the latest one whose events
+all lie at or before t0, whichever end of its accumulation its name marks: see
+:func:`dronecast.fred.frames.frame_at`), as three channels [negative, either, positive] (binary),
+halved to 640×360 by 2×2 means and cut to 64×64 around the final history box, zero outside the frame."""
 
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ def event_frame_cutouts(
     frame_label_t_us: np.ndarray, frame_paths: list[Path], anchor_t_us: np.ndarray, center_px: np.ndarray,
     config: CutoutConfig = CutoutConfig(),
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Cutouts [N,3,size,size] float32 and a mask [N] of windows that had a frame at or before t0.
+    """Cutouts [N,3,size,size] float32 and a mask [N] of windows that had a frame ending by t0.
 
     Frames are decoded once each, however many windows use them."""
     index = frame_at(frame_label_t_us, np.asarray(anchor_t_us))

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from dronecast.errors import DronecastError
 from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
 from dronecast.fred.events import find_event_file, fingerprint, read_recording_events
-from dronecast.fred.frames import frame_clock_offset, list_event_frames
+from dronecast.fred.frames import frames_on_label_clock
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
@@ -92,13 +92,12 @@ def _prepare_recording(job) -> tuple[int, int, str]:
             outputs["cstr"] = _quantize(cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, windows.anchor_t_us, center_px, cut,
                                                      ev.width, ev.height))
     if "ef" in config.inputs:
-        frame_t, paths = list_event_frames(folder)
+        frame_t, paths, offset = frames_on_label_clock(folder, windows.anchor_t_us)
         if not paths:
             notes.append("no event frames: windows kept without EF inputs")
             has_events[:] = False
         else:
-            offset = frame_clock_offset(frame_t, windows.anchor_t_us)
-            cutouts, found = event_frame_cutouts(frame_t + offset, paths, windows.anchor_t_us, center_px, cut)
+            cutouts, found = event_frame_cutouts(frame_t, paths, windows.anchor_t_us, center_px, cut)
             outputs["ef"] = _quantize(cutouts)
             has_events &= found
             notes.append(f"frame-name clock offset {offset} µs")

@@ -20,6 +20,7 @@ from dronecast.residual.train import load_model, predict, run_finished, train_mo
 from dronecast.windows import SplitConfig
 
 ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")
+BASELINES = ("cv_kalman", "ca_kalman", "last_four")
 
 
 @dataclass(frozen=True)
@@ -64,10 +65,14 @@ class Experiment:
         return load_split(config, part, horizon_steps(horizon), data=self.root, prepared=prepared,
                           split=self.config.split, subset=subset)
 
+    def run_dir(self, row: str, horizon: float, training: str = "canonical") -> Path:
+        """The run folder of a row trained on ``training`` windows (canonical, decorrelated, random)."""
+        return self.out / "runs" / training / f"{row}-{horizon:g}"
+
     def model(self, row: str, horizon: float, training: str = "canonical",
               train_subset: Path | None = None) -> ResidualForecaster:
         """The trained model of a row (trained now unless its run has finished)."""
-        run = self.out / "runs" / training / f"{row}-{horizon:g}"
+        run = self.run_dir(row, horizon, training)
         if not run_finished(run):
             steps = horizon_steps(horizon)
             source = {"data": str(self.root), "prepared": str(self.prepared) if self.prepared else None,
@@ -79,8 +84,9 @@ class Experiment:
         return load_model(run)[0]
 
     def score(self, models: dict[str, ResidualForecaster], horizon: float, test_subset: Path | None = None,
-              baselines: bool = True) -> dict[str, dict]:
-        """Metrics of the models (and the baselines) on the test windows (or a subset of them)."""
+              baselines: tuple[str, ...] = BASELINES, kalman: dict | None = None) -> dict[str, dict]:
+        """Metrics of the models and the named baselines (filters with ``kalman``'s parameters, by
+        default the experiment's) on the test windows, or a subset of them."""
         predictions, windows = {}, None
         for row, model in models.items():
             test = self.data(row, "test", horizon, test_subset, scored=True)
@@ -88,7 +94,8 @@ class Experiment:
             predictions[row] = predict(model, test, self.config.device)
         if windows is None:
             windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
-        forecasters = {**(baseline_forecasters(self.kalman) if baselines else {}), **predictions}
+        chosen = {k: f for k, f in baseline_forecasters(kalman or self.kalman).items() if k in baselines}
+        forecasters = {**chosen, **predictions}
         results = evaluate(forecasters, windows, [horizon])[f"{horizon:g}"]
         return {name: {k: v for k, v in m.items() if k != "curves"} for name, m in results.items()}
 

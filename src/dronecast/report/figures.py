@@ -25,46 +25,66 @@ def binned_field(keys: np.ndarray, acc: np.ndarray, edges_x: np.ndarray, edges_y
     return mean, count
 
 
+def _reference_length(largest: float) -> float:
+    """A round arrow length (1, 2 or 5 × 10^k) not above ``largest``, for the arrow key."""
+    if not largest > 0:
+        return 1.0
+    power = 10 ** np.floor(np.log10(largest))
+    return float(max(m * power for m in (1, 2, 5) if m * power <= largest))
+
+
 def _field_plot(path: Path, edges_x, edges_y, mean, count, xlabel, ylabel, title, invert_y: bool) -> None:
-    fig, ax = plt.subplots(figsize=(8, 5), dpi=120)
+    fig, ax = plt.subplots(figsize=(8, 5.2), dpi=120)
     shade = ax.pcolormesh(edges_x, edges_y, count, cmap="Greys", shading="flat")
-    fig.colorbar(shade, ax=ax, label="windows per cell")
+    fig.colorbar(shade, ax=ax, label="windows per cell", pad=0.02)
     cx, cy = (edges_x[:-1] + edges_x[1:]) / 2, (edges_y[:-1] + edges_y[1:]) / 2
     gx, gy = np.meshgrid(cx, cy)
     ok = count > 0
     magnitude = np.linalg.norm(mean, axis=-1)
-    # angles="xy" draws the vectors in data coordinates, so they follow the inverted image y axis
+    largest = float(magnitude[ok].max()) if ok.any() else 1.0
+    cell = min(edges_x[1] - edges_x[0], edges_y[1] - edges_y[0])
+    # the longest arrow spans 90 % of a cell around its centre, so every arrow stays in its cell and
+    # in the axes; angles="xy" draws the vectors in data coordinates (they follow an inverted y axis)
+    scale = largest / (0.9 * cell) if largest > 0 else 1.0
     arrows = ax.quiver(gx[ok], gy[ok], mean[..., 0][ok], mean[..., 1][ok], magnitude[ok], cmap="viridis",
-                       angles="xy", pivot="middle")
-    fig.colorbar(arrows, ax=ax, label="mean |a| (px/s²)")
+                       angles="xy", scale_units="xy", scale=scale, pivot="middle", width=0.004)
+    fig.colorbar(arrows, ax=ax, label="mean |a| (px/s²)", pad=0.02)
+    reference = _reference_length(largest)
+    ax.quiverkey(arrows, X=0.82, Y=1.03, U=reference, label=f"arrow length: {reference:g} px/s²", labelpos="E",
+                 coordinates="axes", fontproperties={"size": 8})
+    ax.set_xlim(edges_x[0], edges_x[-1])
+    ax.set_ylim(edges_y[0], edges_y[-1])
     if invert_y:
         ax.invert_yaxis()
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10, loc="left")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
 def acceleration_fields(c0_px: np.ndarray, v0_px_s: np.ndarray, acc_px_s2: np.ndarray, out_dir: str | Path,
-                        label: str = "", bins: tuple[int, int] = (16, 9)) -> list[Path]:
+                        label: str = "", bins: tuple[int, int] = (16, 9), dataset: str = "") -> list[Path]:
     """Write the two acceleration fields as PNG: mean fitted acceleration per bin of anchor position
-    and per bin of anchor velocity (arrows: direction and magnitude; shading: sample count)."""
+    and per bin of anchor velocity (arrows: direction and magnitude, with a length key; shading:
+    sample count). ``label`` names the windows (e.g. ``train_decorrelated``), ``dataset`` the data."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     suffix = f"_{label}" if label else ""
+    what = " ".join(x for x in (dataset, label.replace("_", ", ")) if x)
+    n = f"{len(c0_px):,} windows"
     ex, ey = np.linspace(0, FRAME[0], bins[0] + 1), np.linspace(0, FRAME[1], bins[1] + 1)
     mean, count = binned_field(c0_px, acc_px_s2, ex, ey)
     position = out_dir / f"acceleration_by_position{suffix}.png"
     _field_plot(position, ex, ey, mean, count, "anchor x (px)", "anchor y (px)",
-                f"Mean fitted acceleration by anchor position {label}".strip(), invert_y=True)
+                f"{what} ({n})\nmean fitted acceleration by anchor position".strip(), invert_y=True)
     limit = float(np.percentile(np.abs(v0_px_s), 98)) if len(v0_px_s) else 1.0
     ev = np.linspace(-limit, limit, 13)
     mean_v, count_v = binned_field(v0_px_s, acc_px_s2, ev, ev)
     velocity = out_dir / f"acceleration_by_velocity{suffix}.png"
     _field_plot(velocity, ev, ev, mean_v, count_v, "anchor vx (px/s)", "anchor vy (px/s)",
-                f"Mean fitted acceleration by anchor velocity {label}".strip(), invert_y=False)
+                f"{what} ({n})\nmean fitted acceleration by anchor velocity (central 98 %)".strip(), invert_y=False)
     return [position, velocity]
 
 
@@ -76,11 +96,14 @@ def _box_patch(ax, box, colour, width=1.2):
     ax.add_patch(plt.Rectangle((cx - w / 2, cy - h / 2), w, h, fill=False, edgecolor=colour, linewidth=width))
 
 
-def forecast_examples(path: str | Path, examples: list[dict]) -> Path:
+def forecast_examples(path: str | Path, examples: list[dict], residual_name: str = "residual") -> Path:
     """Figure 1: forecasts over event-frame backdrops. Each example holds ``backdrop`` (RGB or None),
-    boxes in px (cx, cy, w, h): ``history`` [S,4], ``truth``, ``kalman``, ``residual`` [T,4], and ``title``."""
+    boxes in px (cx, cy, w, h): ``history`` [S,4], ``truth``, ``kalman``, ``residual`` [T,4], and ``title``.
+    Lines trace the box centres, rectangles are the last box of each; ``residual_name`` names the model."""
     path = Path(path)
-    fig, axes = plt.subplots(1, len(examples), figsize=(4 * len(examples), 3.2), dpi=120, squeeze=False)
+    fig, axes = plt.subplots(1, len(examples), figsize=(4 * len(examples), 3.6), dpi=120, squeeze=False)
+    labels = {"history": "history (13 boxes)", "truth": "ground truth", "kalman": "CV Kalman",
+              "residual": residual_name}
     for ax, ex in zip(axes[0], examples, strict=True):
         pts = np.concatenate([ex["history"], ex["truth"], ex["kalman"], ex["residual"]])[:, :2]
         lo, hi = pts.min(0) - 60, pts.max(0) + 60
@@ -90,31 +113,43 @@ def forecast_examples(path: str | Path, examples: list[dict]) -> Path:
             ax.set_facecolor((30 / 255, 37 / 255, 52 / 255))
         for key, colour in (("history", HISTORY), ("truth", TRUTH), ("kalman", KALMAN), ("residual", RESIDUAL)):
             boxes = ex[key]
-            ax.plot(boxes[:, 0], boxes[:, 1], "-", color=colour, linewidth=1.5, label=key)
+            ax.plot(boxes[:, 0], boxes[:, 1], "-", color=colour, linewidth=1.5, label=labels[key])
             _box_patch(ax, boxes[-1], colour)
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(hi[1], lo[1])
         ax.set_title(ex["title"], fontsize=8)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    axes[0, 0].legend(fontsize=6, loc="upper left")
-    fig.tight_layout()
+        ax.set_xlabel("x (px)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].set_ylabel("y (px)", fontsize=8)
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path)
     plt.close(fig)
     return path
 
 
-def frame_and_cstr(path: str | Path, frame_rgb: np.ndarray, cstr: np.ndarray, title: str = "") -> Path:
-    """Figure 2: an event frame beside the CSTR [3,H,W] of the same trailing window."""
+def model_inputs(path: str | Path, frame_rgb: np.ndarray, region_px: tuple[int, int, int], ef: np.ndarray,
+                 cstr: np.ndarray, title: str = "") -> Path:
+    """Figure 2: the event frame of a window with its cutout region (x0, y0, side in frame px) drawn,
+    beside the two 64×64 inputs the CNN rows see there: the event-frame cutout and the CSTR cutout
+    ([3,S,S] in [0, 1] each, shown as RGB)."""
     path = Path(path)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3), dpi=120)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), dpi=120, gridspec_kw={"width_ratios": [16 / 9 * 1.4, 1, 1]})
     axes[0].imshow(frame_rgb)
-    axes[0].set_title("event frame")
-    axes[1].imshow(np.clip(cstr.transpose(1, 2, 0), 0, 1))
-    axes[1].set_title("CSTR (R: mean t̃ negative, G: count, B: mean t̃ positive)")
+    x0, y0, side = region_px
+    axes[0].add_patch(plt.Rectangle((x0, y0), side, side, fill=False, edgecolor="#f2d21b", linewidth=1.2))
+    axes[0].set_title("event frame (33 ms), cutout region in yellow", fontsize=9)
+    axes[0].set_xlabel("x (px)", fontsize=8)
+    axes[0].set_ylabel("y (px)", fontsize=8)
+    axes[1].imshow(np.clip(ef.transpose(1, 2, 0), 0, 1), interpolation="nearest")
+    axes[1].set_title("EF input (R: negative, G: any, B: positive)", fontsize=8)
+    axes[2].imshow(np.clip(cstr.transpose(1, 2, 0), 0, 1), interpolation="nearest")
+    axes[2].set_title("CSTR input (R: mean t̃ neg., G: count / max,\nB: mean t̃ pos.)", fontsize=8)
+    for ax in axes[1:]:
+        ax.set_xlabel(f"input px (1 px = {side // ef.shape[-1]} frame px)", fontsize=8)
     for ax in axes:
-        ax.set_xticks([])
-        ax.set_yticks([])
+        ax.tick_params(labelsize=7)
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()

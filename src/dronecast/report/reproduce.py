@@ -2,16 +2,18 @@
 
 Stages, in ``out/``: ``kalman_params.json`` (CV and CA noise fitted on the train part), Table 1
 (``runs/canonical``), decorrelated and random subsets of the train and test parts (``subsets/``),
-the motion-prior analysis with Table 2 and the acceleration fields (Figure 3), Table 3 (rows trained
-on the decorrelated vs the random half, canonical test), Table 4 (rows trained on canonical and on
-decorrelated data, evaluated on the decorrelated test subset vs the canonical test), Figure 1
-(forecasts over event frames) and Figure 2 (an event frame beside its CSTR), then ``report.md``.
-A stage whose output exists is skipped, so an interrupted run redoes only what was unfinished.
+the motion-prior analysis with Table 2 and the acceleration fields (Figure 3, train and test),
+Table 3 (rows, and filters fitted, on the decorrelated vs the random half; canonical test), Table 4
+(rows and filters from canonical and from decorrelated training, on the decorrelated test subset vs
+the canonical test), Figure 1 (forecasts over event frames) and Figure 2 (the model inputs of one
+window), then ``report.md`` with the paper's claims checked against the measured tables. A stage
+whose output exists is skipped, so an interrupted run redoes only what was unfinished.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -26,13 +28,16 @@ from dronecast.diagnostics.subsets import save_subset, subset_mask
 from dronecast.errors import DronecastError
 from dronecast.fit_kalman import fit_kalman_noise
 from dronecast.fred.events import find_event_file, read_recording_events
-from dronecast.fred.frames import frame_at, list_event_frames
-from dronecast.fred.layout import find_recordings
+from dronecast.fred.frames import frame_at, frames_on_label_clock
+from dronecast.fred.layout import dataset_label, find_recordings
+from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
+from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.kalman import kalman_forecast
-from dronecast.kalman_params import PRESETS, save_kalman_params
+from dronecast.kalman_params import PRESETS, load_kalman_params, save_kalman_params
 from dronecast.metrics import to_pixels
+from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import Experiment, ExperimentConfig
-from dronecast.report.figures import acceleration_fields, forecast_examples, frame_and_cstr
+from dronecast.report.figures import acceleration_fields, forecast_examples, model_inputs
 from dronecast.report.table1 import SCALES, write_table1
 from dronecast.report.tables import (
     METHOD_ROWS,
@@ -42,10 +47,51 @@ from dronecast.report.tables import (
     table2_latex,
     table2_markdown,
 )
-from dronecast.residual.train import predict
-from dronecast.windows import split_windows
+from dronecast.residual.train import predict, run_finished
+from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
+FILTERS = ("cv_kalman", "ca_kalman")
+TRAININGS = ("canonical", "decorrelated", "random")
+STAGES = 7
+
+
+class _Progress:
+    """Stage lines with the elapsed time and, once a training run has finished, an estimate of the
+    time left from the mean time of the runs trained so far."""
+
+    def __init__(self, enabled: bool, runs_total: int) -> None:
+        self.enabled, self.runs_total = enabled, runs_total
+        self.start, self.fresh, self.fresh_s = time.perf_counter(), 0, 0.0
+        self.runs: set[str] = set()
+        self.stage = ""
+
+    def _line(self, text: str) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.start
+        parts = [text, f"{_duration(elapsed)} elapsed"]
+        if self.fresh:
+            left = self.fresh_s / self.fresh * max(self.runs_total - len(self.runs), 0)
+            parts.append(f"training runs {len(self.runs)}/{self.runs_total}, about {_duration(left)} of training left")
+        print(f"[reproduce] {' · '.join(parts)}", flush=True)
+
+    def begin(self, number: int, name: str) -> None:
+        self.stage = f"{number}/{STAGES} {name}"
+        self._line(self.stage)
+
+    def trained(self, label: str, seconds: float | None) -> None:
+        """Run ``label`` is available: ``seconds`` it took to train now, None when it was cached."""
+        self.runs.add(label)
+        if seconds is not None:
+            self.fresh += 1
+            self.fresh_s += seconds
+            self._line(f"{self.stage}: {label} trained")
+
+
+def _duration(seconds: float) -> str:
+    minutes, s = divmod(int(round(seconds)), 60)
+    return f"{minutes} min {s:02d} s" if minutes else f"{s} s"
 
 
 def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: str = "cpu",
@@ -55,54 +101,75 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     out.mkdir(parents=True, exist_ok=True)
     base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows))
     _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows)})
-    _say(progress, "1/7 Kalman noise")
+    dataset = dataset_label(root)
+    bar = _Progress(progress, len(base.rows) * len(base.horizons) * len(TRAININGS))
+    bar.begin(1, "Kalman noise")
     kalman_path = _fit_kalman(root, out, base, FIT_STEPS[scale], progress)
     config = replace(base, kalman_params=str(kalman_path))
     exp = Experiment(root, out, config, workers, progress)
-    _say(progress, "2/7 Table 1")
-    table1 = {f"{h:g}": exp.score({r: exp.model(r, h) for r in config.rows}, h) for h in config.horizons}
+
+    def model(row: str, h: float, training: str = "canonical", subset: Path | None = None):
+        cached = run_finished(exp.run_dir(row, h, training))
+        t0 = time.perf_counter()
+        trained = exp.model(row, h, training, subset)
+        bar.trained(f"{row} {h:g} s ({training} training)", None if cached else time.perf_counter() - t0)
+        return trained
+
+    bar.begin(2, "Table 1")
+    table1 = {f"{h:g}": exp.score({r: model(r, h) for r in config.rows}, h) for h in config.horizons}
     write_table1(out, table1)
-    _say(progress, "3/7 decorrelation")
+    bar.begin(3, "decorrelation")
     subsets = {part: _subsets(root, out, config, part) for part in ("train", "test")}
-    _say(progress, "4/7 motion priors (Table 2, Figure 3)")
-    table2 = _analysis(root, out, config, subsets)
-    _say(progress, "5/7 Table 3")
-    table3 = []
+    bar.begin(4, "motion priors (Table 2, Figure 3)")
+    table2 = _analysis(root, out, config, subsets, dataset)
+    bar.begin(5, "Table 3")
+    filters = {t: load_kalman_params(_fit_kalman(root, out, base, FIT_STEPS[scale], progress, t,
+                                                 subsets["train"][t])) for t in ("decorrelated", "random")}
+    filters["canonical"] = exp.kalman
+    table3: dict[str, dict] = {}
     for h in config.horizons:
-        for row in config.rows:
-            dec = exp.score({row: exp.model(row, h, "decorrelated", subsets["train"]["decorrelated"])}, h,
-                            baselines=False)[row]
-            ran = exp.score({row: exp.model(row, h, "random", subsets["train"]["random"])}, h, baselines=False)[row]
-            table3.append((_horizon(h), METHOD_ROWS[row][1], dec, ran))
-    _write(out, "table3", relative_markdown(table3), relative_latex(table3))
-    _say(progress, "6/7 Table 4")
-    table4 = []
+        by_training = {}
+        for t in ("decorrelated", "random"):
+            models = {r: model(r, h, t, subsets["train"][t]) for r in config.rows}
+            by_training[t] = exp.score(models, h, baselines=FILTERS, kalman=filters[t])
+        table3[f"{h:g}"] = {r: (by_training["decorrelated"][r], by_training["random"][r])
+                            for r in (*FILTERS, *config.rows)}
+    _write_relative(out, "table3", [(_horizon(h), r, *v) for h, rs in table3.items() for r, v in rs.items()])
+    bar.begin(6, "Table 4")
+    table4: dict[str, dict] = {}
     for h in config.horizons:
-        for training in ("canonical", "decorrelated"):
-            for row in config.rows:
-                model = exp.model(row, h, training, subsets["train"]["decorrelated"] if training != "canonical"
-                                  else None)
-                on_dec = exp.score({row: model}, h, subsets["test"]["decorrelated"], baselines=False)[row]
-                on_can = exp.score({row: model}, h, baselines=False)[row]
-                table4.append((_horizon(h), f"{METHOD_ROWS[row][1]} ({training} training)", on_dec, on_can))
-    _write(out, "table4", relative_markdown(table4), relative_latex(table4))
-    _say(progress, "7/7 Figures 1 and 2")
-    figures = _figures(root, out, exp, config)
-    return _report(out, scale, table1, table2, figures)
+        entries = {}
+        for t in ("canonical", "decorrelated"):
+            models = {r: model(r, h, t, subsets["train"][t] if t != "canonical" else None) for r in config.rows}
+            on_dec = exp.score(models, h, subsets["test"]["decorrelated"], baselines=FILTERS, kalman=filters[t])
+            on_can = exp.score(models, h, baselines=FILTERS, kalman=filters[t])
+            entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTERS, *config.rows)}
+        table4[f"{h:g}"] = entries
+    _write_relative(out, "table4", [(_horizon(h), r, *v, t) for h, es in table4.items() for (r, t), v in es.items()])
+    bar.begin(7, "Figures 1 and 2")
+    figures = _figures(root, out, exp, config, dataset)
+    claims = table1_claims(table1) + table2_claims(table2) + table3_claims(table3) + table4_claims(table4)
+    (out / "claims.md").write_text(claims_markdown(claims, dataset))
+    return _report(out, scale, dataset, table1, table2, figures)
 
 
-def _say(progress: bool, text: str) -> None:
-    if progress:
-        print(f"[reproduce] {text}", flush=True)
-
-
-def _horizon(h: float) -> str:
+def _horizon(h: float | str) -> str:
+    h = float(h)
     return f"{'Short' if h < 0.6 else 'Mid'} ({round(h * 1000)} ms)"
 
 
 def _write(out: Path, name: str, markdown: str, latex: str) -> None:
     (out / f"{name}.md").write_text(markdown)
     (out / f"{name}.tex").write_text(latex)
+
+
+def _write_relative(out: Path, name: str, entries: list[tuple]) -> None:
+    """Tables 3 and 4: (horizon, row, value, reference[, training]) → "value (±x %)" cells."""
+    labelled = []
+    for horizon, row, value, reference, *training in entries:
+        label = METHOD_ROWS[row][0] if row in FILTERS else METHOD_ROWS[row][1]
+        labelled.append((horizon, label + (f" ({training[0]} training)" if training else ""), value, reference))
+    _write(out, name, relative_markdown(labelled), relative_latex(labelled))
 
 
 def _check_config(out: Path, wanted: dict) -> None:
@@ -115,14 +182,19 @@ def _check_config(out: Path, wanted: dict) -> None:
     path.write_text(json.dumps(wanted, indent=2) + "\n")
 
 
-def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, progress: bool) -> Path:
-    path = out / "kalman_params.json"
+def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, progress: bool,
+                training: str = "canonical", subset: Path | None = None) -> Path:
+    """CV and CA noise fitted from the presets on the train part (or a subset of it), cached."""
+    path = out / ("kalman_params.json" if training == "canonical" else f"kalman_params_{training}.json")
     if path.is_file():
         return path
     windows, _ = split_windows(root, "train", config.split)
+    if subset is not None:
+        windows = windows.take(subset_mask(subset, windows, root, config.split.split, "train"))
     fitted = {model: fit_kalman_noise(windows, PRESETS["fred-paper"][model], FitConfig(max_steps=steps),
                                       progress=progress).params for model in ("cv", "ca")}
-    save_kalman_params(path, fitted, {"data": str(root), "part": "train", "windows": len(windows)})
+    save_kalman_params(path, fitted, {"data": str(root), "part": "train", "training": training,
+                                      "windows": len(windows)})
     return path
 
 
@@ -142,7 +214,7 @@ def _subsets(root: Path, out: Path, config: ExperimentConfig, part: str) -> dict
     return paths
 
 
-def _analysis(root: Path, out: Path, config: ExperimentConfig, subsets: dict) -> dict:
+def _analysis(root: Path, out: Path, config: ExperimentConfig, subsets: dict, dataset: str) -> dict:
     stats = {}
     for part in ("train", "test"):
         windows, _ = split_windows(root, part, config.split)
@@ -150,15 +222,39 @@ def _analysis(root: Path, out: Path, config: ExperimentConfig, subsets: dict) ->
         x = prior_features(c0, v0)
         mask = subset_mask(subsets[part]["decorrelated"], windows, root, config.split.split, part)
         stats[part] = {"before": predictability(x, acc), "after": predictability(x[mask], acc[mask])}
-        if part == "train":
-            acceleration_fields(c0, v0, acc, out / "figures", "train")
-            acceleration_fields(c0[mask], v0[mask], acc[mask], out / "figures", "train_decorrelated")
+        acceleration_fields(c0, v0, acc, out / "figures", part, dataset=dataset)
+        acceleration_fields(c0[mask], v0[mask], acc[mask], out / "figures", f"{part}_decorrelated", dataset=dataset)
     _write(out, "table2", table2_markdown(stats), table2_latex(stats))
     (out / "motion_prior.json").write_text(json.dumps(stats, indent=2) + "\n")
     return stats
 
 
-def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig) -> dict[str, Path]:
+def distinct_examples(windows: Windows, gain: np.ndarray, count: int = 4) -> list[int]:
+    """``count`` windows with the largest ``gain``, each from a track not shown yet (recording and
+    track id); when there are fewer tracks, windows of one track whose spans (37 boxes) do not overlap."""
+    order = np.argsort(-np.asarray(gain), kind="stable")
+    picked: list[int] = []
+    tracks: set[tuple[int, int]] = set()
+    for i in order:
+        key = (int(windows.recording[i]), int(windows.track[i]))
+        if key not in tracks:
+            picked.append(int(i))
+            tracks.add(key)
+        if len(picked) == count:
+            return picked
+    span_us = float((windows.future_t_s[:, -1] - windows.history_t_s[:, 0]).max()) * 1e6 if len(windows) else 0.0
+    for i in order:
+        if len(picked) == count:
+            break
+        same = [j for j in picked if (windows.recording[j], windows.track[j]) == (windows.recording[i],
+                                                                                 windows.track[i])]
+        if int(i) not in picked and all(abs(int(windows.anchor_t_us[i]) - int(windows.anchor_t_us[j])) > span_us
+                                        for j in same):
+            picked.append(int(i))
+    return picked
+
+
+def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, dataset: str) -> dict[str, Path]:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     horizon = max(config.horizons)
@@ -173,84 +269,77 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig) -
     err = lambda p: torch.linalg.vector_norm(to_pixels(p - fb)[..., :2], dim=-1).mean(1)  # noqa: E731
     gain = (err(cv) - err(residual)).numpy()
     folders = find_recordings(root)
-    # the four windows the residual improves most, from distinct recordings first
-    order = np.argsort(-gain)
-    picked, seen = [], set()
-    for i in order:
-        if int(w.recording[i]) not in seen:
-            picked.append(int(i))
-            seen.add(int(w.recording[i]))
-    picked = (picked + [int(i) for i in order if int(i) not in picked])[:4]
+    frames = {}  # recording → (frame times on the label clock, paths), found as prepare finds them
+    for rec in np.unique(w.recording):
+        times, paths, _ = frames_on_label_clock(folders[int(rec)], w.anchor_t_us[w.recording == rec])
+        frames[int(rec)] = (times, paths)
+    picked = distinct_examples(w, gain)
+    name = " ".join(METHOD_ROWS[row])
     examples = []
     for i in picked:
-        rec = int(w.recording[i])
-        times, paths = list_event_frames(folders[rec])
-        k = int(frame_at(times, np.array([w.anchor_t_us[i]]))[0]) if len(times) else -1
+        rec, t0 = int(w.recording[i]), int(w.anchor_t_us[i])
+        times, paths = frames[rec]
+        k = int(frame_at(times, np.array([t0]))[0])
         backdrop = np.asarray(Image.open(paths[k]).convert("RGB")) if k >= 0 else None
-        boxes = {name: to_pixels(t[i]).numpy() for name, t in
+        boxes = {key: to_pixels(t[i]).numpy() for key, t in
                  (("history", hb), ("truth", fb), ("kalman", cv), ("residual", residual))}
-        title = f"recording {rec}, t0 = {w.anchor_t_us[i] / 1e6:.2f} s"
+        title = f"recording {rec}, track {int(w.track[i])}, t0 = {t0 / 1e6:.2f} s"
         examples.append({"backdrop": backdrop, **boxes, "title": title})
-    figures = {"figure1": forecast_examples(fig_dir / "figure1_forecasts.png", examples)}
-    i = int(np.argsort(-gain)[0])
-    folder = folders[int(w.recording[i])]
-    times, paths = list_event_frames(folder)
-    if find_event_file(folder) is not None and len(times):
-        t0 = int(w.anchor_t_us[i])
-        ev = read_recording_events(folder).window(t0 - 400_000, t0 + 1)
-        frame = np.asarray(Image.open(paths[int(frame_at(times, np.array([t0]))[0])]).convert("RGB"))
-        figures["figure2"] = frame_and_cstr(fig_dir / "figure2_frame_cstr.png", frame, _full_cstr(ev, t0),
-                                            f"recording {int(w.recording[i])}, t0 = {t0 / 1e6:.2f} s, W = 400 ms")
+    figures = {"figure1": forecast_examples(fig_dir / "figure1_forecasts.png", examples, f"residual: {name}")}
+    i = picked[0]
+    rec, t0 = int(w.recording[i]), int(w.anchor_t_us[i])
+    times, paths = frames[rec]
+    k = int(frame_at(times, np.array([t0]))[0])
+    if find_event_file(folders[rec]) is not None and k >= 0:
+        cut = CutoutConfig()
+        centre = to_pixels(hb[i, -1]).numpy()[None, :2]
+        ev = read_recording_events(folders[rec]).window(t0 - cut.window_us, t0 + 1)
+        cstr = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, np.array([t0]), centre, cut, ev.width, ev.height)[0]
+        ef = event_frame_cutouts(times, paths, np.array([t0]), centre, cut)[0][0]
+        x0, y0 = cutout_origin(centre, cut)[0] * cut.scale
+        frame = np.asarray(Image.open(paths[k]).convert("RGB"))
+        figures["figure2"] = model_inputs(fig_dir / "figure2_model_inputs.png", frame,
+                                          (int(x0), int(y0), cut.size * cut.scale), ef, cstr,
+                                          f"{dataset}, recording {rec}, t0 = {t0 / 1e6:.2f} s: the CNN rows' inputs "
+                                          f"(CSTR over the last {cut.window_s * 1000:.0f} ms)")
     return figures
 
 
-def _full_cstr(ev, t0: int, window_us: int = 400_000) -> np.ndarray:
-    """Full-frame CSTR for a figure (count normalized by the frame's largest count)."""
-    h, w = ev.height, ev.width
-    start = t0 - window_us
-    img = np.zeros((3, h, w))
-    count = np.zeros((2, h * w))
-    rel = np.zeros((2, h * w))
-    pix = ev.y.astype(np.int64) * w + ev.x
-    for pol in (0, 1):
-        sel = ev.p == pol
-        np.add.at(count[pol], pix[sel], 1)
-        np.add.at(rel[pol], pix[sel], (ev.t_us[sel] - start) / window_us)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        img[0] = np.where(count[0] > 0, rel[0] / count[0], 0).reshape(h, w)
-        img[2] = np.where(count[1] > 0, rel[1] / count[1], 0).reshape(h, w)
-    total = count.sum(0)
-    img[1] = (total / total.max() if total.max() > 0 else total).reshape(h, w)
-    return img
-
-
-def _report(out: Path, scale: str, table1: dict, table2: dict, figures: dict) -> Path:
+def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, figures: dict) -> Path:
+    synthetic = dataset != "FRED"
     parts = [
-        "# Residual Kalman Dynamics on FRED — reproduction report", "",
+        f"# Residual Kalman Dynamics on {dataset} — reproduction report", "",
+        *([f"Every number and figure below comes from **{dataset}** written by `dronecast synth`: none is a "
+           "result on the real FRED dataset.", ""] if synthetic else []),
         f"Scale: `{scale}`. Every figure below was computed by `dronecast reproduce`; LaTeX versions of the "
         "tables are beside this file (`table*.tex`).", "",
-        "## Table 1 — canonical split", "", table1_markdown(table1),
-        "## Table 2 — motion-prior predictability before → after decorrelation", "", table2_markdown(table2),
-        "## Table 3 — trained on the decorrelated half vs the random half (canonical test)", "",
-        "Values: trained on the decorrelated half; % relative to training on the random half (positive = worse).",
+        "## The paper's claims on these measurements", "", (out / "claims.md").read_text(),
+        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1),
+        f"## Table 2 — {dataset}: motion-prior predictability before → after decorrelation", "",
+        table2_markdown(table2),
+        f"## Table 3 — {dataset}: trained on the decorrelated half vs the random half (canonical test)", "",
+        "Values: trained (learned rows) or fitted (Kalman filters) on the decorrelated half of the train windows; "
+        "% relative to the same row trained on the random half. Positive = worse: higher ADE/FDE, lower mIoU.",
         "", (out / "table3.md").read_text(),
-        "## Table 4 — evaluated on the decorrelated test subset", "",
-        "Values on the decorrelated test subset; % relative to the same model on the canonical test split.", "",
+        f"## Table 4 — {dataset}: evaluated on the decorrelated test subset", "",
+        "Values on the decorrelated test subset; % relative to the same model on the canonical test split. "
+        "Positive = worse: higher ADE/FDE, lower mIoU. Rows trained (or filters fitted) on the canonical and "
+        "on the decorrelated train windows.", "",
         (out / "table4.md").read_text(),
         "## Figures", "",
     ]
     if "figure1" in figures:
-        parts += ["Figure 1 — history blue, ground truth green, CV Kalman cyan, residual yellow:", "",
+        parts += [f"Figure 1 — {dataset}: four test tracks where the residual gains most over the CV filter "
+                  "(centre traces; rectangles: last box):", "",
                   f"![forecasts]({figures['figure1'].relative_to(out)})", ""]
     if "figure2" in figures:
-        parts += ["Figure 2 — an event frame beside its CSTR:", "",
-                  f"![frame and CSTR]({figures['figure2'].relative_to(out)})", ""]
-    parts += ["Figure 3 — mean fitted acceleration by anchor position and velocity (train, before and after "
-              "decorrelation):", ""]
-    for name in ("train", "train_decorrelated"):
-        parts += [f"![position](figures/acceleration_by_position_{name}.png)",
-                  f"![velocity](figures/acceleration_by_velocity_{name}.png)", ""]
+        parts += [f"Figure 2 — {dataset}: the event frame of one window and the two 64×64 inputs the CNN rows see "
+                  "there:", "", f"![model inputs]({figures['figure2'].relative_to(out)})", ""]
+    parts += [f"Figure 3 — {dataset}: mean fitted acceleration by anchor position and by anchor velocity, "
+              "train and test, before and after decorrelation:", ""]
+    for name in ("train", "train_decorrelated", "test", "test_decorrelated"):
+        parts += [f"![position, {name}](figures/acceleration_by_position_{name}.png)",
+                  f"![velocity, {name}](figures/acceleration_by_velocity_{name}.png)", ""]
     path = out / "report.md"
     path.write_text("\n".join(parts) + "\n")
     return path
-

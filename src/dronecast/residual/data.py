@@ -7,6 +7,7 @@ are gathered batch by batch.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,17 +78,20 @@ def _load_part(config, part, horizon_steps, data, prepared, split) -> ForecastDa
     if prepared is not None:
         folder = Path(prepared) / part
         store = open_prepared(folder)
-        images = None
-        if config.image is not None:
-            if config.image not in store.inputs:
-                raise DronecastError(f"model {config.name} needs {config.image} inputs; this folder has "
-                                     f"{', '.join(store.inputs) or 'none'}: run 'dronecast prepare --inputs "
-                                     f"{config.image}'", folder)
-            if not store.has_events.all():
-                raise DronecastError(f"{int((~store.has_events).sum())} windows have no event inputs (recordings "
-                                     f"without event files): model {config.name} cannot use them", folder)
-            images = store.inputs[config.image]
-        return ForecastData(store.windows.horizon(horizon_steps), images)
+        if config.image is not None and config.image not in store.inputs:
+            raise DronecastError(f"model {config.name} needs {config.image} inputs; this folder has "
+                                 f"{', '.join(store.inputs) or 'none'}: run 'dronecast prepare --inputs "
+                                 f"{config.image}'", folder)
+        images = store.inputs[config.image] if config.image is not None else None
+        windows = store.windows.horizon(horizon_steps)
+        if store.has_events.all():
+            return ForecastData(windows, images)
+        # every model reads the same windows of a store, so that rows are scored alike: those with inputs
+        rows = np.flatnonzero(store.has_events)
+        missing = sorted(set(store.windows.recording[~store.has_events].tolist()))
+        print(f"dronecast: {folder}: skipping {len(windows) - len(rows)} of {len(windows)} windows that have no "
+              f"event inputs (recording(s) {', '.join(map(str, missing))}: no event file or frame)", file=sys.stderr)
+        return ForecastData(windows.take(rows), images, rows)
     if data is None:
         raise DronecastError("give a FRED root (--data) or prepared inputs (--prepared)")
     if config.image is not None:

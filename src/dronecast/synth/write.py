@@ -4,7 +4,8 @@ Per recording: ``coordinates.txt`` (5 columns: time, corners, id), ``Event/event
 sensor clock shifted by a non-zero ``ts_shift_us``) with ``events.raw.tmp_index``,
 ``Event/Frames/Video_<id>_frame_<t_us>.png`` (33.333 ms of events in FRED's palette, named by the
 label time that ends the accumulation) and ``Event_YOLO/Video_<id>_frame_<t_us>.txt``; then
-``dataset_splits/``. Boxes are the projected airframe with label noise, clipped to the frame like
+``dataset_splits/`` and ``dronecast_synthetic.json`` (the generator settings; reports read it to say
+"synthetic FRED"). Boxes are the projected airframe with label noise, clipped to the frame like
 FRED's, dropped while the drone is mostly out of view, with occasional missed labels and longer
 gaps; some recordings have a second drone. Recordings are written in parallel; the output depends
 only on the seed.
@@ -12,6 +13,7 @@ only on the seed.
 
 from __future__ import annotations
 
+import json
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -23,12 +25,12 @@ from tqdm import tqdm
 from dronecast.configs import SensorConfig
 from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
-from dronecast.fred.frames import write_event_frame
+from dronecast.fred.frames import FRAME_PERIOD_US, write_event_frame
+from dronecast.fred.layout import SYNTHETIC_MARKER
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
 from dronecast.synth.sensor import recording_events
 from dronecast.windows import WindowConfig
 
-FRAME_PERIOD_US = 33_333
 INDEX_PERIOD_US = 10_000
 
 
@@ -162,6 +164,9 @@ def write_synthetic_fred(root: str | Path, cfg: SynthConfig = SynthConfig(), wor
             bar.update()
     bar.close()
     _write_splits(root, cfg.recordings, cfg.test_fraction, np.random.default_rng(seeds[1]))
+    marker = {"generator": "dronecast synth", "recordings": cfg.recordings, "duration_s": cfg.duration_s,
+              "seed": cfg.seed, "events": cfg.events}
+    (root / SYNTHETIC_MARKER).write_text(json.dumps(marker, indent=2) + "\n")
     return root
 
 
