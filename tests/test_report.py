@@ -98,3 +98,14 @@ def test_dataset_label(tmp_path):
     assert dataset_label(tmp_path) == "FRED"
     root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=2, duration_s=3.0, events=False))
     assert dataset_label(root) == "synthetic FRED"
+
+
+def test_progress_estimates_training_left_per_row():
+    from dronecast.report.reproduce import _Progress
+
+    bar = _Progress(False, [("linear", "l1"), ("linear", "l2"), ("cnn-ef", "c1"), ("cnn-ef", "c2"), ("mlp", "m1")])
+    bar.trained("linear", "l1", 2.0)
+    assert bar._left_s() == 4 * 2.0  # only linear seen: every other run is estimated at its time
+    bar.trained("cnn-ef", "c1", 30.0)
+    bar.trained("cnn-ef", "c1", None)  # a cached run again: counted once, no time
+    assert bar._left_s() == 2.0 + 30.0 + 30.0  # l2 at linear's mean, c2 at cnn-ef's, m1 at the slowest

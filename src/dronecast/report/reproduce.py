@@ -58,34 +58,39 @@ STAGES = 7
 
 class _Progress:
     """Stage lines with the elapsed time and, once a training run has finished, an estimate of the
-    time left from the mean time of the runs trained so far."""
+    training time left: each planned run not done yet costs the mean time of its row's runs so far
+    (or of the slowest row seen, for a row not trained yet)."""
 
-    def __init__(self, enabled: bool, runs_total: int) -> None:
-        self.enabled, self.runs_total = enabled, runs_total
-        self.start, self.fresh, self.fresh_s = time.perf_counter(), 0, 0.0
-        self.runs: set[str] = set()
+    def __init__(self, enabled: bool, planned: list[tuple[str, str]]) -> None:
+        self.enabled, self.planned = enabled, set(planned)  # (row, run label)
+        self.start = time.perf_counter()
+        self.done: set[tuple[str, str]] = set()
+        self.seconds: dict[str, list[float]] = {}
         self.stage = ""
+
+    def _left_s(self) -> float:
+        means = {row: sum(v) / len(v) for row, v in self.seconds.items()}
+        slowest = max(means.values())
+        return sum(means.get(row, slowest) for row, _ in self.planned - self.done)
 
     def _line(self, text: str) -> None:
         if not self.enabled:
             return
-        elapsed = time.perf_counter() - self.start
-        parts = [text, f"{_duration(elapsed)} elapsed"]
-        if self.fresh:
-            left = self.fresh_s / self.fresh * max(self.runs_total - len(self.runs), 0)
-            parts.append(f"training runs {len(self.runs)}/{self.runs_total}, about {_duration(left)} of training left")
+        parts = [text, f"{_duration(time.perf_counter() - self.start)} elapsed"]
+        if self.seconds:
+            parts.append(f"training runs {len(self.done & self.planned)}/{len(self.planned)}, about "
+                         f"{_duration(self._left_s())} of training left")
         print(f"[reproduce] {' · '.join(parts)}", flush=True)
 
     def begin(self, number: int, name: str) -> None:
         self.stage = f"{number}/{STAGES} {name}"
         self._line(self.stage)
 
-    def trained(self, label: str, seconds: float | None) -> None:
-        """Run ``label`` is available: ``seconds`` it took to train now, None when it was cached."""
-        self.runs.add(label)
+    def trained(self, row: str, label: str, seconds: float | None) -> None:
+        """Run ``label`` of ``row`` is available: ``seconds`` it took to train now, None when cached."""
+        self.done.add((row, label))
         if seconds is not None:
-            self.fresh += 1
-            self.fresh_s += seconds
+            self.seconds.setdefault(row, []).append(seconds)
             self._line(f"{self.stage}: {label} trained")
 
 
@@ -102,7 +107,7 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows))
     _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows)})
     dataset = dataset_label(root)
-    bar = _Progress(progress, len(base.rows) * len(base.horizons) * len(TRAININGS))
+    bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS])
     bar.begin(1, "Kalman noise")
     kalman_path = _fit_kalman(root, out, base, FIT_STEPS[scale], progress)
     config = replace(base, kalman_params=str(kalman_path))
@@ -112,7 +117,7 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
         cached = run_finished(exp.run_dir(row, h, training))
         t0 = time.perf_counter()
         trained = exp.model(row, h, training, subset)
-        bar.trained(f"{row} {h:g} s ({training} training)", None if cached else time.perf_counter() - t0)
+        bar.trained(row, _run_label(row, h, training), None if cached else time.perf_counter() - t0)
         return trained
 
     bar.begin(2, "Table 1")
@@ -151,6 +156,10 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     claims = table1_claims(table1) + table2_claims(table2) + table3_claims(table3) + table4_claims(table4)
     (out / "claims.md").write_text(claims_markdown(claims, dataset))
     return _report(out, scale, dataset, table1, table2, figures)
+
+
+def _run_label(row: str, h: float, training: str) -> str:
+    return f"{row} {h:g} s ({training} training)"
 
 
 def _horizon(h: float | str) -> str:
