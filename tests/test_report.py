@@ -26,7 +26,11 @@ def test_table1_claims_follow_the_measured_order():
     table1 = {"0.8": {"cv_kalman": _m(40.0), "ca_kalman": _m(39.5), "last_four": _m(42.0, 60.0, 0.4),
                       "linear": _m(38.0), "mlp": _m(39.0), "cnn-cstr": _m(30.0)}}
     v = _verdicts(table1_claims(table1))
-    assert v["the CA filter is slightly better than the CV filter (FRED: ratio 0.99) (800 ms)"] is True
+    assert v["the CA filter is only slightly better than the CV filter (ADE_C ratio 0.95–1; FRED: 0.99) (800 ms)"]
+    table1["0.8"]["ca_kalman"] = _m(30.0)  # far better than CV: the synthetic world is too smooth, not FRED-like
+    assert not _verdicts(table1_claims(table1))["the CA filter is only slightly better than the CV filter (ADE_C "
+                                                "ratio 0.95–1; FRED: 0.99) (800 ms)"]
+    table1["0.8"]["ca_kalman"] = _m(39.5)
     assert v["the linear residual improves on the CV filter (800 ms)"] is True
     assert v["the MLP residual improves on the linear one (800 ms)"] is False  # 39 > 38
     assert v["cnn-cstr improves on the MLP residual (800 ms)"] is True

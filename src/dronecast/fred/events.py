@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from dronecast.errors import DronecastError
 from dronecast.fred.ecf import ERR_OVERRUN, decode_chunks
-from dronecast.fred.evt3 import DEFAULT_HEIGHT, DEFAULT_WIDTH, decode_evt3, read_tmp_index
+from dronecast.fred.evt3 import DEFAULT_HEIGHT, DEFAULT_WIDTH, check_sensor_geometry, decode_evt3, read_tmp_index
 
 ECF_FILTER_ID = 36559
 CD_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
@@ -90,7 +91,7 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
         dset = h5["CD/events"]
         if dset.dtype.names is None or not {"x", "y", "p", "t"} <= set(dset.dtype.names):
             raise DronecastError(f"CD/events has fields {dset.dtype.names}, expected x, y, p, t", path)
-        width, height = _hdf5_geometry(h5)
+        width, height = _hdf5_geometry(h5, path)
         filters = dset._filters
         total = dset.shape[0]
         if str(ECF_FILTER_ID) not in filters:
@@ -107,13 +108,18 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
     return out
 
 
-def _hdf5_geometry(h5) -> tuple[int, int]:
+def _hdf5_geometry(h5, path: Path) -> tuple[int, int]:
     geometry = h5.attrs.get("geometry")
     if geometry is None:
         return DEFAULT_WIDTH, DEFAULT_HEIGHT
-    text = geometry.decode() if isinstance(geometry, bytes) else str(geometry)
-    w, _, h = text.partition("x")
-    return int(w), int(h)
+    text = geometry.decode("latin-1") if isinstance(geometry, bytes) else str(geometry)
+    m = re.fullmatch(r"\s*(\d{1,9})\s*x\s*(\d{1,9})\s*", text)
+    if m is None:
+        raise DronecastError(f"root attribute geometry is {text[:40]!r}, expected WIDTHxHEIGHT such as 1280x720",
+                             path)
+    width, height = int(m.group(1)), int(m.group(2))
+    check_sensor_geometry(width, height, path)
+    return width, height
 
 
 def _from_rows(rows: np.ndarray):

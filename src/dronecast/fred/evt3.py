@@ -24,6 +24,15 @@ import numpy as np
 from dronecast.errors import DronecastError
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
+MAX_SENSOR_PX = 4096  # a side; above any event sensor made, and what the CSTR kernel's packing holds
+
+
+def check_sensor_geometry(width: int, height: int, source: str | Path | None = None) -> None:
+    """Refuse a claimed sensor geometry that no event camera has (FRED's is 1280x720): a header's
+    width or height sizes the decoders' and kernels' arrays, so it is checked before any is made."""
+    if not (0 < width <= MAX_SENSOR_PX and 0 < height <= MAX_SENSOR_PX):
+        raise DronecastError(f"sensor geometry {width}x{height} is not plausible: expected 1 to {MAX_SENSOR_PX} px "
+                             f"a side (FRED: {DEFAULT_WIDTH}x{DEFAULT_HEIGHT})", source)
 INDEX_RECORD = np.dtype([("t_us", "<i8"), ("offset", "<i8"), ("count", "<i4")])
 
 
@@ -65,6 +74,7 @@ def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
             height = int(m.group(1))
         if m := re.match(r"% geometry (\d+)x(\d+)", line):
             width, height = int(m.group(1)), int(m.group(2))
+    check_sensor_geometry(width, height, path)
     return RawHeader(pos, width, height, tuple(lines))
 
 

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from dronecast.errors import DronecastError
+from dronecast.fred.evt3 import check_sensor_geometry
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,13 @@ class CutoutConfig:
     window_s: float = 0.4
     scale: int = 2
     size: int = 64
+
+    def __post_init__(self) -> None:
+        # the kernel packs event times relative to a block of anchors into 38 bits: a minute is plenty
+        if not 0 < self.window_s <= 60:
+            raise DronecastError(f"CSTR window must be in (0, 60] s, got {self.window_s:g} s")
+        if self.scale < 1 or self.size < 1:
+            raise DronecastError(f"cutout scale and size must be positive, got {self.scale} and {self.size}")
 
     @property
     def window_us(self) -> int:
@@ -44,9 +52,9 @@ def cutout_origin(center_px: np.ndarray, config: CutoutConfig) -> np.ndarray:
 
 TILE_SHIFT = 5  # 32×32 px tiles
 BLOCK_US = 2_000_000  # anchors handled per tiling pass
-# an event packed in one uint64, time first so that packed values sort by time:
-# (t − block origin) << 23 | x << 12 | y << 1 | p
-T_SHIFT, X_SHIFT, Y_SHIFT = 23, 12, 1
+# an event packed in one int64, time first so that packed values sort by time:
+# (t − block origin) << 25 | x << 13 | y << 1 | p, with x, y < 4096 (MAX_SENSOR_PX) in 12 bits each
+T_SHIFT, X_SHIFT, Y_SHIFT, XY_MASK = 25, 13, 1, 0xFFF
 
 
 @numba.njit(cache=True)
@@ -110,8 +118,8 @@ def _cutout(packed, offsets, t0_rel, window_us, ox, oy, width, height, scale, si
                 te = v >> T_SHIFT
                 if te > t0_rel:
                     break
-                lx = ((v >> X_SHIFT) & 0x7FF) - ox
-                ly = ((v >> Y_SHIFT) & 0x7FF) - oy
+                lx = ((v >> X_SHIFT) & XY_MASK) - ox
+                ly = ((v >> Y_SHIFT) & XY_MASK) - oy
                 if 0 <= lx < side and 0 <= ly < side:
                     pol = v & 1
                     count[pol, ly, lx] += 1
@@ -160,7 +168,7 @@ def _cstr_kernel(x, y, p, t, order, anchors, origins, width, height, window_us, 
     count = np.zeros((2, side, side), dtype=np.int32)
     rel_sum = np.zeros((2, side, side), dtype=np.int64)
     chosen = np.empty(0, dtype=np.int32)
-    tiles = np.empty(0, dtype=np.int16)
+    tiles = np.empty(0, dtype=np.int32)
     k = 0
     while k < order.shape[0]:
         block_start = anchors[order[k]]
@@ -173,7 +181,7 @@ def _cstr_kernel(x, y, p, t, order, anchors, origins, width, height, window_us, 
         needed = _needed_tiles(origins, order[k:end], scale, scale * size, width, height)
         if last - first > chosen.shape[0]:
             chosen = np.empty(2 * (last - first), dtype=np.int32)
-            tiles = np.empty(2 * (last - first), dtype=np.int16)
+            tiles = np.empty(2 * (last - first), dtype=np.int32)
         packed, offsets = _tile_events(x, y, p, t, first, last, origin, needed, width, height, chosen, tiles)
         if offsets.shape[0] == 0:
             return False
@@ -183,6 +191,21 @@ def _cstr_kernel(x, y, p, t, order, anchors, origins, width, height, window_us, 
                     width, height, scale, size, count, rel_sum, out[w])
         k = end
     return True
+
+
+def _check_kernel_inputs(x, y, p, t_us, center_px, n_anchors, width, height) -> None:
+    """The kernel indexes arrays by x, y and tile without bounds checks: check its inputs here."""
+    check_sensor_geometry(width, height)
+    if not len(x) == len(y) == len(p) == len(t_us):
+        raise DronecastError(f"event arrays of different lengths: x {len(x)}, y {len(y)}, p {len(p)}, t {len(t_us)}")
+    if len(x) and (int(np.max(x)) >= width or int(np.max(y)) >= height or int(np.min(x)) < 0 or int(np.min(y)) < 0):
+        raise DronecastError(f"events lie outside the {width}x{height} sensor (x {int(np.min(x))}…{int(np.max(x))}, "
+                             f"y {int(np.min(y))}…{int(np.max(y))})")
+    if len(p) and (int(np.max(p)) > 1 or int(np.min(p)) < 0):
+        raise DronecastError(f"polarities must be 0 or 1, found {int(np.min(p))}…{int(np.max(p))}")
+    centre = np.asarray(center_px, dtype=np.float64)
+    if centre.shape != (n_anchors, 2) or not np.isfinite(centre).all():
+        raise DronecastError(f"box centres must be finite, shape ({n_anchors}, 2); got shape {centre.shape}")
 
 
 def cstr_cutouts(
@@ -195,6 +218,7 @@ def cstr_cutouts(
     out = np.zeros((len(anchors), 3, config.size, config.size), dtype=np.float32)
     if len(anchors) == 0:
         return out
+    _check_kernel_inputs(x, y, p, t_us, center_px, len(anchors), width, height)
     order = np.argsort(anchors, kind="stable")
     ok = _cstr_kernel(np.asarray(x, np.uint16), np.asarray(y, np.uint16), np.asarray(p, np.uint8),
                       np.asarray(t_us, np.int64), order, anchors, cutout_origin(center_px, config), width, height,

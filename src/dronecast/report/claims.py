@@ -30,21 +30,23 @@ def _ade(m: dict) -> float:
     return m["ade_center_px"]
 
 
-def _better(rows: dict[str, dict], a: str, b: str, text: str, h: str) -> list[Claim]:
-    """The claim that row ``a`` has a lower ADE_C than row ``b`` (none when either was not run)."""
+def _better(rows: dict[str, dict], a: str, b: str, text: str, h: str, lowest: float = 0.0) -> list[Claim]:
+    """The claim that row ``a`` has a lower ADE_C than row ``b``, by a ratio not below ``lowest``
+    (none when either was not run)."""
     if a not in rows or b not in rows:
         return []
     ratio = _ade(rows[a]) / _ade(rows[b])
-    return [Claim(f"{text} ({_ms(h)})", ratio < 1.0,
+    return [Claim(f"{text} ({_ms(h)})", lowest <= ratio < 1.0,
                   f"ADE_C {_ade(rows[a]):.2f} vs {_ade(rows[b]):.2f} px (ratio {ratio:.3f})")]
 
 
 def table1_claims(table1: dict[str, dict[str, dict]]) -> list[Claim]:
-    """Orderings of Table 1: CA < CV, linear < CV, mlp < linear, event rows < mlp, last-four's boxes."""
+    """Orderings of Table 1: CA slightly below CV, linear < CV, mlp < linear, event rows < mlp,
+    last-four's boxes worse than CV's."""
     out = []
     for h, rows in sorted(table1.items(), key=lambda kv: float(kv[0])):
-        out += _better(rows, "ca_kalman", "cv_kalman", "the CA filter is slightly better than the CV filter "
-                       "(FRED: ratio 0.99)", h)
+        out += _better(rows, "ca_kalman", "cv_kalman", "the CA filter is only slightly better than the CV filter "
+                       "(ADE_C ratio 0.95–1; FRED: 0.99)", h, lowest=0.95)
         out += _better(rows, "linear", "cv_kalman", "the linear residual improves on the CV filter", h)
         out += _better(rows, "mlp", "linear", "the MLP residual improves on the linear one", h)
         for row in EVENT_ROWS:

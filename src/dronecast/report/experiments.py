@@ -10,14 +10,18 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import torch
+
 from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
 from dronecast.configs import TrainConfig
+from dronecast.diagnostics.subsets import subset_mask
+from dronecast.errors import DronecastError
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.kalman_params import load_kalman_params
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.train import load_model, predict, run_finished, train_model
-from dronecast.windows import SplitConfig
+from dronecast.windows import SplitConfig, Windows
 
 ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")
 BASELINES = ("cv_kalman", "ca_kalman", "last_four")
@@ -48,6 +52,7 @@ class Experiment:
         self.root, self.out = Path(self.root), Path(self.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.kalman = load_kalman_params(self.config.kalman_params)
+        self._predictions: dict[tuple, tuple[torch.Tensor, Windows]] = {}
         images = sorted({ResidualConfig.from_name(r).image for r in self.config.rows} - {None})
         self.prepared = self.out / "prepared" if images else None
         if self.prepared is not None:
@@ -83,20 +88,29 @@ class Experiment:
                         resume=(run / "run.json").is_file(), device=self.config.device, progress=self.progress)
         return load_model(run)[0]
 
-    def score(self, models: dict[str, ResidualForecaster], horizon: float, test_subset: Path | None = None,
+    def predictions(self, row: str, horizon: float, training: str = "canonical",
+                    test_subset: Path | None = None) -> torch.Tensor:
+        """Forecasts [N,T,4] of a trained run on the scored test windows (or a subset of them),
+        computed once per run: a subset's forecasts are rows of the whole test split's."""
+        key = (row, horizon, training)
+        if key not in self._predictions:
+            run = self.run_dir(row, horizon, training)
+            if not run_finished(run):
+                raise DronecastError(f"run {row} {horizon:g} s ({training}) has not finished training", run)
+            test = self.data(row, "test", horizon, scored=True)
+            self._predictions[key] = (predict(load_model(run)[0], test, self.config.device), test.windows)
+        full, windows = self._predictions[key]
+        if test_subset is None:
+            return full
+        mask = subset_mask(test_subset, windows, self.root, self.config.split.split, "test")
+        return full[torch.from_numpy(mask)]
+
+    def score(self, runs: dict[str, str], horizon: float, test_subset: Path | None = None,
               baselines: tuple[str, ...] = BASELINES, kalman: dict | None = None) -> dict[str, dict]:
-        """Metrics of the models and the named baselines (filters with ``kalman``'s parameters, by
-        default the experiment's) on the test windows, or a subset of them."""
-        predictions, windows = {}, None
-        for row, model in models.items():
-            test = self.data(row, "test", horizon, test_subset, scored=True)
-            windows = test.windows if windows is None else windows
-            predictions[row] = predict(model, test, self.config.device)
-        if windows is None:
-            windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
+        """Metrics of trained runs (row → training they had) and of the named baselines (filters
+        with ``kalman``'s parameters, by default the experiment's) on the test windows, or a subset."""
+        windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
+        predictions = {row: self.predictions(row, horizon, training, test_subset) for row, training in runs.items()}
         chosen = {k: f for k, f in baseline_forecasters(kalman or self.kalman).items() if k in baselines}
-        forecasters = {**chosen, **predictions}
-        results = evaluate(forecasters, windows, [horizon])[f"{horizon:g}"]
+        results = evaluate({**chosen, **predictions}, windows, [horizon])[f"{horizon:g}"]
         return {name: {k: v for k, v in m.items() if k != "curves"} for name, m in results.items()}
-
-

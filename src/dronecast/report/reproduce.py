@@ -47,7 +47,7 @@ from dronecast.report.tables import (
     table2_latex,
     table2_markdown,
 )
-from dronecast.residual.train import predict, run_finished
+from dronecast.residual.train import run_finished
 from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
@@ -113,15 +113,16 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     config = replace(base, kalman_params=str(kalman_path))
     exp = Experiment(root, out, config, workers, progress)
 
-    def model(row: str, h: float, training: str = "canonical", subset: Path | None = None):
+    def train(row: str, h: float, training: str = "canonical", subset: Path | None = None) -> str:
+        """Train a run unless it has finished; returns its training name, as ``exp.score`` takes it."""
         cached = run_finished(exp.run_dir(row, h, training))
         t0 = time.perf_counter()
-        trained = exp.model(row, h, training, subset)
+        exp.model(row, h, training, subset)
         bar.trained(row, _run_label(row, h, training), None if cached else time.perf_counter() - t0)
-        return trained
+        return training
 
     bar.begin(2, "Table 1")
-    table1 = {f"{h:g}": exp.score({r: model(r, h) for r in config.rows}, h) for h in config.horizons}
+    table1 = {f"{h:g}": exp.score({r: train(r, h) for r in config.rows}, h) for h in config.horizons}
     write_table1(out, table1)
     bar.begin(3, "decorrelation")
     subsets = {part: _subsets(root, out, config, part) for part in ("train", "test")}
@@ -135,8 +136,8 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     for h in config.horizons:
         by_training = {}
         for t in ("decorrelated", "random"):
-            models = {r: model(r, h, t, subsets["train"][t]) for r in config.rows}
-            by_training[t] = exp.score(models, h, baselines=FILTERS, kalman=filters[t])
+            runs = {r: train(r, h, t, subsets["train"][t]) for r in config.rows}
+            by_training[t] = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
         table3[f"{h:g}"] = {r: (by_training["decorrelated"][r], by_training["random"][r])
                             for r in (*FILTERS, *config.rows)}
     _write_relative(out, "table3", [(_horizon(h), r, *v) for h, rs in table3.items() for r, v in rs.items()])
@@ -145,9 +146,9 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     for h in config.horizons:
         entries = {}
         for t in ("canonical", "decorrelated"):
-            models = {r: model(r, h, t, subsets["train"][t] if t != "canonical" else None) for r in config.rows}
-            on_dec = exp.score(models, h, subsets["test"]["decorrelated"], baselines=FILTERS, kalman=filters[t])
-            on_can = exp.score(models, h, baselines=FILTERS, kalman=filters[t])
+            runs = {r: train(r, h, t, subsets["train"][t] if t != "canonical" else None) for r in config.rows}
+            on_dec = exp.score(runs, h, subsets["test"]["decorrelated"], baselines=FILTERS, kalman=filters[t])
+            on_can = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
             entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTERS, *config.rows)}
         table4[f"{h:g}"] = entries
     _write_relative(out, "table4", [(_horizon(h), r, *v, t) for h, es in table4.items() for (r, t), v in es.items()])
@@ -268,9 +269,8 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     fig_dir.mkdir(parents=True, exist_ok=True)
     horizon = max(config.horizons)
     row = next((r for r in ("cnn-cstr", "cnn-ef", "mlp", "linear") if r in config.rows), config.rows[0])
-    model = exp.model(row, horizon)
     test = exp.data(row, "test", horizon, scored=True)
-    residual = predict(model, test, config.device).double()
+    residual = exp.predictions(row, horizon).double()
     w = test.windows
     hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a)) for a in
                       (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))

@@ -29,7 +29,10 @@ def run_table1(root: str | Path, out: str | Path, config: ExperimentConfig = Exp
                workers: int | None = None, progress: bool = True) -> dict:
     """Train and evaluate every row; returns ``{horizon: {method: metrics}}`` and writes the tables."""
     exp = Experiment(Path(root), Path(out), config, workers, progress)
-    results = {f"{h:g}": exp.score({row: exp.model(row, h) for row in config.rows}, h) for h in config.horizons}
+    for h in config.horizons:
+        for row in config.rows:
+            exp.model(row, h)  # trained now unless finished
+    results = {f"{h:g}": exp.score(dict.fromkeys(config.rows, "canonical"), h) for h in config.horizons}
     write_table1(exp.out, results)
     return results
 
