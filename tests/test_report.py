@@ -58,6 +58,8 @@ def test_table2_to_4_claims():
              "(800 ms)"] is False
     assert v["on the decorrelated test, the event rows stay ahead of the box-only rows (canonical training, "
              "800 ms)"] is True
+    assert v["box-only rows trained on canonical data do worse on the decorrelated test than on the canonical test "
+             "(800 ms)"] is True  # mlp: 36 on the decorrelated test vs 34
     text = claims_markdown(table2_claims(table2), "synthetic FRED")
     assert text.startswith("Measured on synthetic FRED")
     assert "differ from the paper (1 of 2)" in text and "R² of the train split tenfold or more: not here" in text

@@ -91,8 +91,8 @@ def table3_claims(table3: dict[str, dict[str, tuple[dict, dict]]]) -> list[Claim
 
 def table4_claims(table4: dict[str, dict[tuple[str, str], tuple[dict, dict]]]) -> list[Claim]:
     """On the decorrelated test subset (``table4[h][(row, training)] = (on decorrelated test, on canonical
-    test)``): canonical-trained rows often lose to decorrelated-trained ones at 800 ms, and the event
-    rows stay ahead of the box-only rows."""
+    test)``): canonical-trained rows often lose to decorrelated-trained ones at 800 ms, the box-only rows
+    lose accuracy on the decorrelated test, and the event rows stay ahead of the box-only rows."""
     out = []
     for h, entries in sorted(table4.items(), key=lambda kv: float(kv[0])):
         rows = sorted({r for r, _ in entries if r in BOX_ROWS + EVENT_ROWS})
@@ -103,6 +103,11 @@ def table4_claims(table4: dict[str, dict[tuple[str, str], tuple[dict, dict]]]) -
             out.append(Claim(f"on the decorrelated test, canonical-trained rows are mostly worse than "
                              f"decorrelated-trained ones ({_ms(h)})", 2 * len(worse) > len(pairs),
                              ", ".join(f"{r} {_ade(c):.2f} vs {_ade(d):.2f} px" for r, c, d in pairs)))
+        box_rows = [(r, *entries[(r, "canonical")]) for r in BOX_ROWS if (r, "canonical") in entries]
+        if box_rows:
+            out.append(Claim(f"box-only rows trained on canonical data do worse on the decorrelated test than on the "
+                             f"canonical test ({_ms(h)})", all(_ade(d) > _ade(c) for _, d, c in box_rows),
+                             ", ".join(f"{r} ADE_C {100 * (_ade(d) / _ade(c) - 1):+.1f} %" for r, d, c in box_rows)))
         for training in ("canonical", "decorrelated"):
             event = [_ade(entries[(r, training)][0]) for r in EVENT_ROWS if (r, training) in entries]
             boxes = [_ade(entries[(r, training)][0]) for r in BOX_ROWS if (r, training) in entries]
