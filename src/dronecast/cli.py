@@ -40,6 +40,20 @@ def _split_config(args: argparse.Namespace):
                        seed=args.seed, skip_bad_lines=args.skip_bad_lines)
 
 
+def _clock(args: argparse.Namespace):
+    from dronecast.fred.events import parse_clock
+
+    return parse_clock(args.clock)
+
+
+def _add_clock_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--clock", default="auto",
+                   help="how event and frame times map to the label clock: auto (EVT3: the .tmp_index's "
+                        "ts_shift_us, required; npz: detected; HDF5: as stored; frame names: a guessed offset, never "
+                        "moved earlier; every guess is printed), label (already label times), or N (label = "
+                        "stored − N µs)")
+
+
 def _windows(args: argparse.Namespace, part: str | None = None):
     from dronecast.windows import split_windows
 
@@ -151,7 +165,7 @@ def cmd_prepare(args: argparse.Namespace) -> None:
     from dronecast.inputs.prepare import PrepareConfig, prepare
 
     config = PrepareConfig(part=args.split, split=_split_config(args), inputs=tuple(args.inputs),
-                           cutout=CutoutConfig(window_s=args.window_s))
+                           cutout=CutoutConfig(window_s=args.window_s), clock=_clock(args))
     manifest = prepare(args.data, args.out, config, workers=args.workers)
     print(f"{manifest['total_windows']} windows of {len(manifest['windows'])} recordings prepared in {args.out}")
     for rec, note in sorted(manifest["notes"].items(), key=lambda kv: int(kv[0])):
@@ -223,7 +237,8 @@ def cmd_table1(args: argparse.Namespace) -> None:
 
     split = _split_config(args) if args.scale == "paper" else scaled(args.scale).split
     config = scaled(args.scale, rows=tuple(args.rows or ROWS), epochs=args.epochs or scaled(args.scale).epochs,
-                    split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed)
+                    split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed,
+                    clock=_clock(args))
     results = run_table1(args.data, args.out, config, workers=args.workers)
     print(table1_markdown(results))
     print(f"tables written to {args.out}/table1.md and table1.tex")
@@ -290,7 +305,7 @@ def cmd_analyze(args: argparse.Namespace) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from dronecast.report.reproduce import reproduce
 
-    report = reproduce(args.data, args.out, args.scale, args.device, args.workers)
+    report = reproduce(args.data, args.out, args.scale, args.device, args.workers, clock=_clock(args))
     print(f"report written to {report}")
 
 
@@ -341,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default small)")
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
     p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
+    _add_clock_arg(p)
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("baselines", help="evaluate last-four, CV and CA Kalman on a split (Table 1 rows)",
@@ -374,6 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
                    help="CSTR and/or event-frame cutouts (default both)")
     p.add_argument("--window-s", type=float, default=0.4, help="CSTR trailing window, s (default 0.4)")
+    _add_clock_arg(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
     p.set_defaults(func=cmd_prepare)
 
@@ -421,6 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="filter parameters: preset or fit-kalman JSON (default fred-paper)")
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
     p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
+    _add_clock_arg(p)
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("decorrelate", help="greedy decorrelation of a split's windows (and a random reference)",

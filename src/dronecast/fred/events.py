@@ -21,7 +21,14 @@ import numpy as np
 
 from dronecast.errors import DronecastError
 from dronecast.fred.ecf import ERR_OVERRUN, decode_chunks
-from dronecast.fred.evt3 import DEFAULT_HEIGHT, DEFAULT_WIDTH, check_sensor_geometry, decode_evt3, read_tmp_index
+from dronecast.fred.evt3 import (
+    DEFAULT_HEIGHT,
+    DEFAULT_WIDTH,
+    MAX_SHIFT_US,
+    check_sensor_geometry,
+    decode_evt3,
+    read_tmp_index,
+)
 
 ECF_FILTER_ID = 36559
 CD_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
@@ -40,6 +47,7 @@ class Events:
     width: int = DEFAULT_WIDTH
     height: int = DEFAULT_HEIGHT
     clock: str = ""
+    warning: str = ""  # set when the clock mapping was guessed: the caller prints it
 
     def __len__(self) -> int:
         return len(self.t_us)
@@ -47,7 +55,8 @@ class Events:
     def window(self, t_start_us: int, t_end_us: int) -> Events:
         """The events with t in [t_start_us, t_end_us)."""
         a, b = np.searchsorted(self.t_us, [t_start_us, t_end_us], side="left")
-        return Events(self.x[a:b], self.y[a:b], self.p[a:b], self.t_us[a:b], self.width, self.height, self.clock)
+        return Events(self.x[a:b], self.y[a:b], self.p[a:b], self.t_us[a:b], self.width, self.height, self.clock,
+                      self.warning)
 
 
 def _check_geometry(x, y, width, height, path) -> None:
@@ -57,19 +66,51 @@ def _check_geometry(x, y, width, height, path) -> None:
                              "sensor", path)
 
 
-def read_evt3_events(raw_path: str | Path, index_path: str | Path | None = None) -> Events:
-    """An EVT3 file on the label clock, shifted by the index's ``ts_shift_us`` (none without an index)."""
+Clock = str | int  # "auto", "label" (already on the label clock) or a known ts_shift_us
+
+
+def parse_clock(text: str) -> Clock:
+    """``--clock``: ``auto`` (the index's ts_shift_us for EVT3; detected for npz; as stored for HDF5),
+    ``label`` (the event times are already on the label clock) or an integer shift N in µs
+    (label time = stored time − N)."""
+    if text in ("auto", "label"):
+        return text
+    try:
+        shift = int(text)
+    except ValueError:
+        raise DronecastError(f"--clock must be auto, label or a shift in µs, got {text!r}") from None
+    if abs(shift) > MAX_SHIFT_US:
+        raise DronecastError(f"--clock shift {shift} µs is not plausible (at most {MAX_SHIFT_US} µs)")
+    return shift
+
+
+def _shifted(t_us: np.ndarray, shift: int) -> np.ndarray:
+    return t_us - np.int64(shift) if shift else t_us
+
+
+def read_evt3_events(raw_path: str | Path, index_path: str | Path | None = None, clock: Clock = "auto") -> Events:
+    """An EVT3 file on the label clock: shifted by the index's ``ts_shift_us`` (``clock="auto"``; a
+    missing index is then an error, since the sensor clock can be seconds off the labels), not
+    shifted (``"label"``), or shifted by a given number of µs."""
     raw_path = Path(raw_path)
+    if clock == "auto" and (index_path is None or not Path(index_path).is_file()):
+        raise DronecastError("no events.raw.tmp_index beside it, so its sensor clock cannot be mapped to the label "
+                             "clock; pass --clock label if the file is on the label clock already, or --clock N "
+                             "with the recording's ts_shift_us", raw_path)
     decoded = decode_evt3(raw_path)
-    shift, clock = 0, "sensor clock (no .tmp_index: not shifted)"
-    if index_path is not None and Path(index_path).is_file():
+    if clock == "label":
+        shift, description = 0, "label clock (--clock label)"
+    elif clock != "auto":
+        shift, description = int(clock), f"label = sensor − {int(clock)} µs (--clock)"
+    else:
         shift, records = read_tmp_index(index_path)
         if len(records) and int(records["offset"].max()) > raw_path.stat().st_size:
             raise DronecastError(f"index points at byte {int(records['offset'].max())} past the end of "
                                  f"{raw_path.name} ({raw_path.stat().st_size} bytes): it belongs to another file",
                                  index_path)
-        clock = f"label = sensor − {shift} µs (ts_shift_us of {Path(index_path).name})"
-    return Events(decoded.x, decoded.y, decoded.p, decoded.t_us - shift, decoded.width, decoded.height, clock)
+        description = f"label = sensor − {shift} µs (ts_shift_us of {Path(index_path).name})"
+    return Events(decoded.x, decoded.y, decoded.p, _shifted(decoded.t_us, shift), decoded.width, decoded.height,
+                  description)
 
 
 def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: int | None = None) -> Events:
@@ -123,6 +164,9 @@ def _hdf5_geometry(h5, path: Path) -> tuple[int, int]:
 
 
 def _from_rows(rows: np.ndarray):
+    for name in ("x", "y", "p", "t"):
+        if rows.dtype[name].kind == "f" and not np.isfinite(rows[name]).all():
+            raise DronecastError(f"CD/events field {name} holds NaN or infinite values")
     return (rows["x"].astype(np.uint16), rows["y"].astype(np.uint16), (rows["p"] > 0).astype(np.uint8),
             rows["t"].astype(np.int64))
 
@@ -204,9 +248,11 @@ def _ecf_or_raise(path, buf, starts, sizes, expected, x, y, p, t) -> None:
                              path)
 
 
-def read_npz_events(path: str | Path, index_path: str | Path | None = None) -> Events:
-    """``output_events.npz`` (key ``data``, [N,4]): columns found by their values; shifted to the
-    label clock unless its times already match the index's shifted bounds."""
+def read_npz_events(path: str | Path, index_path: str | Path | None = None, clock: Clock = "auto") -> Events:
+    """``output_events.npz`` (key ``data``, [N,4]): columns found by their values. With
+    ``clock="auto"`` shifted to the label clock unless its times already match the index's shifted
+    bounds (as stored, with a warning, when there is no index); ``"label"``: as stored; an integer:
+    shifted by that many µs."""
     path = Path(path)
     try:
         data = np.load(path)["data"]
@@ -214,28 +260,41 @@ def read_npz_events(path: str | Path, index_path: str | Path | None = None) -> E
         raise DronecastError(f"cannot read an events array under key 'data' ({exc})", path) from None
     if data.ndim != 2 or data.shape[1] != 4:
         raise DronecastError(f"'data' has shape {data.shape}, expected (N, 4)", path)
+    if len(data) == 0:
+        raise DronecastError("'data' holds no events", path)
+    if not np.isfinite(data).all():
+        raise DronecastError("'data' holds NaN or infinite values", path)
     cols = _npz_columns(data, path)
     t = data[:, cols["t"]].astype(np.int64)
-    clock = "as stored (no .tmp_index)"
-    if index_path is not None and Path(index_path).is_file() and len(t):
+    description, warning = "as stored (no .tmp_index)", ""
+    if clock == "label":
+        description = "label clock (--clock label)"
+    elif clock != "auto":
+        t, description = _shifted(t, int(clock)), f"label = stored − {int(clock)} µs (--clock)"
+    elif index_path is not None and Path(index_path).is_file():
         shift, records = read_tmp_index(index_path)
         first_raw = int(records["t_us"][0]) if len(records) else None
         if first_raw is not None and abs(int(t[0]) - first_raw) > abs(int(t[0]) - (first_raw - shift)):
-            clock = "already on the label clock (matches the index's shifted bounds)"
+            description = "already on the label clock (matches the index's shifted bounds)"
         else:
-            t = t - shift
-            clock = f"label = stored − {shift} µs"
+            t = _shifted(t, shift)
+            description = f"label = stored − {shift} µs"
+    else:
+        warning = ("no events.raw.tmp_index: times taken as stored, on the label clock; pass --clock N if they are "
+                   "on the sensor clock")
     x = data[:, cols["x"]].astype(np.uint16)
     y = data[:, cols["y"]].astype(np.uint16)
     p = (data[:, cols["p"]] > 0).astype(np.uint8)
     order = np.argsort(t, kind="stable") if len(t) > 1 and (np.diff(t) < 0).any() else slice(None)
     _check_geometry(x, y, DEFAULT_WIDTH, DEFAULT_HEIGHT, path)
-    return Events(x[order], y[order], p[order], t[order], clock=clock)
+    return Events(x[order], y[order], p[order], t[order], clock=description, warning=warning)
 
 
 def _npz_columns(data: np.ndarray, path: Path) -> dict[str, int]:
     """Which column is x, y, p, t: p has at most two values, t is the non-decreasing one with the
     largest range, x reaches past 720 where y cannot (x before y if both stay below)."""
+    if len(data) < 3:  # too few rows to tell the columns apart: FRED's usual order
+        return {"x": 0, "y": 1, "p": 2, "t": 3}
     n_unique = [len(np.unique(data[: 100_000, c])) for c in range(4)]
     p_col = [c for c in range(4) if n_unique[c] <= 2]
     if not p_col:
@@ -256,25 +315,29 @@ def find_event_file(folder: str | Path) -> Path | None:
     return None
 
 
-def read_recording_events(folder: str | Path) -> Events:
-    """All events of a recording folder on the label clock; DronecastError when it has no event file."""
+def read_recording_events(folder: str | Path, clock: Clock = "auto") -> Events:
+    """All events of a recording folder on the label clock (``clock``: see :func:`parse_clock`);
+    DronecastError when it has no event file. A guessed mapping is named in ``Events.warning``."""
     path = find_event_file(folder)
     if path is None:
         raise DronecastError("no event file (Event/events.raw, events.hdf5 or output_events.npz)", folder)
     index = path.parent / "events.raw.tmp_index"
     if path.suffix == ".raw":
-        return read_evt3_events(path, index)
+        return read_evt3_events(path, index, clock)
     if path.suffix == ".npz":
-        return read_npz_events(path, index)
+        return read_npz_events(path, index, clock)
     events = read_hdf5_events(path)
-    # the HF release has no index: its clock is not documented; events start near the label origin
-    # when shifted, so a start beyond one second is taken as unshifted and moved to start at 0
-    if len(events) and events.t_us[0] > 1_000_000:
-        shift = int(events.t_us[0])
-        events.t_us = events.t_us - shift
-        events.clock = f"label = sensor − {shift} µs (first event; HDF5 has no ts_shift)"
+    if clock == "label":
+        events.clock = "label clock (--clock label)"
+    elif clock != "auto":
+        events.t_us, events.clock = _shifted(events.t_us, int(clock)), f"label = sensor − {int(clock)} µs (--clock)"
     else:
-        events.clock = "as stored (starts within 1 s of 0: taken as the label clock)"
+        # the HF release has no index and does not document its clock. Shifting by a guess would move
+        # events earlier when the guess is wrong (inputs would then see the future), so none is made
+        events.clock = "as stored (HDF5 has no ts_shift_us): taken as the label clock"
+        if len(events) and events.t_us[0] > 1_000_000:
+            events.warning = (f"events start at {events.t_us[0] / 1e6:.3f} s: taken as the label clock; if they are "
+                              "on the sensor clock, pass --clock N with the recording's ts_shift_us")
     return events
 
 

@@ -33,6 +33,7 @@ def check_sensor_geometry(width: int, height: int, source: str | Path | None = N
     if not (0 < width <= MAX_SENSOR_PX and 0 < height <= MAX_SENSOR_PX):
         raise DronecastError(f"sensor geometry {width}x{height} is not plausible: expected 1 to {MAX_SENSOR_PX} px "
                              f"a side (FRED: {DEFAULT_WIDTH}x{DEFAULT_HEIGHT})", source)
+MAX_SHIFT_US = 10**12  # 11.6 days: far above any real shift, far below int64 overflow
 INDEX_RECORD = np.dtype([("t_us", "<i8"), ("offset", "<i8"), ("count", "<i4")])
 
 
@@ -205,6 +206,9 @@ def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:
         pos = end + 1
     if shift is None:
         raise DronecastError("index header has no '% ts_shift_us <int>' line", path)
+    if abs(shift) > MAX_SHIFT_US:
+        raise DronecastError(f"ts_shift_us {shift} is not plausible: a recording's clock shift is under "
+                             f"{MAX_SHIFT_US} µs", path)
     body = len(raw) - pos
     if body % INDEX_RECORD.itemsize:
         raise DronecastError(f"index data of {body} bytes after byte {pos} is not a whole number of "

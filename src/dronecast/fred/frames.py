@@ -101,12 +101,23 @@ def frame_clock_offset(frame_t_us: np.ndarray, label_t_us: np.ndarray) -> int:
     return candidate if matches(candidate) > matches(0) + max(2, len(frame_t_us) // 100) else 0
 
 
-def frames_on_label_clock(folder: str | Path, label_t_us: np.ndarray) -> tuple[np.ndarray, list[Path], int]:
-    """A recording's frame times moved onto the label clock, their paths, and the offset used (µs),
-    as :func:`frame_clock_offset` finds it against the recording's label times ``label_t_us``."""
+def frames_on_label_clock(folder: str | Path, label_t_us: np.ndarray,
+                          clock: str | int = "auto") -> tuple[np.ndarray, list[Path], int, str]:
+    """A recording's frame times moved onto the label clock, their paths, the offset used (µs) and a
+    warning when it was guessed. ``clock="auto"`` guesses the offset with :func:`frame_clock_offset`
+    against the recording's label times, but never a negative one: moving names earlier would, if
+    the guess were wrong, give a window a frame from after its anchor; a refused guess leaves inputs
+    at worst stale. ``"label"`` takes the names as label times."""
     frame_t, paths = list_event_frames(folder)
-    offset = frame_clock_offset(frame_t, np.asarray(label_t_us))
-    return frame_t + offset, paths, offset
+    if clock == "label" or not paths:
+        return frame_t, paths, 0, ""
+    guess = frame_clock_offset(frame_t, np.asarray(label_t_us))
+    if guess < 0:
+        return frame_t, paths, 0, (f"frame names would match the labels {-guess} µs earlier; not shifted earlier (a "
+                                   "wrong guess would show frames from after t0), so EF inputs may be stale; pass "
+                                   "--clock label if the names are label times")
+    warning = f"frame names shifted by +{guess} µs onto the label clock (guessed from the first times)" if guess else ""
+    return frame_t + guess, paths, guess, warning
 
 
 def frame_period_us(frame_t_us: np.ndarray) -> int:

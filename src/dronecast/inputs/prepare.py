@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -48,6 +49,7 @@ class PrepareConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     inputs: tuple[str, ...] = INPUTS
     cutout: CutoutConfig = field(default_factory=CutoutConfig)
+    clock: str | int = "auto"  # event and frame clocks: see dronecast.fred.events.parse_clock
 
     def as_dict(self) -> dict:
         out = asdict(self)
@@ -69,8 +71,8 @@ def _quantize(x: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
 
 
-def _prepare_recording(job) -> tuple[int, int, str]:
-    """Compute and write one recording's shard; returns (recording, windows, note)."""
+def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
+    """Compute and write one recording's shard; returns (recording, windows, note, warnings)."""
     folder, windows, config, shard = job
     folder, shard = Path(folder), Path(shard)
     tmp = shard.with_name(shard.name + ".partial")
@@ -79,7 +81,7 @@ def _prepare_recording(job) -> tuple[int, int, str]:
     n = len(windows)
     last = windows.history_boxes[:, -1]
     center_px = np.stack([last[:, 0] * FRAME_WIDTH_PX, last[:, 1] * FRAME_HEIGHT_PX], 1)
-    notes = []
+    notes, warnings = [], []
     has_events = np.ones(n, dtype=bool)  # every requested input was available
     cut = config.cutout
     outputs = {name: np.zeros((n, 3, cut.size, cut.size), dtype=np.uint8) for name in config.inputs}
@@ -88,11 +90,16 @@ def _prepare_recording(job) -> tuple[int, int, str]:
             notes.append("no event file: windows kept without CSTR inputs")
             has_events[:] = False
         else:
-            ev = read_recording_events(folder)
+            ev = read_recording_events(folder, config.clock)
+            notes.append(f"events: {ev.clock}")
+            if ev.warning:
+                warnings.append(ev.warning)
             outputs["cstr"] = _quantize(cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, windows.anchor_t_us, center_px, cut,
                                                      ev.width, ev.height))
     if "ef" in config.inputs:
-        frame_t, paths, offset = frames_on_label_clock(folder, windows.anchor_t_us)
+        frame_t, paths, offset, warning = frames_on_label_clock(folder, windows.anchor_t_us, config.clock)
+        if warning:
+            warnings.append(warning)
         if not paths:
             notes.append("no event frames: windows kept without EF inputs")
             has_events[:] = False
@@ -106,7 +113,7 @@ def _prepare_recording(job) -> tuple[int, int, str]:
         np.save(tmp / f"{name}.npy", arr)
     shutil.rmtree(shard, ignore_errors=True)
     tmp.replace(shard)
-    return int(windows.recording[0]) if n else -1, n, "; ".join(notes)
+    return int(windows.recording[0]) if n else -1, n, "; ".join(notes), warnings
 
 
 def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareConfig(), workers: int | None = None,
@@ -149,10 +156,13 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     runner = ProcessPoolExecutor(workers) if workers > 1 and len(jobs) > 1 else None
     try:
         results = runner.map(_prepare_recording, jobs) if runner else map(_prepare_recording, jobs)
-        for rec, n, note in results:
+        for rec, n, note, warnings in results:
             manifest["windows"][str(rec)] = n
             if note:
                 manifest["notes"][str(rec)] = note
+            for warning in warnings:  # a guessed clock: said at once, and kept in the manifest
+                bar.write(f"dronecast: warning: recording {rec}: {warning}", file=sys.stderr)
+                manifest.setdefault("warnings", {}).setdefault(str(rec), []).append(warning)
             _write_json(manifest_path, manifest)  # progress survives a kill
             bar.update()
     finally:

@@ -38,6 +38,7 @@ class ExperimentConfig:
     kalman_params: str = "fred-paper"
     device: str = "cpu"
     seed: int = 0
+    clock: str | int = "auto"  # event and frame clocks for prepared inputs (dronecast.fred.events.parse_clock)
 
 
 @dataclass
@@ -58,7 +59,7 @@ class Experiment:
         if self.prepared is not None:
             for part in ("train", "train-eval", "test"):
                 prepare(self.root, self.prepared / part, PrepareConfig(part=part, split=self.config.split,
-                                                                      inputs=tuple(images)),
+                                                                      inputs=tuple(images), clock=self.config.clock),
                         workers=self.workers, progress=self.progress)
 
     def data(self, row: str, part: str, horizon: float, subset: Path | None = None, *,

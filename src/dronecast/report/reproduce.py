@@ -100,11 +100,13 @@ def _duration(seconds: float) -> str:
 
 
 def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: str = "cpu",
-              workers: int | None = None, progress: bool = True, rows: tuple[str, ...] | None = None) -> Path:
-    """Run (or resume) every stage at a scale (demo | small | paper); returns the path of ``report.md``."""
+              workers: int | None = None, progress: bool = True, rows: tuple[str, ...] | None = None,
+              clock: str | int = "auto") -> Path:
+    """Run (or resume) every stage at a scale (demo | small | paper); returns the path of ``report.md``.
+    ``clock`` maps event and frame times to the label clock (:func:`dronecast.fred.events.parse_clock`)."""
     root, out = Path(root).resolve(), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows))
+    base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows), clock=clock)
     _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows)})
     dataset = dataset_label(root)
     bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS])
@@ -280,7 +282,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     folders = find_recordings(root)
     frames = {}  # recording → (frame times on the label clock, paths), found as prepare finds them
     for rec in np.unique(w.recording):
-        times, paths, _ = frames_on_label_clock(folders[int(rec)], w.anchor_t_us[w.recording == rec])
+        times, paths, _, _ = frames_on_label_clock(folders[int(rec)], w.anchor_t_us[w.recording == rec], config.clock)
         frames[int(rec)] = (times, paths)
     picked = distinct_examples(w, gain)
     name = " ".join(METHOD_ROWS[row])
@@ -302,7 +304,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     if find_event_file(folders[rec]) is not None and k >= 0:
         cut = CutoutConfig()
         centre = to_pixels(hb[i, -1]).numpy()[None, :2]
-        ev = read_recording_events(folders[rec]).window(t0 - cut.window_us, t0 + 1)
+        ev = read_recording_events(folders[rec], config.clock).window(t0 - cut.window_us, t0 + 1)
         cstr = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, np.array([t0]), centre, cut, ev.width, ev.height)[0]
         ef = event_frame_cutouts(times, paths, np.array([t0]), centre, cut)[0][0]
         x0, y0 = cutout_origin(centre, cut)[0] * cut.scale
