@@ -54,6 +54,12 @@ def _add_clock_arg(p: argparse.ArgumentParser) -> None:
                         "stored − N µs)")
 
 
+def _add_force_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder that is not empty and not this command's output: what this command "
+                        "writes there is replaced, other files are kept")
+
+
 def _windows(args: argparse.Namespace, part: str | None = None):
     from dronecast.windows import split_windows
 
@@ -143,7 +149,7 @@ def cmd_synth(args: argparse.Namespace) -> None:
     sensor = SensorConfig(noise_rate_hz=args.noise_rate)
     cfg = SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed, sensor=sensor,
                       events=not args.annotations_only)
-    write_synthetic_fred(args.out, cfg, progress=True)
+    write_synthetic_fred(args.out, cfg, progress=True, force=args.force)
     print(f"synthetic FRED ({args.recordings} recordings × {args.seconds:g} s) written to {args.out}")
 
 
@@ -166,7 +172,7 @@ def cmd_prepare(args: argparse.Namespace) -> None:
 
     config = PrepareConfig(part=args.split, split=_split_config(args), inputs=tuple(args.inputs),
                            cutout=CutoutConfig(window_s=args.window_s), clock=_clock(args))
-    manifest = prepare(args.data, args.out, config, workers=args.workers)
+    manifest = prepare(args.data, args.out, config, workers=args.workers, force=args.force)
     print(f"{manifest['total_windows']} windows of {len(manifest['windows'])} recordings prepared in {args.out}")
     for rec, note in sorted(manifest["notes"].items(), key=lambda kv: int(kv[0])):
         print(f"  recording {rec}: {note}")
@@ -195,7 +201,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     print(f"training {model_config.name} ({args.horizon:g} s) on {len(train)} windows, checkpoint selection on "
           f"{len(held)}")
     best = train_model(args.out, model_config, kalman["cv"], train, held, config, source, resume=args.resume,
-                       device=args.device)
+                       device=args.device, force=args.force)
     if int(os.environ.get("RANK", "0")) != 0:
         return
     print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
@@ -250,9 +256,11 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
     from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
     from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
     from dronecast.diagnostics.subsets import save_subset
+    from dronecast.outputs import claim_output_folder
 
     config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     windows, report = _windows(args)
+    claim_output_folder(args.out, "decorrelate", ("decorrelated.json*", "random.json*", "stats.json*"), args.force)
     c0, v0, acc = fit_constant_acceleration(windows)
     features = prior_features(c0, v0)
     print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
@@ -284,6 +292,9 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         if missing:
             raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
                                  f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
+    from dronecast.outputs import claim_output_folder
+
+    claim_output_folder(args.out, "analyze", ("motion_prior.json*", "table2.*", "acceleration_by_*.png"), args.force)
     stats = {}
     for part in args.parts:
         windows, _ = _windows(args, part)
@@ -310,10 +321,11 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
+    from dronecast.outputs import claim_output_folder
     from dronecast.report.reproduce import reproduce
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
-    out: Path = args.out
+    out: Path = claim_output_folder(args.out, "demo")
     data = out / "synthetic-fred"
     if not (data / "dataset_splits").is_dir():
         print(f"writing a small synthetic FRED to {data} …")
@@ -392,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window-s", type=float, default=0.4, help="CSTR trailing window, s (default 0.4)")
     _add_clock_arg(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
+    _add_force_arg(p)
     p.set_defaults(func=cmd_prepare)
 
     p = sub.add_parser("train", help="train a residual forecaster (linear, mlp, cnn-cstr, cnn-ef)",
@@ -411,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--subset", type=Path, help="train only on the windows of this subset file (dronecast decorrelate)")
+    _add_force_arg(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
@@ -449,6 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="folder for decorrelated.json, random.json, stats.json")
     p.add_argument("--keep", type=float, default=0.5, help="fraction of the windows kept (default 0.5)")
     p.add_argument("--candidates", type=int, default=64, help="candidates per step (default 64)")
+    _add_force_arg(p)
     p.set_defaults(func=cmd_decorrelate)
 
     p = sub.add_parser("analyze", help="motion-prior analysis: mean |rho|, R2, acceleration fields, Table 2",
@@ -460,6 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="split parts to analyze (default train test)")
     p.add_argument("--subsets", type=Path, help="folder of 'dronecast decorrelate' outputs, one per part")
     p.add_argument("--out", type=Path, required=True, help="folder for the figures, table2.md/.tex, motion_prior.json")
+    _add_force_arg(p)
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
@@ -478,6 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
                    help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
     p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
+    _add_force_arg(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the flights and events (default 0)")
     p.set_defaults(func=cmd_synth)
     return parser

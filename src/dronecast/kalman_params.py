@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dronecast.errors import DronecastError
+from dronecast.outputs import read_json
 
 if TYPE_CHECKING:  # torch loads only when a tensor is asked for: the CLI reads the presets at start-up
     import torch
@@ -140,10 +141,7 @@ def load_kalman_params(source: str | Path) -> dict[str, KalmanParams]:
     path = Path(source)
     if not path.is_file():
         raise DronecastError(f"not a preset ({', '.join(PRESETS)}) and no such parameter file", path)
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DronecastError(f"invalid JSON at line {exc.lineno}: {exc.msg}", path, exc.lineno) from None
+    data = read_json(path)
     if not isinstance(data, dict) or not set(data) & set(MODELS):
         raise DronecastError('expected a JSON object with "cv" and/or "ca" parameter sets', path)
     out = {}

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.errors import DronecastError
+from dronecast.outputs import read_json
 from dronecast.windows import Windows
 
 SUBSET_VERSION = 1
@@ -37,11 +38,8 @@ def load_subset(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise DronecastError("subset file not found", path)
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DronecastError(f"invalid JSON at line {exc.lineno}: {exc.msg}", path, exc.lineno) from None
-    if data.get("version") != SUBSET_VERSION or "windows" not in data:
+    data = read_json(path)
+    if not isinstance(data, dict) or data.get("version") != SUBSET_VERSION or "windows" not in data:
         raise DronecastError("not a dronecast subset file (written by 'dronecast decorrelate')", path)
     return data
 

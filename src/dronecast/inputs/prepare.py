@@ -35,10 +35,12 @@ from dronecast.fred.frames import frames_on_label_clock
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
+from dronecast.outputs import claim_output_folder, die_with_parent, output_lock, read_json
 from dronecast.windows import SplitConfig, Windows, split_windows
 
 FORMAT_VERSION = 1
 INPUTS = ("cstr", "ef")
+OWNED = ("manifest.json*", "shards", "windows.npz*", "cstr.npy*", "ef.npy*")  # what prepare writes
 
 
 @dataclass(frozen=True)
@@ -117,8 +119,10 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
 
 
 def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareConfig(), workers: int | None = None,
-            progress: bool = True) -> dict:
-    """Prepare (or resume preparing) ``config.part`` of the FRED root into ``out``; returns the manifest."""
+            progress: bool = True, force: bool = False) -> dict:
+    """Prepare (or resume preparing) ``config.part`` of the FRED root into ``out``; returns the manifest.
+    ``out`` must be new, empty or an earlier ``prepare``'s (``force``: replace what prepare writes
+    there); one writer at a time."""
     root, out = Path(root), Path(out)
     unknown = set(config.inputs) - set(INPUTS)
     if unknown:
@@ -127,10 +131,16 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     folders = find_recordings(root)
     recordings = sorted(set(windows.recording.tolist()))
     sources = {rec: _fingerprint(_sources(folders[rec])) for rec in recordings}
+    claim_output_folder(out, "prepare", OWNED, force)
+    with output_lock(out):
+        return _prepare_into(root, out, config, windows, report, folders, recordings, sources, workers, progress)
+
+
+def _prepare_into(root, out, config, windows, report, folders, recordings, sources, workers, progress) -> dict:
     manifest_path = out / "manifest.json"
     wanted = {"version": FORMAT_VERSION, "root": str(root.resolve()), "config": config.as_dict()}
     if manifest_path.is_file():
-        old = json.loads(manifest_path.read_text())
+        old = read_json(manifest_path)
         if {k: old.get(k) for k in wanted} != wanted:
             raise DronecastError("prepared with another configuration or dataset; choose a new output folder "
                                  "or delete this one", manifest_path)
@@ -138,7 +148,6 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
         if changed:
             raise DronecastError(f"source files of recording(s) {changed} changed since they were prepared; "
                                  "delete the folder to prepare again", manifest_path)
-    out.mkdir(parents=True, exist_ok=True)
     manifest = {**wanted, "part": config.part, "sources": {str(r): sources[r] for r in recordings},
                 "windows": {}, "notes": {}, "complete": False}
     _write_json(manifest_path, manifest)
@@ -153,7 +162,8 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     bar = tqdm(total=len(recordings), initial=len(recordings) - len(jobs), desc=f"prepare {config.part}",
                unit="rec", disable=not progress)
     workers = workers or min(os.cpu_count() or 1, 4)
-    runner = ProcessPoolExecutor(workers) if workers > 1 and len(jobs) > 1 else None
+    runner = ProcessPoolExecutor(workers, initializer=die_with_parent, initargs=(os.getpid(),)) \
+        if workers > 1 and len(jobs) > 1 else None
     try:
         results = runner.map(_prepare_recording, jobs) if runner else map(_prepare_recording, jobs)
         for rec, n, note, warnings in results:
@@ -222,7 +232,7 @@ def open_prepared(out: str | Path) -> PreparedSplit:
     manifest_path = out / "manifest.json"
     if not manifest_path.is_file():
         raise DronecastError("no prepared inputs here; run 'dronecast prepare' first", out)
-    manifest = json.loads(manifest_path.read_text())
+    manifest = read_json(manifest_path)
     if not manifest.get("complete"):
         raise DronecastError("preparation did not finish; rerun the same 'dronecast prepare' command to resume", out)
     if manifest.get("version") != FORMAT_VERSION:

@@ -35,6 +35,7 @@ from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.kalman import kalman_forecast
 from dronecast.kalman_params import PRESETS, load_kalman_params, save_kalman_params
 from dronecast.metrics import to_pixels
+from dronecast.outputs import claim_output_folder, output_lock, read_json
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import Experiment, ExperimentConfig
 from dronecast.report.figures import acceleration_fields, forecast_examples, model_inputs
@@ -105,7 +106,13 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
     """Run (or resume) every stage at a scale (demo | small | paper); returns the path of ``report.md``.
     ``clock`` maps event and frame times to the label clock (:func:`dronecast.fred.events.parse_clock`)."""
     root, out = Path(root).resolve(), Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_output_folder(out, "reproduce")
+    with output_lock(out):
+        return _reproduce(root, out, scale, device, workers, progress, rows, clock)
+
+
+def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | None, progress: bool,
+               rows: tuple[str, ...] | None, clock: str | int) -> Path:
     base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows), clock=clock)
     _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows)})
     dataset = dataset_label(root)
@@ -187,7 +194,7 @@ def _write_relative(out: Path, name: str, entries: list[tuple]) -> None:
 def _check_config(out: Path, wanted: dict) -> None:
     path = out / "reproduce.json"
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = read_json(path)
         if old != wanted:
             raise DronecastError(f"this folder holds results for another configuration ({old}); choose a new --out",
                                  path)

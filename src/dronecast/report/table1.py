@@ -11,6 +11,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from dronecast.outputs import claim_output_folder, output_lock
 from dronecast.report.experiments import ROWS, Experiment, ExperimentConfig
 from dronecast.report.tables import table1_latex, table1_markdown
 from dronecast.windows import SplitConfig
@@ -28,7 +29,13 @@ SCALES = {
 def run_table1(root: str | Path, out: str | Path, config: ExperimentConfig = ExperimentConfig(),
                workers: int | None = None, progress: bool = True) -> dict:
     """Train and evaluate every row; returns ``{horizon: {method: metrics}}`` and writes the tables."""
-    exp = Experiment(Path(root), Path(out), config, workers, progress)
+    claim_output_folder(out, "table1")
+    with output_lock(out):
+        return _run_table1(Path(root), Path(out), config, workers, progress)
+
+
+def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | None, progress: bool) -> dict:
+    exp = Experiment(root, out, config, workers, progress)
     for h in config.horizons:
         for row in config.rows:
             exp.model(row, h)  # trained now unless finished

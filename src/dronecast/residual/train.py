@@ -28,17 +28,35 @@ from dronecast.errors import DronecastError
 from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import summarize
+from dronecast.outputs import claim_output_folder, output_lock, read_json
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 
 RUN_VERSION = 1
+OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json")
 FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
 
 
 def _atomic_save(obj, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
+    try:
+        torch.save(obj, tmp)
+    except (OSError, RuntimeError) as exc:  # torch reports a full disk as a RuntimeError
+        tmp.unlink(missing_ok=True)
+        raise DronecastError(f"could not write {path.name} ({str(exc).splitlines()[0][:120]}; disk full?): the run "
+                             "keeps its last complete checkpoint, rerun with --resume", path.parent) from None
     os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, device: str = "cpu", weights_only: bool = True) -> dict:
+    try:
+        state = torch.load(path, map_location=device, weights_only=weights_only)
+    except (OSError, RuntimeError, EOFError, ValueError) as exc:
+        raise DronecastError(f"unreadable checkpoint ({str(exc).splitlines()[0][:120] or type(exc).__name__}): "
+                             "truncated or not written by dronecast", path) from None
+    if not isinstance(state, dict) or "model" not in state:
+        raise DronecastError("not a dronecast checkpoint (no model weights)", path)
+    return state
 
 
 def rank_device(device: str, env: dict[str, str] | None = None) -> str:
@@ -90,7 +108,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[Residu
     desc_path = run_dir / "run.json"
     if not desc_path.is_file():
         raise DronecastError("not a training run folder (no run.json); run 'dronecast train' first", run_dir)
-    desc = json.loads(desc_path.read_text())
+    desc = read_json(desc_path)
     if desc.get("version") != RUN_VERSION:
         raise DronecastError(f"run written by format version {desc.get('version')}, this dronecast reads "
                              f"{RUN_VERSION}; train again", desc_path)
@@ -98,7 +116,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[Residu
     path = run_dir / checkpoint
     if not path.is_file():
         raise DronecastError(f"no {checkpoint}: the run has not finished an epoch", run_dir)
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = _load_checkpoint(path)
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as exc:
@@ -110,22 +128,35 @@ def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[Residu
 def train_model(
     run_dir: str | Path, model_config: ResidualConfig, kalman: KalmanParams, train_data: ForecastData,
     eval_data: ForecastData, config: TrainConfig = TrainConfig(), source: dict | None = None,
-    resume: bool = False, device: str = "cpu", progress: bool = True,
+    resume: bool = False, device: str = "cpu", progress: bool = True, force: bool = False,
 ) -> dict:
-    """Train (or resume) a run; returns the best train-eval metrics."""
+    """Train (or resume) a run; returns the best train-eval metrics. ``run_dir`` must be new, empty or
+    a run folder (``force``: replace the run files there); one writer (rank 0) at a time."""
     run_dir = Path(run_dir)
     rank, world, device = _distributed(device)
+    if rank != 0:
+        return _train(run_dir, model_config, kalman, train_data, eval_data, config, source, resume, device, progress,
+                      rank, world)
+    claim_output_folder(run_dir, "train", OWNED, force)
+    with output_lock(run_dir):
+        return _train(run_dir, model_config, kalman, train_data, eval_data, config, source, resume, device, progress,
+                      rank, world)
+
+
+def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, train_data: ForecastData,
+           eval_data: ForecastData, config: TrainConfig, source: dict | None, resume: bool, device: str,
+           progress: bool, rank: int, world: int) -> dict:
     desc = run_description(model_config, kalman, config, source or {})
     desc_path = run_dir / "run.json"
     if desc_path.is_file():
-        old = json.loads(desc_path.read_text())
+        old = read_json(desc_path)
         if old != desc:
             raise DronecastError("this run folder holds a run with another configuration; choose a new --out",
                                  desc_path)
         if not resume and ((run_dir / "last.pt").is_file() or (run_dir / FINISHED).is_file()):
             raise DronecastError("this run folder already has checkpoints; pass --resume to continue", run_dir)
         if (run_dir / FINISHED).is_file():  # resuming a finished run: nothing left to do
-            return json.loads((run_dir / FINISHED).read_text())
+            return read_json(run_dir / FINISHED)
     elif resume:
         raise DronecastError("nothing to resume: no run.json here", run_dir)
     if rank == 0:
@@ -136,7 +167,7 @@ def train_model(
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     start_epoch, best = 0, {"loss": float("inf"), "epoch": -1}
     if resume and (run_dir / "last.pt").is_file():
-        state = torch.load(run_dir / "last.pt", map_location=device, weights_only=False)
+        state = _load_checkpoint(run_dir / "last.pt", device, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, best = state["epoch"] + 1, state["best"]
@@ -208,5 +239,12 @@ def _truncate_metrics(path: Path, last_epoch: int) -> None:
     """Drop metric lines of epochs after the checkpoint's (0-based ``last_epoch``), written before a kill."""
     if not path.is_file():
         return
-    keep = [line for line in path.read_text().splitlines() if line and json.loads(line)["epoch"] <= last_epoch + 1]
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:  # a line cut by a kill: the epoch is redone
+            continue
+        if isinstance(record, dict) and record.get("epoch", last_epoch + 2) <= last_epoch + 1:
+            keep.append(line)
     path.write_text("".join(line + "\n" for line in keep))

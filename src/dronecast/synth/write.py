@@ -27,6 +27,7 @@ from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
 from dronecast.fred.frames import FRAME_PERIOD_US, write_event_frame
 from dronecast.fred.layout import SYNTHETIC_MARKER
+from dronecast.outputs import claim_output_folder, die_with_parent, output_lock
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
 from dronecast.synth.sensor import recording_events
 from dronecast.windows import WindowConfig
@@ -143,9 +144,18 @@ def _write_events(folder: Path, rec: int, drones, yolo: dict, cfg: SynthConfig, 
 
 
 def write_synthetic_fred(root: str | Path, cfg: SynthConfig = SynthConfig(), workers: int | None = None,
-                         progress: bool = False) -> Path:
-    """Write ``cfg.recordings`` recordings and the split lists under ``root``; deterministic for a seed."""
+                         progress: bool = False, force: bool = False) -> Path:
+    """Write ``cfg.recordings`` recordings and the split lists under ``root``; deterministic for a seed.
+    ``root`` must be new, empty or an earlier ``synth``'s: an existing dataset is never written into
+    (``force``: replace what synth writes there, keeping other files)."""
     root = Path(root)
+    owned = [str(r) for r in range(cfg.recordings)] + ["dataset_splits", SYNTHETIC_MARKER]
+    claim_output_folder(root, "synth", owned, force)
+    with output_lock(root):
+        return _write_root(root, cfg, workers, progress)
+
+
+def _write_root(root: Path, cfg: SynthConfig, workers: int | None, progress: bool) -> Path:
     seeds = np.random.SeedSequence(cfg.seed).spawn(cfg.recordings + 2)
     flights = simulate_flights(2 * cfg.recordings, cfg.duration_s, np.random.default_rng(seeds[0]), cfg.flight)
     per_recording = [Flight(flights.t_s, *(a[2 * r : 2 * r + 2] for a in (flights.pos_m, flights.vel_m_s,
@@ -155,7 +165,7 @@ def write_synthetic_fred(root: str | Path, cfg: SynthConfig = SynthConfig(), wor
     workers = workers or min(os.cpu_count() or 1, cfg.recordings, 4)
     bar = tqdm(total=len(jobs), desc="synthetic recordings", disable=not progress)
     if workers > 1 and cfg.events:
-        with ProcessPoolExecutor(workers) as pool:
+        with ProcessPoolExecutor(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             for _ in pool.map(_write_job, jobs):
                 bar.update()
     else:

@@ -1,0 +1,158 @@
+"""Output folders: never written into when foreign, one writer at a time, workers that die with
+their parent, and truncated files of a run or store as one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dronecast.errors import DronecastError
+from dronecast.outputs import LOCK, MARKER, claim_output_folder, output_lock
+from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "dronecast.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def test_claim_new_empty_own_and_foreign_folders(tmp_path):
+    assert claim_output_folder(tmp_path / "new", "prepare") == tmp_path / "new"
+    assert json.loads((tmp_path / "new" / MARKER).read_text()) == {"command": "prepare"}
+    claim_output_folder(tmp_path / "new", "prepare")  # its own: accepted again (resume)
+    with pytest.raises(DronecastError, match="holds the output of 'dronecast prepare'"):
+        claim_output_folder(tmp_path / "new", "train")
+    (tmp_path / "empty").mkdir()
+    claim_output_folder(tmp_path / "empty", "train")
+    user = tmp_path / "user"
+    (user / "shards").mkdir(parents=True)
+    (user / "notes.txt").write_text("mine")
+    (user / "windows.npz").write_bytes(b"old")
+    with pytest.raises(DronecastError, match=r"is not empty \(notes.txt, shards, windows.npz\).*--force") as err:
+        claim_output_folder(user, "prepare", ("windows.npz*", "shards"))
+    assert "\n" not in str(err.value) and (user / "windows.npz").read_bytes() == b"old"
+    claim_output_folder(user, "prepare", ("windows.npz*", "shards"), force=True)
+    assert sorted(p.name for p in user.iterdir()) == [MARKER, "notes.txt"]  # only what prepare writes went
+
+
+def test_lock_refuses_a_second_writer_and_takes_over_a_stale_one(tmp_path):
+    with output_lock(tmp_path):
+        sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+        try:
+            (tmp_path / LOCK).write_text(f"{sleeper.pid}\n")  # as if that live process held it
+            with pytest.raises(DronecastError, match=f"another dronecast process \\(pid {sleeper.pid}\\)"):
+                with output_lock(tmp_path):
+                    pass
+        finally:
+            sleeper.kill()
+            sleeper.wait()
+        # its holder is gone now: the lock is stale and taken over
+        with output_lock(tmp_path):
+            assert (tmp_path / LOCK).read_text().strip() == str(os.getpid())
+    assert not (tmp_path / LOCK).exists()
+
+
+def test_synth_refuses_an_existing_fred_root(real_root):
+    before = (real_root / "0" / "coordinates.txt").read_text()
+    out = _run("synth", real_root, "--recordings", "2", "--seconds", "3", "--annotations-only")
+    assert out.returncode == 2 and "is not empty" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert (real_root / "0" / "coordinates.txt").read_text() == before
+
+
+def test_decorrelate_and_train_refuse_foreign_folders(real_root, tmp_path):
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "stats.json").write_text("{}")
+    out = _run("decorrelate", "--data", real_root, "--split", "train-all", "--out", foreign)
+    assert out.returncode == 2 and "is not empty (stats.json)" in out.stderr
+    assert (foreign / "stats.json").read_text() == "{}"
+    (foreign / "metrics.jsonl").write_text('{"epoch": 1}\n')
+    out = _run("train", "--model", "linear", "--data", real_root, "--out", foreign, "--epochs", "1")
+    assert out.returncode == 2 and "not written by 'dronecast train'" in out.stderr
+    assert (foreign / "metrics.jsonl").read_text() == '{"epoch": 1}\n'
+
+
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory):
+    return write_synthetic_fred(tmp_path_factory.mktemp("synth") / "fred",
+                                SynthConfig(recordings=4, duration_s=30.0, seed=4), workers=2)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's")
+def test_prepare_workers_die_with_a_killed_parent(synth_root, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "dronecast.cli", "prepare", "--data", str(synth_root), "--split",
+                             "train-all", "--out", str(tmp_path / "p"), "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    workers: list[int] = []
+    while time.time() < deadline and len(workers) < 2 and proc.poll() is None:
+        workers = _children(proc.pid)
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the workers did not start"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and any(Path(f"/proc/{w}").exists() and
+                                         "Z" not in Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1][:3]
+                                         for w in workers if Path(f"/proc/{w}/stat").exists()):
+        time.sleep(0.1)
+    alive = [w for w in workers if Path(f"/proc/{w}/stat").exists()
+             and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
+    assert alive == []
+    # the killed run left a stale lock: an immediate rerun takes it over and finishes
+    out = _run("prepare", "--data", synth_root, "--split", "train-all", "--out", tmp_path / "p", "--workers", "2")
+    assert out.returncode == 0, out.stderr
+    assert "windows of 3 recordings prepared" in out.stdout or "prepared in" in out.stdout
+
+
+def test_a_second_prepare_into_the_same_folder_is_refused(synth_root, tmp_path):
+    claim_output_folder(tmp_path / "p", "prepare")
+    with output_lock(tmp_path / "p"):  # a first writer (this process) is running
+        sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+        try:
+            (tmp_path / "p" / LOCK).write_text(f"{sleeper.pid}\n")
+            out = _run("prepare", "--data", synth_root, "--split", "test", "--out", tmp_path / "p")
+        finally:
+            sleeper.kill()
+            sleeper.wait()
+    assert out.returncode == 2 and "is writing here" in out.stderr
+
+
+def test_truncated_run_and_store_files_are_one_line_errors(synth_root, tmp_path):
+    from dronecast.inputs.prepare import PrepareConfig, open_prepared, prepare
+    from dronecast.residual.train import load_model
+
+    prepare(synth_root, tmp_path / "p", PrepareConfig(part="test", inputs=("cstr",)), workers=1, progress=False)
+    manifest = tmp_path / "p" / "manifest.json"
+    manifest.write_text(manifest.read_text()[:40])
+    with pytest.raises(DronecastError, match="invalid JSON.*truncated"):
+        open_prepared(tmp_path / "p")
+    run = tmp_path / "run"
+    assert _run("train", "--model", "linear", "--data", synth_root, "--out", run, "--epochs", "1").returncode == 0
+    best = run / "best.pt"
+    best.write_bytes(best.read_bytes()[:100])
+    with pytest.raises(DronecastError, match="unreadable checkpoint"):
+        load_model(run)
+    (run / "run.json").write_text('{"version": 1, "mod')
+    out = _run("evaluate", run)
+    assert out.returncode == 2 and "run.json:1: invalid JSON" in out.stderr and "Traceback" not in out.stderr
+    np.testing.assert_equal(len(out.stderr.strip().splitlines()), 1)
