@@ -92,3 +92,117 @@ def test_prepare_with_zero_window_is_a_one_line_error(tmp_path):
                           str(tmp_path / "p"), "--window-s", "0"], capture_output=True, text=True)
     assert out.returncode == 2 and "CSTR window must be in (0, 60] s" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "dronecast.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def test_bom_is_accepted_and_off_frame_boxes_are_bad_lines(real_root):
+    from dronecast.fred.annotations import read_coordinates
+
+    path = real_root / "132" / "coordinates.txt"
+    plain = read_coordinates(path)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    with_bom = read_coordinates(path)
+    assert np.array_equal(with_bom.t_us, plain.t_us) and np.array_equal(with_bom.boxes_px, plain.boxes_px)
+    lines = path.read_text(encoding="utf-8-sig").splitlines(keepends=True)
+    lines[9] = "10.3332: 1300.0, 100.0, 1340.0, 130.0\n"  # right of the frame
+    lines[10] = "10.3665: -80.0, -50.0, -10.0, -5.0\n"  # above and left of it
+    path.write_text("".join(lines))
+    with pytest.raises(DronecastError, match=r":10: box \(1300.0, 100.0, 1340.0, 130.0\) does not overlap the"):
+        read_coordinates(path)
+    skipped = read_coordinates(path, skip_bad_lines=True)
+    assert skipped.skipped == {"off frame": 2} and len(skipped) == len(plain) - 2
+    # FRED's own boxes that pass the border (recording 0: x1 = −29, x2 = 1287) stay as they are
+    rec0 = read_coordinates(real_root / "0" / "coordinates.txt")
+    assert rec0.boxes_px[:, 0].min() == -29 and rec0.boxes_px[:, 2].max() == 1287
+
+
+def test_annotation_parser_memory_stays_near_the_file_size(tmp_path):
+    import tracemalloc
+
+    from dronecast.fred.annotations import read_coordinates
+
+    n = 200_000
+    t = np.arange(n) * 0.033333
+    text = "".join(f"{a:.6f}: {600 + i % 50}.5, 300.25, {640 + i % 50}.5, 330.75\n" for i, a in enumerate(t))
+    path = tmp_path / "coordinates.txt"
+    path.write_text(text)
+    size = path.stat().st_size
+    del text
+    tracemalloc.start()
+    ann = read_coordinates(path)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert len(ann) == n and ann.boxes_px[7, 0] == 607.5
+    # packed arrays hold 56 bytes a box for the file's ~55 bytes a line, plus the final arrays' copies
+    # (~2× in all); the list-of-tuples parser this replaced peaked at 9.5× on this file
+    assert peak < 4 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB file"
+
+
+def test_subset_keys_hold_track_ids_of_any_size():
+    from dronecast.diagnostics.subsets import _row_ids
+
+    here = np.array([[0, 256, 1_000_000], [1, 0, 1_000_000], [0, 0, 1_000_000], [3, 70_000, 5]])
+    wanted = np.array([[0, 256, 1_000_000]])
+    ids, wanted_ids = _row_ids(here, wanted)
+    assert (ids == wanted_ids[0]).tolist() == [True, False, False, False]  # bit packing made rows 0 and 1 equal
+    assert len(set(ids.tolist())) == 4
+
+
+def test_empty_parts_and_a_one_recording_train_list_are_errors(real_root):
+    out = _cli("train", "--model", "linear", "--data", real_root, "--out", real_root.parent / "run", "--epochs", "1")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+    assert "train-eval part of the canonical split has no recordings" in out.stderr and "two" in out.stderr
+    (real_root / "dataset_splits" / "canonical" / "test_split.txt").write_text("")
+    out = _cli("baselines", "--data", real_root)
+    assert out.returncode == 2 and "the test part of the canonical split has no recordings" in out.stderr
+
+
+def test_evt3_time_stepping_back_names_the_file(tmp_path):
+    x, y, p, t = _events()
+    data = bytearray(encode_evt3(x, y, p, t))
+    words = np.frombuffer(bytes(data[44:]), dtype="<u2").copy()
+    high = np.flatnonzero((words >> 12) == 0x8)
+    words[high[len(high) // 2]] = 0x8000 | max(int(words[high[len(high) // 2]] & 0xFFF) - 20, 0)  # 20 × 4 ms back
+    path = tmp_path / "events.raw"
+    path.write_bytes(bytes(data[:44]) + words.tobytes())
+    with pytest.raises(DronecastError, match="event times go back at event") as err:
+        decode_evt3(path)
+    assert str(path) in str(err.value)
+
+
+def test_unsorted_hdf5_is_refused(tmp_path):
+    rows = np.zeros(4, dtype=[("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+    rows["t"] = [10, 30, 20, 40]
+    path = tmp_path / "events.hdf5"
+    with h5py.File(path, "w") as h5:
+        h5.create_dataset("CD/events", data=rows)
+    with pytest.raises(DronecastError, match=r"event times go back at event 2 \(30 → 20 µs"):
+        read_hdf5_events(path)
+
+
+def test_full_disk_while_training_is_a_one_line_error(tmp_path, monkeypatch):
+    import torch
+
+    from dronecast.configs import TrainConfig
+    from dronecast.kalman_params import FRED_PAPER_CV
+    from dronecast.residual.data import ForecastData
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.train import train_model
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from dronecast.windows import split_windows
+
+    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=5, duration_s=4.0, events=False))
+    train, held = (ForecastData(split_windows(root, part)[0].horizon(12)) for part in ("train", "train-eval"))
+
+    def full(*args, **kwargs):
+        raise RuntimeError("[enforce fail at inline_container.cc:626] . PytorchStreamWriter failed writing file "
+                           "data/0: file write failed")
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(DronecastError, match="could not write best.pt .*disk full.*--resume") as err:
+        train_model(tmp_path / "run", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held,
+                    TrainConfig(epochs=1, horizon_steps=12), progress=False)
+    assert "\n" not in str(err.value) and not list((tmp_path / "run").glob("*.tmp"))

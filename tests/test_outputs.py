@@ -66,7 +66,10 @@ def test_synth_refuses_an_existing_fred_root(real_root):
     assert (real_root / "0" / "coordinates.txt").read_text() == before
 
 
-def test_decorrelate_and_train_refuse_foreign_folders(real_root, tmp_path):
+def test_decorrelate_and_train_refuse_foreign_folders(sample, tmp_path):
+    from conftest import make_root
+
+    real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[132])
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "stats.json").write_text("{}")

@@ -202,5 +202,12 @@ def split_windows(
         ids = train_ids if part == "train" else eval_ids
         folders = {rec: folders[rec] for rec in ids}
         cap = config.train_cap if part == "train" else config.train_eval_cap
+    if not folders:
+        why = (" (a 20 % folder holdout of a one-recording train list is empty: train-eval needs at least two train "
+               "recordings)" if part == "train-eval" else "")
+        raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root)
     win, report = recording_windows(folders, windows, config.skip_bad_lines)
+    if len(win) == 0:
+        raise DronecastError(f"the {part} part of the {config.split} split has no windows: its {len(folders)} "
+                             f"recording(s) have no track of {windows.length} consecutive boxes", root)
     return cap_windows(win, cap, config.seed), report

@@ -2,12 +2,15 @@
 
 Line format (SPEC §1): ``time: x1, y1, x2, y2[, id[, class]]`` with time in seconds and corners
 in pixels of the 1280×720 frame. Old files have 4 columns, some 5 (id as ``1.0``), the HF release
-6 (``1, DJI Mini 2``). Boxes touching or passing the frame border are valid.
+6 (``1, DJI Mini 2``). Boxes touching or passing the frame border are valid and kept as they are
+(FRED's own files have them: recording 0 has x1 = −29 and x2 = 1287); a box that does not overlap the
+frame at all is a bad line.
 """
 
 from __future__ import annotations
 
 import math
+from array import array
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,45 +82,50 @@ def _parse_line(text: str) -> tuple[float, float, float, float, float, int]:
         raise ValueError(f"inverted box|expected x1 <= x2 and y1 <= y2, got ({x1}, {y1}, {x2}, {y2})")
     if track != int(track) or track < 0:
         raise ValueError(f"bad id|track id must be a non-negative integer, got {fields[4].strip()!r}")
+    if x2 <= 0 or y2 <= 0 or x1 >= FRAME_WIDTH_PX or y1 >= FRAME_HEIGHT_PX:
+        raise ValueError(f"off frame|box ({x1}, {y1}, {x2}, {y2}) does not overlap the "
+                         f"{FRAME_WIDTH_PX}x{FRAME_HEIGHT_PX} frame")
     return t_s, x1, y1, x2, y2, int(track)
 
 
 def read_coordinates(path: str | Path, skip_bad_lines: bool = False) -> Annotations:
-    """Parse one ``coordinates.txt``.
+    """Parse one ``coordinates.txt`` (UTF-8, a byte-order mark allowed).
 
     A malformed line raises :class:`DronecastError` naming file and line; with
     ``skip_bad_lines`` it is skipped and counted per reason in ``Annotations.skipped``.
-    Blank lines are ignored.
+    Blank lines are ignored. The file is read line by line into packed arrays (about 56 bytes a
+    box), so memory stays near the file's own size however long it is.
     """
     path = Path(path)
     if not path.is_file():
         raise DronecastError("coordinates.txt not found", path)
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError as exc:
-        raise DronecastError(f"not a text file ({exc.reason} at byte {exc.start})", path) from None
-    rows: list[tuple[float, float, float, float, float, int]] = []
-    lines: list[int] = []
+    values = array("d")  # t_s, x1, y1, x2, y2, id per box
+    lines = array("q")
     skipped: Counter = Counter()
-    for line_no, raw in enumerate(text.splitlines(), start=1):
-        if not raw.strip():
-            continue
-        try:
-            rows.append(_parse_line(raw))
-        except ValueError as exc:
-            reason, _, detail = str(exc).partition("|")
-            if not skip_bad_lines:
-                raise DronecastError(f"{detail}: {raw.strip()[:80]!r}", path, line_no) from None
-            skipped[reason] += 1
-            continue
-        lines.append(line_no)
-    table = np.array(rows, dtype=np.float64).reshape(-1, 6)
+    line_no = 0
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            for line_no, raw in enumerate(f, start=1):
+                if not raw.strip():
+                    continue
+                try:
+                    values.extend(_parse_line(raw))
+                except ValueError as exc:
+                    reason, _, detail = str(exc).partition("|")
+                    if not skip_bad_lines:
+                        raise DronecastError(f"{detail}: {raw.strip()[:80]!r}", path, line_no) from None
+                    skipped[reason] += 1
+                    continue
+                lines.append(line_no)
+    except UnicodeDecodeError as exc:
+        raise DronecastError(f"not a UTF-8 text file ({exc.reason})", path, line_no + 1) from None
+    table = np.frombuffer(values, dtype=np.float64).reshape(-1, 6) if len(values) else np.zeros((0, 6))
     return Annotations(
         path=path,
         t_us=np.round(table[:, 0] * 1e6).astype(np.int64),
         boxes_px=table[:, 1:5].copy(),
         track_id=table[:, 5].astype(np.int64),
-        line=np.array(lines, dtype=np.int64),
+        line=np.frombuffer(lines, dtype=np.int64).copy() if len(lines) else np.zeros(0, np.int64),
         skipped=skipped,
     )
 

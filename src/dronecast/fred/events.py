@@ -26,6 +26,7 @@ from dronecast.fred.evt3 import (
     DEFAULT_WIDTH,
     MAX_SHIFT_US,
     check_sensor_geometry,
+    check_sorted,
     decode_evt3,
     read_tmp_index,
 )
@@ -142,6 +143,7 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
             bookmarks = h5["CD/indexes"][...] if "CD/indexes" in h5 else None
             events = _read_ecf(path, dset, total, t_start_us, t_end_us, bookmarks)
     x, y, p, t = events
+    check_sorted(t, path, "CD/events must be sorted by time")
     _check_geometry(x, y, width, height, path)
     out = Events(x, y, p, t, width, height, "sensor clock")
     if t_start_us is not None and t_end_us is not None:

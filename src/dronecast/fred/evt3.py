@@ -183,7 +183,17 @@ def decode_evt3(path: str | Path) -> DecodedEVT3:
         offset = header.data_offset + 2 * bad
         raise DronecastError(f"invalid EVT3 word 0x{int(words[bad]):04x} (type 0x{int(words[bad]) >> 12:x}) "
                              f"at byte {offset}", path)
+    check_sorted(t, path, "a TIME_HIGH or TIME_LOW word stepped back without a wrap: corrupt data")
     return DecodedEVT3(x, y, p, t, header.width, header.height, int(outside), int(early))
+
+
+def check_sorted(t_us: np.ndarray, path: Path, why: str) -> None:
+    """Every reader hands on events sorted by time: time windows are binary searches."""
+    back = np.flatnonzero(np.diff(t_us) < 0)
+    if len(back):
+        k = int(back[0]) + 1
+        raise DronecastError(f"event times go back at event {k} ({int(t_us[k - 1])} → {int(t_us[k])} µs; "
+                             f"{len(back)} such steps): {why}", path)
 
 
 def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:

@@ -133,6 +133,9 @@ def train_model(
     """Train (or resume) a run; returns the best train-eval metrics. ``run_dir`` must be new, empty or
     a run folder (``force``: replace the run files there); one writer (rank 0) at a time."""
     run_dir = Path(run_dir)
+    if len(train_data) == 0 or len(eval_data) == 0:
+        raise DronecastError(f"nothing to {'train on' if len(train_data) == 0 else 'choose a checkpoint on'}: "
+                             f"{len(train_data)} train and {len(eval_data)} train-eval windows")
     rank, world, device = _distributed(device)
     if rank != 0:
         return _train(run_dir, model_config, kalman, train_data, eval_data, config, source, resume, device, progress,
