@@ -10,6 +10,8 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from dronecast.errors import DronecastError
 from dronecast.fred.events import read_hdf5_events
@@ -206,3 +208,71 @@ def test_full_disk_while_training_is_a_one_line_error(tmp_path, monkeypatch):
         train_model(tmp_path / "run", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held,
                     TrainConfig(epochs=1, horizon_steps=12), progress=False)
     assert "\n" not in str(err.value) and not list((tmp_path / "run").glob("*.tmp"))
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory):
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+    return write_synthetic_fred(tmp_path_factory.mktemp("fuzz") / "fred", SynthConfig(recordings=2, duration_s=5.0,
+                                                                                     seed=2, test_fraction=0.5))
+
+
+_MUTATED = st.sampled_from(["header", "index header", "index records", "data"])
+
+
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzz_prepare_on_mutated_headers_indexes_and_data(tiny_root, tmp_path_factory, data):
+    """prepare on a recording whose EVT3 header, index header, index records or event words are
+    corrupted: it finishes or stops with a DronecastError, never another exception or a crash."""
+    import shutil
+
+    from dronecast.inputs.prepare import PrepareConfig, prepare
+
+    work = tmp_path_factory.mktemp("case")
+    root = work / "fred"
+    shutil.copytree(tiny_root, root)
+    (rec,) = [r.name for r in root.iterdir() if r.name.isdigit() and
+              f"{r.name}/" in (root / "dataset_splits" / "canonical" / "test_split.txt").read_text()]
+    raw_path = root / rec / "Event" / "events.raw"
+    index_path = root / rec / "Event" / "events.raw.tmp_index"
+    target = data.draw(_MUTATED)
+    path = index_path if target.startswith("index") else raw_path
+    blob = bytearray(path.read_bytes())
+    header_end = blob.find(b"% end\n") + 6
+    lo, hi = (0, header_end) if target in ("header", "index header") else (header_end, len(blob))
+    for _ in range(data.draw(st.integers(1, 8))):
+        if hi > lo:
+            blob[data.draw(st.integers(lo, hi - 1))] = data.draw(st.sampled_from([0, 0x25, 0x30, 0x39, 0x78, 0x0A,
+                                                                                 0xFF, 0x80, 0x60]))
+    path.write_bytes(bytes(blob))
+    try:
+        manifest = prepare(root, work / "p", PrepareConfig(part="test"), workers=1, progress=False)
+    except DronecastError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert manifest["complete"]
+
+
+def test_tiny_empty_and_non_finite_event_arrays(tmp_path):
+    from dronecast.fred.events import read_npz_events
+
+    path = tmp_path / "output_events.npz"
+    np.savez(path, data=np.array([[700, 300, 1, 5_000], [12, 600, 0, 6_000]]))  # 2 rows: FRED's x, y, p, t
+    ev = read_npz_events(path)
+    assert ev.x.tolist() == [700, 12] and ev.y.tolist() == [300, 600] and ev.t_us.tolist() == [5_000, 6_000]
+    assert "tmp_index" in ev.warning
+    np.savez(path, data=np.zeros((0, 4)))
+    with pytest.raises(DronecastError, match="holds no events"):
+        read_npz_events(path)
+    np.savez(path, data=np.array([[1.0, 2.0, 1.0, np.nan]] * 5))
+    with pytest.raises(DronecastError, match="NaN or infinite"):
+        read_npz_events(path)
+    rows = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("p", "<i2"), ("t", "<f8")])
+    rows["t"] = [1.0, np.nan, 3.0]
+    with h5py.File(tmp_path / "events.hdf5", "w") as h5:
+        h5.create_dataset("CD/events", data=rows)
+    with pytest.raises(DronecastError, match="events.hdf5: CD/events field t holds NaN"):
+        read_hdf5_events(tmp_path / "events.hdf5")

@@ -138,7 +138,7 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
         total = dset.shape[0]
         if str(ECF_FILTER_ID) not in filters:
             rows = dset[...]
-            events = _from_rows(rows)
+            events = _from_rows(rows, path)
         else:
             bookmarks = h5["CD/indexes"][...] if "CD/indexes" in h5 else None
             events = _read_ecf(path, dset, total, t_start_us, t_end_us, bookmarks)
@@ -165,10 +165,10 @@ def _hdf5_geometry(h5, path: Path) -> tuple[int, int]:
     return width, height
 
 
-def _from_rows(rows: np.ndarray):
+def _from_rows(rows: np.ndarray, path: Path):
     for name in ("x", "y", "p", "t"):
         if rows.dtype[name].kind == "f" and not np.isfinite(rows[name]).all():
-            raise DronecastError(f"CD/events field {name} holds NaN or infinite values")
+            raise DronecastError(f"CD/events field {name} holds NaN or infinite values", path)
     return (rows["x"].astype(np.uint16), rows["y"].astype(np.uint16), (rows["p"] > 0).astype(np.uint8),
             rows["t"].astype(np.int64))
 
@@ -232,7 +232,7 @@ def _read_ecf(path: Path, dset, total: int, t_start_us, t_end_us, bookmarks: np.
             if raw_mask[k]:
                 rows = np.frombuffer(buf[starts[k] : starts[k] + sizes[k]], dtype=CD_DTYPE)[: expected[k]]
                 x[out : out + len(rows)], y[out : out + len(rows)], p[out : out + len(rows)], \
-                    t[out : out + len(rows)] = _from_rows(rows)
+                    t[out : out + len(rows)] = _from_rows(rows, path)
             else:
                 _ecf_or_raise(path, buf, starts[k : k + 1], sizes[k : k + 1], expected[k : k + 1],
                               x[out:], y[out:], p[out:], t[out:])
