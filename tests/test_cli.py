@@ -76,6 +76,13 @@ def test_fit_kalman_writes_named_parameters(tmp_path):
         "initial_pos_std", "initial_size_std", "initial_vel_std", "process_pos_std", "process_size_std",
         "process_vel_std", "process_size_vel_std", "measurement_pos_std", "measurement_size_std"}
     assert set(saved["ca"]) == set(saved["cv"]) | {"initial_acc_std", "process_acc_std"}
+    # fitted on the train part only: never on the train-eval recordings that choose residual checkpoints
+    from dronecast.windows import split_windows
+
+    assert saved["meta"]["split"] == "train"
+    train = len(split_windows(data, "train")[0])
+    assert saved["meta"]["cv"]["fit_windows"] + saved["meta"]["cv"]["validation_windows"] == train
+    assert train < len(split_windows(data, "train-all")[0])
     assert main(["baselines", "--data", str(data), "--kalman-params", str(out)]) == 0
 
 

@@ -179,3 +179,17 @@ def test_fused_kernel_equals_torch_path(sample, dtype):
     tol = 1e-12 if dtype == torch.float64 else 1e-5
     np.testing.assert_allclose(fused, torch_path, rtol=0, atol=tol)
     assert ((fused == 0) | (fused == 1)).any()  # clamped windows included
+
+
+@pytest.mark.parametrize("params", PRESETS, ids=lambda p: p.model)
+def test_explicit_noise_is_honoured_without_gradients(sample, params):
+    """An explicit log_std wins over params on every path, also under no_grad (the fused kernel once
+    ignored it there and forecast with the default parameters)."""
+    hb, ht, ft, _ = _real(sample, 132)
+    other_log_std = params.log_std() + torch.linspace(-1.0, 1.0, len(params.names), dtype=torch.float64)
+    other = KalmanParams.from_log_std(params.model, other_log_std)
+    expected = _oracle(hb, ht, ft, other)
+    with torch.no_grad():
+        got = kalman_forecast(hb, ht, ft, params, other_log_std)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+    assert not np.allclose(got, _oracle(hb, ht, ft, params), atol=1e-6)  # the override changes the forecast

@@ -384,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
                        description="Optimize the log standard deviations of the CV and/or CA filter with Adam on a "
                                    "split, early-stopping on held-out (recording, track) pairs; writes JSON.")
-    _add_data_args(p, "train-all")
+    _add_data_args(p, "train")  # never the train-eval recordings, which later choose residual checkpoints
     p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca"), help="filters to fit (default cv)")
     p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
     p.add_argument("--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")

@@ -280,20 +280,22 @@ def kalman_forecast(
 
     Without gradients, CV windows on one time grid take a fused numba kernel (filter, clamp check,
     roll-forward in one pass over each window); everything else the differentiable torch path.
+    ``log_std`` (in ``params.names`` order) overrides ``params`` on either path.
     """
     needs_grad = torch.is_grad_enabled() and (history_boxes.requires_grad or log_std is not None)
     if (params.model == "cv" and not needs_grad and history_boxes.device.type == "cpu" and len(history_boxes)
             and _rows_shared(history_t_s) and _rows_shared(future_t_s)):
-        return _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params)
+        return _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params, log_std)
     state = filter_history(history_boxes, history_t_s, params, log_std)
     anchored = bool((history_t_s[:, -1] == 0).all())  # windows: times already relative to the last box
     return forecast_states(state, future_t_s if anchored else future_t_s - history_t_s[:, -1:])
 
 
-def _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params) -> torch.Tensor:
+def _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params, log_std=None) -> torch.Tensor:
     dtype = history_boxes.dtype
     dt = history_t_s[0].diff()
-    gains, blocks, bound = shared_operator(dt, params.log_std(dtype), "cv")
+    noise = params.log_std(dtype) if log_std is None else log_std.detach().to(dtype)  # an explicit one wins
+    gains, blocks, bound = shared_operator(dt, noise, "cv")
     weights = blocks.reshape(-1, 4, 4, 2)[:, torch.arange(4), torch.arange(4)].transpose(0, 1)  # [4,S,2]
     lead = (future_t_s[0] - history_t_s[0, -1]).to(dtype)
     out = torch.empty(len(history_boxes), len(lead), 4, dtype=dtype)
