@@ -2,9 +2,10 @@
 
     python benchmarks/events_throughput.py [--repeats 5]
 
-- EVT3: our decoder against the other packages we measured (expelliarmus, evlib; installed only for
-  this script: ``pip install expelliarmus evlib``), on the real Gen4.1 sample (219,596 events, with
-  vector words) and on a 20M-event file in FRED's header form written by our encoder.
+- EVT3: our decoder against the other packages we measured (evt3, from the test extras; expelliarmus
+  and evlib, installed only for this script: ``pip install expelliarmus evlib``), on the real Gen4.1
+  sample (219,596 events, with vector words) and on a 20M-event file in FRED's header form written by
+  our encoder.
 - ECF: our chunk decoder on the official codec's fixture chunks, repeated to 16M events.
 - CSTR: cutouts per second at 2.7 M events/s (uniform over the frame), 400 ms windows, one anchor
   every 33.3 ms, one thread.
@@ -34,7 +35,18 @@ SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
 
 def evt3_rows(path: Path, repeats: int) -> list[tuple[str, int, float, str]]:
     n = len(decode_evt3(path).t_us)
+    ours = decode_evt3(path)
     rows = [("dronecast", n, median_time(lambda: decode_evt3(path), repeats), "")]
+    try:
+        import evt3
+
+        theirs = evt3.decode_file(str(path))
+        same = all(np.array_equal(np.asarray(a, np.int64), np.asarray(b, np.int64)) for a, b in
+                   ((ours.t_us, theirs.t), (ours.x, theirs.x), (ours.y, theirs.y), (ours.p, theirs.p)))
+        rows.append(("evt3", len(theirs), median_time(lambda: evt3.decode_file(str(path)), repeats),
+                     "every event equal to ours" if same else "events differ from ours"))
+    except ImportError:
+        rows.append(("evt3", n, float("nan"), "not installed"))
     try:
         from expelliarmus import Wizard
 

@@ -166,8 +166,10 @@ def test_evt3_time_stepping_back_names_the_file(tmp_path):
     x, y, p, t = _events()
     data = bytearray(encode_evt3(x, y, p, t))
     words = np.frombuffer(bytes(data[44:]), dtype="<u2").copy()
-    high = np.flatnonzero((words >> 12) == 0x8)
-    words[high[len(high) // 2]] = 0x8000 | max(int(words[high[len(high) // 2]] & 0xFFF) - 20, 0)  # 20 × 4 ms back
+    kinds = words >> 12
+    high = np.flatnonzero((kinds[:-1] == 0x8) & (kinds[1:] != 0x8))  # TIME_HIGHs that events follow
+    k = high[len(high) // 2]
+    words[k] = 0x8000 | max(int(words[k] & 0xFFF) - 20, 0)  # 20 × 4 ms back
     path = tmp_path / "events.raw"
     path.write_bytes(bytes(data[:44]) + words.tobytes())
     with pytest.raises(DronecastError, match="event times go back at event") as err:

@@ -136,3 +136,21 @@ def test_fuzz_mutated_files_raise_only_our_error(tmp_path, sample, data):
         assert str(exc).startswith(str(path))
     else:
         assert len(d.x) == len(d.t_us) and (d.x < 1280).all() and (d.y < 720).all()
+
+
+@pytest.mark.parametrize("gap_us", [1 << 24, (1 << 24) + 4096, 3 << 24, 40_000_000])
+def test_encoder_marks_every_wrap_for_any_decoder(tmp_path, gap_us):
+    """Two events 2^24 µs apart have equal TIME_HIGH values: a writer that emits TIME_HIGH only when
+    the clock's upper bits change lets decoders miss the wrap (they then decode the second event
+    2^24 µs early). Ours writes one per period passed; the evt3 package decodes it the same."""
+    import evt3
+
+    t = np.array([100, 100, 5_000, 5_000 + gap_us, 5_000 + gap_us + 7], dtype=np.int64)
+    x, y, p = np.array([1, 2, 3, 4, 5]), np.array([7, 7, 8, 9, 9]), np.array([0, 1, 1, 0, 1])
+    path = tmp_path / "wrap.raw"
+    path.write_bytes(encode_evt3(x, y, p, t))
+    ours = decode_evt3(path)
+    assert ours.t_us.tolist() == t.tolist() and ours.x.tolist() == x.tolist()
+    theirs = evt3.decode_file(str(path))
+    assert np.asarray(theirs.t).tolist() == t.tolist()
+    assert np.asarray(theirs.x).tolist() == x.tolist() and np.asarray(theirs.y).tolist() == y.tolist()

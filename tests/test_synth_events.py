@@ -94,3 +94,17 @@ def test_events_show_the_tilt_that_leads_acceleration():
     assert len(rows) > 100
     assert np.corrcoef(rows[:, 0], rows[:, 1])[0, 1] > 0.8
     assert np.corrcoef(rows[:, 0], rows[:, 2])[0, 1] > 0.6
+
+
+def test_synthetic_evt3_across_a_clock_wrap_decodes_the_same_with_the_evt3_package(tmp_path):
+    """A recording longer than the 24-bit clock's 16.8 s wrap: the evt3 package (an independent
+    decoder) reads exactly the events ours reads."""
+    import evt3
+
+    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=1, duration_s=18.0, seed=6))
+    path = root / "0" / "Event" / "events.raw"
+    ours = decode_evt3(path)
+    assert ours.t_us[-1] > 1 << 24  # the stream crosses a wrap
+    theirs = evt3.decode_file(str(path))
+    for a, b in ((ours.t_us, theirs.t), (ours.x, theirs.x), (ours.y, theirs.y), (ours.p, theirs.p)):
+        assert np.array_equal(np.asarray(a, np.int64), np.asarray(b, np.int64))

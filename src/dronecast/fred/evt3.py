@@ -228,20 +228,24 @@ def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:
 
 @numba.njit(cache=True)
 def _encode(x, y, p, t, words, first_word):
-    """Time-ordered events → EVT3 words (TIME_HIGH/LOW when the clock moves, ADDR_Y when the row
-    changes, one ADDR_X per event); returns the word count. first_word[i]: where event i starts."""
+    """Time-ordered events → EVT3 words (TIME_HIGH for every 4096 µs period the clock passes, as a
+    sensor writes them, TIME_LOW when the clock moves, ADDR_Y when the row changes, one ADDR_X per
+    event); returns the word count. first_word[i]: where event i starts."""
     n = 0
     last_high = -1
     last_low = -1
     last_y = -1
     for i in range(t.shape[0]):
-        high = (t[i] >> 12) & 0xFFF
         low = t[i] & 0xFFF
         coarse = t[i] >> 12
         first_word[i] = n
         if coarse != last_high:
-            words[n] = 0x8000 | high
-            n += 1
+            # one TIME_HIGH per period passed, so that every decoder sees each 24-bit wrap, even
+            # between two events whose clocks agree modulo 2^24
+            start = coarse if last_high < 0 else last_high + 1
+            for period in range(start, coarse + 1):
+                words[n] = 0x8000 | (period & 0xFFF)
+                n += 1
             last_high = coarse
             last_low = -1
         if low != last_low:
@@ -261,13 +265,16 @@ def encode_evt3(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, w
                 height: int = DEFAULT_HEIGHT, with_offsets: bool = False):
     """EVT3 bytes (FRED's header form) of events sorted by time, t_us >= 0 on the sensor clock.
 
-    A TIME_HIGH is written whenever the clock's upper bits change, so wraps of the 24-bit clock
-    are seen by any decoder that counts a falling TIME_HIGH as one wrap. With ``with_offsets``,
+    A TIME_HIGH is written for every 4096 µs period the clock passes, as a sensor writes them, so
+    every decoder sees each wrap of the 24-bit clock (also between two events 2²⁴ µs apart, whose
+    TIME_HIGH values are equal). With ``with_offsets``,
     returns (bytes, index of each event's first word, header size in bytes).
     """
     if len(t_us) and ((np.diff(t_us) < 0).any() or t_us[0] < 0):
         raise DronecastError("events to encode must have non-negative, non-decreasing times")
-    words = np.empty(4 * len(t_us), dtype=np.uint16)
+    periods = np.asarray(t_us, dtype=np.int64) >> 12
+    passed = int(np.maximum(np.diff(periods) - 1, 0).sum()) if len(periods) else 0  # TIME_HIGHs between events
+    words = np.empty(4 * len(t_us) + passed, dtype=np.uint16)
     first_word = np.empty(len(t_us), dtype=np.int64)
     count = _encode(x.astype(np.uint16), y.astype(np.uint16), p.astype(np.uint16), t_us.astype(np.int64), words,
                     first_word)
