@@ -18,16 +18,20 @@ from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, s
 PARTS = ("train", "train-eval", "test", "train-all")
 
 
-def _add_data_args(p: argparse.ArgumentParser, default_part: str, data_required: bool = True) -> None:
+def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
+                   caps: tuple[int | None, int | None] = (80_000, 20_000)) -> None:
+    """--data and the split options; ``default_part`` None: the command uses every part (no --split)."""
     p.add_argument("--data", required=data_required, type=Path,
                    help="FRED root (flat <id>/ or train/<id>, test/<id>)")
-    p.add_argument("--split", default=default_part, choices=PARTS,
-                   help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
-                        f"test or train-all (whole train list); default {default_part}")
+    if default_part is not None:
+        p.add_argument("--split", default=default_part, choices=PARTS,
+                       help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
+                            f"test or train-all (whole train list); default {default_part}")
     p.add_argument("--split-list", default="canonical", choices=("canonical", "challenging"),
                    help="split lists under dataset_splits/ (default canonical)")
-    p.add_argument("--train-cap", type=int, default=80_000, help="max train windows, seeded draw (default 80000)")
-    p.add_argument("--train-eval-cap", type=int, default=20_000, help="max train-eval windows (default 20000)")
+    shown = [f"default {c}" if c is not None else "default: the scale's" for c in caps]
+    p.add_argument("--train-cap", type=int, default=caps[0], help=f"max train windows, seeded draw ({shown[0]})")
+    p.add_argument("--train-eval-cap", type=int, default=caps[1], help=f"max train-eval windows ({shown[1]})")
     p.add_argument("--seed", type=int, default=0, help="seed of the holdout and the caps (default 0)")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="skip malformed annotation lines and too-short tracks, and count them, instead of stopping")
@@ -238,10 +242,14 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def cmd_table1(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
     from dronecast.report.table1 import ROWS, run_table1, scaled
     from dronecast.report.tables import table1_markdown
 
-    split = _split_config(args) if args.scale == "paper" else scaled(args.scale).split
+    scale = scaled(args.scale).split  # its caps unless given
+    split = replace(_split_config(args), train_cap=args.train_cap or scale.train_cap,
+                    train_eval_cap=args.train_eval_cap or scale.train_eval_cap)
     config = scaled(args.scale, rows=tuple(args.rows or ROWS), epochs=args.epochs or scaled(args.scale).epochs,
                     split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed,
                     clock=_clock(args))
@@ -440,11 +448,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
                                    "evaluate them beside the baselines on the test split; every stage is cached in "
                                    "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
-    _add_data_args(p, "test")
+    _add_data_args(p, None, caps=(None, None))
     p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
-                   help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 with the split options "
-                        "(default small)")
+                   help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
     p.add_argument("--rows", nargs="+", choices=("linear", "mlp", "cnn-ef", "cnn-cstr"),
                    help="learned rows to train (default all four)")
     p.add_argument("--epochs", type=int, help="override the scale's epochs")

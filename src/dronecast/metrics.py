@@ -10,8 +10,6 @@ import torch
 
 from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
 
-METRIC_NAMES = ("ade_bb_px", "fde_bb_px", "ade_center_px", "fde_center_px", "miou")
-
 
 def to_pixels(boxes: torch.Tensor) -> torch.Tensor:
     """Normalized (cx, cy, w, h) [...,4] → pixels."""

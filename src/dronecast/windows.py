@@ -85,10 +85,6 @@ class WindowReport:
     skipped_lines: Counter = field(default_factory=Counter)
     short_tracks: list[str] = field(default_factory=list)
 
-    def merge(self, other: WindowReport) -> None:
-        self.skipped_lines.update(other.skipped_lines)
-        self.short_tracks.extend(other.short_tracks)
-
     def summary(self) -> str:
         """One line per kind of skip; empty when nothing was skipped."""
         lines = []

@@ -16,8 +16,7 @@ from dronecast.report.experiments import ROWS, Experiment, ExperimentConfig
 from dronecast.report.tables import table1_latex, table1_markdown
 from dronecast.windows import SplitConfig
 
-Table1Config = ExperimentConfig
-__all__ = ["ROWS", "SCALES", "Table1Config", "run_table1", "scaled"]
+__all__ = ["ROWS", "SCALES", "run_table1", "scaled"]
 
 SCALES = {
     "paper": ExperimentConfig(),
