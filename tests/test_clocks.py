@@ -117,6 +117,7 @@ def test_prepare_refuses_evt3_without_index_and_accepts_a_named_clock(tmp_path):
     reference = prepare(root, tmp_path / "with-index", config, workers=1, progress=False)
     (rec,) = reference["windows"]
     shift = read_tmp_index(root / rec / "Event" / "events.raw.tmp_index")[0]
+    expected = np.array(open_prepared(tmp_path / "with-index").inputs["cstr"])  # the index is one of its sources
     for index in root.glob("*/Event/events.raw.tmp_index"):
         index.unlink()
     with pytest.raises(DronecastError, match="no events.raw.tmp_index"):
@@ -124,5 +125,6 @@ def test_prepare_refuses_evt3_without_index_and_accepts_a_named_clock(tmp_path):
     named = prepare(root, tmp_path / "q", PrepareConfig(part="test", inputs=("cstr",), clock=shift), workers=1,
                     progress=False)
     assert f"{shift} µs (--clock)" in named["notes"][rec]
-    np.testing.assert_array_equal(open_prepared(tmp_path / "q").inputs["cstr"],
-                                  open_prepared(tmp_path / "with-index").inputs["cstr"])
+    np.testing.assert_array_equal(open_prepared(tmp_path / "q").inputs["cstr"], expected)
+    with pytest.raises(DronecastError, match="stale"):  # without its index the first store is out of date
+        open_prepared(tmp_path / "with-index")

@@ -159,3 +159,39 @@ def test_truncated_run_and_store_files_are_one_line_errors(synth_root, tmp_path)
     out = _run("evaluate", run)
     assert out.returncode == 2 and "run.json:1: invalid JSON" in out.stderr and "Traceback" not in out.stderr
     np.testing.assert_equal(len(out.stderr.strip().splitlines()), 1)
+
+
+def test_force_removes_nothing_while_another_writer_holds_the_lock(tmp_path):
+    from dronecast.outputs import output_folder
+
+    folder = claim_output_folder(tmp_path / "p", "prepare")
+    (folder / "manifest.json").write_text("{}")
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (folder / LOCK).write_text(f"{sleeper.pid}\n")  # a live writer
+        with pytest.raises(DronecastError, match="is writing here"):
+            with output_folder(folder, "prepare", ("manifest.json",), force=True):
+                pass
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    assert (folder / "manifest.json").read_text() == "{}"
+
+
+def test_a_failed_reproduce_leaves_its_folder_usable(synth_root, tmp_path):
+    from dronecast.report.reproduce import reproduce
+
+    with pytest.raises(DronecastError, match="not found"):
+        reproduce(tmp_path / "typo", tmp_path / "r", "demo", progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_utf8_error_names_its_own_line(tmp_path):
+    from dronecast.fred.annotations import read_coordinates
+
+    lines = [f"{k * 0.033333:.6f}: 10.0, 20.0, 30.0, 40.0\n".encode() for k in range(3000)]
+    lines[1500] = b"50.000000: 10.0, 20.0, 30.0, \xff40.0\n"
+    path = tmp_path / "coordinates.txt"
+    path.write_bytes(b"".join(lines))
+    with pytest.raises(DronecastError, match=r"coordinates.txt:1501: not UTF-8 text"):
+        read_coordinates(path)

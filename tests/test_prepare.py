@@ -84,6 +84,18 @@ def test_recording_without_events_is_reported(root, tmp_path, capsys):
     batch = loaded.batch(np.arange(len(loaded)))
     np.testing.assert_array_equal(batch["image"].numpy(), data.inputs["cstr"][kept] / np.float32(255))
     assert f"skipping {int((~kept).sum())} of {len(kept)} windows" in capsys.readouterr().err
+    # a subset drawn from the annotations (it names windows of that recording too) selects the rest
+    from dronecast.diagnostics.subsets import save_subset
+    from dronecast.windows import split_windows
+
+    every, _ = split_windows(copy, "train-all")
+    half = np.arange(0, len(every), 2)
+    save_subset(tmp_path / "half.json", every, half, {"root": str(copy.resolve()), "split": "canonical",
+                                                      "part": "train-all"})
+    picked = load_split(ResidualConfig.from_name("mlp"), "train-all", 12, prepared=tmp_path / "stores",
+                        subset=tmp_path / "half.json")
+    expected = (np.isin(np.arange(len(every)), half)) & (every.recording != int(rec))
+    assert np.array_equal(picked.windows.anchor_t_us, every.anchor_t_us[expected])
 
 
 def test_open_missing(tmp_path):

@@ -191,6 +191,23 @@ def test_ddp_two_processes_on_gloo(root, tmp_path):
     assert len(lines) == 1 and (tmp_path / "ddp" / "test_metrics.json").is_file()
 
 
+@pytest.mark.skipif(sys.platform != "linux", reason="torchrun test on Linux")
+def test_ddp_ranks_stop_with_rank0s_refusal(root, tmp_path):
+    """Rank 0 alone checks the run folder; when it refuses, every rank stops with its message
+    instead of waiting in a collective."""
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "metrics.jsonl").write_text("not mine\n")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29534", "-m",
+           "dronecast.cli", "train", "--model", "linear", "--data", str(root), "--out", str(foreign),
+           "--epochs", "1", "--horizon", "0.4"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    assert out.returncode != 0
+    assert out.stderr.count("was not written by 'dronecast train'") == 2  # both ranks say why
+    assert (foreign / "metrics.jsonl").read_text() == "not mine\n"
+
+
 @pytest.mark.parametrize(("n", "world", "batch"), [(257, 2, 128), (1000, 3, 128), (5, 4, 2), (130, 1, 64)])
 def test_every_rank_runs_the_same_number_of_equal_steps(n, world, batch):
     from dronecast.residual.data import batches

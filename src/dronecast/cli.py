@@ -54,8 +54,8 @@ def _add_clock_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", default="auto",
                    help="how event and frame times map to the label clock: auto (EVT3: the .tmp_index's "
                         "ts_shift_us, required; npz: detected; HDF5: as stored; frame names: a guessed offset, never "
-                        "moved earlier; every guess is printed), label (already label times), or N (label = "
-                        "stored − N µs)")
+                        "moved earlier; every guess is printed), label (event times and frame names are label "
+                        "times), or N (event label time = stored − N µs; frame names as with auto)")
 
 
 def _add_force_arg(p: argparse.ArgumentParser) -> None:
@@ -208,6 +208,8 @@ def cmd_train(args: argparse.Namespace) -> None:
                        device=args.device, force=args.force)
     if int(os.environ.get("RANK", "0")) != 0:
         return
+    if "ade_center_px" not in best:
+        raise DronecastError("no epoch gave a finite train-eval loss, so no checkpoint was kept", args.out)
     print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
     model, _ = load_model(args.out)
     test = load_split(model_config, "test", steps, **load)
@@ -253,7 +255,7 @@ def cmd_table1(args: argparse.Namespace) -> None:
     config = scaled(args.scale, rows=tuple(args.rows or ROWS), epochs=args.epochs or scaled(args.scale).epochs,
                     split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed,
                     clock=_clock(args))
-    results = run_table1(args.data, args.out, config, workers=args.workers)
+    results = run_table1(args.data, args.out, config, workers=args.workers, force=args.force)
     print(table1_markdown(results))
     print(f"tables written to {args.out}/table1.md and table1.tex")
 
@@ -264,27 +266,29 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
     from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
     from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
     from dronecast.diagnostics.subsets import save_subset
-    from dronecast.outputs import claim_output_folder
+    from dronecast.outputs import output_folder
 
     config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     windows, report = _windows(args)
-    claim_output_folder(args.out, "decorrelate", ("decorrelated.json*", "random.json*", "stats.json*"), args.force)
-    c0, v0, acc = fit_constant_acceleration(windows)
-    features = prior_features(c0, v0)
-    print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
-    kept, scores = greedy_decorrelate(features, acc, config)
-    reference = random_subset(len(windows), len(kept), seed=args.seed + 1)
-    meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split, "config": asdict(config)}
-    save_subset(args.out / "decorrelated.json", windows, kept, meta | {"method": "greedy decorrelation"})
-    save_subset(args.out / "random.json", windows, reference, meta | {"method": "random"})
-    stats = {"pool": predictability(features, acc), "decorrelated": predictability(features[kept], acc[kept]),
-             "random": predictability(features[reference], acc[reference]),
-             "score_before": float(scores[0]), "score_after": float(scores[-1])}
-    _write_json(args.out / "stats.json", stats)
-    for name in ("pool", "decorrelated", "random"):
-        print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
-    print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
-    _print_report(report)
+    owned = ("decorrelated.json*", "random.json*", "stats.json*")
+    with output_folder(args.out, "decorrelate", owned, args.force, signature="decorrelated.json"):
+        c0, v0, acc = fit_constant_acceleration(windows)
+        features = prior_features(c0, v0)
+        print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
+        kept, scores = greedy_decorrelate(features, acc, config)
+        reference = random_subset(len(windows), len(kept), seed=args.seed + 1)
+        meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split,
+                "config": asdict(config)}
+        save_subset(args.out / "decorrelated.json", windows, kept, meta | {"method": "greedy decorrelation"})
+        save_subset(args.out / "random.json", windows, reference, meta | {"method": "random"})
+        stats = {"pool": predictability(features, acc), "decorrelated": predictability(features[kept], acc[kept]),
+                 "random": predictability(features[reference], acc[reference]),
+                 "score_before": float(scores[0]), "score_after": float(scores[-1])}
+        _write_json(args.out / "stats.json", stats)
+        for name in ("pool", "decorrelated", "random"):
+            print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
+        print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
+        _print_report(report)
 
 
 def cmd_analyze(args: argparse.Namespace) -> None:
@@ -300,45 +304,48 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         if missing:
             raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
                                  f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
-    from dronecast.outputs import claim_output_folder
+    from dronecast.outputs import output_folder
 
-    claim_output_folder(args.out, "analyze", ("motion_prior.json*", "table2.*", "acceleration_by_*.png"), args.force)
-    stats = {}
-    for part in args.parts:
-        windows, _ = _windows(args, part)
-        c0, v0, acc = fit_constant_acceleration(windows)
-        features = prior_features(c0, v0)
-        stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
-        acceleration_fields(c0, v0, acc, args.out, part)
-        if part in subsets:
-            mask = subset_mask(subsets[part], windows, args.data.resolve(), args.split_list, part)
-            stats[part]["after"] = predictability(features[mask], acc[mask])
-            acceleration_fields(c0[mask], v0[mask], acc[mask], args.out, f"{part}_decorrelated")
-    _write_json(args.out / "motion_prior.json", stats)
-    (args.out / "table2.md").write_text(table2_markdown(stats))
-    (args.out / "table2.tex").write_text(table2_latex(stats))
-    print(table2_markdown(stats))
-    print(f"figures and tables written to {args.out}")
+    by_part = {part: _windows(args, part)[0] for part in args.parts}  # bad input fails before the folder is made
+    owned = ("motion_prior.json*", "table2.*", "acceleration_by_*.png")
+    with output_folder(args.out, "analyze", owned, args.force, signature="motion_prior.json"):
+        stats = {}
+        for part, windows in by_part.items():
+            c0, v0, acc = fit_constant_acceleration(windows)
+            features = prior_features(c0, v0)
+            stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
+            acceleration_fields(c0, v0, acc, args.out, part)
+            if part in subsets:
+                mask = subset_mask(subsets[part], windows, args.data.resolve(), args.split_list, part)
+                stats[part]["after"] = predictability(features[mask], acc[mask])
+                acceleration_fields(c0[mask], v0[mask], acc[mask], args.out, f"{part}_decorrelated")
+        _write_json(args.out / "motion_prior.json", stats)
+        (args.out / "table2.md").write_text(table2_markdown(stats))
+        (args.out / "table2.tex").write_text(table2_latex(stats))
+        print(table2_markdown(stats))
+        print(f"figures and tables written to {args.out}")
 
 
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from dronecast.report.reproduce import reproduce
 
-    report = reproduce(args.data, args.out, args.scale, args.device, args.workers, clock=_clock(args))
+    report = reproduce(args.data, args.out, args.scale, args.device, args.workers, clock=_clock(args), force=args.force)
     print(f"report written to {report}")
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
+    from dronecast.fred.layout import SYNTHETIC_MARKER
     from dronecast.outputs import claim_output_folder
     from dronecast.report.reproduce import reproduce
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
-    out: Path = claim_output_folder(args.out, "demo")
+    out: Path = claim_output_folder(args.out, "demo", ("synthetic-fred", "reproduction"), args.force,
+                                    signature="reproduction/reproduce.json")
     data = out / "synthetic-fred"
-    if not (data / "dataset_splits").is_dir():
+    if not (data / SYNTHETIC_MARKER).is_file():  # written last: an interrupted synth is redone
         print(f"writing a small synthetic FRED to {data} …")
         write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed),
-                             workers=args.workers, progress=True)
+                             workers=args.workers, progress=True, force=True)
     report = reproduce(data, out / "reproduction", "demo", workers=args.workers)
     print(f"\nthe whole paper on synthetic FRED: open {report}")
 
@@ -360,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None,
                    help="processes for writing the data and preparing inputs (default: up to 4)")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")
+    _add_force_arg(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("reproduce", help="the whole paper on a FRED root: Tables 1-4, Figures 1-3, report.md",
@@ -377,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
     p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     _add_clock_arg(p)
+    _add_force_arg(p)
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("baselines", help="evaluate last-four, CV and CA Kalman on a split (Table 1 rows)",
@@ -460,6 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
     p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     _add_clock_arg(p)
+    _add_force_arg(p)
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("decorrelate", help="greedy decorrelation of a split's windows (and a random reference)",

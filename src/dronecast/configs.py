@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dronecast.errors import DronecastError
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -27,6 +29,11 @@ class TrainConfig:
     grad_clip: float = 10.0
     horizon_steps: int = 24
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.horizon_steps < 1:
+            raise DronecastError(f"epochs, batch size and horizon steps must be at least 1, got {self.epochs}, "
+                                 f"{self.batch_size} and {self.horizon_steps}")
 
 
 @dataclass(frozen=True)

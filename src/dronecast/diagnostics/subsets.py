@@ -44,9 +44,11 @@ def load_subset(path: str | Path) -> dict:
     return data
 
 
-def subset_mask(path: str | Path, windows: Windows, root: str | Path, split: str, part: str) -> np.ndarray:
+def subset_mask(path: str | Path, windows: Windows, root: str | Path, split: str, part: str,
+                strict: bool = True) -> np.ndarray:
     """Boolean mask of ``windows`` in the subset file; the file must come from the same root,
-    split list and part, and every window it names must be among ``windows``."""
+    split list and part, and (``strict``) every window it names must be among ``windows``; without
+    ``strict``, ``windows`` may lack some (e.g. those a prepared store has no inputs for)."""
     data = load_subset(path)
     here = {"root": str(Path(root).resolve()), "split": split, "part": part}
     there = {k: data.get(k) for k in here}
@@ -57,11 +59,11 @@ def subset_mask(path: str | Path, windows: Windows, root: str | Path, split: str
     order = np.argsort(keys)
     pos = np.minimum(np.searchsorted(keys[order], wanted), max(len(keys) - 1, 0))
     found = keys[order][pos] == wanted if len(keys) else np.zeros(len(wanted), bool)
-    if not found.all():
+    if strict and not found.all():
         raise DronecastError(f"{int((~found).sum())} windows of the subset are not among these windows "
                              "(different caps or seed?)", path)
     mask = np.zeros(len(windows), dtype=bool)
-    mask[order[pos]] = True
+    mask[order[pos[found]]] = True
     return mask
 
 

@@ -102,23 +102,24 @@ def read_coordinates(path: str | Path, skip_bad_lines: bool = False) -> Annotati
     values = array("d")  # t_s, x1, y1, x2, y2, id per box
     lines = array("q")
     skipped: Counter = Counter()
-    line_no = 0
-    try:
-        with open(path, encoding="utf-8-sig") as f:
-            for line_no, raw in enumerate(f, start=1):
-                if not raw.strip():
-                    continue
-                try:
-                    values.extend(_parse_line(raw))
-                except ValueError as exc:
-                    reason, _, detail = str(exc).partition("|")
-                    if not skip_bad_lines:
-                        raise DronecastError(f"{detail}: {raw.strip()[:80]!r}", path, line_no) from None
-                    skipped[reason] += 1
-                    continue
-                lines.append(line_no)
-    except UnicodeDecodeError as exc:
-        raise DronecastError(f"not a UTF-8 text file ({exc.reason})", path, line_no + 1) from None
+    with open(path, "rb") as f:  # bytes, decoded line by line, so that an error names its own line
+        for line_no, data in enumerate(f, start=1):
+            try:
+                raw = data.decode("utf-8-sig" if line_no == 1 else "utf-8")
+            except UnicodeDecodeError as exc:
+                raise DronecastError(f"not UTF-8 text ({exc.reason} at byte {exc.start} of the line)", path,
+                                     line_no) from None
+            if not raw.strip():
+                continue
+            try:
+                values.extend(_parse_line(raw))
+            except ValueError as exc:
+                reason, _, detail = str(exc).partition("|")
+                if not skip_bad_lines:
+                    raise DronecastError(f"{detail}: {raw.strip()[:80]!r}", path, line_no) from None
+                skipped[reason] += 1
+                continue
+            lines.append(line_no)
     table = np.frombuffer(values, dtype=np.float64).reshape(-1, 6) if len(values) else np.zeros((0, 6))
     return Annotations(
         path=path,

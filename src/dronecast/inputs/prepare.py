@@ -21,7 +21,6 @@ import json
 import os
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -35,10 +34,10 @@ from dronecast.fred.frames import frames_on_label_clock
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
-from dronecast.outputs import claim_output_folder, die_with_parent, output_lock, read_json
+from dronecast.outputs import output_folder, read_json, worker_pool
 from dronecast.windows import SplitConfig, Windows, split_windows
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the index file is one of the sources
 INPUTS = ("cstr", "ef")
 OWNED = ("manifest.json*", "shards", "windows.npz*", "cstr.npy*", "ef.npy*")  # what prepare writes
 
@@ -66,7 +65,8 @@ def _fingerprint(paths: list[Path]) -> str:
 
 def _sources(folder: Path) -> list[Path]:
     event_file = find_event_file(folder)
-    return [folder / "coordinates.txt"] + ([event_file] if event_file else [])
+    index = folder / "Event" / "events.raw.tmp_index"  # its ts_shift_us places every event
+    return [folder / "coordinates.txt"] + ([event_file] if event_file else []) + ([index] if index.is_file() else [])
 
 
 def _quantize(x: np.ndarray) -> np.ndarray:
@@ -131,8 +131,7 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     folders = find_recordings(root)
     recordings = sorted(set(windows.recording.tolist()))
     sources = {rec: _fingerprint(_sources(folders[rec])) for rec in recordings}
-    claim_output_folder(out, "prepare", OWNED, force)
-    with output_lock(out):
+    with output_folder(out, "prepare", OWNED, force, signature="manifest.json"):
         return _prepare_into(root, out, config, windows, report, folders, recordings, sources, workers, progress)
 
 
@@ -148,8 +147,13 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
         if changed:
             raise DronecastError(f"source files of recording(s) {changed} changed since they were prepared; "
                                  "delete the folder to prepare again", manifest_path)
+    earlier = read_json(manifest_path) if manifest_path.is_file() else {}
     manifest = {**wanted, "part": config.part, "sources": {str(r): sources[r] for r in recordings},
                 "windows": {}, "notes": {}, "complete": False}
+    for key in ("notes", "warnings"):  # what finished shards said, kept on resume
+        kept = {r: v for r, v in earlier.get(key, {}).items() if (out / "shards" / r / "windows.npz").is_file()}
+        if kept:
+            manifest[key] = kept
     _write_json(manifest_path, manifest)
     jobs = []
     for rec in recordings:
@@ -162,8 +166,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
     bar = tqdm(total=len(recordings), initial=len(recordings) - len(jobs), desc=f"prepare {config.part}",
                unit="rec", disable=not progress)
     workers = workers or min(os.cpu_count() or 1, 4)
-    runner = ProcessPoolExecutor(workers, initializer=die_with_parent, initargs=(os.getpid(),)) \
-        if workers > 1 and len(jobs) > 1 else None
+    runner = worker_pool(workers) if workers > 1 and len(jobs) > 1 else None
     try:
         results = runner.map(_prepare_recording, jobs) if runner else map(_prepare_recording, jobs)
         for rec, n, note, warnings in results:

@@ -103,7 +103,8 @@ class Experiment:
         full, windows = self._predictions[key]
         if test_subset is None:
             return full
-        mask = subset_mask(test_subset, windows, self.root, self.config.split.split, "test")
+        # the scored windows already lack those without inputs: the subset's other windows
+        mask = subset_mask(test_subset, windows, self.root, self.config.split.split, "test", strict=False)
         return full[torch.from_numpy(mask)]
 
     def score(self, runs: dict[str, str], horizon: float, test_subset: Path | None = None,

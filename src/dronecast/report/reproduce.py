@@ -35,7 +35,7 @@ from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.kalman import kalman_forecast
 from dronecast.kalman_params import PRESETS, load_kalman_params, save_kalman_params
 from dronecast.metrics import to_pixels
-from dronecast.outputs import claim_output_folder, output_lock, read_json
+from dronecast.outputs import output_folder, read_json
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import Experiment, ExperimentConfig
 from dronecast.report.figures import acceleration_fields, forecast_examples, model_inputs
@@ -100,14 +100,19 @@ def _duration(seconds: float) -> str:
     return f"{minutes} min {s:02d} s" if minutes else f"{s} s"
 
 
+OWNED = ("kalman_params*.json", "runs", "prepared", "subsets", "figures", "table*.md", "table*.tex", "report.md",
+         "claims.md", "results.json", "reproduce.json", "motion_prior.json")  # what reproduce writes
+
+
 def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: str = "cpu",
               workers: int | None = None, progress: bool = True, rows: tuple[str, ...] | None = None,
-              clock: str | int = "auto") -> Path:
+              clock: str | int = "auto", force: bool = False) -> Path:
     """Run (or resume) every stage at a scale (demo | small | paper); returns the path of ``report.md``.
     ``clock`` maps event and frame times to the label clock (:func:`dronecast.fred.events.parse_clock`)."""
     root, out = Path(root).resolve(), Path(out)
-    claim_output_folder(out, "reproduce")
-    with output_lock(out):
+    for part in ("train", "test"):  # a wrong root fails here, before the folder records it
+        split_windows(root, part, SCALES[scale].split)
+    with output_folder(out, "reproduce", OWNED, force, signature="reproduce.json"):
         return _reproduce(root, out, scale, device, workers, progress, rows, clock)
 
 

@@ -11,10 +11,10 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-from dronecast.outputs import claim_output_folder, output_lock
+from dronecast.outputs import output_folder
 from dronecast.report.experiments import ROWS, Experiment, ExperimentConfig
 from dronecast.report.tables import table1_latex, table1_markdown
-from dronecast.windows import SplitConfig
+from dronecast.windows import SplitConfig, split_windows
 
 __all__ = ["ROWS", "SCALES", "run_table1", "scaled"]
 
@@ -25,11 +25,15 @@ SCALES = {
 }
 
 
+OWNED = ("prepared", "runs", "results.json", "table1.md", "table1.tex")  # what table1 writes
+
+
 def run_table1(root: str | Path, out: str | Path, config: ExperimentConfig = ExperimentConfig(),
-               workers: int | None = None, progress: bool = True) -> dict:
-    """Train and evaluate every row; returns ``{horizon: {method: metrics}}`` and writes the tables."""
-    claim_output_folder(out, "table1")
-    with output_lock(out):
+               workers: int | None = None, progress: bool = True, force: bool = False) -> dict:
+    """Train and evaluate every row; returns ``{horizon: {method: metrics}}`` and writes the tables.
+    ``out``: new, empty or an earlier table1's (``force``: replace what table1 writes there)."""
+    split_windows(root, "test", config.split)  # a wrong root fails here, before anything is written
+    with output_folder(out, "table1", OWNED, force, signature="results.json"):
         return _run_table1(Path(root), Path(out), config, workers, progress)
 
 

@@ -64,38 +64,40 @@ def load_split(
     """One part (train, train-eval, test) from a FRED root (``data``) or prepared folders
     (``prepared``/<part>, each written by ``dronecast prepare --split <part>``), optionally only the
     windows of a subset file (``dronecast decorrelate``)."""
-    full = _load_part(config, part, horizon_steps, data, prepared, split)
-    if subset is None:
-        return full
-    root = data if data is not None else open_prepared(Path(prepared) / part).manifest["root"]
-    mask = subset_mask(subset, full.windows, root, split.split, part)
-    rows = np.flatnonzero(mask)
-    return ForecastData(full.windows.take(rows), full.images,
-                        rows if full.image_rows is None else full.image_rows[rows])
-
-
-def _load_part(config, part, horizon_steps, data, prepared, split) -> ForecastData:
     if prepared is not None:
-        folder = Path(prepared) / part
-        store = open_prepared(folder)
-        if config.image is not None and config.image not in store.inputs:
-            raise DronecastError(f"model {config.name} needs {config.image} inputs; this folder has "
-                                 f"{', '.join(store.inputs) or 'none'}: run 'dronecast prepare --inputs "
-                                 f"{config.image}'", folder)
-        images = store.inputs[config.image] if config.image is not None else None
-        windows = store.windows.horizon(horizon_steps)
-        if store.has_events.all():
-            return ForecastData(windows, images)
-        # every model reads the same windows of a store, so that rows are scored alike: those with inputs
-        rows = np.flatnonzero(store.has_events)
-        missing = sorted(set(store.windows.recording[~store.has_events].tolist()))
-        print(f"dronecast: {folder}: skipping {len(windows) - len(rows)} of {len(windows)} windows that have no "
-              f"event inputs (recording(s) {', '.join(map(str, missing))}: no event file or frame)", file=sys.stderr)
-        return ForecastData(windows.take(rows), images, rows)
+        return _load_prepared(config, part, horizon_steps, Path(prepared) / part, split, subset)
     if data is None:
         raise DronecastError("give a FRED root (--data) or prepared inputs (--prepared)")
     if config.image is not None:
         raise DronecastError(f"model {config.name} needs event inputs: run 'dronecast prepare' for train, "
                              "train-eval and test, then pass --prepared")
     windows, _ = split_windows(data, part, split)
+    if subset is not None:
+        windows = windows.take(subset_mask(subset, windows, data, split.split, part))
     return ForecastData(windows.horizon(horizon_steps))
+
+
+def _load_prepared(config: ResidualConfig, part: str, horizon_steps: int, folder: Path, split: SplitConfig,
+                   subset: str | Path | None) -> ForecastData:
+    """A prepared store's windows that have their event inputs (every model reads the same ones, so
+    that rows are scored alike), within ``subset`` when given; the others are counted and said."""
+    store = open_prepared(folder)
+    if config.image is not None and config.image not in store.inputs:
+        raise DronecastError(f"model {config.name} needs {config.image} inputs; this folder has "
+                             f"{', '.join(store.inputs) or 'none'}: run 'dronecast prepare --inputs "
+                             f"{config.image}'", folder)
+    images = store.inputs[config.image] if config.image is not None else None
+    windows = store.windows.horizon(horizon_steps)
+    # the subset is matched against every window of the store, then windows without inputs are dropped
+    wanted = np.ones(len(windows), dtype=bool) if subset is None else \
+        subset_mask(subset, store.windows, store.manifest["root"], split.split, part)
+    keep = wanted & store.has_events
+    if keep.sum() < wanted.sum():
+        missing = sorted(set(store.windows.recording[wanted & ~store.has_events].tolist()))
+        print(f"dronecast: {folder}: skipping {int(wanted.sum() - keep.sum())} of {int(wanted.sum())} windows that "
+              f"have no event inputs (recording(s) {', '.join(map(str, missing))}: no event file or frame)",
+              file=sys.stderr)
+    if keep.all():
+        return ForecastData(windows, images)
+    rows = np.flatnonzero(keep)
+    return ForecastData(windows.take(rows), images, rows)

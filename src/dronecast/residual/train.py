@@ -28,7 +28,7 @@ from dronecast.errors import DronecastError
 from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import summarize
-from dronecast.outputs import claim_output_folder, output_lock, read_json
+from dronecast.outputs import output_folder, read_json
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 
@@ -137,19 +137,40 @@ def train_model(
         raise DronecastError(f"nothing to {'train on' if len(train_data) == 0 else 'choose a checkpoint on'}: "
                              f"{len(train_data)} train and {len(eval_data)} train-eval windows")
     rank, world, device = _distributed(device)
-    if rank != 0:
-        return _train(run_dir, model_config, kalman, train_data, eval_data, config, source, resume, device, progress,
-                      rank, world)
-    claim_output_folder(run_dir, "train", OWNED, force)
-    with output_lock(run_dir):
-        return _train(run_dir, model_config, kalman, train_data, eval_data, config, source, resume, device, progress,
-                      rank, world)
-
-
-def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, train_data: ForecastData,
-           eval_data: ForecastData, config: TrainConfig, source: dict | None, resume: bool, device: str,
-           progress: bool, rank: int, world: int) -> dict:
     desc = run_description(model_config, kalman, config, source or {})
+    args = (run_dir, model_config, kalman, train_data, eval_data, config, resume, device, progress, rank, world)
+    if rank != 0:  # rank 0 checks and sets up the folder; the others wait for its word
+        status, detail = _from_rank0(world)
+        if status == "error":
+            raise DronecastError(detail)
+        return detail if detail is not None else _train(*args)
+    told = False
+    try:
+        with output_folder(run_dir, "train", OWNED, force, signature="run.json"):
+            finished = _setup_run(run_dir, desc, resume)
+            _to_ranks(world, ("ok", finished))
+            told = True
+            return finished if finished is not None else _train(*args)
+    except DronecastError as exc:
+        if not told:
+            _to_ranks(world, ("error", str(exc)))
+        raise
+
+
+def _to_ranks(world: int, message: tuple) -> None:
+    if world > 1:
+        dist.broadcast_object_list([message], src=0)
+
+
+def _from_rank0(world: int) -> tuple:
+    box = [None]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def _setup_run(run_dir: Path, desc: dict, resume: bool) -> dict | None:
+    """Check the run folder against this run and write its ``run.json``; returns the best metrics of
+    an already finished run (nothing left to train), else None."""
     desc_path = run_dir / "run.json"
     if desc_path.is_file():
         old = read_json(desc_path)
@@ -162,9 +183,13 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
             return read_json(run_dir / FINISHED)
     elif resume:
         raise DronecastError("nothing to resume: no run.json here", run_dir)
-    if rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        desc_path.write_text(json.dumps(desc, indent=2) + "\n")
+    _atomic_write_text(desc_path, json.dumps(desc, indent=2) + "\n")
+    return None
+
+
+def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, train_data: ForecastData,
+           eval_data: ForecastData, config: TrainConfig, resume: bool, device: str, progress: bool, rank: int,
+           world: int) -> dict:
     torch.manual_seed(config.seed)
     model = ResidualForecaster(model_config, kalman).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
@@ -174,7 +199,8 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, best = state["epoch"] + 1, state["best"]
-        _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
+        if rank == 0:
+            _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
     trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     label = f"{model_config.name} {config.horizon_steps * LABEL_PERIOD_S:.1f} s"
     loss_fn = torch.nn.SmoothL1Loss()

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
 from dronecast.fred.frames import FRAME_PERIOD_US, write_event_frame
 from dronecast.fred.layout import SYNTHETIC_MARKER
-from dronecast.outputs import claim_output_folder, die_with_parent, output_lock
+from dronecast.outputs import output_folder, worker_pool
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
 from dronecast.synth.sensor import recording_events
 from dronecast.windows import WindowConfig
@@ -150,8 +149,7 @@ def write_synthetic_fred(root: str | Path, cfg: SynthConfig = SynthConfig(), wor
     (``force``: replace what synth writes there, keeping other files)."""
     root = Path(root)
     owned = [str(r) for r in range(cfg.recordings)] + ["dataset_splits", SYNTHETIC_MARKER]
-    claim_output_folder(root, "synth", owned, force)
-    with output_lock(root):
+    with output_folder(root, "synth", owned, force, signature=SYNTHETIC_MARKER):
         return _write_root(root, cfg, workers, progress)
 
 
@@ -165,7 +163,7 @@ def _write_root(root: Path, cfg: SynthConfig, workers: int | None, progress: boo
     workers = workers or min(os.cpu_count() or 1, cfg.recordings, 4)
     bar = tqdm(total=len(jobs), desc="synthetic recordings", disable=not progress)
     if workers > 1 and cfg.events:
-        with ProcessPoolExecutor(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+        with worker_pool(workers) as pool:
             for _ in pool.map(_write_job, jobs):
                 bar.update()
     else:
