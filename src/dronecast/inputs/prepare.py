@@ -138,8 +138,8 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
 def _prepare_into(root, out, config, windows, report, folders, recordings, sources, workers, progress) -> dict:
     manifest_path = out / "manifest.json"
     wanted = {"version": FORMAT_VERSION, "root": str(root.resolve()), "config": config.as_dict()}
-    if manifest_path.is_file():
-        old = read_json(manifest_path)
+    old = read_json(manifest_path) if manifest_path.is_file() else {}
+    if old:
         if {k: old.get(k) for k in wanted} != wanted:
             raise DronecastError("prepared with another configuration or dataset; choose a new output folder "
                                  "or delete this one", manifest_path)
@@ -147,11 +147,10 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
         if changed:
             raise DronecastError(f"source files of recording(s) {changed} changed since they were prepared; "
                                  "delete the folder to prepare again", manifest_path)
-    earlier = read_json(manifest_path) if manifest_path.is_file() else {}
     manifest = {**wanted, "part": config.part, "sources": {str(r): sources[r] for r in recordings},
                 "windows": {}, "notes": {}, "complete": False}
     for key in ("notes", "warnings"):  # what finished shards said, kept on resume
-        kept = {r: v for r, v in earlier.get(key, {}).items() if (out / "shards" / r / "windows.npz").is_file()}
+        kept = {r: v for r, v in old.get(key, {}).items() if (out / "shards" / r / "windows.npz").is_file()}
         if kept:
             manifest[key] = kept
     _write_json(manifest_path, manifest)
