@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -12,6 +11,7 @@ from pathlib import Path
 from dronecast.configs import FitConfig, SensorConfig, TrainConfig
 from dronecast.errors import DronecastError
 from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
+from dronecast.outputs import write_json
 
 # torch and numba load inside the commands that need them, so --help and argument errors answer at once
 
@@ -76,13 +76,6 @@ def _print_report(report) -> None:
         print(text, file=sys.stderr)
 
 
-def _write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
-
-
 def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: Path | None) -> str:
     """Evaluate, write the JSON (and the per-step curves beside it), return the Markdown table."""
     from dronecast.baselines import evaluate
@@ -91,8 +84,8 @@ def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: 
     results = evaluate(forecasters, windows, horizons)
     if json_out is not None:
         curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
-        _write_json(json_out, results)
-        _write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
+        write_json(json_out, results)
+        write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
     else:
         for by_method in results.values():
             for r in by_method.values():
@@ -284,7 +277,7 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
         stats = {"pool": predictability(features, acc), "decorrelated": predictability(features[kept], acc[kept]),
                  "random": predictability(features[reference], acc[reference]),
                  "score_before": float(scores[0]), "score_after": float(scores[-1])}
-        _write_json(args.out / "stats.json", stats)
+        write_json(args.out / "stats.json", stats)
         for name in ("pool", "decorrelated", "random"):
             print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
         print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
@@ -319,7 +312,7 @@ def cmd_analyze(args: argparse.Namespace) -> None:
                 mask = subset_mask(subsets[part], windows, args.data.resolve(), args.split_list, part)
                 stats[part]["after"] = predictability(features[mask], acc[mask])
                 acceleration_fields(c0[mask], v0[mask], acc[mask], args.out, f"{part}_decorrelated")
-        _write_json(args.out / "motion_prior.json", stats)
+        write_json(args.out / "motion_prior.json", stats)
         (args.out / "table2.md").write_text(table2_markdown(stats))
         (args.out / "table2.tex").write_text(table2_latex(stats))
         print(table2_markdown(stats))

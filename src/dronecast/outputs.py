@@ -74,6 +74,15 @@ def claim_output_folder(folder: str | Path, command: str, owned: Iterable[str] =
     return folder
 
 
+def write_json(path: str | Path, data) -> None:
+    """Write JSON under a temporary name and rename it: a kill never leaves a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
 def read_json(path: str | Path):
     """A JSON file's content; a truncated or otherwise invalid file is a one-line error naming it."""
     path = Path(path)

@@ -17,7 +17,6 @@ refused instead of silently reused. A recording without an event file keeps its 
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import sys
@@ -34,7 +33,7 @@ from dronecast.fred.frames import frames_on_label_clock
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
-from dronecast.outputs import output_folder, read_json, worker_pool
+from dronecast.outputs import output_folder, read_json, worker_pool, write_json
 from dronecast.windows import SplitConfig, Windows, split_windows
 
 FORMAT_VERSION = 2  # 2: the index file is one of the sources
@@ -153,7 +152,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
         kept = {r: v for r, v in old.get(key, {}).items() if (out / "shards" / r / "windows.npz").is_file()}
         if kept:
             manifest[key] = kept
-    _write_json(manifest_path, manifest)
+    write_json(manifest_path, manifest)
     jobs = []
     for rec in recordings:
         shard = out / "shards" / str(rec)
@@ -175,7 +174,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
             for warning in warnings:  # a guessed clock: said at once, and kept in the manifest
                 bar.write(f"dronecast: warning: recording {rec}: {warning}", file=sys.stderr)
                 manifest.setdefault("warnings", {}).setdefault(str(rec), []).append(warning)
-            _write_json(manifest_path, manifest)  # progress survives a kill
+            write_json(manifest_path, manifest)  # progress survives a kill
             bar.update()
     finally:
         if runner:
@@ -185,7 +184,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
     manifest["complete"] = True
     manifest["total_windows"] = int(sum(manifest["windows"].values()))
     manifest["skipped"] = report.summary()
-    _write_json(manifest_path, manifest)
+    write_json(manifest_path, manifest)
     return manifest
 
 
@@ -209,12 +208,6 @@ def _assemble(out: Path, recordings: list[int], config: PrepareConfig) -> None:
         arr.flush()
         del arr
         os.replace(tmp, out / f"{name}.npy")
-
-
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
 
 
 @dataclass

@@ -28,7 +28,7 @@ from dronecast.errors import DronecastError
 from dronecast.fred.annotations import LABEL_PERIOD_S
 from dronecast.kalman_params import KalmanParams
 from dronecast.metrics import summarize
-from dronecast.outputs import output_folder, read_json
+from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 
@@ -183,7 +183,7 @@ def _setup_run(run_dir: Path, desc: dict, resume: bool) -> dict | None:
             return read_json(run_dir / FINISHED)
     elif resume:
         raise DronecastError("nothing to resume: no run.json here", run_dir)
-    _atomic_write_text(desc_path, json.dumps(desc, indent=2) + "\n")
+    write_json(desc_path, desc)
     return None
 
 
@@ -248,7 +248,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
                   f"{metrics['ade_center_px']:.2f} px, FDE_C {metrics['fde_center_px']:.2f} px")
     if rank == 0:
         # finished: the marker first, then the resume state goes (an optimizer-laden last.pt is 3× best.pt)
-        _atomic_write_text(run_dir / FINISHED, json.dumps(best, indent=2) + "\n")
+        write_json(run_dir / FINISHED, best)
         (run_dir / "last.pt").unlink(missing_ok=True)
     return best
 
@@ -256,12 +256,6 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
 def run_finished(run_dir: str | Path) -> bool:
     """Whether a run folder holds a finished run (its best checkpoint chosen, nothing to resume)."""
     return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file()
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _truncate_metrics(path: Path, last_epoch: int) -> None:
