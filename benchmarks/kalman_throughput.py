@@ -21,11 +21,11 @@ import numpy as np
 import torch
 
 from dronecast.configs import FitConfig
-from dronecast.fit_kalman import fit_kalman_noise
+from dronecast.filters.fit import fit_kalman_noise
+from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.oracle import filter_history_full, forecast_full
+from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.fred.annotations import read_coordinates
-from dronecast.kalman import kalman_forecast
-from dronecast.kalman_oracle import filter_history_full, forecast_full
-from dronecast.kalman_params import FRED_PAPER_CV
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import Windows, annotation_windows, split_windows
 from timing import median_time

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.baselines import baseline_forecasters, evaluate
 from dronecast.configs import TrainConfig
+from dronecast.evaluation import baseline_forecasters, evaluate
+from dronecast.filters.params import PRESETS
 from dronecast.fred.annotations import read_coordinates
-from dronecast.kalman_params import PRESETS
 from dronecast.report.tables import table1_markdown
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import torch
 
+from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.inputs.prepare import PrepareConfig, prepare
-from dronecast.kalman_params import FRED_PAPER_CV
 from dronecast.residual.data import batches, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.synth.write import SynthConfig, write_synthetic_fred

@@ -191,7 +191,7 @@ def test_full_disk_while_training_is_a_one_line_error(tmp_path, monkeypatch):
     import torch
 
     from dronecast.configs import TrainConfig
-    from dronecast.kalman_params import FRED_PAPER_CV
+    from dronecast.filters.params import FRED_PAPER_CV
     from dronecast.residual.data import ForecastData
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.train import train_model

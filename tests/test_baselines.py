@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from dronecast.baselines import baseline_forecasters, evaluate
 from dronecast.cli import main
-from dronecast.kalman_params import PRESETS
+from dronecast.evaluation import baseline_forecasters, evaluate
+from dronecast.filters.params import PRESETS
 from dronecast.windows import split_windows
 from reference import kalman_forecast_reference, last_four_reference, metrics_reference, reference_windows
 

@@ -5,8 +5,8 @@ import pytest
 
 from dronecast.configs import FitConfig
 from dronecast.errors import DronecastError
-from dronecast.fit_kalman import fit_kalman_noise, track_holdout
-from dronecast.kalman_params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
+from dronecast.filters.fit import fit_kalman_noise, track_holdout
+from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import split_windows
 

@@ -5,10 +5,10 @@ import pytest
 import torch
 from filterpy.kalman import KalmanFilter
 
+from dronecast.filters.kalman import filter_history, kalman_forecast
+from dronecast.filters.oracle import filter_history_full, forecast_full
+from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
 from dronecast.fred.annotations import read_coordinates
-from dronecast.kalman import filter_history, kalman_forecast
-from dronecast.kalman_oracle import filter_history_full, forecast_full
-from dronecast.kalman_params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
 from dronecast.windows import annotation_windows
 from reference import kalman_forecast_reference
 

@@ -16,8 +16,8 @@ import torch
 from dronecast.cli import main
 from dronecast.configs import TrainConfig
 from dronecast.errors import DronecastError
-from dronecast.kalman import kalman_forecast
-from dronecast.kalman_params import FRED_PAPER_CV
+from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.train import load_model, train_model

@@ -13,17 +13,18 @@ from __future__ import annotations
 import importlib
 
 _SOURCES = {
-    "dronecast.baselines": ("baseline_forecasters", "evaluate"),
+    "dronecast.evaluation": ("baseline_forecasters", "evaluate", "forecast_metrics", "horizon_steps", "metric_curves",
+                             "summarize"),
     "dronecast.configs": ("FitConfig", "SensorConfig", "TrainConfig"),
+    "dronecast.constants": ("HORIZONS_S", "LABEL_PERIOD_S", "SENSOR_HEIGHT_PX", "SENSOR_WIDTH_PX"),
     "dronecast.errors": ("DronecastError",),
-    "dronecast.extrapolate": ("last_four_forecast",),
-    "dronecast.fit_kalman": ("fit_kalman_noise",),
+    "dronecast.filters.extrapolate": ("last_four_forecast",),
+    "dronecast.filters.fit": ("fit_kalman_noise",),
     "dronecast.forecast": ("forecast_boxes",),
     "dronecast.fred.annotations": ("Annotations", "read_coordinates", "segment_tracks"),
     "dronecast.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
-    "dronecast.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
-    "dronecast.kalman_params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
-    "dronecast.metrics": ("forecast_metrics", "metric_curves", "summarize"),
+    "dronecast.filters.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
+    "dronecast.filters.params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
     "dronecast.windows": ("SplitConfig", "WindowConfig", "Windows", "annotation_windows", "split_windows"),
 }
 _MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}

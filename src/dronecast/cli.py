@@ -9,8 +9,9 @@ import time
 from pathlib import Path
 
 from dronecast.configs import FitConfig, SensorConfig, TrainConfig
+from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
 from dronecast.errors import DronecastError
-from dronecast.kalman_params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
+from dronecast.filters.params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
 from dronecast.outputs import write_json
 
 # torch and numba load inside the commands that need them, so --help and argument errors answer at once
@@ -78,7 +79,7 @@ def _print_report(report) -> None:
 
 def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: Path | None) -> str:
     """Evaluate, write the JSON (and the per-step curves beside it), return the Markdown table."""
-    from dronecast.baselines import evaluate
+    from dronecast.evaluation import evaluate
     from dronecast.report.tables import table1_markdown
 
     results = evaluate(forecasters, windows, horizons)
@@ -94,7 +95,7 @@ def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: 
 
 
 def cmd_baselines(args: argparse.Namespace) -> None:
-    from dronecast.baselines import baseline_forecasters, horizon_steps
+    from dronecast.evaluation import baseline_forecasters, horizon_steps
 
     for h in args.horizons:
         horizon_steps(h)
@@ -108,8 +109,8 @@ def cmd_baselines(args: argparse.Namespace) -> None:
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
-    from dronecast.baselines import horizon_steps
-    from dronecast.fit_kalman import fit_kalman_noise
+    from dronecast.evaluation import horizon_steps
+    from dronecast.filters.fit import fit_kalman_noise
 
     config = FitConfig(horizon_steps=horizon_steps(args.horizon), max_steps=args.steps,
                        learning_rate=args.lr, seed=args.seed)
@@ -178,7 +179,7 @@ def cmd_prepare(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    from dronecast.baselines import baseline_forecasters, horizon_steps
+    from dronecast.evaluation import baseline_forecasters, horizon_steps
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.train import load_model, predict, train_model
@@ -213,8 +214,8 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from dronecast.baselines import baseline_forecasters
-    from dronecast.fred.annotations import LABEL_PERIOD_S
+    from dronecast.constants import LABEL_PERIOD_S
+    from dronecast.evaluation import baseline_forecasters
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.train import load_model, predict
@@ -385,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
                                    "writes metrics per horizon and method, and per-step curves to <stem>_curves.json.")
     _add_data_args(p, "test")
-    p.add_argument("--horizons", type=float, nargs="+", default=[0.4, 0.8], help="seconds (default 0.4 0.8)")
+    p.add_argument("--horizons", type=float, nargs="+", default=list(HORIZONS_S),
+                   help=f"seconds (default {' '.join(map(str, HORIZONS_S))})")
     p.add_argument("--kalman-params", default="fred-paper",
                    help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
@@ -411,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
                    help="CSTR and/or event-frame cutouts (default both)")
-    p.add_argument("--window-s", type=float, default=0.4, help="CSTR trailing window, s (default 0.4)")
+    p.add_argument("--window-s", type=float, default=CSTR_WINDOW_S,
+                   help=f"CSTR trailing window, s (default {CSTR_WINDOW_S:g})")
     _add_clock_arg(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
     _add_force_arg(p)

@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.extrapolate import last_four_forecast
-from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
-from dronecast.kalman import kalman_forecast
-from dronecast.kalman_params import KalmanParams, load_kalman_params
+from dronecast.filters.extrapolate import last_four_forecast
+from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.params import KalmanParams, load_kalman_params
 
 METHODS = ("cv", "ca", "last_four")
 
@@ -30,7 +30,7 @@ def forecast_boxes(
     future_t_s: np.ndarray,
     method: str = "cv",
     params: KalmanParams | str = "fred-paper",
-    frame_size_px: tuple[int, int] = (FRAME_WIDTH_PX, FRAME_HEIGHT_PX),
+    frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX),
 ) -> np.ndarray:
     """Forecast corner boxes (x1, y1, x2, y2) in pixels at ``future_t_s``.
 

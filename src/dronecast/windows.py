@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.constants import HISTORY_BOXES
 from dronecast.errors import DronecastError
 from dronecast.fred.annotations import Annotations, read_coordinates, segment_tracks
 from dronecast.fred.layout import split_recordings, validation_holdout
@@ -23,7 +24,7 @@ from dronecast.fred.layout import split_recordings, validation_holdout
 class WindowConfig:
     """Window shape: ``history`` boxes up to and including the anchor, ``future`` boxes after it."""
 
-    history: int = 13
+    history: int = HISTORY_BOXES
     future: int = 24
 
     @property

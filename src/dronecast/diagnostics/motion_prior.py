@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.windows import Windows
 
-FRAME = np.array([FRAME_WIDTH_PX, FRAME_HEIGHT_PX], dtype=np.float64)
+FRAME = np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=np.float64)
 
 
 def fit_constant_acceleration(windows: Windows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

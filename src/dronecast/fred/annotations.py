@@ -17,11 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.constants import LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 
-FRAME_WIDTH_PX = 1280
-FRAME_HEIGHT_PX = 720
-LABEL_PERIOD_S = 0.033333
 # A step longer than 1.5 label periods is a gap; a step <= 0 is a duplicate.
 MAX_STEP_US = int(1.5 * LABEL_PERIOD_S * 1e6)
 
@@ -50,10 +48,10 @@ class Annotations:
         x1, y1, x2, y2 = self.boxes_px.T
         return np.stack(
             [
-                (x1 + x2) / (2 * FRAME_WIDTH_PX),
-                (y1 + y2) / (2 * FRAME_HEIGHT_PX),
-                (x2 - x1) / FRAME_WIDTH_PX,
-                (y2 - y1) / FRAME_HEIGHT_PX,
+                (x1 + x2) / (2 * SENSOR_WIDTH_PX),
+                (y1 + y2) / (2 * SENSOR_HEIGHT_PX),
+                (x2 - x1) / SENSOR_WIDTH_PX,
+                (y2 - y1) / SENSOR_HEIGHT_PX,
             ],
             axis=1,
         )
@@ -82,9 +80,9 @@ def _parse_line(text: str) -> tuple[float, float, float, float, float, int]:
         raise ValueError(f"inverted box|expected x1 <= x2 and y1 <= y2, got ({x1}, {y1}, {x2}, {y2})")
     if track != int(track) or track < 0:
         raise ValueError(f"bad id|track id must be a non-negative integer, got {fields[4].strip()!r}")
-    if x2 <= 0 or y2 <= 0 or x1 >= FRAME_WIDTH_PX or y1 >= FRAME_HEIGHT_PX:
+    if x2 <= 0 or y2 <= 0 or x1 >= SENSOR_WIDTH_PX or y1 >= SENSOR_HEIGHT_PX:
         raise ValueError(f"off frame|box ({x1}, {y1}, {x2}, {y2}) does not overlap the "
-                         f"{FRAME_WIDTH_PX}x{FRAME_HEIGHT_PX} frame")
+                         f"{SENSOR_WIDTH_PX}x{SENSOR_HEIGHT_PX} frame")
     return t_s, x1, y1, x2, y2, int(track)
 
 

@@ -19,11 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.fred.ecf import ERR_OVERRUN, decode_chunks
 from dronecast.fred.evt3 import (
-    DEFAULT_HEIGHT,
-    DEFAULT_WIDTH,
     MAX_SHIFT_US,
     check_sensor_geometry,
     check_sorted,
@@ -45,8 +44,8 @@ class Events:
     y: np.ndarray
     p: np.ndarray
     t_us: np.ndarray
-    width: int = DEFAULT_WIDTH
-    height: int = DEFAULT_HEIGHT
+    width: int = SENSOR_WIDTH_PX
+    height: int = SENSOR_HEIGHT_PX
     clock: str = ""
     warning: str = ""  # set when the clock mapping was guessed: the caller prints it
 
@@ -154,7 +153,7 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
 def _hdf5_geometry(h5, path: Path) -> tuple[int, int]:
     geometry = h5.attrs.get("geometry")
     if geometry is None:
-        return DEFAULT_WIDTH, DEFAULT_HEIGHT
+        return SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX
     text = geometry.decode("latin-1") if isinstance(geometry, bytes) else str(geometry)
     m = re.fullmatch(r"\s*(\d{1,9})\s*x\s*(\d{1,9})\s*", text)
     if m is None:
@@ -288,7 +287,7 @@ def read_npz_events(path: str | Path, index_path: str | Path | None = None, cloc
     y = data[:, cols["y"]].astype(np.uint16)
     p = (data[:, cols["p"]] > 0).astype(np.uint8)
     order = np.argsort(t, kind="stable") if len(t) > 1 and (np.diff(t) < 0).any() else slice(None)
-    _check_geometry(x, y, DEFAULT_WIDTH, DEFAULT_HEIGHT, path)
+    _check_geometry(x, y, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, path)
     return Events(x[order], y[order], p[order], t[order], clock=description, warning=warning)
 
 
@@ -304,7 +303,7 @@ def _npz_columns(data: np.ndarray, path: Path) -> dict[str, int]:
     rest = [c for c in range(4) if c != p_col[-1]]
     t_col = max(rest, key=lambda c: (bool((np.diff(data[:100_000, c]) >= 0).all()), np.ptp(data[:, c])))
     xy = [c for c in rest if c != t_col]
-    x_col = max(xy, key=lambda c: (data[:, c].max() >= DEFAULT_HEIGHT, -c))
+    x_col = max(xy, key=lambda c: (data[:, c].max() >= SENSOR_HEIGHT_PX, -c))
     return {"x": x_col, "y": next(c for c in xy if c != x_col), "p": p_col[-1], "t": t_col}
 
 

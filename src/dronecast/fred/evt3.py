@@ -21,9 +21,9 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 
-DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
 MAX_SENSOR_PX = 4096  # a side; above any event sensor made, and what the CSTR kernel's packing holds
 
 
@@ -32,7 +32,7 @@ def check_sensor_geometry(width: int, height: int, source: str | Path | None = N
     width or height sizes the decoders' and kernels' arrays, so it is checked before any is made."""
     if not (0 < width <= MAX_SENSOR_PX and 0 < height <= MAX_SENSOR_PX):
         raise DronecastError(f"sensor geometry {width}x{height} is not plausible: expected 1 to {MAX_SENSOR_PX} px "
-                             f"a side (FRED: {DEFAULT_WIDTH}x{DEFAULT_HEIGHT})", source)
+                             f"a side (FRED: {SENSOR_WIDTH_PX}x{SENSOR_HEIGHT_PX})", source)
 MAX_SHIFT_US = 10**12  # 11.6 days: far above any real shift, far below int64 overflow
 INDEX_RECORD = np.dtype([("t_us", "<i8"), ("offset", "<i8"), ("count", "<i4")])
 
@@ -67,7 +67,7 @@ def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
         raise DronecastError(f"not an EVT3 file: header says {fmt!r}", path)
     if fmt is None and (evt is None or "3.0" not in evt):
         raise DronecastError("not an EVT3 file: no '% format EVT3' or '% evt 3.0' header line", path)
-    width, height = DEFAULT_WIDTH, DEFAULT_HEIGHT
+    width, height = SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX
     for line in lines:
         if m := re.search(r"width=(\d+)", line):
             width = int(m.group(1))
@@ -261,8 +261,8 @@ def _encode(x, y, p, t, words, first_word):
     return n
 
 
-def encode_evt3(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, width: int = DEFAULT_WIDTH,
-                height: int = DEFAULT_HEIGHT, with_offsets: bool = False):
+def encode_evt3(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, width: int = SENSOR_WIDTH_PX,
+                height: int = SENSOR_HEIGHT_PX, with_offsets: bool = False):
     """EVT3 bytes (FRED's header form) of events sorted by time, t_us >= 0 on the sensor clock.
 
     A TIME_HIGH is written for every 4096 µs period the clock passes, as a sensor writes them, so

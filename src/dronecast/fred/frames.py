@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from dronecast.constants import FRAME_PERIOD_US, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 
 BACKGROUND_RGB = (30, 37, 52)
@@ -24,10 +25,9 @@ NEGATIVE_RGB = (64, 126, 200)
 POSITIVE_RGB = (255, 255, 255)
 FRAME_NAME = re.compile(r"Video_(\d+)_frame_(\d+)\.png$")
 MATCH_TOLERANCE_US = 1_000
-FRAME_PERIOD_US = 33_333  # one frame per label period
 
 
-def read_event_frame(path: str | Path, width: int = 1280, height: int = 720) -> np.ndarray:
+def read_event_frame(path: str | Path, width: int = SENSOR_WIDTH_PX, height: int = SENSOR_HEIGHT_PX) -> np.ndarray:
     """[2, H, W] uint8 polarity masks (0: negative, 1: positive) of a FRED event frame PNG."""
     path = Path(path)
     try:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from dronecast.constants import CSTR_WINDOW_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.fred.evt3 import check_sensor_geometry
 
@@ -29,7 +30,7 @@ from dronecast.fred.evt3 import check_sensor_geometry
 class CutoutConfig:
     """Input geometry: trailing window, downscale factor, cutout side (at the reduced scale)."""
 
-    window_s: float = 0.4
+    window_s: float = CSTR_WINDOW_S
     scale: int = 2
     size: int = 64
 
@@ -210,7 +211,8 @@ def _check_kernel_inputs(x, y, p, t_us, center_px, n_anchors, width, height) -> 
 
 def cstr_cutouts(
     x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, anchor_t_us: np.ndarray,
-    center_px: np.ndarray, config: CutoutConfig = CutoutConfig(), width: int = 1280, height: int = 720,
+    center_px: np.ndarray, config: CutoutConfig = CutoutConfig(), width: int = SENSOR_WIDTH_PX,
+    height: int = SENSOR_HEIGHT_PX,
 ) -> np.ndarray:
     """CSTR cutouts [N,3,size,size] float32 for anchors [N] (µs, label clock) and final-box centres
     [N,2] (px). Events (x, y, p ∈ {0, 1}, t_us sorted) are one recording's, on the label clock."""

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
 from dronecast.fred.events import find_event_file, fingerprint, read_recording_events
 from dronecast.fred.frames import frames_on_label_clock
 from dronecast.fred.layout import find_recordings
@@ -81,7 +81,7 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
     tmp.mkdir(parents=True)
     n = len(windows)
     last = windows.history_boxes[:, -1]
-    center_px = np.stack([last[:, 0] * FRAME_WIDTH_PX, last[:, 1] * FRAME_HEIGHT_PX], 1)
+    center_px = np.stack([last[:, 0] * SENSOR_WIDTH_PX, last[:, 1] * SENSOR_HEIGHT_PX], 1)
     notes, warnings = [], []
     has_events = np.ones(n, dtype=bool)  # every requested input was available
     cut = config.cutout

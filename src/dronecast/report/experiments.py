@@ -12,12 +12,13 @@ from pathlib import Path
 
 import torch
 
-from dronecast.baselines import baseline_forecasters, evaluate, horizon_steps
 from dronecast.configs import TrainConfig
+from dronecast.constants import HORIZONS_S
 from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
+from dronecast.evaluation import baseline_forecasters, evaluate, horizon_steps
+from dronecast.filters.params import load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
-from dronecast.kalman_params import load_kalman_params
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.train import load_model, predict, run_finished, train_model
@@ -32,7 +33,7 @@ class ExperimentConfig:
     """Rows, horizons and training budget; ``split`` holds the window caps."""
 
     rows: tuple[str, ...] = ROWS
-    horizons: tuple[float, ...] = (0.4, 0.8)
+    horizons: tuple[float, ...] = HORIZONS_S
     epochs: int = 20
     split: SplitConfig = field(default_factory=SplitConfig)
     kalman_params: str = "fred-paper"

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-FRAME = (1280, 720)
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 
 
 def binned_field(keys: np.ndarray, acc: np.ndarray, edges_x: np.ndarray, edges_y: np.ndarray):
@@ -74,7 +74,7 @@ def acceleration_fields(c0_px: np.ndarray, v0_px_s: np.ndarray, acc_px_s2: np.nd
     suffix = f"_{label}" if label else ""
     what = " ".join(x for x in (dataset, label.replace("_", ", ")) if x)
     n = f"{len(c0_px):,} windows"
-    ex, ey = np.linspace(0, FRAME[0], bins[0] + 1), np.linspace(0, FRAME[1], bins[1] + 1)
+    ex, ey = np.linspace(0, SENSOR_WIDTH_PX, bins[0] + 1), np.linspace(0, SENSOR_HEIGHT_PX, bins[1] + 1)
     mean, count = binned_field(c0_px, acc_px_s2, ex, ey)
     position = out_dir / f"acceleration_by_position{suffix}.png"
     _field_plot(position, ex, ey, mean, count, "anchor x (px)", "anchor y (px)",

@@ -22,19 +22,20 @@ import torch
 from PIL import Image
 
 from dronecast.configs import FitConfig
+from dronecast.constants import horizon_label
 from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.subsets import save_subset, subset_mask
 from dronecast.errors import DronecastError
-from dronecast.fit_kalman import fit_kalman_noise
+from dronecast.evaluation import to_pixels
+from dronecast.filters.fit import fit_kalman_noise
+from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.params import PRESETS, load_kalman_params, save_kalman_params
 from dronecast.fred.events import find_event_file, read_recording_events
 from dronecast.fred.frames import frame_at, frames_on_label_clock
 from dronecast.fred.layout import dataset_label, find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
-from dronecast.kalman import kalman_forecast
-from dronecast.kalman_params import PRESETS, load_kalman_params, save_kalman_params
-from dronecast.metrics import to_pixels
 from dronecast.outputs import output_folder, read_json
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import Experiment, ExperimentConfig
@@ -154,7 +155,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
             by_training[t] = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
         table3[f"{h:g}"] = {r: (by_training["decorrelated"][r], by_training["random"][r])
                             for r in (*FILTERS, *config.rows)}
-    _write_relative(out, "table3", [(_horizon(h), r, *v) for h, rs in table3.items() for r, v in rs.items()])
+    _write_relative(out, "table3", [(horizon_label(h), r, *v) for h, rs in table3.items() for r, v in rs.items()])
     bar.begin(6, "Table 4")
     table4: dict[str, dict] = {}
     for h in config.horizons:
@@ -165,7 +166,8 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
             on_can = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
             entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTERS, *config.rows)}
         table4[f"{h:g}"] = entries
-    _write_relative(out, "table4", [(_horizon(h), r, *v, t) for h, es in table4.items() for (r, t), v in es.items()])
+    _write_relative(out, "table4", [(horizon_label(h), r, *v, t) for h, es in table4.items()
+                                    for (r, t), v in es.items()])
     bar.begin(7, "Figures 1 and 2")
     figures = _figures(root, out, exp, config, dataset)
     claims = table1_claims(table1) + table2_claims(table2) + table3_claims(table3) + table4_claims(table4)
@@ -175,11 +177,6 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
 
 def _run_label(row: str, h: float, training: str) -> str:
     return f"{row} {h:g} s ({training} training)"
-
-
-def _horizon(h: float | str) -> str:
-    h = float(h)
-    return f"{'Short' if h < 0.6 else 'Mid'} ({round(h * 1000)} ms)"
 
 
 def _write(out: Path, name: str, markdown: str, latex: str) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+
 METHOD_ROWS = {
     "cv_kalman": ("CV Opt. Kalman", "Boxes"),
     "ca_kalman": ("CA Opt. Kalman", "Boxes"),
@@ -34,7 +36,7 @@ def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
             cells += _metric_cells(results[h][method])
         lines.append("| " + " | ".join(cells) + " |")
     n = results[horizons[0]][methods[0]]["windows"]
-    return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at 1280×720.\n"
+    return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at {SENSOR_WIDTH_PX}×{SENSOR_HEIGHT_PX}.\n"
 
 
 def table1_latex(results: dict[str, dict[str, dict]]) -> str:

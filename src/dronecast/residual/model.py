@@ -21,8 +21,8 @@ import torch
 from torch import nn
 
 from dronecast.errors import DronecastError
-from dronecast.kalman import filter_history
-from dronecast.kalman_params import KalmanParams
+from dronecast.filters.kalman import filter_history
+from dronecast.filters.params import KalmanParams
 
 VARIANTS = ("linear", "mlp", "cnn")
 IMAGES = ("cstr", "ef")

@@ -24,10 +24,10 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from dronecast.configs import TrainConfig
+from dronecast.constants import LABEL_PERIOD_S
 from dronecast.errors import DronecastError
-from dronecast.fred.annotations import LABEL_PERIOD_S
-from dronecast.kalman_params import KalmanParams
-from dronecast.metrics import summarize
+from dronecast.evaluation import summarize
+from dronecast.filters.params import KalmanParams
 from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+
 GRAVITY_M_S2 = 9.81
 
 
@@ -20,8 +22,8 @@ GRAVITY_M_S2 = 9.81
 class Camera:
     """Pinhole camera of FRED's geometry (1280×720)."""
 
-    width_px: int = 1280
-    height_px: int = 720
+    width_px: int = SENSOR_WIDTH_PX
+    height_px: int = SENSOR_HEIGHT_PX
     focal_px: float = 900.0
 
     def project(self, pos_m: np.ndarray) -> np.ndarray:

@@ -22,9 +22,9 @@ import numpy as np
 from tqdm import tqdm
 
 from dronecast.configs import SensorConfig
-from dronecast.fred.annotations import LABEL_PERIOD_S
+from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
 from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
-from dronecast.fred.frames import FRAME_PERIOD_US, write_event_frame
+from dronecast.fred.frames import write_event_frame
 from dronecast.fred.layout import SYNTHETIC_MARKER
 from dronecast.outputs import output_folder, worker_pool
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights

@@ -4,7 +4,7 @@ J = FDE_C + 0.25·ADE_C − 100·mIoU of the CV forecast b_k = clamp(p + v·t_k,
 window and step, a centre error and an IoU. In torch that is dozens of passes over [N,T,4]
 tensors (forward and backward); here it is one numba loop that returns J and dJ/d(state), so
 that fitting on 160k windows takes seconds per hundred steps. The torch expression in
-:mod:`dronecast.metrics` is the reference it is tested against. IoU is scale-invariant per
+:mod:`dronecast.evaluation` is the reference it is tested against. IoU is scale-invariant per
 axis, so it is computed in normalized units.
 """
 
@@ -16,7 +16,7 @@ import numba
 import numpy as np
 import torch
 
-from dronecast.fred.annotations import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 
 ADE_WEIGHT = 0.25
 IOU_WEIGHT = 100.0
@@ -42,13 +42,13 @@ def _window_objective(state, t_s, truth, grad):
             gbox[c] = 0.0
         # centre error in px: weight 0.25/T for ADE, plus 1 at the last step for FDE
         w_err = ADE_WEIGHT / n_steps + (1.0 if k == n_steps - 1 else 0.0)
-        dx = (box[0] - truth[k, 0]) * FRAME_WIDTH_PX
-        dy = (box[1] - truth[k, 1]) * FRAME_HEIGHT_PX
+        dx = (box[0] - truth[k, 0]) * SENSOR_WIDTH_PX
+        dy = (box[1] - truth[k, 1]) * SENSOR_HEIGHT_PX
         err = math.sqrt(dx * dx + dy * dy)
         total += w_err * err
         if err > 0.0:
-            gbox[0] += w_err * dx * FRAME_WIDTH_PX / err
-            gbox[1] += w_err * dy * FRAME_HEIGHT_PX / err
+            gbox[0] += w_err * dx * SENSOR_WIDTH_PX / err
+            gbox[1] += w_err * dy * SENSOR_HEIGHT_PX / err
         # IoU, weight −100/T
         w_iou = -IOU_WEIGHT / n_steps
         pw, ph = max(box[2], 0.0), max(box[3], 0.0)

@@ -15,11 +15,11 @@ import torch
 from tqdm import tqdm
 
 from dronecast.configs import FitConfig
-from dronecast.cv_objective import cv_forecast_objective
 from dronecast.errors import DronecastError
-from dronecast.kalman import filter_history, kalman_forecast
-from dronecast.kalman_params import KalmanParams
-from dronecast.metrics import kalman_objective
+from dronecast.evaluation import kalman_objective
+from dronecast.filters.kalman import filter_history, kalman_forecast
+from dronecast.filters.objective import cv_forecast_objective
+from dronecast.filters.params import KalmanParams
 from dronecast.windows import Windows
 
 

@@ -1,6 +1,6 @@
 """The textbook Kalman filter on the full 8-D (CV) / 12-D (CA) box state, batched over windows.
 
-Kept as the oracle that the fast formulation of :mod:`dronecast.kalman` is tested against: every
+Kept as the oracle that the fast formulation of :mod:`dronecast.filters.kalman` is tested against: every
 matrix of SPEC §4 is built and used as written (F, Q, H, R, Joseph-form update, clamp).
 """
 
@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import torch
 
-from dronecast.kalman import channel_noise, transition
-from dronecast.kalman_params import KalmanParams
+from dronecast.filters.kalman import channel_noise, transition
+from dronecast.filters.params import KalmanParams
 
 
 def full_model(params: KalmanParams, log_std: torch.Tensor):

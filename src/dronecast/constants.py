@@ -1,0 +1,20 @@
+"""The numbers of FRED and of the paper's protocol, defined once (SPEC §1–3).
+
+Everything else imports them; nothing here loads torch or numba.
+"""
+
+from __future__ import annotations
+
+SENSOR_WIDTH_PX = 1280  # Prophesee EVK4 HD: the frame the labels, events and metrics are in
+SENSOR_HEIGHT_PX = 720
+LABEL_PERIOD_S = 0.033333  # one box per event frame, ~30 Hz
+FRAME_PERIOD_US = 33_333  # event frames: one per label period
+HISTORY_BOXES = 13  # boxes a forecast sees, the last one at the anchor time t0
+HORIZONS_S = (0.4, 0.8)  # the paper's short and mid horizons: 12 and 24 future boxes
+CSTR_WINDOW_S = 0.4  # trailing event window of the CSTR input
+
+
+def horizon_label(horizon_s: float) -> str:
+    """The paper's name of a horizon: "Short (400 ms)" for the shorter of :data:`HORIZONS_S`, else "Mid"."""
+    name = "Short" if float(horizon_s) <= min(HORIZONS_S) + 1e-9 else "Mid"
+    return f"{name} ({round(float(horizon_s) * 1000)} ms)"

@@ -1,0 +1,157 @@
+"""Scoring forecasts under one protocol (SPEC §3–4): horizons, metrics in pixels of the 1280×720
+frame, and :func:`evaluate`, which scores any forecasters (the baselines, trained models' forecasts)
+on the same windows.
+
+Metrics take normalized center-size boxes [N,T,4] and return torch values, so the same code serves
+evaluation and the differentiable fitting objective. Forecasts are computed once for the longest
+horizon and cut for shorter ones, so every horizon is scored on exactly the same windows; work is
+chunked so memory stays bounded on all of FRED.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import numpy as np
+import torch
+
+from dronecast.constants import HORIZONS_S, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.errors import DronecastError
+from dronecast.filters.extrapolate import last_four_forecast
+from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.params import KalmanParams
+from dronecast.windows import Windows
+
+
+def to_pixels(boxes: torch.Tensor) -> torch.Tensor:
+    """Normalized (cx, cy, w, h) [...,4] → pixels."""
+    scale = torch.tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=boxes.dtype,
+                         device=boxes.device)
+    return boxes * scale
+
+
+def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """IoU of center-size boxes [...,4] (any consistent unit); 0 where the union is 0.
+
+    A negative width or height (possible for an unclamped extrapolation) counts as 0.
+    """
+    def corners(b):
+        half = b[..., 2:].clamp(min=0) / 2
+        return b[..., :2] - half, b[..., :2] + half
+
+    p_lo, p_hi = corners(pred)
+    t_lo, t_hi = corners(true)
+    overlap = (torch.minimum(p_hi, t_hi) - torch.maximum(p_lo, t_lo)).clamp(min=0).prod(-1)
+    union = (p_hi - p_lo).prod(-1) + (t_hi - t_lo).prod(-1) - overlap
+    return torch.where(union > 0, overlap / union.clamp(min=torch.finfo(union.dtype).tiny), torch.zeros_like(union))
+
+
+def step_errors(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per window and step [N,T]: center error, box (4-vector) error in px, and IoU."""
+    p, t = to_pixels(pred), to_pixels(true)
+    return {
+        "center_px": torch.linalg.vector_norm(p[..., :2] - t[..., :2], dim=-1),
+        "bb_px": torch.linalg.vector_norm(p - t, dim=-1),
+        "iou": box_iou(p, t),
+    }
+
+
+def forecast_metrics(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+    """ADE/FDE (box and center, px) and mIoU over windows and future steps; tensors of shape []."""
+    e = step_errors(pred, true)
+    return {
+        "ade_bb_px": e["bb_px"].mean(),
+        "fde_bb_px": e["bb_px"][:, -1].mean(),
+        "ade_center_px": e["center_px"].mean(),
+        "fde_center_px": e["center_px"][:, -1].mean(),
+        "miou": e["iou"].mean(),
+    }
+
+
+def metric_curves(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-horizon-step curves [T]: mean center error, box error (px) and IoU at each future step."""
+    return {name: v.mean(0) for name, v in step_errors(pred, true).items()}
+
+
+def summarize(pred: torch.Tensor, true: torch.Tensor) -> dict[str, float]:
+    """:func:`forecast_metrics` as plain floats plus the window count (the results-JSON entry)."""
+    with torch.no_grad():
+        out = {k: float(v) for k, v in forecast_metrics(pred, true).items()}
+    out["windows"] = int(pred.shape[0])
+    return out
+
+
+def kalman_objective(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """The paper's tuning objective J = FDE_C + 0.25·ADE_C − 100·mIoU (px)."""
+    m = forecast_metrics(pred, true)
+    return m["fde_center_px"] + 0.25 * m["ade_center_px"] - 100.0 * m["miou"]
+
+# history [N,S,4], history times [N,S], future times [N,T] → boxes [N,T,4]
+Forecaster = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+CHUNK_WINDOWS = 32_768
+
+
+def horizon_steps(horizon_s: float) -> int:
+    """Future boxes in a horizon: 0.4 s → 12, 0.8 s → 24."""
+    steps = int(round(horizon_s / LABEL_PERIOD_S))
+    if steps < 1 or abs(steps * LABEL_PERIOD_S - horizon_s) > 1e-3:
+        raise DronecastError(f"horizon {horizon_s} s is not a positive multiple of the label period "
+                             f"{LABEL_PERIOD_S} s (e.g. 0.4 or 0.8)")
+    return steps
+
+
+def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, Forecaster]:
+    """The Table 1 baselines by result key: ``cv_kalman``, ``ca_kalman`` (when given) and ``last_four``."""
+    out: dict[str, Forecaster] = {}
+    for model in ("cv", "ca"):
+        if model in kalman:
+            params = kalman[model]
+            out[f"{model}_kalman"] = lambda hb, ht, ft, p=params: kalman_forecast(hb, ht, ft, p)
+    out["last_four"] = last_four_forecast
+    return out
+
+
+def evaluate(
+    forecasters: dict[str, Forecaster | torch.Tensor], windows: Windows, horizons_s: Iterable[float] = HORIZONS_S
+) -> dict[str, dict[str, dict]]:
+    """Metrics per horizon ("0.4", "0.8") and method, with per-step curves. A method may also be
+    given as its forecasts [N,T,4] for ``windows`` (e.g. a trained model's).
+
+    Returns ``{horizon: {method: {ade_bb_px, fde_bb_px, ade_center_px, fde_center_px, miou,
+    windows, curves: {center_px, bb_px, iou}}}}``.
+    """
+    horizons = {f"{h:g}": horizon_steps(h) for h in horizons_s}
+    if len(windows) == 0:
+        raise DronecastError("no windows to evaluate")
+    longest = max(horizons.values())
+    if longest > windows.future_boxes.shape[1]:
+        raise DronecastError(f"windows hold {windows.future_boxes.shape[1]} future boxes, {longest} needed")
+    sums = {name: {k: np.zeros(longest) for k in ("center_px", "bb_px", "iou")} for name in forecasters}
+    with torch.no_grad():
+        for start in range(0, len(windows), CHUNK_WINDOWS):
+            part = windows.take(slice(start, start + CHUNK_WINDOWS)).horizon(longest)
+            hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a)) for a in
+                              (part.history_boxes, part.history_t_s, part.future_t_s, part.future_boxes))
+            for name, forecast in forecasters.items():
+                if isinstance(forecast, torch.Tensor):
+                    pred = forecast[start : start + CHUNK_WINDOWS, :longest].to(fb.dtype)
+                else:
+                    pred = forecast(hb, ht, ft)
+                for key, err in step_errors(pred, fb).items():
+                    sums[name][key] += err.sum(0).numpy()
+    n = len(windows)
+    results: dict[str, dict[str, dict]] = {}
+    for label, steps in horizons.items():
+        results[label] = {}
+        for name, s in sums.items():
+            curves = {k: (v[:steps] / n).tolist() for k, v in s.items()}
+            results[label][name] = {
+                "ade_bb_px": float(np.mean(curves["bb_px"])),
+                "fde_bb_px": curves["bb_px"][-1],
+                "ade_center_px": float(np.mean(curves["center_px"])),
+                "fde_center_px": curves["center_px"][-1],
+                "miou": float(np.mean(curves["iou"])),
+                "windows": n,
+                "curves": curves,
+            }
+    return results
