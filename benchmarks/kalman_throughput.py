@@ -4,7 +4,8 @@
 
 Windows are the real FRED windows of shared/fred-sample (recordings 0 and 132) tiled to the
 requested count, so every window has FRED's content and 33,333 µs steps. Forecasting runs on one
-CPU thread; the fast formulation is timed on all windows, the batched 8×8 filter and the
+CPU thread; the fast formulation (inference: the fused numba kernel) and the differentiable torch path
+are timed on all windows, the batched 8×8 filter and the
 per-window filterpy loop on subsets (their cost is linear in the window count), all in this run.
 The fit is timed on synthetic FRED windows with two threads.
 """
@@ -22,7 +23,7 @@ import torch
 
 from dronecast.configs import FitConfig
 from dronecast.filters.fit import fit_kalman_noise
-from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.kalman import filter_history, forecast_states, kalman_forecast
 from dronecast.filters.oracle import filter_history_full, forecast_full
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.fred.annotations import read_coordinates
@@ -45,6 +46,14 @@ def fast_all(hb, ht, ft):
     with torch.no_grad():
         for s in range(0, len(hb), CHUNK):
             kalman_forecast(hb[s : s + CHUNK], ht[s : s + CHUNK], ft[s : s + CHUNK], FRED_PAPER_CV)
+
+
+def differentiable_all(hb, ht, ft):
+    """The torch path (shared-grid GEMM, clamp check, roll-forward) that fitting differentiates, run without grad."""
+    with torch.no_grad():
+        for s in range(0, len(hb), CHUNK):
+            sl = slice(s, s + CHUNK)
+            forecast_states(filter_history(hb[sl], ht[sl], FRED_PAPER_CV), ft[sl])
 
 
 def full_all(hb, ht, ft):
@@ -102,6 +111,11 @@ def main() -> None:
     hb32, ht32, ft32 = hb.float(), ht.float(), ft.float()
     t_fast32 = median_time(lambda: fast_all(hb32, ht32, ft32), args.repeats)
     rows.append(("fast formulation, float32", args.windows, t_fast32))
+    # the fused numba kernel is kept only while it beats the differentiable torch path by a clear margin
+    rows.append(("differentiable torch path (GEMM), float64", args.windows,
+                 median_time(lambda: differentiable_all(hb, ht, ft), args.repeats)))
+    rows.append(("differentiable torch path (GEMM), float32", args.windows,
+                 median_time(lambda: differentiable_all(hb32, ht32, ft32), args.repeats)))
     n = args.full_windows
     rows.append(("batched 8×8 filter (torch), float64", n,
                  median_time(lambda: full_all(hb[:n], ht[:n], ft[:n]), max(1, args.repeats // 2))))

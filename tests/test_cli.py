@@ -79,11 +79,13 @@ def test_fit_kalman_writes_named_parameters(tmp_path):
     # fitted on the train part only: never on the train-eval recordings that choose residual checkpoints
     from dronecast.windows import split_windows
 
-    assert saved["meta"]["split"] == "train"
+    assert saved["meta"]["part"] == "train"
     train = len(split_windows(data, "train")[0])
     assert saved["meta"]["cv"]["fit_windows"] + saved["meta"]["cv"]["validation_windows"] == train
     assert train < len(split_windows(data, "train-all")[0])
     assert main(["baselines", "--data", str(data), "--kalman-params", str(out)]) == 0
+    with pytest.raises(SystemExit):  # there is no other part to fit on
+        main(["fit-kalman", "--data", str(data), "--split", "train-all", "--out", str(out)])
 
 
 def test_windows_command_saves_arrays(real_root, tmp_path):

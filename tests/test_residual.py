@@ -167,10 +167,16 @@ def test_cnn_trains_on_prepared_inputs_and_evaluates(root, tmp_path, capsys):
     prepared = tmp_path / "prepared"
     for part in ("train", "train-eval", "test"):
         assert main(["prepare", "--data", str(root), "--split", part, "--out", str(prepared / part),
-                     "--inputs", "cstr", "--workers", "1"]) == 0
+                     "--inputs", "cstr", "--workers", "1", "--train-cap", "256"]) == 0
     run = tmp_path / "run"
-    assert main(["train", "--model", "cnn-cstr", "--prepared", str(prepared), "--out", str(run), "--epochs", "1",
-                 "--horizon", "0.4", "--train-cap", "256"]) == 0
+    train = ["train", "--model", "cnn-cstr", "--prepared", str(prepared), "--out", str(run), "--epochs", "1",
+             "--horizon", "0.4"]
+    # the store fixed its windows: a cap given to train would be ignored, so it is refused
+    assert main([*train, "--train-cap", "100"]) == 2
+    assert "--train-cap cannot be used with --prepared" in capsys.readouterr().err
+    assert main(train) == 0
+    recorded = json.loads((run / "run.json").read_text())["source"]["split"]
+    assert recorded["train_cap"] == 256  # what the windows were cut with, not a default
     assert main(["evaluate", str(run), "--json", str(tmp_path / "eval.json")]) == 0
     results = json.loads((tmp_path / "eval.json").read_text())
     assert set(results["0.4"]) == {"cnn-cstr", "cv_kalman", "ca_kalman", "last_four"}

@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 from dronecast.configs import FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
 from dronecast.errors import DronecastError
-from dronecast.filters.params import PRESETS, KalmanParams, load_kalman_params, save_kalman_params
-from dronecast.outputs import write_json
+from dronecast.filters.params import PRESETS, load_kalman_params
 
 # torch and numba load inside the commands that need them, so --help and argument errors answer at once
 
@@ -20,7 +18,7 @@ PARTS = ("train", "train-eval", "test", "train-all")
 
 
 def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
-                   caps: tuple[int | None, int | None] = (80_000, 20_000)) -> None:
+                   caps: tuple[int | None, int | None] = (80_000, 20_000), caps_default: str = "") -> None:
     """--data and the split options; ``default_part`` None: the command uses every part (no --split)."""
     p.add_argument("--data", required=data_required, type=Path,
                    help="FRED root (flat <id>/ or train/<id>, test/<id>)")
@@ -30,7 +28,7 @@ def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_re
                             f"test or train-all (whole train list); default {default_part}")
     p.add_argument("--split-list", default="canonical", choices=("canonical", "challenging"),
                    help="split lists under dataset_splits/ (default canonical)")
-    shown = [f"default {c}" if c is not None else "default: the scale's" for c in caps]
+    shown = [f"default {c}" if c is not None else caps_default for c in caps]
     p.add_argument("--train-cap", type=int, default=caps[0], help=f"max train windows, seeded draw ({shown[0]})")
     p.add_argument("--train-eval-cap", type=int, default=caps[1], help=f"max train-eval windows ({shown[1]})")
     p.add_argument("--seed", type=int, default=0, help="seed of the holdout and the caps (default 0)")
@@ -77,68 +75,43 @@ def _print_report(report) -> None:
         print(text, file=sys.stderr)
 
 
-def run_evaluation(windows, forecasters: dict, horizons: list[float], json_out: Path | None) -> str:
-    """Evaluate, write the JSON (and the per-step curves beside it), return the Markdown table."""
-    from dronecast.evaluation import evaluate
+def _print_results(results: dict, json_out: Path | None) -> None:
     from dronecast.report.tables import table1_markdown
 
-    results = evaluate(forecasters, windows, horizons)
-    if json_out is not None:
-        curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
-        write_json(json_out, results)
-        write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
-    else:
-        for by_method in results.values():
-            for r in by_method.values():
-                r.pop("curves")
-    return table1_markdown(results)
+    print(table1_markdown(results))
+    if json_out:
+        print(f"results written to {json_out}")
 
 
 def cmd_baselines(args: argparse.Namespace) -> None:
     from dronecast.evaluation import baseline_forecasters, horizon_steps
+    from dronecast.stages import score
 
     for h in args.horizons:
         horizon_steps(h)
     windows, report = _windows(args)
-    forecasters = baseline_forecasters(load_kalman_params(args.kalman_params))
-    table = run_evaluation(windows, forecasters, args.horizons, args.json)
-    print(table)
-    if args.json:
-        print(f"results written to {args.json}")
+    results = score(baseline_forecasters(load_kalman_params(args.kalman_params)), windows, tuple(args.horizons),
+                    args.json)
+    _print_results(results, args.json)
     _print_report(report)
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
     from dronecast.evaluation import horizon_steps
-    from dronecast.filters.fit import fit_kalman_noise
+    from dronecast.stages import fit_filters
 
     config = FitConfig(horizon_steps=horizon_steps(args.horizon), max_steps=args.steps,
                        learning_rate=args.lr, seed=args.seed)
-    windows, report = _windows(args)
-    init = load_kalman_params(args.init)
-    fitted, meta = {}, {"data": str(args.data), "split": args.split, "horizon_s": args.horizon}
-    for model in args.model:
-        start = _start_params(init, model, args.init)
-        t0 = time.perf_counter()
-        result = fit_kalman_noise(windows, start, config)
-        fitted[model] = result.params
-        meta[model] = result.meta() | {"seconds": round(time.perf_counter() - t0, 2)}
+    windows, report = _windows(args, "train")
+    meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
+    results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta)
+    for model, result in results.items():
         print(f"{model}: validation J {result.initial_validation_j:.3f} → {result.best_validation_j:.3f} "
               f"after {result.steps} steps on {result.fit_windows} + {result.validation_windows} windows")
         for name, value in result.params.values().items():
             print(f"  {name:22s} {value:.8g}")
-    save_kalman_params(args.out, fitted, meta)
     print(f"parameters written to {args.out}")
     _print_report(report)
-
-
-def _start_params(init: dict[str, KalmanParams], model: str, source: str) -> KalmanParams:
-    """The starting point of a fit: the model's own set, or for CA the CV set plus acceleration noise."""
-    if model in init:
-        return init[model]
-    if model == "ca" and "cv" in init:
-        return init["cv"].with_model("ca", initial_acc_std=0.05, process_acc_std=0.05)
-    raise DronecastError(f"{source} has no {model} parameters to start from")
 
 
 def cmd_synth(args: argparse.Namespace) -> None:
@@ -178,63 +151,55 @@ def cmd_prepare(args: argparse.Namespace) -> None:
         print(manifest["skipped"], file=sys.stderr)
 
 
-def cmd_train(args: argparse.Namespace) -> None:
-    from dronecast.evaluation import baseline_forecasters, horizon_steps
-    from dronecast.residual.data import load_split
-    from dronecast.residual.model import ResidualConfig
-    from dronecast.residual.train import load_model, predict, train_model
+def _train_source(args: argparse.Namespace):
+    """--data or --prepared: a prepared store fixes its windows, so no cap may be given with it."""
+    from dataclasses import replace
 
-    model_config = ResidualConfig.from_name(args.model)
-    steps = horizon_steps(args.horizon)
-    kalman = load_kalman_params(args.kalman_params)
-    if "cv" not in kalman:
-        raise DronecastError(f"{args.kalman_params} has no CV parameters for the residual model's filter")
-    split = _split_config(args)
-    load = {"data": args.data, "prepared": args.prepared, "split": split}
-    train = load_split(model_config, "train", steps, **load, subset=args.subset)
-    held = load_split(model_config, "train-eval", steps, **load)
-    config = TrainConfig(epochs=args.epochs, horizon_steps=steps, seed=args.seed)
-    source = {"data": str(args.data) if args.data else None, "prepared": str(args.prepared) if args.prepared else None,
-              "split": split.__dict__, "kalman_params": args.kalman_params}
-    print(f"training {model_config.name} ({args.horizon:g} s) on {len(train)} windows, checkpoint selection on "
-          f"{len(held)}")
-    best = train_model(args.out, model_config, kalman["cv"], train, held, config, source, resume=args.resume,
-                       device=args.device, force=args.force)
+    from dronecast.outputs import read_json
+    from dronecast.stages import DataSource
+    from dronecast.windows import SplitConfig
+
+    if args.prepared is None:
+        split = replace(_split_config(args), train_cap=80_000 if args.train_cap is None else args.train_cap,
+                        train_eval_cap=20_000 if args.train_eval_cap is None else args.train_eval_cap)
+        return DataSource(args.data, None, split)
+    caps = (("--train-cap", args.train_cap), ("--train-eval-cap", args.train_eval_cap))
+    given = [flag for flag, value in caps if value is not None]
+    if given:
+        raise DronecastError(f"{' and '.join(given)} cannot be used with --prepared: the prepared windows were capped "
+                             "by 'dronecast prepare'", args.prepared)
+    manifest = args.prepared / "train" / "manifest.json"
+    if not manifest.is_file():
+        raise DronecastError("no prepared train part here; run 'dronecast prepare --split train' into "
+                             f"{args.prepared}/train first", args.prepared)
+    return DataSource(args.data, args.prepared, SplitConfig(**read_json(manifest)["config"]["split"]))
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from dronecast.evaluation import horizon_steps
+    from dronecast.stages import test_run, train_row
+
+    config = TrainConfig(epochs=args.epochs, horizon_steps=horizon_steps(args.horizon), seed=args.seed)
+    best = train_row(args.out, args.model, args.horizon, _train_source(args), args.kalman_params, config,
+                     args.subset, device=args.device, resume=args.resume, force=args.force)
     if int(os.environ.get("RANK", "0")) != 0:
         return
     if "ade_center_px" not in best:
         raise DronecastError("no epoch gave a finite train-eval loss, so no checkpoint was kept", args.out)
     print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
-    model, _ = load_model(args.out)
-    test = load_split(model_config, "test", steps, **load)
-    forecasters = {model_config.name: predict(model, test)} | baseline_forecasters(kalman)
-    print(f"\ntest split ({len(test)} windows), beside the baselines:\n")
-    print(run_evaluation(test.windows, forecasters, [args.horizon], args.out / "test_metrics.json"))
-    print(f"test metrics written to {args.out / 'test_metrics.json'}")
+    json_out = args.out / "test_metrics.json"
+    results = test_run(args.out, json_out=json_out)
+    print(f"\ntest split ({next(iter(results.values()))['windows']} windows), beside the baselines:\n")
+    _print_results({f"{args.horizon:g}": results}, json_out)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from dronecast.constants import LABEL_PERIOD_S
-    from dronecast.evaluation import baseline_forecasters
-    from dronecast.residual.data import load_split
-    from dronecast.residual.model import ResidualConfig
-    from dronecast.residual.train import load_model, predict
-    from dronecast.windows import SplitConfig
+    from dronecast.residual.train import load_model
+    from dronecast.stages import run_horizon_s, test_run
 
-    model, desc = load_model(args.run)
-    source = desc["source"]
-    split = SplitConfig(**source["split"])
-    steps = desc["train"]["horizon_steps"]
-    data = load_split(ResidualConfig(**desc["model"]), args.split, steps, source.get("data"), source.get("prepared"),
-                      split, subset=args.subset)
-    pred = predict(model, data)
-    kalman = load_kalman_params(source["kalman_params"])
-    forecasters = {model.config.name: pred} | baseline_forecasters(kalman)
-    horizon = round(steps * LABEL_PERIOD_S, 1)
-    table = run_evaluation(data.windows, forecasters, [horizon], args.json)
-    print(table)
-    if args.json:
-        print(f"results written to {args.json}")
+    horizon = run_horizon_s(load_model(args.run)[1])
+    results = test_run(args.run, args.split, args.subset, args.json)
+    _print_results({f"{horizon:g}": results}, args.json)
 
 
 def cmd_table1(args: argparse.Namespace) -> None:
@@ -255,30 +220,17 @@ def cmd_table1(args: argparse.Namespace) -> None:
 
 
 def cmd_decorrelate(args: argparse.Namespace) -> None:
-    from dataclasses import asdict
-
-    from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
-    from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
-    from dronecast.diagnostics.subsets import save_subset
+    from dronecast.diagnostics.decorrelate import DecorrelationConfig
     from dronecast.outputs import output_folder
+    from dronecast.stages import decorrelate
 
     config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     windows, report = _windows(args)
     owned = ("decorrelated.json*", "random.json*", "stats.json*")
     with output_folder(args.out, "decorrelate", owned, args.force, signature="decorrelated.json"):
-        c0, v0, acc = fit_constant_acceleration(windows)
-        features = prior_features(c0, v0)
         print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
-        kept, scores = greedy_decorrelate(features, acc, config)
-        reference = random_subset(len(windows), len(kept), seed=args.seed + 1)
-        meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split,
-                "config": asdict(config)}
-        save_subset(args.out / "decorrelated.json", windows, kept, meta | {"method": "greedy decorrelation"})
-        save_subset(args.out / "random.json", windows, reference, meta | {"method": "random"})
-        stats = {"pool": predictability(features, acc), "decorrelated": predictability(features[kept], acc[kept]),
-                 "random": predictability(features[reference], acc[reference]),
-                 "score_before": float(scores[0]), "score_after": float(scores[-1])}
-        write_json(args.out / "stats.json", stats)
+        meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split}
+        stats = decorrelate(windows, args.out, config, meta)
         for name in ("pool", "decorrelated", "random"):
             print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
         print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
@@ -286,10 +238,11 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
 
 
 def cmd_analyze(args: argparse.Namespace) -> None:
-    from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
     from dronecast.diagnostics.subsets import subset_mask
-    from dronecast.report.figures import acceleration_fields
-    from dronecast.report.tables import table2_latex, table2_markdown
+    from dronecast.fred.layout import dataset_label
+    from dronecast.outputs import output_folder
+    from dronecast.report.tables import table2_markdown
+    from dronecast.stages import analyze
 
     subsets = {}
     if args.subsets is not None:
@@ -298,24 +251,12 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         if missing:
             raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
                                  f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
-    from dronecast.outputs import output_folder
-
     by_part = {part: _windows(args, part)[0] for part in args.parts}  # bad input fails before the folder is made
+    masks = {part: subset_mask(path, by_part[part], args.data.resolve(), args.split_list, part)
+             for part, path in subsets.items()}
     owned = ("motion_prior.json*", "table2.*", "acceleration_by_*.png")
     with output_folder(args.out, "analyze", owned, args.force, signature="motion_prior.json"):
-        stats = {}
-        for part, windows in by_part.items():
-            c0, v0, acc = fit_constant_acceleration(windows)
-            features = prior_features(c0, v0)
-            stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
-            acceleration_fields(c0, v0, acc, args.out, part)
-            if part in subsets:
-                mask = subset_mask(subsets[part], windows, args.data.resolve(), args.split_list, part)
-                stats[part]["after"] = predictability(features[mask], acc[mask])
-                acceleration_fields(c0[mask], v0[mask], acc[mask], args.out, f"{part}_decorrelated")
-        write_json(args.out / "motion_prior.json", stats)
-        (args.out / "table2.md").write_text(table2_markdown(stats))
-        (args.out / "table2.tex").write_text(table2_latex(stats))
+        stats = analyze(by_part, masks, args.out, args.out, dataset_label(args.data))
         print(table2_markdown(stats))
         print(f"figures and tables written to {args.out}")
 
@@ -396,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
                        description="Optimize the log standard deviations of the CV and/or CA filter with Adam on a "
                                    "split, early-stopping on held-out (recording, track) pairs; writes JSON.")
-    _add_data_args(p, "train")  # never the train-eval recordings, which later choose residual checkpoints
+    _add_data_args(p, None)  # always the train part: never the train-eval recordings, which choose checkpoints
     p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca"), help="filters to fit (default cv)")
     p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
     p.add_argument("--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
@@ -425,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "best checkpoint on train-eval; test metrics at the end. Box-only models read "
                                    "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
                                    "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
-    _add_data_args(p, "train", data_required=False)
+    _add_data_args(p, None, data_required=False, caps=(None, None),
+                   caps_default="default 80000 / 20000 with --data; with --prepared, prepare's")
     p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
     p.add_argument("--model", required=True, choices=("linear", "mlp", "cnn-cstr", "cnn-ef"),
                    help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too)")
@@ -453,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
                                    "evaluate them beside the baselines on the test split; every stage is cached in "
                                    "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
-    _add_data_args(p, None, caps=(None, None))
+    _add_data_args(p, None, caps=(None, None), caps_default="default: the scale's")
     p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
                    help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
@@ -483,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Fit constant accelerations per window, report mean |rho| and ridge R2 of the "
                                    "prior features, draw the acceleration fields (PNG) and Table 2; with --subsets "
                                    "DIR (holding DIR/<part>/decorrelated.json) also after decorrelation.")
-    _add_data_args(p, "train")
+    _add_data_args(p, None)
     p.add_argument("--parts", nargs="+", default=["train", "test"], choices=PARTS,
                    help="split parts to analyze (default train test)")
     p.add_argument("--subsets", type=Path, help="folder of 'dronecast decorrelate' outputs, one per part")

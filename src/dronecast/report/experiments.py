@@ -1,13 +1,15 @@
 """Training and scoring the residual rows under one protocol, with every run cached on disk.
 
-An :class:`Experiment` owns an output folder: prepared inputs under ``prepared/<part>`` and one run
-folder per (training set, row, horizon) under ``runs/<training>/<row>-<horizon>``. A finished run is
-reused, an unfinished one resumed, so the tables built from it can be rebuilt at no cost.
+An :class:`Experiment` names the places in an output folder: prepared inputs under
+``prepared/<part>`` (written by :meth:`Experiment.prepare_inputs`, the one step that must run
+before event rows train) and one run folder per (training set, row, horizon) under
+``runs/<training>/<row>-<horizon>``. Creating one prepares, trains and writes nothing. A finished run
+is reused, an unfinished one resumed, so the tables built from it can be rebuilt at no cost.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -16,12 +18,13 @@ from dronecast.configs import TrainConfig
 from dronecast.constants import HORIZONS_S
 from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
-from dronecast.evaluation import baseline_forecasters, evaluate, horizon_steps
+from dronecast.evaluation import baseline_forecasters, horizon_steps
 from dronecast.filters.params import load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
-from dronecast.residual.data import ForecastData, load_split
+from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.train import load_model, predict, run_finished, train_model
+from dronecast.residual.train import load_model, predict, run_finished
+from dronecast.stages import DataSource, score, train_row
 from dronecast.windows import SplitConfig, Windows
 
 ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")
@@ -52,25 +55,30 @@ class Experiment:
 
     def __post_init__(self) -> None:
         self.root, self.out = Path(self.root), Path(self.out)
-        self.out.mkdir(parents=True, exist_ok=True)
         self.kalman = load_kalman_params(self.config.kalman_params)
         self._predictions: dict[tuple, tuple[torch.Tensor, Windows]] = {}
-        images = sorted({ResidualConfig.from_name(r).image for r in self.config.rows} - {None})
-        self.prepared = self.out / "prepared" if images else None
-        if self.prepared is not None:
-            for part in ("train", "train-eval", "test"):
-                prepare(self.root, self.prepared / part, PrepareConfig(part=part, split=self.config.split,
-                                                                      inputs=tuple(images), clock=self.config.clock),
-                        workers=self.workers, progress=self.progress)
+        self.images = tuple(sorted({ResidualConfig.from_name(r).image for r in self.config.rows} - {None}))
+        self.prepared = self.out / "prepared" if self.images else None
+
+    def prepare_inputs(self) -> None:
+        """Prepare (or resume preparing) the event inputs of train, train-eval and test, when a row needs them."""
+        if self.prepared is None:
+            return
+        for part in ("train", "train-eval", "test"):
+            prepare(self.root, self.prepared / part, PrepareConfig(part=part, split=self.config.split,
+                                                                  inputs=self.images, clock=self.config.clock),
+                    workers=self.workers, progress=self.progress)
+
+    def source(self, row: str, *, scored: bool = False) -> DataSource:
+        """Where a row's windows come from; ``scored`` windows are the prepared ones when there are
+        any, so that every row is scored on the same windows."""
+        image = ResidualConfig.from_name(row).image is not None
+        return DataSource(self.root, self.prepared if (image or scored) else None, self.config.split)
 
     def data(self, row: str, part: str, horizon: float, subset: Path | None = None, *,
              scored: bool = False) -> ForecastData:
-        """A part for a row; ``scored`` data comes from the prepared windows when there are any, so
-        that every row is scored on the same windows."""
-        config = ResidualConfig.from_name(row)
-        prepared = self.prepared if (config.image or (scored and self.prepared)) else None
-        return load_split(config, part, horizon_steps(horizon), data=self.root, prepared=prepared,
-                          split=self.config.split, subset=subset)
+        """A part for a row (see :meth:`source`)."""
+        return self.source(row, scored=scored).load(ResidualConfig.from_name(row), part, horizon, subset)
 
     def run_dir(self, row: str, horizon: float, training: str = "canonical") -> Path:
         """The run folder of a row trained on ``training`` windows (canonical, decorrelated, random)."""
@@ -81,13 +89,9 @@ class Experiment:
         """The trained model of a row (trained now unless its run has finished)."""
         run = self.run_dir(row, horizon, training)
         if not run_finished(run):
-            steps = horizon_steps(horizon)
-            source = {"data": str(self.root), "prepared": str(self.prepared) if self.prepared else None,
-                      "split": asdict(self.config.split), "kalman_params": self.config.kalman_params}
-            train_model(run, ResidualConfig.from_name(row), self.kalman["cv"],
-                        self.data(row, "train", horizon, train_subset), self.data(row, "train-eval", horizon),
-                        TrainConfig(epochs=self.config.epochs, horizon_steps=steps, seed=self.config.seed), source,
-                        resume=(run / "run.json").is_file(), device=self.config.device, progress=self.progress)
+            config = TrainConfig(epochs=self.config.epochs, horizon_steps=horizon_steps(horizon), seed=self.config.seed)
+            train_row(run, row, horizon, self.source(row), self.config.kalman_params, config, train_subset,
+                      device=self.config.device, resume=(run / "run.json").is_file(), progress=self.progress)
         return load_model(run)[0]
 
     def predictions(self, row: str, horizon: float, training: str = "canonical",
@@ -115,5 +119,4 @@ class Experiment:
         windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
         predictions = {row: self.predictions(row, horizon, training, test_subset) for row, training in runs.items()}
         chosen = {k: f for k, f in baseline_forecasters(kalman or self.kalman).items() if k in baselines}
-        results = evaluate({**chosen, **predictions}, windows, [horizon])[f"{horizon:g}"]
-        return {name: {k: v for k, v in m.items() if k != "curves"} for name, m in results.items()}
+        return score({**chosen, **predictions}, windows, (horizon,))[f"{horizon:g}"]

@@ -12,9 +12,8 @@ whose output exists is skipped, so an interrupted run redoes only what was unfin
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,33 +22,31 @@ from PIL import Image
 
 from dronecast.configs import FitConfig
 from dronecast.constants import horizon_label
-from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
-from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
-from dronecast.diagnostics.subsets import save_subset, subset_mask
+from dronecast.diagnostics.decorrelate import DecorrelationConfig
+from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
 from dronecast.evaluation import to_pixels
-from dronecast.filters.fit import fit_kalman_noise
 from dronecast.filters.kalman import kalman_forecast
-from dronecast.filters.params import PRESETS, load_kalman_params, save_kalman_params
+from dronecast.filters.params import load_kalman_params
 from dronecast.fred.events import find_event_file, read_recording_events
 from dronecast.fred.frames import frame_at, frames_on_label_clock
 from dronecast.fred.layout import dataset_label, find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
-from dronecast.outputs import output_folder, read_json
+from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import Experiment, ExperimentConfig
-from dronecast.report.figures import acceleration_fields, forecast_examples, model_inputs
+from dronecast.report.figures import forecast_examples, model_inputs
 from dronecast.report.table1 import SCALES, write_table1
 from dronecast.report.tables import (
     METHOD_ROWS,
     relative_latex,
     relative_markdown,
     table1_markdown,
-    table2_latex,
     table2_markdown,
 )
 from dronecast.residual.train import run_finished
+from dronecast.stages import analyze, decorrelate, fit_filters
 from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
@@ -127,6 +124,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     kalman_path = _fit_kalman(root, out, base, FIT_STEPS[scale], progress)
     config = replace(base, kalman_params=str(kalman_path))
     exp = Experiment(root, out, config, workers, progress)
+    exp.prepare_inputs()
 
     def train(row: str, h: float, training: str = "canonical", subset: Path | None = None) -> str:
         """Train a run unless it has finished; returns its training name, as ``exp.score`` takes it."""
@@ -200,7 +198,7 @@ def _check_config(out: Path, wanted: dict) -> None:
         if old != wanted:
             raise DronecastError(f"this folder holds results for another configuration ({old}); choose a new --out",
                                  path)
-    path.write_text(json.dumps(wanted, indent=2) + "\n")
+    write_json(path, wanted)
 
 
 def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, progress: bool,
@@ -212,42 +210,26 @@ def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, pro
     windows, _ = split_windows(root, "train", config.split)
     if subset is not None:
         windows = windows.take(subset_mask(subset, windows, root, config.split.split, "train"))
-    fitted = {model: fit_kalman_noise(windows, PRESETS["fred-paper"][model], FitConfig(max_steps=steps),
-                                      progress=progress).params for model in ("cv", "ca")}
-    save_kalman_params(path, fitted, {"data": str(root), "part": "train", "training": training,
-                                      "windows": len(windows)})
+    meta = {"data": str(root), "part": "train", "training": training}
+    fit_filters(windows, path, ("cv", "ca"), "fred-paper", FitConfig(max_steps=steps), meta, progress)
     return path
 
 
 def _subsets(root: Path, out: Path, config: ExperimentConfig, part: str) -> dict[str, Path]:
     folder = out / "subsets" / part
     paths = {"decorrelated": folder / "decorrelated.json", "random": folder / "random.json"}
-    if all(p.is_file() for p in paths.values()):
-        return paths
-    windows, _ = split_windows(root, part, config.split)
-    c0, v0, acc = fit_constant_acceleration(windows)
-    cfg = DecorrelationConfig(seed=config.seed)
-    kept, _ = greedy_decorrelate(prior_features(c0, v0), acc, cfg)
-    meta = {"root": str(root), "split": config.split.split, "part": part, "config": asdict(cfg)}
-    save_subset(paths["random"], windows, random_subset(len(windows), len(kept), config.seed + 1),
-                meta | {"method": "random"})
-    save_subset(paths["decorrelated"], windows, kept, meta | {"method": "greedy decorrelation"})
+    if not all(p.is_file() for p in paths.values()):
+        windows, _ = split_windows(root, part, config.split)
+        meta = {"root": str(root), "split": config.split.split, "part": part}
+        decorrelate(windows, folder, DecorrelationConfig(seed=config.seed), meta)
     return paths
 
 
 def _analysis(root: Path, out: Path, config: ExperimentConfig, subsets: dict, dataset: str) -> dict:
-    stats = {}
-    for part in ("train", "test"):
-        windows, _ = split_windows(root, part, config.split)
-        c0, v0, acc = fit_constant_acceleration(windows)
-        x = prior_features(c0, v0)
-        mask = subset_mask(subsets[part]["decorrelated"], windows, root, config.split.split, part)
-        stats[part] = {"before": predictability(x, acc), "after": predictability(x[mask], acc[mask])}
-        acceleration_fields(c0, v0, acc, out / "figures", part, dataset=dataset)
-        acceleration_fields(c0[mask], v0[mask], acc[mask], out / "figures", f"{part}_decorrelated", dataset=dataset)
-    _write(out, "table2", table2_markdown(stats), table2_latex(stats))
-    (out / "motion_prior.json").write_text(json.dumps(stats, indent=2) + "\n")
-    return stats
+    by_part = {part: split_windows(root, part, config.split)[0] for part in ("train", "test")}
+    masks = {part: subset_mask(subsets[part]["decorrelated"], w, root, config.split.split, part)
+             for part, w in by_part.items()}
+    return analyze(by_part, masks, out, out / "figures", dataset)
 
 
 def distinct_examples(windows: Windows, gain: np.ndarray, count: int = 4) -> list[int]:

@@ -7,11 +7,10 @@ baselines on the same test windows (``results.json``, ``table1.md``, ``table1.te
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
-from dronecast.outputs import output_folder
+from dronecast.outputs import output_folder, write_json
 from dronecast.report.experiments import ROWS, Experiment, ExperimentConfig
 from dronecast.report.tables import table1_latex, table1_markdown
 from dronecast.windows import SplitConfig, split_windows
@@ -39,6 +38,7 @@ def run_table1(root: str | Path, out: str | Path, config: ExperimentConfig = Exp
 
 def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | None, progress: bool) -> dict:
     exp = Experiment(root, out, config, workers, progress)
+    exp.prepare_inputs()
     for h in config.horizons:
         for row in config.rows:
             exp.model(row, h)  # trained now unless finished
@@ -48,7 +48,7 @@ def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | 
 
 
 def write_table1(out: Path, results: dict) -> None:
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_json(out / "results.json", results)
     (out / "table1.md").write_text(table1_markdown(results))
     (out / "table1.tex").write_text(table1_latex(results))
 

@@ -1,0 +1,177 @@
+"""The stages of the work, each defined once: ``cli`` maps arguments onto them, ``reproduce`` and
+``table1`` compose them.
+
+    windows      :func:`dronecast.windows.split_windows`
+    fit          :func:`fit_filters`           CV/CA noise on the train part → kalman_params.json
+    baselines    :func:`score`                 any forecasters on the same windows → results JSON
+    prepare      :func:`dronecast.inputs.prepare.prepare`
+    train        :func:`train_row`             one residual row → run folder
+    evaluate     :func:`test_run`              a run beside the baselines → results JSON
+    decorrelate  :func:`decorrelate`           decorrelated + random subsets, stats.json
+    analyze      :func:`analyze`               motion-prior statistics, Table 2, acceleration fields
+    tables, figures: :mod:`dronecast.report.tables`, :mod:`dronecast.report.figures`
+
+Each takes its configuration and returns what it wrote or computed; none prints unless asked to.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dronecast.configs import FitConfig, TrainConfig
+from dronecast.constants import LABEL_PERIOD_S
+from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
+from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
+from dronecast.diagnostics.subsets import save_subset
+from dronecast.errors import DronecastError
+from dronecast.evaluation import Forecaster, baseline_forecasters, evaluate, horizon_steps
+from dronecast.filters.fit import FitResult, fit_kalman_noise
+from dronecast.filters.params import KalmanParams, load_kalman_params, save_kalman_params
+from dronecast.outputs import write_json
+from dronecast.report.figures import acceleration_fields
+from dronecast.report.tables import table2_latex, table2_markdown
+from dronecast.residual.data import ForecastData, load_split
+from dronecast.residual.model import ResidualConfig
+from dronecast.residual.train import load_model, predict, train_model
+from dronecast.windows import SplitConfig, Windows
+
+
+@dataclass(frozen=True)
+class DataSource:
+    """Where a row's windows come from: a FRED root (box-only rows), a folder of prepared parts
+    ``<prepared>/{train,train-eval,test}`` (event rows; every row is then scored on its windows), and
+    the split that cuts both."""
+
+    data: Path | None = None
+    prepared: Path | None = None
+    split: SplitConfig = field(default_factory=SplitConfig)
+
+    def load(self, model: ResidualConfig, part: str, horizon_s: float, subset: Path | None = None) -> ForecastData:
+        """One part's windows (and the model's event inputs), within ``subset`` when given."""
+        return load_split(model, part, horizon_steps(horizon_s), self.data, self.prepared, self.split, subset)
+
+    def as_dict(self) -> dict:
+        return {"data": str(self.data) if self.data else None,
+                "prepared": str(self.prepared) if self.prepared else None, "split": asdict(self.split)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DataSource:
+        return cls(Path(d["data"]) if d.get("data") else None, Path(d["prepared"]) if d.get("prepared") else None,
+                   SplitConfig(**d["split"]))
+
+
+def start_params(init: dict[str, KalmanParams], model: str, source: str) -> KalmanParams:
+    """The starting point of a fit: the model's own set, or for CA the CV set plus acceleration noise."""
+    if model in init:
+        return init[model]
+    if model == "ca" and "cv" in init:
+        return init["cv"].with_model("ca", initial_acc_std=0.05, process_acc_std=0.05)
+    raise DronecastError(f"{source} has no {model} parameters to start from")
+
+
+def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("cv", "ca"),
+                init: str = "fred-paper", config: FitConfig = FitConfig(), meta: dict | None = None,
+                progress: bool = True) -> dict[str, FitResult]:
+    """Fit the noise of each filter on windows of the train part (never train-eval, which later chooses
+    residual checkpoints), starting from ``init`` (preset or JSON), and write them to ``out``."""
+    start = load_kalman_params(init)
+    results, record = {}, dict(meta or {}) | {"init": init, "windows": len(train_windows)}
+    for model in models:
+        t0 = time.perf_counter()
+        results[model] = fit_kalman_noise(train_windows, start_params(start, model, init), config, progress=progress)
+        record[model] = results[model].meta() | {"seconds": round(time.perf_counter() - t0, 2)}
+    save_kalman_params(out, {m: r.params for m, r in results.items()}, record)
+    return results
+
+
+def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizons_s: tuple[float, ...],
+          json_out: Path | None = None) -> dict[str, dict[str, dict]]:
+    """Metrics of every forecaster (a function or its forecasts [N,T,4]) on the same windows, per
+    horizon and method; with ``json_out``, written there and the per-step curves beside it
+    (``<stem>_curves.json``). Returns the metrics without the curves."""
+    results = evaluate(forecasters, windows, horizons_s)
+    curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
+    if json_out is not None:
+        write_json(json_out, results)
+        write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
+    return results
+
+
+def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_params: str,
+              config: TrainConfig, subset: Path | None = None, *, device: str = "cpu", resume: bool = False,
+              force: bool = False, progress: bool = True) -> dict:
+    """Train (or resume) one residual row on the train part (within ``subset``), choosing the best
+    checkpoint on train-eval; the filter it corrects is ``kalman_params``' CV set. Returns the best
+    epoch's train-eval metrics."""
+    kalman = load_kalman_params(kalman_params)
+    if "cv" not in kalman:
+        raise DronecastError(f"{kalman_params} has no CV parameters for the residual model's filter")
+    model = ResidualConfig.from_name(row)
+    train, held = source.load(model, "train", horizon_s, subset), source.load(model, "train-eval", horizon_s)
+    if progress:
+        print(f"training {row} ({horizon_s:g} s) on {len(train)} windows, checkpoint selection on {len(held)}",
+              flush=True)
+    described = source.as_dict() | {"kalman_params": kalman_params, "subset": str(subset) if subset else None}
+    return train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
+                       progress=progress, force=force)
+
+
+def run_horizon_s(desc: dict) -> float:
+    """The horizon (s) a run was trained for, from its ``run.json``."""
+    return round(desc["train"]["horizon_steps"] * LABEL_PERIOD_S, 1)
+
+
+def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
+             device: str = "cpu") -> dict[str, dict]:
+    """A trained run's best checkpoint beside the baselines (with the run's filter parameters) on the
+    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon."""
+    model, desc = load_model(run)
+    horizon = run_horizon_s(desc)
+    data = DataSource.from_dict(desc["source"]).load(model.config, part, horizon, subset)
+    forecasters = {model.config.name: predict(model, data, device)}
+    forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
+    return score(forecasters, data.windows, (horizon,), json_out)[f"{horizon:g}"]
+
+
+def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),
+                meta: dict | None = None) -> dict:
+    """Greedy decorrelation of one part's windows and a random subset of the same size: writes
+    ``out/decorrelated.json``, ``out/random.json`` (random written first: a folder whose
+    ``decorrelated.json`` exists is complete) and ``out/stats.json``; returns the stats."""
+    c0, v0, acc = fit_constant_acceleration(windows)
+    features = prior_features(c0, v0)
+    kept, scores = greedy_decorrelate(features, acc, config)
+    reference = random_subset(len(windows), len(kept), seed=config.seed + 1)
+    meta = dict(meta or {}) | {"config": asdict(config)}
+    stats = {"pool": predictability(features, acc), "decorrelated": predictability(features[kept], acc[kept]),
+             "random": predictability(features[reference], acc[reference]),
+             "score_before": float(scores[0]), "score_after": float(scores[-1])}
+    write_json(out / "stats.json", stats)
+    save_subset(out / "random.json", windows, reference, meta | {"method": "random"})
+    save_subset(out / "decorrelated.json", windows, kept, meta | {"method": "greedy decorrelation"})
+    return stats
+
+
+def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path, figures: Path,
+            dataset: str = "FRED") -> dict:
+    """Motion-prior predictability (mean |ρ|, ridge R²) of each part before and, where a part has a
+    decorrelated ``mask``, after decorrelation; writes ``out/motion_prior.json``, ``out/table2.md``
+    and ``.tex``, and the acceleration fields (Figure 3) into ``figures``. Returns the statistics."""
+    stats = {}
+    for part, windows in by_part.items():
+        c0, v0, acc = fit_constant_acceleration(windows)
+        features = prior_features(c0, v0)
+        stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
+        acceleration_fields(c0, v0, acc, figures, part, dataset=dataset)
+        if part in masks:
+            m = masks[part]
+            stats[part]["after"] = predictability(features[m], acc[m])
+            acceleration_fields(c0[m], v0[m], acc[m], figures, f"{part}_decorrelated", dataset=dataset)
+    write_json(out / "motion_prior.json", stats)
+    (out / "table2.md").write_text(table2_markdown(stats))
+    (out / "table2.tex").write_text(table2_latex(stats))
+    return stats
