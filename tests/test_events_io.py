@@ -1,4 +1,4 @@
-"""The recording-level readers: npz column/shift detection, EVT3 + index clocks, cache, windows."""
+"""The recording-level readers: npz column/shift detection, EVT3 + index clocks, time-range reads."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from dronecast.errors import DronecastError
 from dronecast.fred.events import (
-    cached_recording_events,
+    RecordingEvents,
     read_evt3_events,
     read_npz_events,
     read_recording_events,
@@ -21,13 +21,32 @@ def _recording(tmp_path, shift=1_163_264, n=5000, seed=0):
     x, y, p = rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n)
     event_dir = tmp_path / "7" / "Event"
     event_dir.mkdir(parents=True)
-    raw = encode_evt3(x, y, p, t + shift)
-    (event_dir / "events.raw").write_bytes(raw)
-    records = np.zeros(3, dtype=INDEX_RECORD)
-    records["t_us"] = [shift, shift + 1_000_000, shift + 2_000_000]
-    records["offset"] = [44, 100, 200]
-    (event_dir / "events.raw.tmp_index").write_bytes(f"% ts_shift_us {shift}\n% end\n".encode() + records.tobytes())
+    _write_raw(event_dir, x, y, p, t + shift, shift)
     return tmp_path / "7", (x, y, p, t), shift
+
+
+def _write_raw(event_dir, x, y, p, t_sensor, shift, period_us=10_000):
+    """events.raw and an index as OpenEB's: a record every ``period_us`` with the byte offset of the
+    first event at or after its time."""
+    raw, first_word, header = encode_evt3(x, y, p, t_sensor, with_offsets=True)
+    (event_dir / "events.raw").write_bytes(raw)
+    marks = np.arange(t_sensor[0], t_sensor[-1], period_us)
+    first = np.searchsorted(t_sensor, marks)
+    records = np.zeros(len(marks), dtype=INDEX_RECORD)
+    records["t_us"], records["offset"], records["count"] = marks, header + 2 * first_word[first], first
+    (event_dir / "events.raw.tmp_index").write_bytes(f"% ts_shift_us {shift}\n% end\n".encode() + records.tobytes())
+
+
+def traced_peak(fn) -> int:
+    """Peak bytes allocated (numpy arrays included) while ``fn`` runs."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
 
 
 def test_evt3_with_index_is_on_label_clock(tmp_path):
@@ -78,10 +97,39 @@ def test_missing_event_file_is_reported(tmp_path):
         read_recording_events(tmp_path / "3")
 
 
-def test_cache_roundtrip(tmp_path):
-    folder, (x, y, p, t), _ = _recording(tmp_path)
-    first = cached_recording_events(folder, tmp_path / "cache")
-    again = cached_recording_events(folder, tmp_path / "cache")
-    assert isinstance(again.t_us, np.memmap) and np.array_equal(again.t_us, t) and np.array_equal(first.x, x)
-    assert np.array_equal(again.y, y) and np.array_equal(again.p, p)
-    assert not list((tmp_path / "cache").glob("*.partial"))
+def test_time_ranges_equal_the_whole_decode_across_a_clock_wrap(tmp_path):
+    """RecordingEvents reads a range from the index's nearest record; the events must be exactly
+    those of the whole decode, also when the 24-bit sensor clock wraps inside the range."""
+    rng = np.random.default_rng(5)
+    n, shift = 60_000, 2**24 - 1_500_000  # the sensor clock wraps 1.5 s into the recording
+    t = np.sort(rng.integers(0, 3_000_000, n))
+    x, y, p = rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n)
+    event_dir = tmp_path / "7" / "Event"
+    event_dir.mkdir(parents=True)
+    _write_raw(event_dir, x, y, p, t + shift, shift)
+    events = RecordingEvents(tmp_path / "7")
+    for a, b in [(0, 10_000), (1_400_000, 1_600_000), (1_500_000, 1_500_001), (2_990_000, 4_000_000), (-10, 5)]:
+        got = events.window(a, b)
+        keep = (t >= a) & (t < b)
+        assert np.array_equal(got.t_us, t[keep]) and np.array_equal(got.x, x[keep]), (a, b)
+        assert np.array_equal(got.y, y[keep]) and np.array_equal(got.p, p[keep])
+    assert np.array_equal(events.all().t_us, t)
+
+
+def test_range_reads_do_not_grow_with_the_recording(tmp_path):
+    """Reading 0.5 s of a recording costs the same memory whether it lasts 20 s or 200 s, and far
+    less than decoding it whole (a real FRED recording holds gigabytes of events)."""
+    rng = np.random.default_rng(1)
+    peaks = {}
+    for seconds in (20, 200):
+        n = 10_000 * seconds  # 10k events/s
+        t = np.sort(rng.integers(0, seconds * 1_000_000, n))
+        event_dir = tmp_path / str(seconds) / "Event"
+        event_dir.mkdir(parents=True)
+        _write_raw(event_dir, rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n), t + 4096, 4096)
+        events = RecordingEvents(tmp_path / str(seconds))
+        events.window(0, 1000)  # numba compiled before measuring
+        peaks[seconds] = traced_peak(lambda ev=events: ev.window(10_000_000, 10_500_000))
+        whole = n * 13  # bytes of x, y, p and t
+    assert peaks[200] < 2 * peaks[20] + 200_000
+    assert peaks[200] < whole / 20

@@ -141,7 +141,8 @@ def test_a_second_prepare_into_the_same_folder_is_refused(synth_root, tmp_path):
 
 
 def test_truncated_run_and_store_files_are_one_line_errors(synth_root, tmp_path):
-    from dronecast.inputs.prepare import PrepareConfig, open_prepared, prepare
+    from dronecast.inputs.prepare import PrepareConfig, prepare
+    from dronecast.inputs.store import open_prepared
     from dronecast.residual.train import load_model
 
     prepare(synth_root, tmp_path / "p", PrepareConfig(part="test", inputs=("cstr",)), workers=1, progress=False)

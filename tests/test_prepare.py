@@ -10,8 +10,10 @@ from dronecast.errors import DronecastError
 from dronecast.fred.events import read_recording_events
 from dronecast.fred.layout import read_split_list
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
-from dronecast.inputs.prepare import PrepareConfig, open_prepared, prepare
+from dronecast.inputs.prepare import PrepareConfig, prepare
+from dronecast.inputs.store import open_prepared
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
+from test_events_io import _write_raw, traced_peak
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +115,61 @@ def test_stale_store_is_refused(root, tmp_path):
         f.write("\n")
     with pytest.raises(DronecastError, match=rf"stale: the source files of recording\(s\) {rec} changed"):
         open_prepared(tmp_path / "p")
+
+
+def test_prepare_memory_does_not_grow_with_the_recording(tmp_path):
+    """One recording's shard is computed a block of anchors at a time and written as it goes: the
+    peak memory of a 160 s recording is that of a 20 s one, and far below its decoded events."""
+    from dronecast.fred.annotations import read_coordinates
+    from dronecast.inputs.prepare import _prepare_recording
+    from dronecast.windows import annotation_windows
+
+    rng = np.random.default_rng(3)
+    peaks = {}
+    for seconds in (20, 160):
+        folder = tmp_path / str(seconds)
+        (folder / "Event").mkdir(parents=True)
+        frames = np.arange(int(seconds / 0.033333))
+        (folder / "coordinates.txt").write_text("".join(
+            f"{k * 0.033333:.6f}: {300 + k * 0.1:.2f}, 300.00, {340 + k * 0.1:.2f}, 330.00\n" for k in frames))
+        n = 20_000 * seconds
+        t = np.sort(rng.integers(0, seconds * 1_000_000, n))
+        _write_raw(folder / "Event", rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n),
+                   t + 8192, 8192)
+        windows, _ = annotation_windows(read_coordinates(folder / "coordinates.txt"), seconds)
+        windows = windows.take(np.arange(0, len(windows), 25))  # every 25th: a few hundred cutouts
+        job = (folder, windows, PrepareConfig(inputs=("cstr",)), tmp_path / "shards" / str(seconds))
+        _prepare_recording(job)  # numba compiled before measuring
+        peaks[seconds] = traced_peak(lambda job=job: _prepare_recording(job))
+        decoded = n * 13  # bytes of x, y, p, t
+    assert peaks[160] < 1.5 * peaks[20] + 1_000_000
+    assert peaks[160] < decoded / 4
+
+
+def test_two_shards_are_read_as_one_store(root, tmp_path):
+    """prepare --shard 1/2 and 2/2 (two machines of a job array) give, read together, the windows and
+    cutouts of one unsharded prepare."""
+    from dronecast.cli import main
+
+    whole = tmp_path / "whole"
+    prepare(root, whole, PrepareConfig(part="train-all"), workers=1, progress=False)
+    sharded = tmp_path / "sharded"
+    assert open_prepared(whole).manifest["total_windows"] > 0
+    for k in (1, 2):
+        assert main(["prepare", "--data", str(root), "--split", "train-all", "--out", str(sharded),
+                     "--shard", f"{k}/2", "--workers", "1"]) == 0
+        if k == 1:  # one machine has finished, the other not yet
+            with pytest.raises(DronecastError, match=r"shard\(s\) 2/2 missing"):
+                open_prepared(sharded)
+    one, two = (open_prepared(sharded / f"shard-{k}-of-2").manifest["windows"] for k in (1, 2))
+    assert one and two and not set(one) & set(two)  # each machine did its own recordings
+    a, b = open_prepared(whole), open_prepared(sharded)
+    assert sorted(b.manifest["windows"]) == sorted(a.manifest["windows"]) and len(b.windows) == len(a.windows)
+    assert {int(r) for r in a.manifest["windows"]} == set(a.windows.recording.tolist())
+    key = lambda w: list(zip(w.recording.tolist(), w.track.tolist(), w.anchor_t_us.tolist(), strict=True))
+    order_a, order_b = np.lexsort(np.array(key(a.windows)).T[::-1]), np.lexsort(np.array(key(b.windows)).T[::-1])
+    assert np.array(key(a.windows))[order_a].tolist() == np.array(key(b.windows))[order_b].tolist()
+    for name in ("cstr", "ef"):
+        assert np.array_equal(np.asarray(a.inputs[name])[order_a], b.inputs[name][order_b])
+    assert np.array_equal(a.has_events[order_a], b.has_events[order_b])
+    assert main(["prepare", "--data", str(root), "--split", "train-all", "--out", str(sharded), "--shard", "3/2"]) == 2

@@ -139,12 +139,14 @@ def cmd_windows(args: argparse.Namespace) -> None:
 
 def cmd_prepare(args: argparse.Namespace) -> None:
     from dronecast.inputs.cstr import CutoutConfig
-    from dronecast.inputs.prepare import PrepareConfig, prepare
+    from dronecast.inputs.prepare import PrepareConfig, parse_shard, prepare, shard_folder
 
     config = PrepareConfig(part=args.split, split=_split_config(args), inputs=tuple(args.inputs),
                            cutout=CutoutConfig(window_s=args.window_s), clock=_clock(args))
-    manifest = prepare(args.data, args.out, config, workers=args.workers, force=args.force)
-    print(f"{manifest['total_windows']} windows of {len(manifest['windows'])} recordings prepared in {args.out}")
+    shard = parse_shard(args.shard) if args.shard else None
+    manifest = prepare(args.data, args.out, config, workers=args.workers, force=args.force, shard=shard)
+    where = shard_folder(args.out, shard) if shard else args.out
+    print(f"{manifest['total_windows']} windows of {len(manifest['windows'])} recordings prepared in {where}")
     for rec, note in sorted(manifest["notes"].items(), key=lambda kv: int(kv[0])):
         print(f"  recording {rec}: {note}")
     if manifest["skipped"]:
@@ -155,7 +157,7 @@ def _train_source(args: argparse.Namespace):
     """--data or --prepared: a prepared store fixes its windows, so no cap may be given with it."""
     from dataclasses import replace
 
-    from dronecast.outputs import read_json
+    from dronecast.inputs.store import open_prepared
     from dronecast.stages import DataSource
     from dronecast.windows import SplitConfig
 
@@ -168,11 +170,8 @@ def _train_source(args: argparse.Namespace):
     if given:
         raise DronecastError(f"{' and '.join(given)} cannot be used with --prepared: the prepared windows were capped "
                              "by 'dronecast prepare'", args.prepared)
-    manifest = args.prepared / "train" / "manifest.json"
-    if not manifest.is_file():
-        raise DronecastError("no prepared train part here; run 'dronecast prepare --split train' into "
-                             f"{args.prepared}/train first", args.prepared)
-    return DataSource(args.data, args.prepared, SplitConfig(**read_json(manifest)["config"]["split"]))
+    manifest = open_prepared(args.prepared / "train").manifest
+    return DataSource(args.data, args.prepared, SplitConfig(**manifest["config"]["split"]))
 
 
 def cmd_train(args: argparse.Namespace) -> None:
@@ -358,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"CSTR trailing window, s (default {CSTR_WINDOW_S:g})")
     _add_clock_arg(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
+    p.add_argument("--shard", metavar="K/N",
+                   help="prepare only every N-th recording from the K-th (1 <= K <= N) into OUT/shard-K-of-N, e.g. "
+                        "one job of a cluster job array; once all N have run, OUT is read as one store")
     _add_force_arg(p)
     p.set_defaults(func=cmd_prepare)
 

@@ -12,7 +12,6 @@ raises :class:`DronecastError` for the caller to report.
 from __future__ import annotations
 
 import hashlib
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,8 @@ from dronecast.fred.evt3 import (
     check_sensor_geometry,
     check_sorted,
     decode_evt3,
+    decode_evt3_range,
+    read_header,
     read_tmp_index,
 )
 
@@ -104,13 +105,17 @@ def read_evt3_events(raw_path: str | Path, index_path: str | Path | None = None,
         shift, description = int(clock), f"label = sensor − {int(clock)} µs (--clock)"
     else:
         shift, records = read_tmp_index(index_path)
-        if len(records) and int(records["offset"].max()) > raw_path.stat().st_size:
-            raise DronecastError(f"index points at byte {int(records['offset'].max())} past the end of "
-                                 f"{raw_path.name} ({raw_path.stat().st_size} bytes): it belongs to another file",
-                                 index_path)
+        _check_index_fits(index_path, records, raw_path)
         description = f"label = sensor − {shift} µs (ts_shift_us of {Path(index_path).name})"
     return Events(decoded.x, decoded.y, decoded.p, _shifted(decoded.t_us, shift), decoded.width, decoded.height,
                   description)
+
+
+def _check_index_fits(index_path: Path, records: np.ndarray, raw_path: Path) -> None:
+    if len(records) and int(records["offset"].max()) > raw_path.stat().st_size:
+        raise DronecastError(f"index points at byte {int(records['offset'].max())} past the end of "
+                             f"{raw_path.name} ({raw_path.stat().st_size} bytes): it belongs to another file",
+                             index_path)
 
 
 def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: int | None = None) -> Events:
@@ -148,6 +153,32 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
     if t_start_us is not None and t_end_us is not None:
         out = out.window(t_start_us, t_end_us)
     return out
+
+
+def _hdf5_head(path: Path) -> tuple[int, int, int | None]:
+    """Sensor width, height and the first event time of a Prophesee HDF5 file, without decoding it."""
+    import h5py
+
+    if not path.is_file():
+        raise DronecastError("HDF5 event file not found", path)
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as exc:
+        raise DronecastError(f"not a readable HDF5 file ({exc})", path) from None
+    with h5:
+        if "CD/events" not in h5:
+            raise DronecastError("no CD/events dataset (expected Prophesee's HDF5 layout)", path)
+        dset = h5["CD/events"]
+        width, height = _hdf5_geometry(h5, path)
+        if dset.shape[0] == 0:
+            return width, height, None
+        if str(ECF_FILTER_ID) not in dset._filters:
+            return width, height, int(dset[0]["t"])
+        info = dset.id.get_chunk_info(0)
+    with path.open("rb") as f:
+        f.seek(info.byte_offset + (4 if info.filter_mask == 0 else 6))  # ECF: count, then the first t; plain: x y p t
+        raw = f.read(8)
+    return width, height, int(np.frombuffer(raw, "<i8")[0]) if len(raw) == 8 else None
 
 
 def _hdf5_geometry(h5, path: Path) -> tuple[int, int]:
@@ -316,59 +347,86 @@ def find_event_file(folder: str | Path) -> Path | None:
     return None
 
 
+class RecordingEvents:
+    """The events of one recording folder, read a time range at a time, on the label clock
+    (``clock``: see :func:`parse_clock`).
+
+    EVT3 with its ``.tmp_index`` decodes only the bytes between two index records, HDF5 only the
+    chunks its ``CD/indexes`` bookmarks (or chunk start times) point at, so memory grows with the
+    range read, not with the recording. An EVT3 file without index (``--clock label`` or ``N``) and
+    ``output_events.npz`` (compressed: no seeking) are read whole once and kept. A guessed clock
+    mapping is named in :attr:`warning`; a folder without an event file is a DronecastError.
+    """
+
+    def __init__(self, folder: str | Path, clock: Clock = "auto") -> None:
+        path = find_event_file(folder)
+        if path is None:
+            raise DronecastError("no event file (Event/events.raw, events.hdf5 or output_events.npz)", folder)
+        self.path, self.clock_option = path, clock
+        index = path.parent / "events.raw.tmp_index"
+        self._whole: Events | None = None
+        self._records = None
+        self.shift, self.warning = 0, ""
+        if path.suffix == ".raw" and index.is_file() and clock == "auto":
+            self.shift, self._records = read_tmp_index(index)
+            _check_index_fits(index, self._records, path)
+            header = read_header(path, path.open("rb").read(1 << 16))
+            self.width, self.height = header.width, header.height
+            self.clock = f"label = sensor − {self.shift} µs (ts_shift_us of {index.name})"
+        elif path.suffix == ".hdf5":
+            self._init_hdf5(clock)
+        else:
+            self._whole = read_evt3_events(path, index, clock) if path.suffix == ".raw" else \
+                read_npz_events(path, index, clock)
+            self.width, self.height, self.clock, self.warning = (self._whole.width, self._whole.height,
+                                                                 self._whole.clock, self._whole.warning)
+
+    def _init_hdf5(self, clock: Clock) -> None:
+        self.width, self.height, first_t = _hdf5_head(self.path)
+        if clock == "label":
+            self.clock = "label clock (--clock label)"
+        elif clock != "auto":
+            self.shift, self.clock = int(clock), f"label = sensor − {int(clock)} µs (--clock)"
+        else:
+            # the HF release has no index and does not document its clock. Shifting by a guess would
+            # move events earlier when the guess is wrong (inputs would then see the future), so none is made
+            self.clock = "as stored (HDF5 has no ts_shift_us): taken as the label clock"
+            if first_t is not None and first_t > 1_000_000:
+                self.warning = (f"events start at {first_t / 1e6:.3f} s: taken as the label clock; if they "
+                                "are on the sensor clock, pass --clock N with the recording's ts_shift_us")
+
+    def window(self, t_start_us: int, t_end_us: int) -> Events:
+        """The events with label time in [t_start_us, t_end_us)."""
+        if self._whole is not None:
+            return self._whole.window(t_start_us, t_end_us)
+        a, b = t_start_us + self.shift, t_end_us + self.shift
+        if self._records is not None:
+            d = decode_evt3_range(self.path, self._records, a, b)
+            x, y, p, t = d.x, d.y, d.p, d.t_us
+        else:
+            ev = read_hdf5_events(self.path, a, b)
+            x, y, p, t = ev.x, ev.y, ev.p, ev.t_us
+        return Events(x, y, p, _shifted(t, self.shift), self.width, self.height, self.clock, self.warning)
+
+    def all(self) -> Events:
+        """Every event of the recording (decodes the whole file)."""
+        if self._whole is not None:
+            return self._whole
+        if self._records is not None:
+            return read_evt3_events(self.path, self.path.parent / "events.raw.tmp_index", self.clock_option)
+        ev = read_hdf5_events(self.path)
+        return Events(ev.x, ev.y, ev.p, _shifted(ev.t_us, self.shift), self.width, self.height, self.clock,
+                      self.warning)
+
+
 def read_recording_events(folder: str | Path, clock: Clock = "auto") -> Events:
     """All events of a recording folder on the label clock (``clock``: see :func:`parse_clock`);
-    DronecastError when it has no event file. A guessed mapping is named in ``Events.warning``."""
-    path = find_event_file(folder)
-    if path is None:
-        raise DronecastError("no event file (Event/events.raw, events.hdf5 or output_events.npz)", folder)
-    index = path.parent / "events.raw.tmp_index"
-    if path.suffix == ".raw":
-        return read_evt3_events(path, index, clock)
-    if path.suffix == ".npz":
-        return read_npz_events(path, index, clock)
-    events = read_hdf5_events(path)
-    if clock == "label":
-        events.clock = "label clock (--clock label)"
-    elif clock != "auto":
-        events.t_us, events.clock = _shifted(events.t_us, int(clock)), f"label = sensor − {int(clock)} µs (--clock)"
-    else:
-        # the HF release has no index and does not document its clock. Shifting by a guess would move
-        # events earlier when the guess is wrong (inputs would then see the future), so none is made
-        events.clock = "as stored (HDF5 has no ts_shift_us): taken as the label clock"
-        if len(events) and events.t_us[0] > 1_000_000:
-            events.warning = (f"events start at {events.t_us[0] / 1e6:.3f} s: taken as the label clock; if they are "
-                              "on the sensor clock, pass --clock N with the recording's ts_shift_us")
-    return events
+    DronecastError when it has no event file. A guessed mapping is named in ``Events.warning``.
+    To read time ranges of a long recording, use :class:`RecordingEvents`."""
+    return RecordingEvents(folder, clock).all()
 
 
 def fingerprint(path: Path) -> str:
     """A short hash of a file's resolved path, size and modification time."""
     stat = path.stat()
     return hashlib.sha1(f"{path.resolve()}|{stat.st_size}|{stat.st_mtime_ns}".encode()).hexdigest()[:16]
-
-
-def cached_recording_events(folder: str | Path, cache_dir: str | Path) -> Events:
-    """:func:`read_recording_events`, decoded once into ``cache_dir`` and memory-mapped afterwards.
-
-    The cache entry is keyed by the event file's path, size and modification time; it is written
-    to a temporary name and renamed, so an interrupted run never leaves an entry that looks complete.
-    """
-    path = find_event_file(folder)
-    if path is None:
-        raise DronecastError("no event file (Event/events.raw, events.hdf5 or output_events.npz)", folder)
-    entry = Path(cache_dir) / f"{Path(folder).name}-{fingerprint(path)}"
-    meta_path = entry / "meta.json"
-    if meta_path.is_file():
-        meta = json.loads(meta_path.read_text())
-        arrays = {f: np.load(entry / f"{f}.npy", mmap_mode="r") for f in FIELDS}
-        return Events(**arrays, width=meta["width"], height=meta["height"], clock=meta["clock"])
-    events = read_recording_events(folder)
-    tmp = entry.with_name(entry.name + ".partial")
-    tmp.mkdir(parents=True, exist_ok=True)
-    for f in FIELDS:
-        np.save(tmp / f"{f}.npy", getattr(events, f))
-    (tmp / "meta.json").write_text(json.dumps({"width": events.width, "height": events.height,
-                                               "clock": events.clock, "source": str(path)}))
-    tmp.replace(entry)
-    return cached_recording_events(folder, cache_dir)

@@ -80,10 +80,17 @@ def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
 
 
 @numba.njit(cache=True)
-def _decode(words, width, height, xs, ys, ps, ts):
+def _decode(words, width, height, xs, ys, ps, ts, resume, t_ref, t_stop):
     """One pass over the words into xs, ys, ps, ts (sized for every event the words can hold).
 
-    Returns (events, outside_geometry, before_first_time, bad_word_index or -1)."""
+    A whole file starts with no clock and row 0 (``resume`` False). A read that starts inside the
+    stream (``resume`` True) drops events until it has seen a TIME_HIGH and an ADDR_Y (and a
+    VECT_BASE_X before vectors), takes the wrap count that puts the first TIME_HIGH nearest ``t_ref``
+    (µs, the index record's time), and stops at the first clock word at or after ``t_stop``.
+
+    Returns (events, outside_geometry, dropped, bad_word_index or -1, first_high_t, last_dropped_t):
+    the clock of the first TIME_HIGH and of the last event dropped after it for want of context
+    (-1 if none), so that the caller can check that no event it wants was dropped."""
     n = 0
     outside = 0
     early = 0
@@ -92,27 +99,37 @@ def _decode(words, width, height, xs, ys, ps, ts):
     vect_pol = 0
     time_high = 0
     have_high = False
+    have_y = not resume
+    have_base = not resume
     wraps = 0
     t = 0
+    first_high_t = -1
+    last_dropped_t = -1
     for i in range(words.shape[0]):
         w = words[i]
         kind = w >> 12
         if kind == 0x0:
             y = w & 0x7FF
+            have_y = True
         elif kind == 0x2 or kind == 0x4 or kind == 0x5:
             if kind == 0x2:
                 first, mask, span, pol = w & 0x7FF, 1, 1, (w >> 11) & 1
+                known = have_high and have_y
             elif kind == 0x4:
                 first, mask, span, pol = base_x, w & 0xFFF, 12, vect_pol
                 base_x += 12
+                known = have_high and have_y and have_base
             else:
                 first, mask, span, pol = base_x, w & 0xFF, 8, vect_pol
                 base_x += 8
+                known = have_high and have_y and have_base
             for b in range(span):
                 if (mask >> b) & 1:
                     x = first + b
-                    if not have_high:
+                    if not known:
                         early += 1
+                        if have_high:
+                            last_dropped_t = t
                     elif x >= width or y >= height:
                         outside += 1
                     else:
@@ -124,20 +141,29 @@ def _decode(words, width, height, xs, ys, ps, ts):
         elif kind == 0x3:
             base_x = w & 0x7FF
             vect_pol = (w >> 11) & 1
+            have_base = True
         elif kind == 0x6:
             t = (wraps << 24) | (time_high << 12) | (w & 0xFFF)
+            if resume and have_high and t >= t_stop:
+                return n, outside, early, -1, first_high_t, last_dropped_t
         elif kind == 0x8:
             high = w & 0xFFF
-            if have_high and high < time_high and time_high - high > 2048:
+            if not have_high and resume:
+                wraps = (t_ref - (high << 12) + (1 << 23)) >> 24  # the wrap nearest the record's time
+            elif have_high and high < time_high and time_high - high > 2048:
                 wraps += 1
             time_high = high
             have_high = True
             t = (wraps << 24) | (time_high << 12)
+            if first_high_t < 0:
+                first_high_t = t
+            if resume and t >= t_stop:
+                return n, outside, early, -1, first_high_t, last_dropped_t
         elif kind == 0xA or kind == 0xE or kind == 0x7 or kind == 0xF:
             pass
         else:
-            return n, outside, early, i
-    return n, outside, early, -1
+            return n, outside, early, i, first_high_t, last_dropped_t
+    return n, outside, early, -1, first_high_t, last_dropped_t
 
 
 @dataclass
@@ -154,11 +180,8 @@ class DecodedEVT3:
     before_first_time: int
 
 
-def decode_evt3(path: str | Path) -> DecodedEVT3:
-    """Decode a whole EVT3 file. Events outside the header's geometry and events before the first
-    TIME_HIGH word (no clock yet) are dropped and counted; truncated data or a word of a
-    nonexistent type is an error naming the byte offset."""
-    path = Path(path)
+def _open_body(path: Path) -> tuple[RawHeader, np.ndarray]:
+    """The header and the memory-mapped 16-bit words after it (checked whole)."""
     if not path.is_file():
         raise DronecastError("EVT3 file not found", path)
     raw = np.memmap(path, dtype=np.uint8, mode="r") if path.stat().st_size else np.zeros(0, np.uint8)
@@ -170,21 +193,69 @@ def decode_evt3(path: str | Path) -> DecodedEVT3:
         raise DronecastError(
             f"truncated: {len(body)} data bytes after the header at byte {header.data_offset} is not a whole "
             f"number of 16-bit words (the last word, at byte {len(raw) - 1}, is cut)", path)
-    words = body.view("<u2")
+    return header, body.view("<u2")
+
+
+def _decode_words(path: Path, header: RawHeader, words: np.ndarray, first_word: int, resume: bool = False,
+                  t_ref: int = 0, t_stop: int = 2**62):
     # upper bound of the events: one per ADDR_X word, one per set bit of the vector masks
     kind = words >> 12
     bound = int(np.count_nonzero(kind == 0x2)) + int(np.bitwise_count(words[kind == 0x4] & 0xFFF).sum()) \
         + int(np.bitwise_count(words[kind == 0x5] & 0xFF).sum())
+    del kind
     x, y = np.empty(bound, np.uint16), np.empty(bound, np.uint16)
     p, t = np.empty(bound, np.uint8), np.empty(bound, np.int64)
-    count, outside, early, bad = _decode(words, header.width, header.height, x, y, p, t)
-    x, y, p, t = x[:count], y[:count], p[:count], t[:count]
+    count, outside, early, bad, first_high_t, last_dropped_t = _decode(words, header.width, header.height, x, y, p,
+                                                                       t, resume, t_ref, t_stop)
     if bad >= 0:
-        offset = header.data_offset + 2 * bad
+        offset = header.data_offset + 2 * (first_word + bad)
         raise DronecastError(f"invalid EVT3 word 0x{int(words[bad]):04x} (type 0x{int(words[bad]) >> 12:x}) "
                              f"at byte {offset}", path)
+    x, y, p, t = x[:count].copy(), y[:count].copy(), p[:count].copy(), t[:count].copy()
     check_sorted(t, path, "a TIME_HIGH or TIME_LOW word stepped back without a wrap: corrupt data")
-    return DecodedEVT3(x, y, p, t, header.width, header.height, int(outside), int(early))
+    decoded = DecodedEVT3(x, y, p, t, header.width, header.height, int(outside), int(early))
+    return decoded, int(first_high_t), int(last_dropped_t)
+
+
+def decode_evt3(path: str | Path) -> DecodedEVT3:
+    """Decode a whole EVT3 file. Events outside the header's geometry and events before the first
+    TIME_HIGH word (no clock yet) are dropped and counted; truncated data or a word of a
+    nonexistent type is an error naming the byte offset."""
+    path = Path(path)
+    header, words = _open_body(path)
+    return _decode_words(path, header, words, 0)[0]
+
+
+def decode_evt3_range(path: str | Path, records: np.ndarray, t_start_us: int, t_end_us: int) -> DecodedEVT3:
+    """The events with sensor time in [t_start_us, t_end_us), decoding only the bytes between two
+    records of the file's ``.tmp_index`` (``records``: t_us, byte offset, count): memory and time
+    grow with the range, not with the file. The read starts at a record at least two TIME_HIGH
+    periods before ``t_start_us`` and moves earlier until its row, vector base and clock are known
+    before ``t_start_us``."""
+    path = Path(path)
+    header, words = _open_body(path)
+    t_rec, offset = records["t_us"].astype(np.int64), records["offset"].astype(np.int64)
+    end_byte = header.data_offset + 2 * len(words)
+    if len(offset) and ((np.diff(offset) < 0).any() or (np.diff(t_rec) < 0).any() or offset.min() < 0
+                        or offset.max() > end_byte):
+        raise DronecastError("index records are out of order or point outside the data: rebuild the index", path)
+    stop = int(np.searchsorted(t_rec, t_end_us + 2 * 4096, side="right"))
+    last_word = (int(offset[stop]) - header.data_offset) // 2 if stop < len(offset) else len(words)
+    margin = 2 * 4096
+    while True:
+        k = int(np.searchsorted(t_rec, t_start_us - margin, side="right")) - 1
+        first_word = max((int(offset[k]) - header.data_offset) // 2, 0) if k >= 0 else 0
+        ref = int(t_rec[k]) if k >= 0 else t_start_us
+        part = words[first_word:max(last_word, first_word)]
+        decoded, first_high_t, last_dropped_t = _decode_words(path, header, part, first_word, resume=k >= 0,
+                                                              t_ref=ref, t_stop=t_end_us)
+        complete = k < 0 or (0 <= first_high_t <= t_start_us and last_dropped_t < t_start_us)
+        if complete or first_word == 0:
+            break
+        margin *= 4  # the context came late: start further back
+    a, b = np.searchsorted(decoded.t_us, [t_start_us, t_end_us], side="left")
+    return DecodedEVT3(decoded.x[a:b], decoded.y[a:b], decoded.p[a:b], decoded.t_us[a:b], header.width,
+                       header.height, decoded.outside_geometry, decoded.before_first_time)
 
 
 def check_sorted(t_us: np.ndarray, path: Path, why: str) -> None:

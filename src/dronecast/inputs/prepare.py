@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import sys
 from dataclasses import asdict, dataclass, field, fields
@@ -28,7 +29,7 @@ from tqdm import tqdm
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.fred.events import find_event_file, fingerprint, read_recording_events
+from dronecast.fred.events import RecordingEvents, find_event_file, fingerprint
 from dronecast.fred.frames import frames_on_label_clock
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
@@ -38,6 +39,7 @@ from dronecast.windows import SplitConfig, Windows, split_windows
 
 FORMAT_VERSION = 2  # 2: the index file is one of the sources
 INPUTS = ("cstr", "ef")
+EVENT_BLOCK_US = 1_000_000  # anchors whose events are read at once: bounds the events in memory
 OWNED = ("manifest.json*", "shards", "windows.npz*", "cstr.npy*", "ef.npy*")  # what prepare writes
 
 
@@ -72,6 +74,19 @@ def _quantize(x: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
 
 
+def anchor_blocks(anchor_t_us: np.ndarray, block_us: int) -> list[np.ndarray]:
+    """Window indices grouped so that each group's anchors span less than ``block_us``: one event
+    read per group, whatever the order of the windows."""
+    order = np.argsort(anchor_t_us, kind="stable")
+    t = anchor_t_us[order]
+    blocks, start = [], 0
+    while start < len(t):
+        end = int(np.searchsorted(t, t[start] + block_us, side="left"))
+        blocks.append(order[start:end])
+        start = end
+    return blocks
+
+
 def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
     """Compute and write one recording's shard; returns (recording, windows, note, warnings)."""
     folder, windows, config, shard = job
@@ -85,18 +100,23 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
     notes, warnings = [], []
     has_events = np.ones(n, dtype=bool)  # every requested input was available
     cut = config.cutout
-    outputs = {name: np.zeros((n, 3, cut.size, cut.size), dtype=np.uint8) for name in config.inputs}
+    # written into the shard's files as they are computed: memory does not grow with the recording
+    outputs = {name: np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=np.uint8,
+                                               shape=(n, 3, cut.size, cut.size)) for name in config.inputs}
     if "cstr" in config.inputs:
         if find_event_file(folder) is None:
             notes.append("no event file: windows kept without CSTR inputs")
             has_events[:] = False
         else:
-            ev = read_recording_events(folder, config.clock)
-            notes.append(f"events: {ev.clock}")
-            if ev.warning:
-                warnings.append(ev.warning)
-            outputs["cstr"] = _quantize(cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, windows.anchor_t_us, center_px, cut,
-                                                     ev.width, ev.height))
+            events = RecordingEvents(folder, config.clock)
+            notes.append(f"events: {events.clock}")
+            if events.warning:
+                warnings.append(events.warning)
+            for rows in anchor_blocks(windows.anchor_t_us, EVENT_BLOCK_US):
+                t0 = windows.anchor_t_us[rows]
+                ev = events.window(int(t0.min()) - cut.window_us, int(t0.max()) + 1)
+                outputs["cstr"][rows] = _quantize(cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, t0, center_px[rows], cut,
+                                                               ev.width, ev.height))
     if "ef" in config.inputs:
         frame_t, paths, offset, warning = frames_on_label_clock(folder, windows.anchor_t_us, config.clock)
         if warning:
@@ -105,30 +125,52 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
             notes.append("no event frames: windows kept without EF inputs")
             has_events[:] = False
         else:
-            cutouts, found = event_frame_cutouts(frame_t, paths, windows.anchor_t_us, center_px, cut)
-            outputs["ef"] = _quantize(cutouts)
-            has_events &= found
+            for rows in anchor_blocks(windows.anchor_t_us, EVENT_BLOCK_US):
+                cutouts, found = event_frame_cutouts(frame_t, paths, windows.anchor_t_us[rows], center_px[rows], cut)
+                outputs["ef"][rows] = _quantize(cutouts)
+                has_events[rows] &= found
             notes.append(f"frame-name clock offset {offset} µs")
     np.savez(tmp / "windows.npz", has_events=has_events, **{f.name: getattr(windows, f.name) for f in fields(Windows)})
-    for name, arr in outputs.items():
-        np.save(tmp / f"{name}.npy", arr)
+    for arr in outputs.values():
+        arr.flush()
+    del outputs
     shutil.rmtree(shard, ignore_errors=True)
     tmp.replace(shard)
     return int(windows.recording[0]) if n else -1, n, "; ".join(notes), warnings
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """``--shard K/N`` → (K, N), 1 <= K <= N."""
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if m is None or not 1 <= int(m.group(1)) <= int(m.group(2)):
+        raise DronecastError(f"--shard must be K/N with 1 <= K <= N (e.g. 2/8), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def shard_folder(out: str | Path, shard: tuple[int, int]) -> Path:
+    """Where shard K of N of a store lives: ``out/shard-K-of-N`` (see :mod:`dronecast.inputs.store`)."""
+    return Path(out) / f"shard-{shard[0]}-of-{shard[1]}"
+
+
 def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareConfig(), workers: int | None = None,
-            progress: bool = True, force: bool = False) -> dict:
+            progress: bool = True, force: bool = False, shard: tuple[int, int] | None = None) -> dict:
     """Prepare (or resume preparing) ``config.part`` of the FRED root into ``out``; returns the manifest.
     ``out`` must be new, empty or an earlier ``prepare``'s (``force``: replace what prepare writes
-    there); one writer at a time."""
+    there); one writer at a time. ``shard`` (K, N): only every N-th recording from the K-th, into
+    ``out/shard-K-of-N`` (one job of an array on N machines); once all N have finished, ``out``
+    opens as one store."""
     root, out = Path(root), Path(out)
+    if shard is not None:
+        out = shard_folder(out, shard)
     unknown = set(config.inputs) - set(INPUTS)
     if unknown:
         raise DronecastError(f"unknown inputs {sorted(unknown)}; expected some of {', '.join(INPUTS)}")
     windows, report = split_windows(root, config.part, config.split)
     folders = find_recordings(root)
     recordings = sorted(set(windows.recording.tolist()))
+    if shard is not None:
+        recordings = recordings[shard[0] - 1 :: shard[1]]
+        windows = windows.take(np.isin(windows.recording, recordings))
     sources = {rec: _fingerprint(_sources(folders[rec])) for rec in recordings}
     with output_folder(out, "prepare", OWNED, force, signature="manifest.json"):
         return _prepare_into(root, out, config, windows, report, folders, recordings, sources, workers, progress)
@@ -208,40 +250,3 @@ def _assemble(out: Path, recordings: list[int], config: PrepareConfig) -> None:
         arr.flush()
         del arr
         os.replace(tmp, out / f"{name}.npy")
-
-
-@dataclass
-class PreparedSplit:
-    """A prepared folder opened for reading: windows and memory-mapped uint8 inputs by name."""
-
-    windows: Windows
-    has_events: np.ndarray
-    inputs: dict[str, np.ndarray]
-    manifest: dict
-
-
-def open_prepared(out: str | Path) -> PreparedSplit:
-    """Open a folder written by :func:`prepare`; an unfinished, missing or stale one (its sources
-    changed since) is an error saying what to run."""
-    out = Path(out)
-    manifest_path = out / "manifest.json"
-    if not manifest_path.is_file():
-        raise DronecastError("no prepared inputs here; run 'dronecast prepare' first", out)
-    manifest = read_json(manifest_path)
-    if not manifest.get("complete"):
-        raise DronecastError("preparation did not finish; rerun the same 'dronecast prepare' command to resume", out)
-    if manifest.get("version") != FORMAT_VERSION:
-        raise DronecastError(f"prepared by format version {manifest.get('version')}, this dronecast reads "
-                             f"{FORMAT_VERSION}; prepare again", out)
-    root = Path(manifest["root"])
-    if root.is_dir():  # the dataset may have moved; then the store is used as it is
-        folders = find_recordings(root)
-        stale = [rec for rec, fp in manifest["sources"].items()
-                 if int(rec) not in folders or _fingerprint(_sources(folders[int(rec)])) != fp]
-        if stale:
-            raise DronecastError(f"stale: the source files of recording(s) {', '.join(stale)} changed since they were "
-                                 "prepared; delete this folder and run 'dronecast prepare' again", out)
-    data = dict(np.load(out / "windows.npz"))
-    has_events = data.pop("has_events")
-    inputs = {name: np.load(out / f"{name}.npy", mmap_mode="r") for name in manifest["config"]["inputs"]}
-    return PreparedSplit(Windows(**data), has_events, inputs, manifest)

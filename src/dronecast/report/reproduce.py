@@ -28,7 +28,7 @@ from dronecast.errors import DronecastError
 from dronecast.evaluation import to_pixels
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import load_kalman_params
-from dronecast.fred.events import find_event_file, read_recording_events
+from dronecast.fred.events import RecordingEvents, find_event_file
 from dronecast.fred.frames import frame_at, frames_on_label_clock
 from dronecast.fred.layout import dataset_label, find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
@@ -295,7 +295,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     if find_event_file(folders[rec]) is not None and k >= 0:
         cut = CutoutConfig()
         centre = to_pixels(hb[i, -1]).numpy()[None, :2]
-        ev = read_recording_events(folders[rec], config.clock).window(t0 - cut.window_us, t0 + 1)
+        ev = RecordingEvents(folders[rec], config.clock).window(t0 - cut.window_us, t0 + 1)  # 0.4 s, not the file
         cstr = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, np.array([t0]), centre, cut, ev.width, ev.height)[0]
         ef = event_frame_cutouts(times, paths, np.array([t0]), centre, cut)[0][0]
         x0, y0 = cutout_origin(centre, cut)[0] * cut.scale

@@ -17,7 +17,7 @@ import torch
 
 from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
-from dronecast.inputs.prepare import open_prepared
+from dronecast.inputs.store import open_prepared
 from dronecast.residual.model import ResidualConfig
 from dronecast.windows import SplitConfig, Windows, split_windows
 
