@@ -154,3 +154,30 @@ def test_encoder_marks_every_wrap_for_any_decoder(tmp_path, gap_us):
     theirs = evt3.decode_file(str(path))
     assert np.asarray(theirs.t).tolist() == t.tolist()
     assert np.asarray(theirs.x).tolist() == x.tolist() and np.asarray(theirs.y).tolist() == y.tolist()
+
+
+@pytest.mark.parametrize("name", ["gen41_evk3_sample.raw", "gen41_pedestrians_5000.raw"])
+def test_ranges_from_any_resume_point_equal_the_whole_decode(sample, name):
+    """A range read starts at an index record inside the stream, where the row, vector base and
+    clock are unknown; on real sensor data, from arbitrary word positions, it must still return
+    exactly the whole decode's events of the range (the whole decode equals the reference above)."""
+    from dronecast.fred.evt3 import INDEX_RECORD, _decode_words, _open_body, decode_evt3_range
+
+    path = sample / "evt3" / name
+    whole = decode_evt3(path)
+    header, words = _open_body(path)
+    rng = np.random.default_rng(11)
+    positions = np.sort(rng.choice(np.arange(1, len(words)), 12, replace=False))
+    # a record's time: the clock of the last event before its position (what an indexer would write)
+    prefix_t = [_decode_words(path, header, words[:k], 0)[0].t_us for k in positions]
+    records = np.zeros(len(positions), dtype=INDEX_RECORD)
+    records["t_us"] = [t[-1] if len(t) else whole.t_us[0] for t in prefix_t]
+    records["offset"] = header.data_offset + 2 * positions
+    t = whole.t_us
+    for _ in range(5):
+        a = int(rng.integers(t[0], t[-1]))
+        b = a + int(rng.integers(1_000, 200_000))
+        got = decode_evt3_range(path, records, a, b)
+        i, j = np.searchsorted(t, [a, b])
+        assert j > i and np.array_equal(got.t_us, t[i:j]) and np.array_equal(got.x, whole.x[i:j]), (a, b)
+        assert np.array_equal(got.y, whole.y[i:j]) and np.array_equal(got.p, whole.p[i:j])
