@@ -11,14 +11,17 @@ from dronecast.configs import FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
 from dronecast.errors import DronecastError
 from dronecast.filters.params import PRESETS, load_kalman_params
+from dronecast.windows import SplitConfig
 
 # torch and numba load inside the commands that need them, so --help and argument errors answer at once
 
 PARTS = ("train", "train-eval", "test", "train-all")
+SPLIT_DEFAULTS = SplitConfig()
 
 
 def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
-                   caps: tuple[int | None, int | None] = (80_000, 20_000), caps_default: str = "") -> None:
+                   caps: tuple[int | None, int | None] = (SPLIT_DEFAULTS.train_cap, SPLIT_DEFAULTS.train_eval_cap),
+                   caps_default: str = "") -> None:
     """--data and the split options; ``default_part`` None: the command uses every part (no --split)."""
     p.add_argument("--data", required=data_required, type=Path,
                    help="FRED root (flat <id>/ or train/<id>, test/<id>)")
@@ -36,9 +39,7 @@ def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_re
                    help="skip malformed annotation lines and too-short tracks, and count them, instead of stopping")
 
 
-def _split_config(args: argparse.Namespace):
-    from dronecast.windows import SplitConfig
-
+def _split_config(args: argparse.Namespace) -> SplitConfig:
     return SplitConfig(split=args.split_list, train_cap=args.train_cap, train_eval_cap=args.train_eval_cap,
                        seed=args.seed, skip_bad_lines=args.skip_bad_lines)
 
@@ -159,11 +160,11 @@ def _train_source(args: argparse.Namespace):
 
     from dronecast.inputs.store import open_prepared
     from dronecast.stages import DataSource
-    from dronecast.windows import SplitConfig
 
     if args.prepared is None:
-        split = replace(_split_config(args), train_cap=80_000 if args.train_cap is None else args.train_cap,
-                        train_eval_cap=20_000 if args.train_eval_cap is None else args.train_eval_cap)
+        split = replace(_split_config(args), train_cap=SPLIT_DEFAULTS.train_cap if args.train_cap is None
+                        else args.train_cap, train_eval_cap=SPLIT_DEFAULTS.train_eval_cap
+                        if args.train_eval_cap is None else args.train_eval_cap)
         return DataSource(args.data, None, split)
     caps = (("--train-cap", args.train_cap), ("--train-eval-cap", args.train_eval_cap))
     given = [flag for flag, value in caps if value is not None]
@@ -369,7 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
                                    "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
     _add_data_args(p, None, data_required=False, caps=(None, None),
-                   caps_default="default 80000 / 20000 with --data; with --prepared, prepare's")
+                   caps_default=f"default {SPLIT_DEFAULTS.train_cap} / {SPLIT_DEFAULTS.train_eval_cap} with --data; "
+                                "with --prepared, prepare's")
     p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
     p.add_argument("--model", required=True, choices=("linear", "mlp", "cnn-cstr", "cnn-ef"),
                    help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too)")
