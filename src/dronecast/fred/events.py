@@ -118,22 +118,28 @@ def _check_index_fits(index_path: Path, records: np.ndarray, raw_path: Path) -> 
                              index_path)
 
 
-def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: int | None = None) -> Events:
-    """``CD/events`` of a Prophesee HDF5 file, decoding only the chunks that overlap
-    [t_start_us, t_end_us) when given (sensor clock): found with the ``CD/indexes`` bookmarks when
-    the file has them, else from the first timestamp each ECF chunk starts with."""
+def _open_hdf5(path: Path):
+    """The open h5py file of a Prophesee HDF5 event file (with a ``CD/events`` dataset)."""
     import h5py
 
-    path = Path(path)
     if not path.is_file():
         raise DronecastError("HDF5 event file not found", path)
     try:
         h5 = h5py.File(path, "r")
     except OSError as exc:
         raise DronecastError(f"not a readable HDF5 file ({exc})", path) from None
-    with h5:
-        if "CD/events" not in h5:
-            raise DronecastError("no CD/events dataset (expected Prophesee's HDF5 layout)", path)
+    if "CD/events" not in h5:
+        h5.close()
+        raise DronecastError("no CD/events dataset (expected Prophesee's HDF5 layout)", path)
+    return h5
+
+
+def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: int | None = None) -> Events:
+    """``CD/events`` of a Prophesee HDF5 file, decoding only the chunks that overlap
+    [t_start_us, t_end_us) when given (sensor clock): found with the ``CD/indexes`` bookmarks when
+    the file has them, else from the first timestamp each ECF chunk starts with."""
+    path = Path(path)
+    with _open_hdf5(path) as h5:
         dset = h5["CD/events"]
         if dset.dtype.names is None or not {"x", "y", "p", "t"} <= set(dset.dtype.names):
             raise DronecastError(f"CD/events has fields {dset.dtype.names}, expected x, y, p, t", path)
@@ -157,17 +163,7 @@ def read_hdf5_events(path: str | Path, t_start_us: int | None = None, t_end_us: 
 
 def _hdf5_head(path: Path) -> tuple[int, int, int | None]:
     """Sensor width, height and the first event time of a Prophesee HDF5 file, without decoding it."""
-    import h5py
-
-    if not path.is_file():
-        raise DronecastError("HDF5 event file not found", path)
-    try:
-        h5 = h5py.File(path, "r")
-    except OSError as exc:
-        raise DronecastError(f"not a readable HDF5 file ({exc})", path) from None
-    with h5:
-        if "CD/events" not in h5:
-            raise DronecastError("no CD/events dataset (expected Prophesee's HDF5 layout)", path)
+    with _open_hdf5(path) as h5:
         dset = h5["CD/events"]
         width, height = _hdf5_geometry(h5, path)
         if dset.shape[0] == 0:
