@@ -119,6 +119,10 @@ def test_tmp_index(tmp_path):
     path.write_bytes(records.tobytes())
     with pytest.raises(DronecastError, match="no '% ts_shift_us <int>' line"):
         read_tmp_index(path)
+    header = b"% ts_shift_us 5\n% end\n"
+    path.write_bytes(header + records[::-1].tobytes())  # range reads seek by these: an unordered index is refused
+    with pytest.raises(DronecastError, match=f"index record 1 \\(at byte {len(header) + 20}\\) goes back"):
+        read_tmp_index(path)
 
 
 @settings(max_examples=150, deadline=None, derandomize=True,

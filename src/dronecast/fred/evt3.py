@@ -88,9 +88,10 @@ def _decode(words, width, height, xs, ys, ps, ts, resume, t_ref, t_stop):
     VECT_BASE_X before vectors), takes the wrap count that puts the first TIME_HIGH nearest ``t_ref``
     (µs, the index record's time), and stops at the first clock word at or after ``t_stop``.
 
-    Returns (events, outside_geometry, dropped, bad_word_index or -1, first_high_t, last_dropped_t):
-    the clock of the first TIME_HIGH and of the last event dropped after it for want of context
-    (-1 if none), so that the caller can check that no event it wants was dropped."""
+    Returns (events, outside_geometry, dropped, bad_word_index or -1, first_high_t, last_dropped_t,
+    first_back): the clock of the first TIME_HIGH and of the last event dropped after it for want of
+    context (-1 if none), so that the caller can check that no event it wants was dropped, and the
+    first event whose time is before its predecessor's (-1 if none: the events are sorted)."""
     n = 0
     outside = 0
     early = 0
@@ -105,13 +106,21 @@ def _decode(words, width, height, xs, ys, ps, ts, resume, t_ref, t_stop):
     t = 0
     first_high_t = -1
     last_dropped_t = -1
+    first_back = -1
+    last_t = -(1 << 62)
+    row_ok = False  # clock and row known, row inside the sensor, clock not behind the last event
     for i in range(words.shape[0]):
         w = words[i]
         kind = w >> 12
-        if kind == 0x0:
-            y = w & 0x7FF
-            have_y = True
-        elif kind == 0x2 or kind == 0x4 or kind == 0x5:
+        if kind == 0x2 and row_ok and (w & 0x7FF) < width:  # the most frequent word, kept as it is
+            xs[n] = w & 0x7FF
+            ys[n] = y
+            ps[n] = (w >> 11) & 1
+            ts[n] = t
+            n += 1
+            last_t = t
+            continue
+        if kind == 0x2 or kind == 0x4 or kind == 0x5:
             if kind == 0x2:
                 first, mask, span, pol = w & 0x7FF, 1, 1, (w >> 11) & 1
                 known = have_high and have_y
@@ -133,11 +142,17 @@ def _decode(words, width, height, xs, ys, ps, ts, resume, t_ref, t_stop):
                     elif x >= width or y >= height:
                         outside += 1
                     else:
+                        if t < last_t and first_back < 0:
+                            first_back = n
+                        last_t = t
                         xs[n] = x
                         ys[n] = y
                         ps[n] = pol
                         ts[n] = t
                         n += 1
+        elif kind == 0x0:
+            y = w & 0x7FF
+            have_y = True
         elif kind == 0x3:
             base_x = w & 0x7FF
             vect_pol = (w >> 11) & 1
@@ -145,7 +160,7 @@ def _decode(words, width, height, xs, ys, ps, ts, resume, t_ref, t_stop):
         elif kind == 0x6:
             t = (wraps << 24) | (time_high << 12) | (w & 0xFFF)
             if resume and have_high and t >= t_stop:
-                return n, outside, early, -1, first_high_t, last_dropped_t
+                return n, outside, early, -1, first_high_t, last_dropped_t, first_back
         elif kind == 0x8:
             high = w & 0xFFF
             if not have_high and resume:
@@ -158,12 +173,13 @@ def _decode(words, width, height, xs, ys, ps, ts, resume, t_ref, t_stop):
             if first_high_t < 0:
                 first_high_t = t
             if resume and t >= t_stop:
-                return n, outside, early, -1, first_high_t, last_dropped_t
+                return n, outside, early, -1, first_high_t, last_dropped_t, first_back
         elif kind == 0xA or kind == 0xE or kind == 0x7 or kind == 0xF:
             pass
         else:
-            return n, outside, early, i, first_high_t, last_dropped_t
-    return n, outside, early, -1, first_high_t, last_dropped_t
+            return n, outside, early, i, first_high_t, last_dropped_t, first_back
+        row_ok = have_high and have_y and y < height and t >= last_t
+    return n, outside, early, -1, first_high_t, last_dropped_t, first_back
 
 
 @dataclass
@@ -196,23 +212,38 @@ def _open_body(path: Path) -> tuple[RawHeader, np.ndarray]:
     return header, body.view("<u2")
 
 
+@numba.njit(cache=True)
+def _event_bound(words):
+    """Upper bound of the events the words hold: one per ADDR_X word, one per set bit of the vector masks."""
+    n = 0
+    for i in range(words.shape[0]):
+        w = words[i]
+        kind = w >> 12
+        if kind == 0x2:
+            n += 1
+        elif kind == 0x4 or kind == 0x5:
+            m = w & (0xFFF if kind == 0x4 else 0xFF)
+            while m:
+                m &= m - 1
+                n += 1
+    return n
+
+
 def _decode_words(path: Path, header: RawHeader, words: np.ndarray, first_word: int, resume: bool = False,
                   t_ref: int = 0, t_stop: int = 2**62):
-    # upper bound of the events: one per ADDR_X word, one per set bit of the vector masks
-    kind = words >> 12
-    bound = int(np.count_nonzero(kind == 0x2)) + int(np.bitwise_count(words[kind == 0x4] & 0xFFF).sum()) \
-        + int(np.bitwise_count(words[kind == 0x5] & 0xFF).sum())
-    del kind
+    bound = _event_bound(words)
     x, y = np.empty(bound, np.uint16), np.empty(bound, np.uint16)
     p, t = np.empty(bound, np.uint8), np.empty(bound, np.int64)
-    count, outside, early, bad, first_high_t, last_dropped_t = _decode(words, header.width, header.height, x, y, p,
-                                                                       t, resume, t_ref, t_stop)
+    count, outside, early, bad, first_high_t, last_dropped_t, back = _decode(
+        words, header.width, header.height, x, y, p, t, resume, t_ref, t_stop)
     if bad >= 0:
         offset = header.data_offset + 2 * (first_word + bad)
         raise DronecastError(f"invalid EVT3 word 0x{int(words[bad]):04x} (type 0x{int(words[bad]) >> 12:x}) "
                              f"at byte {offset}", path)
-    x, y, p, t = x[:count].copy(), y[:count].copy(), p[:count].copy(), t[:count].copy()
-    check_sorted(t, path, "a TIME_HIGH or TIME_LOW word stepped back without a wrap: corrupt data")
+    x, y, p, t = x[:count], y[:count], p[:count], t[:count]
+    if back >= 0:
+        raise DronecastError(f"event times go back at event {back} ({int(t[back - 1])} → {int(t[back])} µs): a "
+                             "TIME_HIGH or TIME_LOW word stepped back without a wrap: corrupt data", path)
     decoded = DecodedEVT3(x, y, p, t, header.width, header.height, int(outside), int(early))
     return decoded, int(first_high_t), int(last_dropped_t)
 
@@ -234,11 +265,7 @@ def decode_evt3_range(path: str | Path, records: np.ndarray, t_start_us: int, t_
     before ``t_start_us``."""
     path = Path(path)
     header, words = _open_body(path)
-    t_rec, offset = records["t_us"].astype(np.int64), records["offset"].astype(np.int64)
-    end_byte = header.data_offset + 2 * len(words)
-    if len(offset) and ((np.diff(offset) < 0).any() or (np.diff(t_rec) < 0).any() or offset.min() < 0
-                        or offset.max() > end_byte):
-        raise DronecastError("index records are out of order or point outside the data: rebuild the index", path)
+    t_rec, offset = records["t_us"], records["offset"]  # views: checked once by read_tmp_index
     stop = int(np.searchsorted(t_rec, t_end_us + 2 * 4096, side="right"))
     last_word = (int(offset[stop]) - header.data_offset) // 2 if stop < len(offset) else len(words)
     margin = 2 * 4096
@@ -294,7 +321,13 @@ def read_tmp_index(path: str | Path) -> tuple[int, np.ndarray]:
     if body % INDEX_RECORD.itemsize:
         raise DronecastError(f"index data of {body} bytes after byte {pos} is not a whole number of "
                              f"{INDEX_RECORD.itemsize}-byte records", path)
-    return shift, np.frombuffer(raw, dtype=INDEX_RECORD, offset=pos).copy()
+    records = np.frombuffer(raw, dtype=INDEX_RECORD, offset=pos).copy()
+    back = np.flatnonzero((np.diff(records["t_us"]) < 0) | (np.diff(records["offset"]) < 0))
+    if len(back) or (len(records) and records["offset"].min() < 0):
+        k = int(back[0]) + 1 if len(back) else int(np.argmin(records["offset"]))
+        raise DronecastError(f"index record {k} (at byte {pos + k * INDEX_RECORD.itemsize}) goes back in time or "
+                             "offset, or points before the file: a corrupt index", path)
+    return shift, records
 
 
 @numba.njit(cache=True)
