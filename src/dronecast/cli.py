@@ -261,6 +261,28 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         print(f"figures and tables written to {args.out}")
 
 
+def cmd_compare(args: argparse.Namespace) -> None:
+    from dronecast.diagnostics.realism import compare_markdown
+    from dronecast.fred.layout import find_recordings
+    from dronecast.outputs import output_folder
+    from dronecast.stages import compare
+
+    roots = {}
+    for text in args.roots:
+        name, _, path = text.rpartition("=") if "=" in text else (None, "", text)
+        path = Path(path)
+        roots[name or path.name or str(path)] = path
+    if len(roots) < 2:
+        raise DronecastError("give two or more roots with distinct names (NAME=PATH)")
+    for root in roots.values():  # a wrong root fails before the output folder is claimed
+        find_recordings(root)
+    owned = ("compare.json*", "compare.md", "compare.png")
+    with output_folder(args.out, "compare", owned, args.force, signature="compare.json"):
+        stats = compare(roots, args.out, args.kalman_params, args.cap, args.seed, args.skip_bad_lines)
+    print(compare_markdown(stats))
+    print(f"table and figure written to {args.out} (compare.md, compare.json, compare.png)")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from dronecast.report.reproduce import reproduce
 
@@ -436,6 +458,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="folder for the figures, table2.md/.tex, motion_prior.json")
     _add_force_arg(p)
     p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("compare", help="motion statistics of FRED roots side by side (is a synthetic FRED realistic?)",
+                       description="Speed, acceleration, jerk, turn rate and box-size distributions, acceleration "
+                                   "autocorrelation, the CA/CV and last-four/CV ratios at 0.4 and 0.8 s and the "
+                                   "motion-prior R² and |rho| of every root's windows, in one table "
+                                   "(OUT/compare.md, .json) and one figure (OUT/compare.png). For example your FRED "
+                                   "copy against 'dronecast synth' output.")
+    p.add_argument("roots", nargs="+", metavar="NAME=ROOT", help="roots to compare, each NAME=PATH or a PATH")
+    p.add_argument("--out", type=Path, required=True, help="folder for compare.md, compare.json, compare.png")
+    p.add_argument("--cap", type=int, default=50_000,
+                   help="windows per root: whole recordings in a seeded order until this many (default 50000)")
+    p.add_argument("--kalman-params", default="fred-paper", help="filters of the ratios: preset or JSON")
+    p.add_argument("--seed", type=int, default=0, help="seed of the recording order (default 0)")
+    p.add_argument("--skip-bad-lines", action="store_true", help="skip malformed annotation lines, counted")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
                        description="Build the 13+24-box windows of a split and report their number.")

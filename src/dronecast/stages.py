@@ -9,6 +9,7 @@
     evaluate     :func:`test_run`              a run beside the baselines → results JSON
     decorrelate  :func:`decorrelate`           decorrelated + random subsets, stats.json
     analyze      :func:`analyze`               motion-prior statistics, Table 2, acceleration fields
+    compare      :func:`compare`               two or more roots' motion statistics side by side
     tables, figures: :mod:`dronecast.report.tables`, :mod:`dronecast.report.figures`
 
 Each takes its configuration and returns what it wrote or computed; none prints unless asked to.
@@ -174,4 +175,39 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
     write_json(out / "motion_prior.json", stats)
     (out / "table2.md").write_text(table2_markdown(stats))
     (out / "table2.tex").write_text(table2_latex(stats))
+    return stats
+
+
+def compare(roots: dict[str, Path], out: Path, kalman_params: str = "fred-paper", cap: int | None = 50_000,
+            seed: int = 0, skip_bad_lines: bool = False) -> dict[str, dict]:
+    """The motion statistics of the windows of each root (``{name: root}``; whole recordings in a
+    seeded order until ``cap`` windows), side by side: writes ``out/compare.json``, ``compare.md``
+    and ``compare.png``; returns ``{name: statistics}``."""
+    from dronecast.constants import FRAME_PERIOD_US
+    from dronecast.diagnostics.realism import compare_markdown, motion_statistics
+    from dronecast.fred.layout import find_recordings
+    from dronecast.report.figures import realism_figure
+    from dronecast.windows import recording_windows
+
+    kalman = load_kalman_params(kalman_params)
+    stats, samples = {}, {}
+    for name, root in roots.items():
+        folders = find_recordings(root)
+        # whole recordings in a seeded order until the cap: lagged pairs need a track's consecutive windows
+        parts, count = [], 0
+        for rec in np.random.default_rng(seed).permutation(sorted(folders)):
+            windows, _ = recording_windows({int(rec): folders[int(rec)]}, skip_bad_lines=skip_bad_lines)
+            parts.append(windows)
+            count += len(windows)
+            if cap is not None and count >= cap:
+                break
+        windows = Windows.concat(parts)
+        if len(windows) == 0:
+            raise DronecastError("no forecast windows in any recording", root)
+        stats[name], samples[name] = motion_statistics(windows, kalman)
+        stats[name]["root"] = str(root)
+    write_json(out / "compare.json", stats)
+    (out / "compare.md").write_text(compare_markdown(stats))
+    realism_figure(out / "compare.png", samples, {n: s["acc_autocorrelation"] for n, s in stats.items()},
+                   FRAME_PERIOD_US / 1e6)
     return stats

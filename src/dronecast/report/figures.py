@@ -156,3 +156,46 @@ def model_inputs(path: str | Path, frame_rgb: np.ndarray, region_px: tuple[int, 
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+DISTRIBUTION_LABELS = {"speed_px_s": "speed (px/s)", "acc_px_s2": "acceleration (px/s²)",
+                       "jerk_px_s3": "jerk over 0.4 s (px/s³)", "turn_rate_rad_s": "turn rate over 0.4 s (rad/s)",
+                       "box_size_px": "box size √(w·h) (px)"}
+
+
+def realism_figure(path: str | Path, samples: dict[str, dict[str, np.ndarray]], autocorrelation: dict[str, list],
+                   lag_s: float) -> Path:
+    """Distributions of two or more roots side by side (empirical CDFs on a log axis, one panel per
+    statistic, with each root's median) and their acceleration autocorrelation against lag."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = list(samples)
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+    for ax, (key, label) in zip(axes.flat, DISTRIBUTION_LABELS.items(), strict=False):
+        pooled = np.concatenate([samples[n][key] for n in names])
+        pooled = pooled[pooled > 0]
+        for n in names:
+            values = np.sort(samples[n][key])
+            if len(values):
+                ax.plot(values, np.arange(1, len(values) + 1) / len(values), linewidth=1.5,
+                        label=f"{n} (median {np.median(values):.3g})")
+        if len(pooled):
+            ax.set_xscale("log")
+            ax.set_xlim(*np.percentile(pooled, [1, 99.5]))
+        ax.set_xlabel(label)
+        ax.set_ylabel("fraction of windows ≤ x")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    ax = axes.flat[-1]
+    for n in names:
+        curve = autocorrelation[n]
+        ax.plot(np.arange(len(curve)) * lag_s, curve, label=n)
+    ax.axhline(0, color="grey", linewidth=0.5)
+    ax.set_xlabel("lag (s)")
+    ax.set_ylabel("acceleration autocorrelation (0.27 s local fits)")
+    ax.legend(fontsize=7)
+    fig.suptitle("Motion statistics side by side (per window: constant-acceleration fit over 1.2 s)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
