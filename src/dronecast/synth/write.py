@@ -42,7 +42,11 @@ class SynthConfig:
     duration_s: float = 60.0
     test_fraction: float = 0.25
     second_drone_probability: float = 0.25
-    label_noise_px: float = 1.0
+    label_noise_px: float = 3.05  # independent per corner and label
+    label_drift_px: float = 0.365  # corner error that persists over a few labels, as a semi-automatic
+    label_drift_time_s: float = 0.15  # labelling tool's box lags and overshoots (Ornstein–Uhlenbeck)
+    label_grids_px: tuple[int, ...] = (1, 7)  # per recording: labels on a 1 px grid, or a coarser one (FRED's
+    label_grid_weights: tuple[float, ...] = (0.56, 0.44)  # recording 0 moves its corners in 7 px steps)
     missed_label_probability: float = 0.01
     gap_start_probability: float = 0.002  # per label: start a 5–30 label gap
     events: bool = True  # write Event/ and Event_YOLO/ (False: annotations only)
@@ -66,6 +70,18 @@ def _labels(boxes_px: np.ndarray, present: np.ndarray, rng: np.random.Generator,
     return keep
 
 
+def _drift(n_labels: int, cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """[n,4] corner errors (px) correlated over ``label_drift_time_s``, stationary with std ``label_drift_px``."""
+    decay = np.exp(-LABEL_PERIOD_S / cfg.label_drift_time_s)
+    shocks = rng.normal(0.0, cfg.label_drift_px * np.sqrt(1 - decay**2), (n_labels, 4))
+    shocks[0] = rng.normal(0.0, cfg.label_drift_px, 4)
+    out = np.empty_like(shocks)
+    out[0] = shocks[0]
+    for k in range(1, n_labels):
+        out[k] = decay * out[k - 1] + shocks[k]
+    return out
+
+
 def _longest_run(mask: np.ndarray) -> int:
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
@@ -82,6 +98,8 @@ def _write_recording(folder: Path, rec: int, flight: Flight, cfg: SynthConfig, s
     sample = np.minimum(np.round(label_t / cfg.flight.step_s).astype(int), len(flight.t_s) - 1)
     boxes = flight_boxes(flight, cfg.flight, cam)[:, sample]
     lines, drones, yolo = [], [], {}
+    weights = np.asarray(cfg.label_grid_weights, dtype=np.float64)
+    grid = float(cfg.label_grids_px[rng.choice(len(weights), p=weights / weights.sum())])
     for drone in (0, 1):
         present = np.ones(n_labels, dtype=bool)
         if drone == 1:
@@ -94,8 +112,10 @@ def _write_recording(folder: Path, rec: int, flight: Flight, cfg: SynthConfig, s
         on = np.flatnonzero(present)
         steps_present[sample[on[0]] : sample[on[-1]] + 1] = True
         drones.append((flight, drone, steps_present))
-        b_px = boxes[drone] + rng.normal(0.0, cfg.label_noise_px, (n_labels, 4))
-        b_px[:, 2:] = np.maximum(b_px[:, 2:], b_px[:, :2] + 1.0)
+        # an annotator's corners: noisy, then on the recording's pixel grid (each corner on its own)
+        error = rng.normal(0.0, cfg.label_noise_px, (n_labels, 4)) + _drift(n_labels, cfg, rng)
+        b_px = np.round((boxes[drone] + error) / grid) * grid
+        b_px[:, 2:] = np.maximum(b_px[:, 2:], b_px[:, :2] + grid)
         keep = _labels(b_px, present, rng, cfg, cam)
         if _longest_run(keep) < WindowConfig().length:
             continue  # a drone seen too briefly to give a window is left out, as FRED's labels do
