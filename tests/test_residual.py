@@ -22,6 +22,7 @@ from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.train import load_model, train_model
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
+from dronecast.windows import SplitConfig
 
 
 @pytest.fixture(scope="module")
@@ -90,15 +91,29 @@ def test_training_improves_over_the_filter_and_resume_matches(root, tmp_path):
     a, b = (torch.load(tmp_path / d / "best.pt", weights_only=True)["model"] for d in ("a", "b"))
     assert all(torch.equal(a[k], b[k]) for k in a)
     lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
-    assert [x["epoch"] for x in lines] == [1, 2, 3]
+    assert [x["epoch"] for x in lines] == [0, 1, 2, 3]  # 0: the untrained model, a checkpoint candidate
     # finished: the best metrics are kept, the optimizer-laden resume state is gone
     for d in ("a", "b"):
         assert not (tmp_path / d / "last.pt").exists()
         assert json.loads((tmp_path / d / "finished.json").read_text()) == full
     assert train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, config, resume=True, progress=False) == full
-    untrained = ResidualForecaster(cfg, FRED_PAPER_CV)
+    # the best checkpoint is the epoch (0 = untrained) with the lowest held-out loss
+    assert full["loss"] == min(x["eval_loss"] for x in lines)
     from dronecast.residual.train import evaluate_model
-    assert full["loss"] < evaluate_model(untrained, held)["loss"]
+    assert lines[0]["eval_loss"] == evaluate_model(ResidualForecaster(cfg, FRED_PAPER_CV), held)["loss"]
+
+
+def test_training_beats_the_filter_on_held_out_recordings(tmp_path):
+    """On a default synthetic FRED, a few epochs of the MLP row lower the held-out loss below the
+    CV filter it starts from (epoch 0), and the chosen checkpoint is a trained one."""
+    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=8, duration_s=60.0, events=False))
+    split = SplitConfig(train_cap=4000, train_eval_cap=1000)
+    train, held = (load_split(ResidualConfig.from_name("mlp"), p, 12, data=root, split=split)
+                   for p in ("train", "train-eval"))
+    best = train_model(tmp_path / "run", ResidualConfig.from_name("mlp"), FRED_PAPER_CV, train, held,
+                       TrainConfig(epochs=8, horizon_steps=12, seed=0), progress=False)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert best["epoch"] > 0 and best["loss"] < lines[0]["eval_loss"]
 
 
 def test_killed_run_resumes_to_the_same_result(root, tmp_path):
@@ -194,7 +209,7 @@ def test_ddp_two_processes_on_gloo(root, tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()
-    assert len(lines) == 1 and (tmp_path / "ddp" / "test_metrics.json").is_file()
+    assert len(lines) == 2 and (tmp_path / "ddp" / "test_metrics.json").is_file()  # epochs 0 (untrained) and 1
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="torchrun test on Linux")

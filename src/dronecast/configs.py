@@ -29,6 +29,7 @@ class TrainConfig:
     grad_clip: float = 10.0
     horizon_steps: int = 24
     seed: int = 0
+    untrained_candidate: bool = True  # the untrained model (= the CV filter) competes as "epoch 0"
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.horizon_steps < 1:

@@ -43,6 +43,7 @@ class ExperimentConfig:
     device: str = "cpu"
     seed: int = 0
     clock: str | int = "auto"  # event and frame clocks for prepared inputs (dronecast.fred.events.parse_clock)
+    untrained_candidate: bool = True  # the untrained model (= CV filter) competes as epoch 0; the paper's scale: no
 
 
 @dataclass
@@ -89,7 +90,8 @@ class Experiment:
         """The trained model of a row (trained now unless its run has finished)."""
         run = self.run_dir(row, horizon, training)
         if not run_finished(run):
-            config = TrainConfig(epochs=self.config.epochs, horizon_steps=horizon_steps(horizon), seed=self.config.seed)
+            config = TrainConfig(epochs=self.config.epochs, horizon_steps=horizon_steps(horizon), seed=self.config.seed,
+                                 untrained_candidate=self.config.untrained_candidate)
             train_row(run, row, horizon, self.source(row), self.config.kalman_params, config, train_subset,
                       device=self.config.device, resume=(run / "run.json").is_file(), progress=self.progress)
         return load_model(run)[0]

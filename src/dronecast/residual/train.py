@@ -203,6 +203,14 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
             _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
     trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     label = f"{model_config.name} {config.horizon_steps * LABEL_PERIOD_S:.1f} s"
+    if start_epoch == 0 and config.untrained_candidate and rank == 0:
+        # the untrained model is the CV filter itself (zero-initialized head): a candidate like any epoch,
+        # so that training that only hurts on the held-out recordings falls back to the filter
+        metrics = evaluate_model(model, eval_data, device)
+        best = metrics | {"epoch": 0}
+        _atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
+        with open(run_dir / "metrics.jsonl", "w") as f:  # a fresh start: lines of a run killed in epoch 1 go
+            f.write(json.dumps({"epoch": 0} | {f"eval_{k}": v for k, v in metrics.items()}) + "\n")
     loss_fn = torch.nn.SmoothL1Loss()
     for epoch in range(start_epoch, config.epochs):
         model.train()
