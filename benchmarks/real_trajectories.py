@@ -2,9 +2,11 @@
 
     python benchmarks/real_trajectories.py [--epochs 30]
 
-Trains ``linear`` and ``mlp`` on recording 0 (its first 80 % of anchors; the last 20 % select the
-checkpoint) and evaluates them with the CV/CA Kalman and last-four baselines on recording 132, for
-both horizons. No event files are needed. Prints Markdown tables.
+Trains ``linear`` and ``mlp`` on one recording (its first 80 % of anchors; the last 20 %, never
+trained on, select the checkpoint, the untrained filter being a candidate) and evaluates them with
+the CV/CA Kalman and last-four baselines on the other, in both directions (0 → 132, 132 → 0) and
+for both horizons. No event files are needed. Prints Markdown tables and a summary of the ratios
+to the CV filter.
 """
 
 from __future__ import annotations
@@ -34,23 +36,34 @@ def main() -> None:
     args = parser.parse_args()
     windows = {r: annotation_windows(read_coordinates(SAMPLE / f"recordings/{r}/coordinates.txt"), r)[0]
                for r in (0, 132)}
-    train_all = windows[0]
-    cut = int(0.8 * len(train_all))
     kalman = PRESETS["fred-paper"]
-    for horizon, steps in ((0.4, 12), (0.8, 24)):
-        train = ForecastData(train_all.take(np.arange(cut)).horizon(steps))
-        held = ForecastData(train_all.take(np.arange(cut, len(train_all))).horizon(steps))
-        test = ForecastData(windows[132].horizon(steps))
-        predictions = {}
-        with tempfile.TemporaryDirectory() as tmp:
-            for row in ("linear", "mlp"):
-                run = Path(tmp) / row
-                train_model(run, ResidualConfig.from_name(row), kalman["cv"], train, held,
-                            TrainConfig(epochs=args.epochs, horizon_steps=steps), progress=False)
-                predictions[row] = predict(load_model(run)[0], test)
-        results = evaluate({**baseline_forecasters(kalman), **predictions}, test.windows, [horizon])
-        print(f"train: recording 0 ({len(train)} + {len(held)} windows), test: recording 132, {horizon:g} s\n")
-        print(table1_markdown(results))
+    summary = []
+    for source, target in ((0, 132), (132, 0)):
+        train_all = windows[source]
+        cut = int(0.8 * len(train_all))
+        for horizon, steps in ((0.4, 12), (0.8, 24)):
+            train = ForecastData(train_all.take(np.arange(cut)).horizon(steps))
+            held = ForecastData(train_all.take(np.arange(cut, len(train_all))).horizon(steps))
+            test = ForecastData(windows[target].horizon(steps))
+            predictions, epochs = {}, {}
+            with tempfile.TemporaryDirectory() as tmp:
+                for row in ("linear", "mlp"):
+                    run = Path(tmp) / row
+                    best = train_model(run, ResidualConfig.from_name(row), kalman["cv"], train, held,
+                                       TrainConfig(epochs=args.epochs, horizon_steps=steps), progress=False)
+                    predictions[row], epochs[row] = predict(load_model(run)[0], test), best["epoch"]
+            results = evaluate({**baseline_forecasters(kalman), **predictions}, test.windows, [horizon])
+            print(f"train: recording {source} ({len(train)} + {len(held)} windows), test: recording {target}, "
+                  f"{horizon:g} s; chosen epochs {epochs} (0 = the untrained filter)\n")
+            print(table1_markdown(results))
+            by = results[f"{horizon:g}"]
+            cv = by["cv_kalman"]["ade_center_px"]
+            summary.append((source, target, horizon, cv, *(by[r]["ade_center_px"] / cv for r in ("linear", "mlp")),
+                            epochs["linear"], epochs["mlp"]))
+    print("| train → test | horizon | CV ADE_C (px) | linear / CV | mlp / CV | chosen epochs (linear, mlp) |")
+    print("|---|---|---|---|---|---|")
+    for source, target, horizon, cv, lin, mlp, e_lin, e_mlp in summary:
+        print(f"| {source} → {target} | {horizon:g} s | {cv:.2f} | {lin:.3f} | {mlp:.3f} | {e_lin}, {e_mlp} |")
 
 
 if __name__ == "__main__":
