@@ -104,14 +104,15 @@ def test_training_improves_over_the_filter_and_resume_matches(root, tmp_path):
 
 
 def test_training_beats_the_filter_on_held_out_recordings(tmp_path):
-    """On a default synthetic FRED, a few epochs of the MLP row lower the held-out loss below the
-    CV filter it starts from (epoch 0), and the chosen checkpoint is a trained one."""
+    """On a default synthetic FRED, a few epochs of the MLP row (the paper's recipe, no mirroring)
+    lower the held-out loss below the CV filter it starts from (epoch 0), and the chosen checkpoint
+    is a trained one."""
     root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=8, duration_s=60.0, events=False))
     split = SplitConfig(train_cap=4000, train_eval_cap=1000)
     train, held = (load_split(ResidualConfig.from_name("mlp"), p, 12, data=root, split=split)
                    for p in ("train", "train-eval"))
     best = train_model(tmp_path / "run", ResidualConfig.from_name("mlp"), FRED_PAPER_CV, train, held,
-                       TrainConfig(epochs=8, horizon_steps=12, seed=0), progress=False)
+                       TrainConfig(epochs=8, horizon_steps=12, seed=0, mirror=False), progress=False)  # paper's recipe
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert best["epoch"] > 0 and best["loss"] < lines[0]["eval_loss"]
 
@@ -264,3 +265,21 @@ def test_table1_runner_writes_tables_and_caches(root, tmp_path):
     stamp = (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
     assert run_table1(root, tmp_path / "t1", config, workers=1, progress=False) == results
     assert (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained
+
+
+def test_mirror_batch_flips_the_chosen_windows_only():
+    from dronecast.residual.train import mirror_batch
+
+    boxes = torch.tensor([[[0.2, 0.3, 0.05, 0.04]] * 2, [[0.7, 0.6, 0.05, 0.04]] * 2])  # [2 windows, 2 steps, 4]
+    image = torch.arange(2 * 3 * 64 * 64, dtype=torch.float32).reshape(2, 3, 64, 64)
+    batch = {"history_boxes": boxes, "future_boxes": boxes + 0.01, "image": image,
+             "history_t_s": torch.zeros(2, 2), "future_t_s": torch.ones(2, 2)}
+    out = mirror_batch(batch, np.array([True, False]))
+    np.testing.assert_allclose(out["history_boxes"][0, :, 0], 0.8)  # x → 1 − x
+    np.testing.assert_allclose(out["future_boxes"][0, :, 0], 1 - 0.21)
+    assert torch.equal(out["history_boxes"][0, :, 1:], boxes[0, :, 1:])  # y, w, h unchanged
+    assert torch.equal(out["history_boxes"][1], boxes[1]) and torch.equal(out["image"][1], image[1])
+    assert torch.equal(out["image"][0, :, :, 0], image[0, :, :, 63])  # cutout columns reversed
+    twice = mirror_batch(out, np.array([True, False]))
+    assert all(torch.allclose(twice[k], batch[k]) for k in batch)
+    assert torch.equal(batch["history_boxes"], boxes)  # the input batch is left as it was

@@ -30,6 +30,7 @@ class TrainConfig:
     horizon_steps: int = 24
     seed: int = 0
     untrained_candidate: bool = True  # the untrained model (= the CV filter) competes as "epoch 0"
+    mirror: bool = True  # each training window is mirrored left-right with probability ½ (boxes and cutouts)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.horizon_steps < 1:

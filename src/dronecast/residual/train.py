@@ -19,6 +19,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from tqdm import tqdm
@@ -220,6 +221,8 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
                    leave=False)
         for step, index in enumerate(bar):
             b = train_data.batch(index, device)
+            if config.mirror:
+                b = mirror_batch(b, np.random.default_rng([config.seed, epoch, step, rank]).random(len(index)) < 0.5)
             pred = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
             loss = loss_fn(pred, b["future_boxes"])
             if not torch.isfinite(loss.detach()):
@@ -259,6 +262,21 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         write_json(run_dir / FINISHED, best)
         (run_dir / "last.pt").unlink(missing_ok=True)
     return best
+
+
+def mirror_batch(batch: dict[str, torch.Tensor], flip: np.ndarray) -> dict[str, torch.Tensor]:
+    """The windows at ``flip`` [B] mirrored left-right: box centres x → 1 − x (history and future) and
+    the event cutouts flipped along their width, as the mirrored scene would give them. Motion seen
+    from the side is left-right symmetric (gravity is not), so this doubles what one recording shows."""
+    mask = torch.from_numpy(flip).to(batch["history_boxes"].device)
+    out = dict(batch)
+    for key in ("history_boxes", "future_boxes"):
+        boxes = batch[key].clone()
+        boxes[mask, :, 0] = 1.0 - boxes[mask, :, 0]
+        out[key] = boxes
+    if "image" in batch:
+        out["image"] = torch.where(mask[:, None, None, None], batch["image"].flip(-1), batch["image"])
+    return out
 
 
 def run_finished(run_dir: str | Path) -> bool:
