@@ -22,12 +22,18 @@ def fit_constant_acceleration(windows: Windows) -> tuple[np.ndarray, np.ndarray,
     """Least-squares c0 [N,2] (px), v0 [N,2] (px/s), a [N,2] (px/s²) of every window's centres."""
     t = np.concatenate([windows.history_t_s, windows.future_t_s], 1)  # relative to t0
     centers = np.concatenate([windows.history_boxes[..., :2], windows.future_boxes[..., :2]], 1) * FRAME
-    design = np.stack([np.ones_like(t), t, 0.5 * t * t], -1)  # [N, K, 3]
-    if len(t) and (t == t[:1]).all():  # one time grid: one pseudo-inverse for all windows
-        coef = np.einsum("jk,nkc->njc", np.linalg.pinv(design[0]), centers)
+    return quadratic_fit(t, centers)
+
+
+def quadratic_fit(t_s: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row, the least-squares p0 + v·t + ½a·t² through ``points`` [N,K,D] at times ``t_s`` [N,K]:
+    (p0, v, a), each [N,D]."""
+    design = np.stack([np.ones_like(t_s), t_s, 0.5 * t_s * t_s], -1)  # [N, K, 3]
+    if len(t_s) and (t_s == t_s[:1]).all():  # one time grid: one pseudo-inverse for all rows
+        coef = np.einsum("jk,nkc->njc", np.linalg.pinv(design[0]), points)
     else:
         gram = np.einsum("nkj,nki->nji", design, design)
-        coef = np.linalg.solve(gram, np.einsum("nkj,nkc->njc", design, centers))
+        coef = np.linalg.solve(gram, np.einsum("nkj,nkc->njc", design, points))
     return coef[:, 0], coef[:, 1], coef[:, 2]
 
 

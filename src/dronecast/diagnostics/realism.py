@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from dronecast.constants import FRAME_PERIOD_US, HORIZONS_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
-from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
+from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features, quadratic_fit
 from dronecast.evaluation import baseline_forecasters, evaluate
 from dronecast.filters.params import KalmanParams
 from dronecast.windows import Windows
@@ -45,17 +45,10 @@ def lagged_pairs(windows: Windows, lag: int) -> tuple[np.ndarray, np.ndarray]:
 def local_acceleration(windows: Windows, points: int = LOCAL_POINTS) -> np.ndarray:
     """[N,2] acceleration (px/s²) at each anchor from a quadratic fit to the last ``points`` history
     centres only: short enough that its autocorrelation shows the motion, not the 1.2 s fit."""
-    t = windows.history_t_s[:, -points:]
-    centers = windows.history_boxes[:, -points:, :2] * np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
-    design = np.stack([np.ones_like(t), t, 0.5 * t * t], -1)
-    if len(t) and (t == t[:1]).all():
-        coef = np.einsum("jk,nkc->njc", np.linalg.pinv(design[0]), centers)
-    elif len(t):
-        gram = np.einsum("nkj,nki->nji", design, design)
-        coef = np.linalg.solve(gram, np.einsum("nkj,nkc->njc", design, centers))
-    else:
+    if len(windows) == 0:
         return np.zeros((0, 2))
-    return coef[:, 2]
+    centers = windows.history_boxes[:, -points:, :2] * np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
+    return quadratic_fit(windows.history_t_s[:, -points:], centers)[2]
 
 
 def acceleration_autocorrelation(windows: Windows, acc: np.ndarray, max_lag: int = MAX_LAG) -> list[float]:
