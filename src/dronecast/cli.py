@@ -269,7 +269,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
 
     roots = {}
     for text in args.roots:
-        name, _, path = text.rpartition("=") if "=" in text else (None, "", text)
+        name, _, path = text.partition("=") if "=" in text else (None, "", text)  # a path may hold "="
         path = Path(path)
         roots[name or path.name or str(path)] = path
     if len(roots) < 2:

@@ -24,21 +24,23 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.configs import FitConfig, TrainConfig
-from dronecast.constants import LABEL_PERIOD_S
+from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
 from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
+from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.diagnostics.subsets import save_subset
 from dronecast.errors import DronecastError
 from dronecast.evaluation import Forecaster, baseline_forecasters, evaluate, horizon_steps
 from dronecast.filters.fit import FitResult, fit_kalman_noise
 from dronecast.filters.params import KalmanParams, load_kalman_params, save_kalman_params
+from dronecast.fred.layout import find_recordings
 from dronecast.outputs import write_json
-from dronecast.report.figures import acceleration_fields
+from dronecast.report.figures import acceleration_fields, realism_figure
 from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.train import load_model, predict, train_model
-from dronecast.windows import SplitConfig, Windows
+from dronecast.windows import SplitConfig, Windows, recording_windows
 
 
 @dataclass(frozen=True)
@@ -183,12 +185,6 @@ def compare(roots: dict[str, Path], out: Path, kalman_params: str = "fred-paper"
     """The motion statistics of the windows of each root (``{name: root}``; whole recordings in a
     seeded order until ``cap`` windows), side by side: writes ``out/compare.json``, ``compare.md``
     and ``compare.png``; returns ``{name: statistics}``."""
-    from dronecast.constants import FRAME_PERIOD_US
-    from dronecast.diagnostics.realism import compare_markdown, motion_statistics
-    from dronecast.fred.layout import find_recordings
-    from dronecast.report.figures import realism_figure
-    from dronecast.windows import recording_windows
-
     kalman = load_kalman_params(kalman_params)
     stats, samples = {}, {}
     for name, root in roots.items():
