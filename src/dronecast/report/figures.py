@@ -181,7 +181,10 @@ def realism_figure(path: str | Path, samples: dict[str, dict[str, np.ndarray]], 
                         label=f"{n} (median {np.median(values):.3g})")
         if len(pooled):
             ax.set_xscale("log")
-            ax.set_xlim(*np.percentile(pooled, [1, 99.5]))
+            lo, hi = np.percentile(pooled, [1, 99.5])
+            # at most three decades: a held (exactly static) label gives ~1e-12, drawn at the left edge
+            ax.set_xlim(max(lo, hi * 1e-3), hi)
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(label)
         ax.set_ylabel("fraction of windows ≤ x")
         ax.grid(alpha=0.3)
