@@ -105,12 +105,13 @@ FRED_PAPER_CV = KalmanParams(
     measurement_pos_std=0.010384851,
     measurement_size_std=0.11314614,
 )
-# No CA parameters are published. These were tuned by dronecast itself:
-#   dronecast fit-kalman --data ROOT --split train-all --model ca --init CV.json
-# where CV.json holds only the "cv" set below (so the fit starts from it, with both acceleration
-# stds at 0.05) and ROOT the real annotations of FRED recordings 0 and 132 (shared/fred-sample) as
-# its train list (fitted on 132, early-stopped on 0). Two recordings are a small sample: refit on
-# the full train split for paper-scale work.
+# No CA parameters are published. These were tuned by dronecast itself, with what is today
+#   dronecast fit-kalman --data ROOT --model ca --init CV.json
+# (then with a --split train-all option, since removed: fits use the train part) where CV.json holds
+# only the "cv" set below (so the fit starts from it, with both acceleration stds at 0.05) and ROOT
+# the real annotations of FRED recordings 0 and 132 (shared/fred-sample) in its train list (fitted on
+# 132, early-stopped on 0). Two recordings are a small sample: refit on the full train split for
+# paper-scale work.
 FRED_SAMPLE_CA = KalmanParams(
     model="ca",
     initial_pos_std=2.1693227e-06,
