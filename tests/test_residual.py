@@ -47,6 +47,35 @@ def test_untrained_model_is_the_cv_filter(root, name):
     np.testing.assert_allclose(out.detach().double(), ref, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["linear", "mlp"])
+def test_input_scaling_is_the_training_windows_mean_and_spread(root, name, tmp_path):
+    """fit_input_scaling against NumPy on the same windows: φ_h (12 boxes relative to the final
+    one, with relative times) and FS (centre mapped to [−1, 1]); scales floored at 0.01; an
+    untrained standardized model still forecasts as the CV filter; training saves the scaling."""
+    from dronecast.filters.kalman import filter_history
+    from dronecast.residual.model import SCALE_FLOOR
+    w = _data(root, "train").windows
+    model = ResidualForecaster(ResidualConfig.from_name(name), FRED_PAPER_CV).double()
+    hb, ht = torch.from_numpy(w.history_boxes), torch.from_numpy(w.history_t_s)
+    model.fit_input_scaling(hb, ht)
+    rel = np.concatenate([w.history_boxes[:, 1:] - w.history_boxes[:, -1:],
+                          (w.history_t_s[:, 1:] - w.history_t_s[:, -1:])[..., None]], -1).reshape(len(w), -1)
+    state = filter_history(hb, ht, FRED_PAPER_CV).numpy()  # [N,4,2]: channel, (position, velocity)
+    fs = np.concatenate([state[:, :2, 0] * 2 - 1, state[:, 2:, 0], state[:, :, 1]], 1)
+    for x, shift, scale in ((rel, model.history_shift, model.history_scale), (fs, model.state_shift, model.state_scale)):
+        np.testing.assert_allclose(shift.numpy(), x.mean(0), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(scale.numpy(), np.maximum(x.std(0, ddof=1), SCALE_FLOOR), rtol=1e-9)
+    assert (model.state_scale[6:] == SCALE_FLOOR).all()  # the preset barely lets the size velocities move
+    b = _data(root, "test").batch(np.arange(30))
+    out = model(*(b[k].double() for k in ("history_boxes", "history_t_s", "future_t_s")))
+    ref = kalman_forecast(*(b[k].double() for k in ("history_boxes", "history_t_s", "future_t_s")), FRED_PAPER_CV)
+    np.testing.assert_allclose(out.detach(), ref, atol=1e-9)
+    train_model(tmp_path / "run", ResidualConfig.from_name(name), FRED_PAPER_CV, _data(root, "train"),
+                _data(root, "train-eval"), TrainConfig(epochs=1, horizon_steps=12), progress=False)
+    saved = load_model(tmp_path / "run")[0]
+    np.testing.assert_allclose(saved.state_shift.double().numpy(), fs.mean(0), rtol=1e-4, atol=1e-6)
+
+
 def test_rollout_by_hand():
     """With a constant learned acceleration the rollout is b + v t + ½ a t² (clamped)."""
     model = ResidualForecaster(ResidualConfig.from_name("linear"), FRED_PAPER_CV)
@@ -104,7 +133,7 @@ def test_training_improves_over_the_filter_and_resume_matches(root, tmp_path):
 
 
 def test_training_beats_the_filter_on_held_out_recordings(tmp_path):
-    """On a default synthetic FRED, a few epochs of the MLP row (the paper's recipe, no mirroring)
+    """On a default synthetic FRED, a few epochs of the MLP row (the paper's recipe: inputs unscaled, no mirroring)
     lower the held-out loss below the CV filter it starts from (epoch 0), and the chosen checkpoint
     is a trained one."""
     root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=8, duration_s=60.0, events=False))
@@ -112,7 +141,8 @@ def test_training_beats_the_filter_on_held_out_recordings(tmp_path):
     train, held = (load_split(ResidualConfig.from_name("mlp"), p, 12, data=root, split=split)
                    for p in ("train", "train-eval"))
     best = train_model(tmp_path / "run", ResidualConfig.from_name("mlp"), FRED_PAPER_CV, train, held,
-                       TrainConfig(epochs=8, horizon_steps=12, seed=0, mirror=False), progress=False)  # paper's recipe
+                       TrainConfig(epochs=8, horizon_steps=12, seed=0, mirror=False, standardize_inputs=False),
+                       progress=False)
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert best["epoch"] > 0 and best["loss"] < lines[0]["eval_loss"]
 

@@ -31,6 +31,7 @@ class TrainConfig:
     seed: int = 0
     untrained_candidate: bool = True  # the untrained model (= the CV filter) competes as "epoch 0"
     mirror: bool = True  # each training window is mirrored left-right with probability ½ (boxes and cutouts)
+    standardize_inputs: bool = True  # φ_h and FS standardized with the training windows' mean and spread
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.horizon_steps < 1:

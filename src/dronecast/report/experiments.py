@@ -45,6 +45,7 @@ class ExperimentConfig:
     clock: str | int = "auto"  # event and frame clocks for prepared inputs (dronecast.fred.events.parse_clock)
     untrained_candidate: bool = True  # the untrained model (= CV filter) competes as epoch 0; the paper's scale: no
     mirror: bool = True  # left-right mirror augmentation of training windows; the paper's scale: no
+    standardize_inputs: bool = True  # inputs standardized on the training windows; the paper's scale: no
 
 
 @dataclass
@@ -92,7 +93,8 @@ class Experiment:
         run = self.run_dir(row, horizon, training)
         if not run_finished(run):
             config = TrainConfig(epochs=self.config.epochs, horizon_steps=horizon_steps(horizon), seed=self.config.seed,
-                                 untrained_candidate=self.config.untrained_candidate, mirror=self.config.mirror)
+                                 untrained_candidate=self.config.untrained_candidate, mirror=self.config.mirror,
+                                 standardize_inputs=self.config.standardize_inputs)
             train_row(run, row, horizon, self.source(row), self.config.kalman_params, config, train_subset,
                       device=self.config.device, resume=(run / "run.json").is_file(), progress=self.progress)
         return load_model(run)[0]

@@ -18,7 +18,8 @@ from dronecast.windows import SplitConfig, split_windows
 __all__ = ["ROWS", "SCALES", "run_table1", "scaled"]
 
 SCALES = {
-    "paper": ExperimentConfig(untrained_candidate=False, mirror=False),  # the paper's recipe: epochs 1..20, as given
+    # the paper's recipe: epochs 1..20, inputs as given, no augmentation
+    "paper": ExperimentConfig(untrained_candidate=False, mirror=False, standardize_inputs=False),
     "small": ExperimentConfig(epochs=4, split=SplitConfig(train_cap=4_000, train_eval_cap=1_000)),
     "demo": ExperimentConfig(epochs=3, split=SplitConfig(train_cap=2_000, train_eval_cap=500)),
 }

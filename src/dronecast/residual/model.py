@@ -10,7 +10,11 @@ One module covers the rows of Table 1, switched by :class:`ResidualConfig`:
 - ``cnn``: the same head with φ_R, a ResNet-18-style encoder of the 64×64 event cutout (CSTR or EF).
 
 φ_h encodes the final 12 history boxes relative to the final box plus their relative times; FS is
-the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0).
+the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0). Both can be standardized
+(:meth:`ResidualForecaster.fit_input_scaling`, from the training windows): history offsets are a few
+thousandths of the frame and filtered velocities a tenth of it per second, so unscaled they reach the
+head a hundred times smaller than the centre position, and AdamW at lr 1e-3 takes far more steps to
+use them.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from dronecast.filters.params import KalmanParams
 
 VARIANTS = ("linear", "mlp", "cnn")
 IMAGES = ("cstr", "ef")
-
+SCALE_FLOOR = 0.01  # smallest standardizing scale: a feature nearly constant in training (the size
+# velocities under the published CV preset) is not blown up when the rollout moves it
 
 @dataclass(frozen=True)
 class ResidualConfig:
@@ -134,6 +139,26 @@ class ResidualForecaster(nn.Module):
         last = self.head if isinstance(self.head, nn.Linear) else self.head[-1]
         nn.init.zeros_(last.weight)  # start as the plain CV filter
         nn.init.zeros_(last.bias)
+        # input standardization (x − shift) / scale, identity unless fitted; saved with the weights
+        self.register_buffer("history_shift", torch.zeros(config.history_steps * 5))
+        self.register_buffer("history_scale", torch.ones(config.history_steps * 5))
+        self.register_buffer("state_shift", torch.zeros(8))
+        self.register_buffer("state_scale", torch.ones(8))
+
+    @torch.no_grad()
+    def fit_input_scaling(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor) -> None:
+        """Set the standardization of φ_h and FS (also applied to x_k) to the mean and standard
+        deviation over training windows [N,S,4], [N,S], scales at least :data:`SCALE_FLOOR`. The
+        forecasts of an untrained model do not change (its last layer is zero)."""
+        history_boxes, history_t_s = history_boxes.to(self.state_shift), history_t_s.to(self.state_shift)
+        history = history_features(history_boxes, history_t_s, self.config.history_steps)
+        state = filter_state_features(filter_history(history_boxes, history_t_s, self.kalman))
+        for name, x in (("history", history), ("state", state)):
+            getattr(self, f"{name}_shift").copy_(x.mean(0))
+            getattr(self, f"{name}_scale").copy_(x.std(0).clamp_min(SCALE_FLOOR))
+
+    def _state_input(self, state: torch.Tensor) -> torch.Tensor:
+        return (filter_state_features(state) - self.state_shift) / self.state_scale
 
     def forward(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
                 image: torch.Tensor | None = None) -> torch.Tensor:
@@ -141,11 +166,12 @@ class ResidualForecaster(nn.Module):
         and, for cnn models, the cutout [B,3,64,64] in [0, 1]."""
         with torch.no_grad():
             state = filter_history(history_boxes, history_t_s, self.kalman)
-        fs = filter_state_features(state)
+        fs = self._state_input(state)
         if self.config.variant == "linear":
             context = torch.cat([fs[:, :2], fs[:, 4:6]], 1)
         else:
-            parts = [self.history(history_features(history_boxes, history_t_s, self.config.history_steps)), fs]
+            history = history_features(history_boxes, history_t_s, self.config.history_steps)
+            parts = [self.history((history - self.history_shift) / self.history_scale), fs]
             if self.image is not None:
                 if image is None:
                     raise DronecastError(f"model {self.config.name} needs {self.config.image} inputs")
@@ -156,7 +182,7 @@ class ResidualForecaster(nn.Module):
         dt = torch.diff(lead, dim=1, prepend=torch.zeros_like(lead[:, :1]))
         out = []
         for k in range(lead.shape[1]):
-            x_k = filter_state_features(torch.stack([pos, vel], -1))
+            x_k = self._state_input(torch.stack([pos, vel], -1))
             step = dt[:, k : k + 1]
             acc = self.head(torch.cat([context, x_k, step], 1))
             pos = (pos + vel * step + 0.5 * acc * step * step).clamp(0.0, 1.0)

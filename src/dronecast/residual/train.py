@@ -1,6 +1,8 @@
 """Training a residual forecaster (paper's protocol): AdamW (lr 1e-3, weight decay 1e-4), batch 128,
 Smooth-L1 on the future boxes, gradient clipping at norm 10, seeded; evaluated on train-eval after
-every epoch, the best checkpoint kept.
+every epoch, the best checkpoint kept. Beyond the paper, and off at ``--scale paper``: inputs
+standardized on the training windows, left-right mirroring, and the untrained model (the CV filter)
+as the "epoch 0" candidate.
 
 A run folder holds ``run.json`` (configuration), ``metrics.jsonl`` (one line per epoch),
 ``last.pt`` (model, optimizer, epoch; written atomically after every epoch while the run is
@@ -33,7 +35,7 @@ from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 
-RUN_VERSION = 1
+RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints
 OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json")
 FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
 
@@ -193,6 +195,9 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
            world: int) -> dict:
     torch.manual_seed(config.seed)
     model = ResidualForecaster(model_config, kalman).to(device)
+    if config.standardize_inputs:  # the same on every rank (each holds all training windows); resuming reloads it
+        w = train_data.windows
+        model.fit_input_scaling(torch.from_numpy(w.history_boxes).float(), torch.from_numpy(w.history_t_s).float())
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     start_epoch, best = 0, {"loss": float("inf"), "epoch": -1}
     if resume and (run_dir / "last.pt").is_file():
