@@ -108,3 +108,27 @@ def test_synthetic_evt3_across_a_clock_wrap_decodes_the_same_with_the_evt3_packa
     theirs = evt3.decode_file(str(path))
     for a, b in ((ours.t_us, theirs.t), (ours.x, theirs.x), (ours.y, theirs.y), (ours.p, theirs.p)):
         assert np.array_equal(np.asarray(a, np.int64), np.asarray(b, np.int64))
+
+
+def test_a_near_drone_is_rate_limited_evenly_not_cut_off():
+    """A drone 1.3 m away gives far more rotor events than the rate limit: each second keeps about
+    the limit's worth (refractory aside, never more), from the first second to the last; before the
+    limit existed, a fixed buffer silently ended its events halfway through the recording."""
+    from dronecast.configs import SensorConfig
+    from dronecast.synth.flight import FlightConfig, simulate_flights
+    from dronecast.synth.sensor import recording_events
+
+    rng = np.random.default_rng(1)
+    flight = simulate_flights(1, 6.0, rng, FlightConfig())
+    flight.pos_m[..., :2] = 0.0  # in the middle of the view
+    flight.pos_m[..., 2] = 1.3
+    limit = 50_000
+    x, y, _, t = recording_events([(flight, 0, np.ones(len(flight.t_s), bool))], 6.0, rng,
+                                  SensorConfig(noise_rate_hz=0.0, drone_event_rate_limit_hz=limit))
+    per_second = np.bincount(t // 1_000_000, minlength=6)
+    assert per_second.max() <= limit
+    assert per_second.min() >= 0.6 * limit
+    # unlimited, the same flight gives several times as many: the limit is what binds
+    x2, *_ = recording_events([(flight, 0, np.ones(len(flight.t_s), bool))], 1.0, np.random.default_rng(1),
+                              SensorConfig(noise_rate_hz=0.0, drone_event_rate_limit_hz=1e9))
+    assert len(x2) > 3 * limit

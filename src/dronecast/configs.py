@@ -47,6 +47,7 @@ class SensorConfig:
     threshold_sigma: float = 0.04  # its spread across pixels
     refractory_us: int = 100
     noise_rate_hz: float = 30_000.0  # background events per second, whole frame
+    drone_event_rate_limit_hz: float = 300_000.0  # a drone's events beyond it are dropped at random (rate control)
     blade_contrast: float = 0.35  # log contrast of a blade over the sky
     body_contrast: float = 0.5  # log contrast of the body edge
     blades: int = 2

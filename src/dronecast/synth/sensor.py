@@ -13,7 +13,9 @@ Sources, all on one µs clock:
 - background noise: events at uniformly random pixels and times over the whole frame.
 Every pixel has its own contrast threshold (normal around ``threshold``), which sets how many
 events a brightness step of a given log contrast produces there; a refractory period per pixel
-drops events that follow the previous one too closely.
+drops events that follow the previous one too closely. Like the event-rate controller of Prophesee
+sensors, a drone's events beyond ``drone_event_rate_limit_hz`` are dropped uniformly at random, step
+by step (a near drone's rotors would otherwise give millions of events a second).
 """
 
 from __future__ import annotations
@@ -31,19 +33,40 @@ def _poisson(lam):
 
 
 @numba.njit(cache=True)
+def rotor_rpm(acc_y_m_s2, roll_rad, pitch_rad, hover_rpm):
+    """[4] RPM of the rotors (back-left, back-right, front-left, front-right) of a drone with vertical
+    acceleration acc_y (image y, down positive) and tilt: the total thrust balances gravity and the
+    vertical acceleration over cos(roll)·cos(pitch); a lean shifts it between sides (the controller's
+    differential thrust), ±15 % per radian; thrust ∝ RPM²."""
+    thrust = max(0.2, (GRAVITY_M_S2 - acc_y_m_s2) / GRAVITY_M_S2) / max(0.3, np.cos(roll_rad) * np.cos(pitch_rad))
+    out = np.empty(4)
+    for r in range(4):
+        side = -1.0 if r % 2 == 0 else 1.0
+        depth = -1.0 if r < 2 else 1.0
+        share = 1.0 + 0.15 * (side * roll_rad + depth * pitch_rad)
+        out[r] = hover_rpm * np.sqrt(max(0.05, thrust * share))
+    return out
+
+
+@numba.njit(cache=True)
 def _flight_events(t_s, pos, vel, acc, tilt, step_s, focal, width, height, body_w_m, body_h_m,
                    rotor_r_m, rotor_off_m, rotor_h_m, hover_rpm, blades, blade_fire, blade_contrast,
-                   body_contrast, edge_density, thresholds, seed, cap):
-    """Events (x, y, p, t_us) of one drone along its sampled flight; ``cap`` bounds their number."""
+                   body_contrast, edge_density, thresholds, step_budget, seed, cap):
+    """Events (x, y, p, t_us) of one drone along its sampled flight, at most ``step_budget`` per step
+    (the event-rate controller: a uniform random subset of a step's events is kept when there are
+    more), and whether ``cap`` (the buffer) overflowed before the end (then call again with more)."""
     np.random.seed(seed)
     xs = np.empty(cap, np.int32)
     ys = np.empty(cap, np.int32)
     ps = np.empty(cap, np.int8)
     ts = np.empty(cap, np.int64)
-    n = 0
+    n = n_step = 0
     phase = np.random.random(4)
     cx0, cy0 = width / 2.0, height / 2.0
     for k in range(t_s.shape[0] - 1):
+        if n > n_step:  # the previous step's events, thinned to the budget
+            n = _thin(xs, ys, ps, ts, n_step, n, step_budget)
+        n_step = n
         z = pos[k, 2]
         if z < 0.5:
             continue
@@ -56,14 +79,11 @@ def _flight_events(t_s, pos, vel, acc, tilt, step_s, focal, width, height, body_
         dt_us = step_s * 1e6
         roll, pitch = tilt[k, 0], tilt[k, 1]
         cr, sr = np.cos(roll), np.sin(roll)
-        # thrust per rotor: total thrust balances gravity and vertical acceleration; a lean shifts
-        # it between sides (the controller's differential thrust), here ±15 % per radian of lean
-        thrust = max(0.2, (GRAVITY_M_S2 - acc[k, 1]) / GRAVITY_M_S2) / max(0.3, np.cos(roll) * np.cos(pitch))
+        rotors = rotor_rpm(acc[k, 1], roll, pitch, hover_rpm)
         for r in range(4):
             side = -1.0 if r % 2 == 0 else 1.0  # left / right
             depth = -1.0 if r < 2 else 1.0  # back / front
-            share = 1.0 + 0.15 * (side * roll + depth * pitch)
-            rpm = hover_rpm * np.sqrt(max(0.05, thrust * share))
+            rpm = rotors[r]
             passes = blades * rpm / 60.0 * step_s
             # rotor image position: lateral offset turned by the roll; depth offset shows as a
             # vertical shift by the pitch (front rotors dip when leaning forward)
@@ -91,7 +111,7 @@ def _flight_events(t_s, pos, vel, acc, tilt, step_s, focal, width, height, body_
                     for c in range(count):
                         for pol in range(2):
                             if n >= cap:
-                                return xs[:n], ys[:n], ps[:n], ts[:n]
+                                return xs[:n], ys[:n], ps[:n], ts[:n], True
                             xs[n], ys[n], ps[n] = px, py, pol
                             ts[n] = int(t_pass + pol * 0.5 * half_period + c * 30 + 40 * np.random.random())
                             n += 1
@@ -118,11 +138,28 @@ def _flight_events(t_s, pos, vel, acc, tilt, step_s, focal, width, height, body_
             count = int(body_contrast / thresholds[py, px])
             for _ in range(count):
                 if n >= cap:
-                    return xs[:n], ys[:n], ps[:n], ts[:n]
+                    return xs[:n], ys[:n], ps[:n], ts[:n], True
                 xs[n], ys[n], ps[n] = px, py, pol
                 ts[n] = int(t0_us + dt_us * np.random.random())
                 n += 1
-    return xs[:n], ys[:n], ps[:n], ts[:n]
+    if n > n_step:
+        n = _thin(xs, ys, ps, ts, n_step, n, step_budget)
+    return xs[:n], ys[:n], ps[:n], ts[:n], False
+
+
+@numba.njit(cache=True)
+def _thin(xs, ys, ps, ts, start, end, budget):
+    """Keep a uniform random ``budget`` of the events start:end (partial Fisher–Yates); the new end.
+    Draws nothing when they fit, so flights under the rate limit keep their events exactly."""
+    if end - start <= budget:
+        return end
+    for i in range(start, start + budget):
+        j = i + int(np.random.random() * (end - i))
+        xs[i], xs[j] = xs[j], xs[i]
+        ys[i], ys[j] = ys[j], ys[i]
+        ps[i], ps[j] = ps[j], ps[i]
+        ts[i], ts[j] = ts[j], ts[i]
+    return start + budget
 
 
 @numba.njit(cache=True)
@@ -158,14 +195,20 @@ def recording_events(
         steps = np.flatnonzero(present)
         if len(steps) < 2:
             continue
-        cap = int(4e5 * duration_s) + 1000
-        parts.append(_flight_events(
-            flight.t_s[steps], flight.pos_m[i, steps], flight.vel_m_s[i, steps], flight.acc_m_s2[i, steps],
-            flight.tilt_rad[i, steps], flight_cfg.step_s, cam.focal_px, cam.width_px, cam.height_px,
-            flight_cfg.size_m[0], flight_cfg.size_m[1], sensor.rotor_radius_m, sensor.rotor_offset_m,
-            sensor.rotor_height_m, sensor.hover_rpm, sensor.blades, sensor.blade_fire_probability,
-            sensor.blade_contrast, sensor.body_contrast, sensor.edge_density, thresholds,
-            int(rng.integers(2**31)), cap))
+        step_budget = max(1, int(sensor.drone_event_rate_limit_hz * flight_cfg.step_s))
+        seed = int(rng.integers(2**31))
+        cap = min(step_budget * len(steps), 1 << 25) + (1 << 20)  # the budget bounds all steps but the last
+        while True:  # overflowed: the same draws again, with room for them
+            *events, overflow = _flight_events(
+                flight.t_s[steps], flight.pos_m[i, steps], flight.vel_m_s[i, steps], flight.acc_m_s2[i, steps],
+                flight.tilt_rad[i, steps], flight_cfg.step_s, cam.focal_px, cam.width_px, cam.height_px,
+                flight_cfg.size_m[0], flight_cfg.size_m[1], sensor.rotor_radius_m, sensor.rotor_offset_m,
+                sensor.rotor_height_m, sensor.hover_rpm, sensor.blades, sensor.blade_fire_probability,
+                sensor.blade_contrast, sensor.body_contrast, sensor.edge_density, thresholds, step_budget, seed, cap)
+            if not overflow:
+                break
+            cap *= 4
+        parts.append(events)
     n_noise = rng.poisson(sensor.noise_rate_hz * duration_s)
     parts.append((rng.integers(0, cam.width_px, n_noise).astype(np.int32),
                   rng.integers(0, cam.height_px, n_noise).astype(np.int32),
