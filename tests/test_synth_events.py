@@ -123,8 +123,8 @@ def test_a_near_drone_is_rate_limited_evenly_not_cut_off():
     flight.pos_m[..., :2] = 0.0  # in the middle of the view
     flight.pos_m[..., 2] = 1.3
     limit = 50_000
-    x, y, _, t = recording_events([(flight, 0, np.ones(len(flight.t_s), bool))], 6.0, rng,
-                                  SensorConfig(noise_rate_hz=0.0, drone_event_rate_limit_hz=limit))
+    *_, t = recording_events([(flight, 0, np.ones(len(flight.t_s), bool))], 6.0, rng,
+                             SensorConfig(noise_rate_hz=0.0, drone_event_rate_limit_hz=limit))
     per_second = np.bincount(t // 1_000_000, minlength=6)
     assert per_second.max() <= limit
     assert per_second.min() >= 0.6 * limit

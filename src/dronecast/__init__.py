@@ -22,6 +22,7 @@ _SOURCES = {
     "dronecast.filters.fit": ("fit_kalman_noise",),
     "dronecast.forecast": ("forecast_boxes",),
     "dronecast.fred.annotations": ("Annotations", "read_coordinates", "segment_tracks"),
+    "dronecast.inputs.rpm": ("RPMConfig", "estimate_rpm"),
     "dronecast.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
     "dronecast.filters.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
     "dronecast.filters.params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),

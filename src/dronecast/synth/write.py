@@ -3,7 +3,8 @@
 Per recording: ``coordinates.txt`` (5 columns: time, corners, id), ``Event/events.raw`` (EVT3 on a
 sensor clock shifted by a non-zero ``ts_shift_us``) with ``events.raw.tmp_index``,
 ``Event/Frames/Video_<id>_frame_<t_us>.png`` (33.333 ms of events in FRED's palette, named by the
-label time that ends the accumulation) and ``Event_YOLO/Video_<id>_frame_<t_us>.txt``; then
+label time that ends the accumulation), ``Event_YOLO/Video_<id>_frame_<t_us>.txt`` and
+``rotor_rpm.txt`` (ground truth, ours: :mod:`dronecast.synth.truth`); then
 ``dataset_splits/`` and ``dronecast_synthetic.json`` (the generator settings; reports read it to say
 "synthetic FRED"). Boxes are the projected airframe with label noise, clipped to the frame like
 FRED's, dropped while the drone is mostly out of view, with occasional missed labels and longer
@@ -28,7 +29,8 @@ from dronecast.fred.frames import write_event_frame
 from dronecast.fred.layout import SYNTHETIC_MARKER
 from dronecast.outputs import output_folder, worker_pool
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
-from dronecast.synth.sensor import recording_events
+from dronecast.synth.sensor import recording_events, rotor_rpm
+from dronecast.synth.truth import ROTOR_RPM_FILE, rotor_rpm_line
 from dronecast.windows import WindowConfig
 
 INDEX_PERIOD_US = 10_000
@@ -97,7 +99,7 @@ def _write_recording(folder: Path, rec: int, flight: Flight, cfg: SynthConfig, s
     label_us = np.round(label_t * 1e6).astype(np.int64)
     sample = np.minimum(np.round(label_t / cfg.flight.step_s).astype(int), len(flight.t_s) - 1)
     boxes = flight_boxes(flight, cfg.flight, cam)[:, sample]
-    lines, drones, yolo = [], [], {}
+    lines, drones, yolo, rpm_lines = [], [], {}, []
     weights = np.asarray(cfg.label_grid_weights, dtype=np.float64)
     grid = float(cfg.label_grids_px[rng.choice(len(weights), p=weights / weights.sum())])
     for drone in (0, 1):
@@ -126,10 +128,15 @@ def _write_recording(folder: Path, rec: int, flight: Flight, cfg: SynthConfig, s
             box = ((x1 + x2) / 2 / cam.width_px, (y1 + y2) / 2 / cam.height_px,
                    (x2 - x1) / cam.width_px, (y2 - y1) / cam.height_px)
             yolo.setdefault(int(label_us[k]), []).append("0 " + " ".join(f"{v:.6f}" for v in box))
+            step = sample[k]
+            rpm = rotor_rpm(flight.acc_m_s2[drone, step, 1], flight.tilt_rad[drone, step, 0],
+                            flight.tilt_rad[drone, step, 1], cfg.sensor.hover_rpm)
+            rpm_lines.append((k, drone, rotor_rpm_line(label_t[k], rpm, drone + 1)))
     lines.sort()
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "coordinates.txt").write_text("".join(line + "\n" for *_, line in lines))
     if cfg.events:
+        (folder / ROTOR_RPM_FILE).write_text("".join(line + "\n" for *_, line in sorted(rpm_lines)))
         _write_events(folder, rec, drones, yolo, cfg, rng, cam)
 
 
