@@ -73,31 +73,50 @@ def fit_kalman_noise(
     fit_mask, val_mask = track_holdout(windows, config.validation_fraction, config.seed)
     fit = _tensors(windows.take(fit_mask), config.horizon_steps)
     val = _tensors(windows.take(val_mask), config.horizon_steps)
-    log_std = init.log_std(torch.float64).requires_grad_(True)
-    optimizer = torch.optim.Adam([log_std], lr=config.learning_rate)
+    log_std = init.log_std(torch.float64)
 
-    def objective(data) -> torch.Tensor:
+    def objective(data, log_std) -> torch.Tensor:
         hb, ht, ft, fb = data
         if init.model == "cv":  # fused kernel with its own gradient; same value as the torch path
             return cv_forecast_objective(filter_history(hb, ht, init, log_std), ft - ht[:, -1:], fb)
         return kalman_objective(kalman_forecast(hb, ht, ft, init, log_std), fb)
 
+    best, best_val, initial_val, steps, trace = minimize_objective(log_std, objective, fit, val, config,
+                                                                   f"fit {init.model} Kalman", progress)
+    return FitResult(
+        params=KalmanParams.from_log_std(init.model, best),
+        best_validation_j=best_val,
+        initial_validation_j=initial_val,
+        steps=steps,
+        fit_windows=int(fit_mask.sum()),
+        validation_windows=int(val_mask.sum()),
+        trace=trace,
+    )
+
+
+def minimize_objective(log_std: torch.Tensor, objective, fit, val, config: FitConfig, desc: str,
+                       progress: bool = True) -> tuple[torch.Tensor, float, float, int, list[dict]]:
+    """Adam on ``objective(fit, log_std)`` from ``log_std``, keeping the parameters of the best
+    ``objective(val, log_std)`` and stopping after ``config.patience`` steps without improvement.
+    Returns (best log_std, best and initial validation value, steps run, per-step trace)."""
+    log_std = log_std.detach().clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([log_std], lr=config.learning_rate)
     with torch.no_grad():
-        best_val = initial_val = float(objective(val))
+        best_val = initial_val = float(objective(val, log_std))
     best = log_std.detach().clone()
     since_best = 0
     trace = []
-    bar = tqdm(range(config.max_steps), desc=f"fit {init.model} Kalman", disable=not progress, leave=False)
+    bar = tqdm(range(config.max_steps), desc=desc, disable=not progress, leave=False)
     step = 0
     for step in bar:
         optimizer.zero_grad()
-        loss = objective(fit)
+        loss = objective(fit, log_std)
         if not torch.isfinite(loss):
             raise DronecastError(f"the fitting objective became {float(loss)} at step {step}; lower --lr")
         loss.backward()
         optimizer.step()
         with torch.no_grad():
-            val_j = float(objective(val))
+            val_j = float(objective(val, log_std))
         fit_j = float(loss.detach())
         trace.append({"step": step, "fit_j": fit_j, "validation_j": val_j})
         bar.set_postfix(fit_j=f"{fit_j:.3f}", val_j=f"{val_j:.3f}")
@@ -107,12 +126,4 @@ def fit_kalman_noise(
             since_best += 1
             if since_best >= config.patience:
                 break
-    return FitResult(
-        params=KalmanParams.from_log_std(init.model, best),
-        best_validation_j=best_val,
-        initial_validation_j=initial_val,
-        steps=step + 1,
-        fit_windows=int(fit_mask.sum()),
-        validation_windows=int(val_mask.sum()),
-        trace=trace,
-    )
+    return best, best_val, initial_val, step + 1, trace

@@ -13,16 +13,24 @@ successive events of one polarity at one pixel is a multiple of the blade-pass p
    neighbours; RPM = 60 / (T̂ · ``blades``).
 
 Everything runs in one numba pass over each window's events (no sort), batched over windows.
+:func:`window_rpm` gives the RPM at each history label of forecast windows, each label estimated
+once, the events read in one-second blocks per recording, recordings in parallel.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numba
 import numpy as np
+from tqdm import tqdm
 
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
+
+EVENT_BLOCK_US = 1_000_000  # labels whose events are read at once
 
 
 @dataclass(frozen=True)
@@ -129,3 +137,63 @@ def estimate_rpm(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, 
     NaN where the box saw no usable interval."""
     hist = interval_histograms(x, y, p, t_us, boxes_px, anchor_t_us, config)
     return rpm_from_period(dominant_period_us(hist, config), config.blades)
+
+
+def label_rpm(folder: str | Path, anchor_t_us: np.ndarray, boxes: np.ndarray, config: RPMConfig = RPMConfig(),
+              clock: str | int = "auto") -> np.ndarray:
+    """[K] RPM of labels of one recording folder: their times [K] (µs, label clock) and normalized
+    boxes [K,4] (cx, cy, w, h); the events are read in one-second blocks (memory bounded by a block)."""
+    from dronecast.fred.events import RecordingEvents  # the readers load only when events are read
+
+    events = RecordingEvents(folder, clock)
+    b = np.asarray(boxes, dtype=np.float64) * [SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX]
+    corners = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2], 1)
+    out = np.full(len(anchor_t_us), np.nan)
+    order = np.argsort(anchor_t_us, kind="stable")
+    t = np.asarray(anchor_t_us, dtype=np.int64)[order]
+    start = 0
+    while start < len(t):
+        end = int(np.searchsorted(t, t[start] + EVENT_BLOCK_US, side="left"))
+        rows = order[start:end]
+        ev = events.window(int(t[start]) - config.window_us, int(t[end - 1]))
+        out[rows] = estimate_rpm(ev.x, ev.y, ev.p, ev.t_us, corners[rows], anchor_t_us[rows], config)
+        start = end
+    return out
+
+
+def _recording_job(job) -> tuple[int, np.ndarray]:
+    rec, folder, t_us, boxes, config, clock = job
+    return rec, label_rpm(folder, t_us, boxes, config, clock)
+
+
+def window_rpm(folders: dict[int, Path], windows, config: RPMConfig = RPMConfig(), clock: str | int = "auto",
+               workers: int | None = None, progress: bool = False) -> np.ndarray:
+    """[N,S] RPM at the S history labels of each window (NaN where no interval was seen). Windows
+    share labels, so each distinct (recording, track, time) is estimated once; ``folders`` maps a
+    recording id to its folder (:func:`dronecast.fred.layout.find_recordings`)."""
+    from dronecast.outputs import worker_pool
+
+    n, s = windows.history_t_s.shape
+    t_us = windows.anchor_t_us[:, None] + np.rint(windows.history_t_s * 1e6).astype(np.int64)
+    out = np.full((n, s), np.nan)
+    jobs, places = [], {}
+    for rec in sorted(set(windows.recording.tolist())):
+        mine = np.flatnonzero(windows.recording == rec)
+        keys = np.stack([np.repeat(windows.track[mine], s), t_us[mine].ravel()], 1)
+        unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        boxes = windows.history_boxes[mine].reshape(-1, 4)[first]
+        jobs.append((rec, folders[rec], unique[:, 1], boxes, config, clock))
+        places[rec] = (mine, inverse.reshape(-1))
+    workers = workers or min(os.cpu_count() or 1, 4, max(len(jobs), 1))
+    bar = tqdm(total=len(jobs), desc="propeller RPM", unit="rec", disable=not progress)
+    pool = worker_pool(workers) if workers > 1 and len(jobs) > 1 else None
+    try:
+        for rec, rpm in (pool.map(_recording_job, jobs) if pool else map(_recording_job, jobs)):
+            mine, inverse = places[rec]
+            out[mine] = rpm[inverse].reshape(len(mine), s)
+            bar.update()
+    finally:
+        if pool:
+            pool.shutdown(cancel_futures=True)
+        bar.close()
+    return out

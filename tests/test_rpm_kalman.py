@@ -1,0 +1,96 @@
+"""The RPM-modulated centre Kalman filter against a plain 4-state NumPy filter, and its modulation by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dronecast.constants import LABEL_PERIOD_S
+from dronecast.filters.rpm_kalman import CENTRE_START, centre_forecast, filter_centres, rpm_modulation
+
+
+def reference_centre_filter(boxes, t_s, params, alpha):
+    """Textbook 4-state Kalman filter [cx, cy, vx, vy] with full matrices (one window)."""
+    ip, iv, qp, qv, rp, rv = (params.initial_pos_std, params.initial_vel_std, params.process_pos_std,
+                              params.process_vel_std, params.measurement_pos_std, params.measurement_vel_std)
+    c = boxes[:, :2]
+    x = np.array([c[0, 0], c[0, 1], 0.0, 0.0])
+    P = np.diag([ip**2, ip**2, iv**2, iv**2])
+    H0, R0 = np.hstack([np.eye(2), np.zeros((2, 2))]), np.eye(2) * rp**2
+    K = P @ H0.T @ np.linalg.inv(H0 @ P @ H0.T + R0)
+    x = x + K @ (c[0] - H0 @ x)
+    P = (np.eye(4) - K @ H0) @ P @ (np.eye(4) - K @ H0).T + K @ R0 @ K.T
+    R = np.diag([rp**2, rp**2, rv**2, rv**2])
+    for k in range(1, len(c)):
+        dt = t_s[k] - t_s[k - 1]
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        Q = np.diag([(qp * dt) ** 2, (qp * dt) ** 2, alpha[k] * qv**2, alpha[k] * qv**2])
+        x, P = F @ x, F @ P @ F.T + Q
+        z = np.concatenate([c[k], (c[k] - c[k - 1]) / dt])
+        K = P @ np.linalg.inv(P + R)
+        x = x + K @ (z - x)
+        P = (np.eye(4) - K) @ P @ (np.eye(4) - K).T + K @ R @ K.T
+    return x
+
+
+def test_filter_equals_the_reference_with_and_without_modulation():
+    rng = np.random.default_rng(0)
+    n, s = 6, 13
+    t = np.cumsum(rng.uniform(0.02, 0.05, (n, s)), 1)
+    t -= t[:, -1:]
+    boxes = np.concatenate([0.5 + 0.1 * t[..., None] * rng.normal(size=(n, 1, 2)) + rng.normal(0, 0.003, (n, s, 2)),
+                            np.full((n, s, 2), 0.05)], -1)
+    alpha = rng.uniform(0.5, 3.0, (n, s))
+    for a in (alpha, np.ones((n, s))):
+        ours = filter_centres(torch.from_numpy(boxes), torch.from_numpy(t), CENTRE_START, torch.from_numpy(a))
+        for i in range(n):
+            ref = reference_centre_filter(boxes[i], t[i], CENTRE_START, a[i])
+            np.testing.assert_allclose(ours[i].numpy().T.ravel(), ref, rtol=1e-9, atol=1e-12)
+    # α = 1 is the plain filter
+    plain = filter_centres(torch.from_numpy(boxes), torch.from_numpy(t), CENTRE_START)
+    ones = filter_centres(torch.from_numpy(boxes), torch.from_numpy(t), CENTRE_START, torch.ones(n, s, dtype=torch.float64))
+    assert torch.equal(plain, ones)
+
+
+def test_forecast_rolls_the_centre_and_holds_the_size():
+    # boxes moving at a constant 0.3 /s in x: the filter's velocity follows, the size is the last box's
+    t = (np.arange(13) - 12) * LABEL_PERIOD_S
+    boxes = np.stack([0.5 + 0.3 * t, np.full(13, 0.4), np.linspace(0.05, 0.06, 13), np.full(13, 0.03)], 1)[None]
+    ft = np.arange(1, 25)[None] * LABEL_PERIOD_S
+    out = centre_forecast(torch.from_numpy(boxes), torch.from_numpy(t[None]), torch.from_numpy(ft), CENTRE_START)
+    x = filter_centres(torch.from_numpy(boxes), torch.from_numpy(t[None]), CENTRE_START)[0]
+    np.testing.assert_allclose(out[0, :, 0].numpy(), (x[0, 0] + x[0, 1] * torch.from_numpy(ft[0])).numpy())
+    np.testing.assert_allclose(out[0, :, 2:], np.broadcast_to([0.06, 0.03], (24, 2)))
+    assert abs(float(x[0, 1]) - 0.3) < 0.01  # a clean constant velocity is measured directly
+
+
+def test_modulation_by_hand():
+    t = np.array([[-2, -1, 0]]) * LABEL_PERIOD_S
+    rpm = np.array([[6000.0, 6600.0, 5400.0]])  # median 6000: r = 0, 0.1, -0.1; ṙ = 0.1, -0.2
+    alpha = rpm_modulation(rpm, t).numpy()
+    np.testing.assert_allclose(alpha, [[1.0, 1 + 0.2 + 0.1, max(0.5, 1 - 0.2)]])
+    # a missing estimate: r = 0 there and no rate into or out of it
+    alpha = rpm_modulation(np.array([[6000.0, np.nan, 6600.0, 6000.0]]), (np.arange(4)[None] - 3) * LABEL_PERIOD_S)
+    ref = np.nanmedian([6000, 6600, 6000])
+    np.testing.assert_allclose(alpha.numpy(), [[1 + 2 * (6000 / ref - 1), 1.0, 1 + 2 * (6600 / ref - 1),
+                                                max(0.5, 1 + 2 * (6000 / ref - 1))]])
+    # twice the label period between two estimates: the rate is per label period
+    alpha = rpm_modulation(np.array([[6000.0, 6600.0, 6000.0]]), np.array([[-3, -2, 0]]) * LABEL_PERIOD_S)
+    assert alpha[0, 1] == pytest.approx(1 + 0.2 + 0.1)
+
+
+def test_fit_lowers_the_objective_on_held_out_tracks(tmp_path):
+    """From the CV preset's centre noise, fitting lowers J on tracks it did not fit (synthetic FRED:
+    the shared real pair is one fast and one hovering recording, too unlike for a holdout)."""
+    from dronecast.configs import FitConfig
+    from dronecast.filters.rpm_kalman import fit_centre_kalman
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from dronecast.windows import split_windows
+
+    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=8, duration_s=30.0, events=False))
+    windows, _ = split_windows(root, "train")
+    params, meta = fit_centre_kalman(windows, None, config=FitConfig(max_steps=60), progress=False)
+    assert meta["best_validation_j"] < meta["initial_validation_j"] - 0.1
+    assert params != CENTRE_START
