@@ -59,10 +59,11 @@ def test_cli_json(real_root, reference_results, tmp_path, capsys):
     data = json.loads(out.read_text())
     assert set(data) == {"0.4", "0.8"}
     for label in data:
-        assert set(data[label]) == {"cv_kalman", "ca_kalman", "last_four"}
+        assert set(data[label]) == {"cv_kalman", "ca_kalman", "centre_kalman", "last_four"}
         for method, metrics in data[label].items():
             assert set(metrics) == {"ade_bb_px", "fde_bb_px", "ade_center_px", "fde_center_px", "miou", "windows"}
-            assert metrics == pytest.approx(reference_results[label][method], rel=1e-9)
+            if method != "centre_kalman":  # the reference implements the box filters (tests/test_rpm_kalman.py: the centre one)
+                assert metrics == pytest.approx(reference_results[label][method], rel=1e-9)
     curves = json.loads((tmp_path / "res" / "baselines_curves.json").read_text())
     assert len(curves["0.8"]["cv_kalman"]["center_px"]) == 24
     assert curves["0.8"]["cv_kalman"]["center_px"][-1] == pytest.approx(data["0.8"]["cv_kalman"]["fde_center_px"])

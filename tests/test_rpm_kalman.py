@@ -7,7 +7,10 @@ import pytest
 import torch
 
 from dronecast.constants import LABEL_PERIOD_S
+from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.filters.rpm_kalman import CENTRE_START, centre_forecast, filter_centres, rpm_modulation
+
+PRESET_CV = FRED_PAPER_CV.values()
 
 
 def reference_centre_filter(boxes, t_s, params, alpha):
@@ -94,3 +97,42 @@ def test_fit_lowers_the_objective_on_held_out_tracks(tmp_path):
     params, meta = fit_centre_kalman(windows, None, config=FitConfig(max_steps=60), progress=False)
     assert meta["best_validation_j"] < meta["initial_validation_j"] - 0.1
     assert params != CENTRE_START
+
+
+def test_parameter_files_hold_the_centre_sets(tmp_path):
+    from dronecast.errors import DronecastError
+    from dronecast.filters.params import PRESETS, load_kalman_params, save_kalman_params
+
+    path = tmp_path / "k.json"
+    save_kalman_params(path, {"centre": CENTRE_START, "cv": PRESETS["fred-paper"]["cv"]})
+    loaded = load_kalman_params(path)
+    assert loaded["centre"] == CENTRE_START and loaded["cv"] == PRESETS["fred-paper"]["cv"]
+    path.write_text('{"rpm": {"initial_pos_std": 1.0}}')
+    with pytest.raises(DronecastError, match='"rpm": missing'):
+        load_kalman_params(path)
+
+
+def test_fit_and_baselines_commands_on_synthetic_events(tmp_path, capsys):
+    """fit-kalman --model centre rpm writes both sets (rpm reading the events); baselines --rpm scores
+    the RPM row beside the plain one on the same windows, and it differs from it."""
+    import json
+
+    from dronecast.cli import main
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=4, duration_s=8.0, seed=2), workers=2)
+    params = tmp_path / "k.json"
+    assert main(["fit-kalman", "--data", str(root), "--model", "centre", "rpm", "--steps", "5",
+                 "--out", str(params)]) == 0
+    fitted = json.loads(params.read_text())
+    assert {"centre", "rpm"} <= set(fitted) and fitted["meta"]["rpm"]["fit_windows"] > 0
+    out = tmp_path / "b.json"
+    assert main(["baselines", "--data", str(root), "--kalman-params", str(params), "--rpm", "--json", str(out)]) == 0
+    assert "| Centre Kalman+RPM | Box centers+RPM |" in capsys.readouterr().out
+    res = json.loads(out.read_text())["0.8"]
+    assert res["rpm_kalman"]["windows"] == res["centre_kalman"]["windows"] > 0
+    assert res["rpm_kalman"]["ade_center_px"] != res["centre_kalman"]["ade_center_px"]
+    # a parameter file without the set says so
+    (tmp_path / "cv.json").write_text(json.dumps({"cv": PRESET_CV}))
+    assert main(["baselines", "--data", str(root), "--kalman-params", str(tmp_path / "cv.json"), "--rpm"]) == 2
+    assert 'no "rpm" parameter set' in capsys.readouterr().err

@@ -91,8 +91,16 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     for h in args.horizons:
         horizon_steps(h)
     windows, report = _windows(args)
-    results = score(baseline_forecasters(load_kalman_params(args.kalman_params)), windows, tuple(args.horizons),
-                    args.json)
+    kalman = load_kalman_params(args.kalman_params)
+    forecasters = baseline_forecasters(kalman)
+    if args.rpm:
+        from dronecast.stages import rpm_forecasts
+
+        if "rpm" not in kalman:
+            raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
+                                 "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
+        forecasters["rpm_kalman"] = rpm_forecasts(args.data, windows, kalman["rpm"])
+    results = score(forecasters, windows, tuple(args.horizons), args.json)
     _print_results(results, args.json)
     _print_report(report)
 
@@ -105,11 +113,12 @@ def cmd_fit_kalman(args: argparse.Namespace) -> None:
                        learning_rate=args.lr, seed=args.seed)
     windows, report = _windows(args, "train")
     meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
-    results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta)
-    for model, result in results.items():
-        print(f"{model}: validation J {result.initial_validation_j:.3f} → {result.best_validation_j:.3f} "
-              f"after {result.steps} steps on {result.fit_windows} + {result.validation_windows} windows")
-        for name, value in result.params.values().items():
+    results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta, root=args.data)
+    fitted = load_kalman_params(args.out)
+    for model, info in results.items():
+        print(f"{model}: validation J {info['initial_validation_j']:.3f} → {info['best_validation_j']:.3f} "
+              f"after {info['steps']} steps on {info['fit_windows']} + {info['validation_windows']} windows")
+        for name, value in fitted[model].values().items():
             print(f"  {name:22s} {value:.8g}")
     print(f"parameters written to {args.out}")
     _print_report(report)
@@ -345,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_force_arg(p)
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("baselines", help="evaluate last-four, CV and CA Kalman on a split (Table 1 rows)",
+    p = sub.add_parser("baselines", help="evaluate last-four, CV, CA and centre Kalman on a split (Table 1 rows)",
                        description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
                                    "writes metrics per horizon and method, and per-step curves to <stem>_curves.json.")
     _add_data_args(p, "test")
@@ -353,14 +362,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"seconds (default {' '.join(map(str, HORIZONS_S))})")
     p.add_argument("--kalman-params", default="fred-paper",
                    help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
+    p.add_argument("--rpm", action="store_true",
+                   help="also the RPM-modulated centre Kalman filter (Hari Prasanth et al. 2026): reads the events "
+                        "in every history box to estimate propeller RPM")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.set_defaults(func=cmd_baselines)
 
     p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
-                       description="Optimize the log standard deviations of the CV and/or CA filter with Adam on a "
-                                   "split, early-stopping on held-out (recording, track) pairs; writes JSON.")
+                       description="Optimize the log standard deviations of the CV, CA and/or centre filters (plain "
+                                   "and RPM-modulated) with Adam on the train part, early-stopping on held-out "
+                                   "(recording, track) pairs; writes JSON. 'rpm' reads the events of the root.")
     _add_data_args(p, None)  # always the train part: never the train-eval recordings, which choose checkpoints
-    p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca"), help="filters to fit (default cv)")
+    p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca", "centre", "rpm"),
+                   help="filters to fit (default cv)")
     p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
     p.add_argument("--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
     p.add_argument("--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")

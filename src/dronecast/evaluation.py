@@ -101,12 +101,18 @@ def horizon_steps(horizon_s: float) -> int:
 
 
 def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, Forecaster]:
-    """The Table 1 baselines by result key: ``cv_kalman``, ``ca_kalman`` (when given) and ``last_four``."""
+    """The box-only baselines by result key: ``cv_kalman``, ``ca_kalman``, ``centre_kalman`` (the plain
+    centre filter of the RPM paper; each when ``kalman`` has its set) and ``last_four``. The
+    RPM-modulated filter reads events: :func:`dronecast.stages.rpm_forecasts`."""
+    from dronecast.filters.rpm_kalman import centre_forecast
+
     out: dict[str, Forecaster] = {}
     for model in ("cv", "ca"):
         if model in kalman:
             params = kalman[model]
             out[f"{model}_kalman"] = lambda hb, ht, ft, p=params: kalman_forecast(hb, ht, ft, p)
+    if "centre" in kalman:
+        out["centre_kalman"] = lambda hb, ht, ft, p=kalman["centre"]: centre_forecast(hb, ht, ft, p)
     out["last_four"] = last_four_forecast
     return out
 

@@ -2,8 +2,9 @@
 ``table1`` compose them.
 
     windows      :func:`dronecast.windows.split_windows`
-    fit          :func:`fit_filters`           CV/CA noise on the train part → kalman_params.json
+    fit          :func:`fit_filters`           CV/CA/centre/RPM noise on the train part → kalman_params.json
     baselines    :func:`score`                 any forecasters on the same windows → results JSON
+                 :func:`rpm_forecasts`         the RPM-modulated centre filter's forecasts (reads events)
     prepare      :func:`dronecast.inputs.prepare.prepare`
     train        :func:`train_row`             one residual row → run folder
     evaluate     :func:`test_run`              a run beside the baselines → results JSON
@@ -22,6 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dronecast.configs import FitConfig, TrainConfig
 from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
@@ -31,9 +33,18 @@ from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.diagnostics.subsets import save_subset
 from dronecast.errors import DronecastError
 from dronecast.evaluation import Forecaster, baseline_forecasters, evaluate, horizon_steps
-from dronecast.filters.fit import FitResult, fit_kalman_noise
-from dronecast.filters.params import KalmanParams, load_kalman_params, save_kalman_params
+from dronecast.filters.fit import fit_kalman_noise
+from dronecast.filters.params import (
+    CENTRE_MODELS,
+    CENTRE_START,
+    CentreKalmanParams,
+    KalmanParams,
+    load_kalman_params,
+    save_kalman_params,
+)
+from dronecast.filters.rpm_kalman import centre_forecast, fit_centre_kalman, rpm_modulation
 from dronecast.fred.layout import find_recordings
+from dronecast.inputs.rpm import window_rpm
 from dronecast.outputs import write_json
 from dronecast.report.figures import acceleration_fields, realism_figure
 from dronecast.report.tables import table2_latex, table2_markdown
@@ -78,17 +89,40 @@ def start_params(init: dict[str, KalmanParams], model: str, source: str) -> Kalm
 
 def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("cv", "ca"),
                 init: str = "fred-paper", config: FitConfig = FitConfig(), meta: dict | None = None,
-                progress: bool = True) -> dict[str, FitResult]:
-    """Fit the noise of each filter on windows of the train part (never train-eval, which later chooses
-    residual checkpoints), starting from ``init`` (preset or JSON), and write them to ``out``."""
+                progress: bool = True, root: Path | None = None) -> dict[str, dict]:
+    """Fit the noise of each filter (cv, ca, centre, rpm) on windows of the train part (never
+    train-eval, which later chooses residual checkpoints), starting from ``init`` (preset or JSON),
+    and write them to ``out``; "rpm" reads the events of ``root``. Returns {model: fit metadata}."""
     start = load_kalman_params(init)
-    results, record = {}, dict(meta or {}) | {"init": init, "windows": len(train_windows)}
+    fitted, record = {}, dict(meta or {}) | {"init": init, "windows": len(train_windows)}
     for model in models:
         t0 = time.perf_counter()
-        results[model] = fit_kalman_noise(train_windows, start_params(start, model, init), config, progress=progress)
-        record[model] = results[model].meta() | {"seconds": round(time.perf_counter() - t0, 2)}
-    save_kalman_params(out, {m: r.params for m, r in results.items()}, record)
-    return results
+        if model in CENTRE_MODELS:
+            rpm = None if model == "centre" else _history_rpm(root, train_windows, progress)
+            fitted[model], info = fit_centre_kalman(train_windows, rpm, start.get(model, CENTRE_START), config,
+                                                    progress)
+        else:
+            result = fit_kalman_noise(train_windows, start_params(start, model, init), config, progress=progress)
+            fitted[model], info = result.params, result.meta()
+        record[model] = info | {"seconds": round(time.perf_counter() - t0, 2)}
+    save_kalman_params(out, fitted, record)
+    return {m: record[m] for m in models}
+
+
+def _history_rpm(root: Path | None, windows: Windows, progress: bool) -> np.ndarray:
+    if root is None:
+        raise DronecastError("the RPM-modulated filter reads events: give the FRED root")
+    return window_rpm(find_recordings(root), windows, progress=progress)
+
+
+def rpm_forecasts(root: Path, windows: Windows, params: CentreKalmanParams, progress: bool = True) -> torch.Tensor:
+    """Forecasts [N,T,4] of the RPM-modulated centre filter for ``windows`` (all their future steps),
+    the RPM estimated from the events in each history box of ``root``'s recordings."""
+    alpha = rpm_modulation(_history_rpm(root, windows, progress), windows.history_t_s)
+    hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in
+                  (windows.history_boxes, windows.history_t_s, windows.future_t_s))
+    with torch.no_grad():
+        return centre_forecast(hb, ht, ft, params, alpha)
 
 
 def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizons_s: tuple[float, ...],

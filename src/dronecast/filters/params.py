@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from dronecast.constants import LABEL_PERIOD_S
 from dronecast.errors import DronecastError
 from dronecast.outputs import read_json
 
@@ -127,15 +128,62 @@ FRED_SAMPLE_CA = KalmanParams(
     process_acc_std=0.2372996,
 )
 
-PRESETS: dict[str, dict[str, KalmanParams]] = {
-    "fred-paper": {"cv": FRED_PAPER_CV, "ca": FRED_SAMPLE_CA},
+CENTRE_NAMES = ("initial_pos_std", "initial_vel_std", "process_pos_std", "process_vel_std", "measurement_pos_std",
+                "measurement_vel_std")
+
+
+@dataclass(frozen=True)
+class CentreKalmanParams:
+    """Standard deviations of the centre filter (normalized units and seconds)."""
+
+    initial_pos_std: float
+    initial_vel_std: float
+    process_pos_std: float
+    process_vel_std: float
+    measurement_pos_std: float
+    measurement_vel_std: float
+
+    def __post_init__(self) -> None:
+        for name in CENTRE_NAMES:
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0:
+                raise DronecastError(f"centre Kalman parameter {name} must be a positive number, got {value}")
+
+    def log_std(self, dtype: torch.dtype | None = None) -> torch.Tensor:
+        import torch
+
+        return torch.tensor([math.log(getattr(self, n)) for n in CENTRE_NAMES], dtype=dtype or torch.float64)
+
+    @classmethod
+    def from_log_std(cls, log_std: torch.Tensor) -> CentreKalmanParams:
+        return cls(*(float(v) for v in log_std.detach().exp().tolist()))
+
+    def values(self) -> dict[str, float]:
+        return asdict(self)
+
+
+# The centre filters' set ("centre" plain, "rpm" modulated; none is published): the published CV
+# filter's centre noise, and the velocity measurement's spread that two such centres one label period
+# apart give (√2 · rp / τ). Fitting it (fit_centre_kalman) on the shared real pair (fit on 132,
+# early-stopped on 0) did not improve it: validation J 163.306 → 163.306 (2026-12-14).
+CENTRE_START = CentreKalmanParams(
+    initial_pos_std=FRED_PAPER_CV.initial_pos_std, initial_vel_std=FRED_PAPER_CV.initial_vel_std,
+    process_pos_std=FRED_PAPER_CV.process_pos_std, process_vel_std=FRED_PAPER_CV.process_vel_std,
+    measurement_pos_std=FRED_PAPER_CV.measurement_pos_std,
+    measurement_vel_std=math.sqrt(2) * FRED_PAPER_CV.measurement_pos_std / LABEL_PERIOD_S)
+
+CENTRE_MODELS = ("centre", "rpm")  # plain and RPM-modulated centre filters, one parameter set each
+PRESETS: dict[str, dict] = {
+    "fred-paper": {"cv": FRED_PAPER_CV, "ca": FRED_SAMPLE_CA, "centre": CENTRE_START, "rpm": CENTRE_START},
 }
 
 
-def load_kalman_params(source: str | Path) -> dict[str, KalmanParams]:
-    """Parameters by model ("cv", "ca") from a preset name or a JSON file written by fit-kalman.
+def load_kalman_params(source: str | Path) -> dict:
+    """Parameters by model from a preset name or a JSON file written by fit-kalman: "cv" and "ca"
+    (:class:`KalmanParams`), "centre" and "rpm" (:class:`CentreKalmanParams`, the plain and the
+    RPM-modulated centre filter; :mod:`dronecast.filters.rpm_kalman`).
 
-    The file holds ``{"cv": {name: value, …}, "ca": {…}}`` (either model may be absent).
+    The file holds ``{"cv": {name: value, …}, "ca": {…}, …}`` (any model may be absent).
     """
     if str(source) in PRESETS:
         return dict(PRESETS[str(source)])
@@ -143,21 +191,23 @@ def load_kalman_params(source: str | Path) -> dict[str, KalmanParams]:
     if not path.is_file():
         raise DronecastError(f"not a preset ({', '.join(PRESETS)}) and no such parameter file", path)
     data = read_json(path)
-    if not isinstance(data, dict) or not set(data) & set(MODELS):
-        raise DronecastError('expected a JSON object with "cv" and/or "ca" parameter sets', path)
-    out = {}
-    for model in MODELS:
+    names = dict(MODELS) | dict.fromkeys(CENTRE_MODELS, CENTRE_NAMES)
+    if not isinstance(data, dict) or not set(data) & set(names):
+        raise DronecastError(f"expected a JSON object with parameter sets ({', '.join(names)})", path)
+    out: dict = {}
+    for model, expected in names.items():
         if model not in data:
             continue
         given = data[model]
         if not isinstance(given, dict):
             raise DronecastError(f'"{model}" must map parameter names to numbers', path)
-        missing = [n for n in MODELS[model] if n not in given]
-        unknown = [n for n in given if n not in MODELS[model]]
+        missing = [n for n in expected if n not in given]
+        unknown = [n for n in given if n not in expected]
         if missing or unknown:
             raise DronecastError(f'"{model}": missing {missing}, unknown {unknown}', path)
         try:
-            out[model] = KalmanParams(model=model, **{n: float(given[n]) for n in MODELS[model]})
+            values = {n: float(given[n]) for n in expected}
+            out[model] = CentreKalmanParams(**values) if model in CENTRE_MODELS else KalmanParams(model=model, **values)
         except (TypeError, ValueError):
             raise DronecastError(f'"{model}": parameter values must be numbers', path) from None
         except DronecastError as exc:
@@ -165,7 +215,7 @@ def load_kalman_params(source: str | Path) -> dict[str, KalmanParams]:
     return out
 
 
-def save_kalman_params(path: str | Path, params: dict[str, KalmanParams], meta: dict | None = None) -> None:
+def save_kalman_params(path: str | Path, params: dict, meta: dict | None = None) -> None:
     """Write parameters in the format ``load_kalman_params`` reads (plus an optional "meta" entry)."""
     data: dict = {model: p.values() for model, p in params.items()}
     if meta:

@@ -21,55 +21,12 @@ gives r_k = 0 and ṙ_k = 0 (and ṙ_{k+1} = 0). With α_v = 1 it is the plain c
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass
-
 import numpy as np
 import torch
 
 from dronecast.constants import LABEL_PERIOD_S
 from dronecast.errors import DronecastError
-from dronecast.filters.params import FRED_PAPER_CV
-
-NAMES = ("initial_pos_std", "initial_vel_std", "process_pos_std", "process_vel_std", "measurement_pos_std",
-         "measurement_vel_std")
-
-
-@dataclass(frozen=True)
-class CentreKalmanParams:
-    """Standard deviations of the centre filter (normalized units and seconds)."""
-
-    initial_pos_std: float
-    initial_vel_std: float
-    process_pos_std: float
-    process_vel_std: float
-    measurement_pos_std: float
-    measurement_vel_std: float
-
-    def __post_init__(self) -> None:
-        for name in NAMES:
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise DronecastError(f"centre Kalman parameter {name} must be a positive number, got {value}")
-
-    def log_std(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-        return torch.tensor([math.log(getattr(self, n)) for n in NAMES], dtype=dtype)
-
-    @classmethod
-    def from_log_std(cls, log_std: torch.Tensor) -> CentreKalmanParams:
-        return cls(*(float(v) for v in log_std.detach().exp().tolist()))
-
-    def values(self) -> dict[str, float]:
-        return asdict(self)
-
-
-# the starting point of fits: the published CV filter's centre noise, and the velocity measurement's
-# spread that two such centres one label period apart give (√2 · rp / τ)
-CENTRE_START = CentreKalmanParams(
-    initial_pos_std=FRED_PAPER_CV.initial_pos_std, initial_vel_std=FRED_PAPER_CV.initial_vel_std,
-    process_pos_std=FRED_PAPER_CV.process_pos_std, process_vel_std=FRED_PAPER_CV.process_vel_std,
-    measurement_pos_std=FRED_PAPER_CV.measurement_pos_std,
-    measurement_vel_std=math.sqrt(2) * FRED_PAPER_CV.measurement_pos_std / LABEL_PERIOD_S)
+from dronecast.filters.params import CENTRE_START, CentreKalmanParams
 
 
 def rpm_modulation(rpm: np.ndarray | torch.Tensor, history_t_s: np.ndarray | torch.Tensor) -> torch.Tensor:

@@ -8,6 +8,8 @@ METHOD_ROWS = {
     "cv_kalman": ("CV Opt. Kalman", "Boxes"),
     "ca_kalman": ("CA Opt. Kalman", "Boxes"),
     "last_four": ("CV Lin. Approx.", "Last 4 boxes"),
+    "centre_kalman": ("Centre Kalman", "Box centers"),
+    "rpm_kalman": ("Centre Kalman+RPM", "Box centers+RPM"),
     "linear": ("Lin. Regr.→Acc", "FS center pos+vel"),
     "mlp": ("MLP→Acc", "Boxes+FS"),
     "cnn-ef": ("CNN→Acc", "EF+Boxes+FS"),
