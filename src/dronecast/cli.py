@@ -13,6 +13,9 @@ from dronecast.errors import DronecastError
 from dronecast.filters.params import PRESETS, load_kalman_params
 from dronecast.windows import SplitConfig
 
+# the trainable rows (dronecast.residual.model; named here so that --help needs no torch)
+MODEL_ROWS = ("linear", "mlp", "cnn-cstr", "cnn-ef", "lstm", "transformer", "cnn-transformer")
+
 # torch and numba load inside the commands that need them, so --help and argument errors answer at once
 
 PARTS = ("train", "train-eval", "test", "train-all")
@@ -409,8 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
                    caps_default=f"default {SPLIT_DEFAULTS.train_cap} / {SPLIT_DEFAULTS.train_eval_cap} with --data; "
                                 "with --prepared, prepare's")
     p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
-    p.add_argument("--model", required=True, choices=("linear", "mlp", "cnn-cstr", "cnn-ef"),
-                   help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too)")
+    p.add_argument("--model", required=True, choices=MODEL_ROWS,
+                   help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too); "
+                        "FRED's baselines, no Kalman prior: lstm, transformer (boxes), cnn-transformer (EF+boxes)")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
     p.add_argument("--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
@@ -439,8 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
                    help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
-    p.add_argument("--rows", nargs="+", choices=("linear", "mlp", "cnn-ef", "cnn-cstr"),
-                   help="learned rows to train (default all four)")
+    p.add_argument("--rows", nargs="+", choices=MODEL_ROWS,
+                   help="learned rows to train (default: linear mlp cnn-ef cnn-cstr)")
     p.add_argument("--epochs", type=int, help="override the scale's epochs")
     p.add_argument("--kalman-params", default="fred-paper",
                    help="filter parameters: preset or fit-kalman JSON (default fred-paper)")

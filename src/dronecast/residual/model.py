@@ -29,13 +29,15 @@ from dronecast.filters.kalman import filter_history
 from dronecast.filters.params import KalmanParams
 
 VARIANTS = ("linear", "mlp", "cnn")
+SEQUENCE_VARIANTS = ("lstm", "transformer", "cnn-transformer")  # FRED's baselines: dronecast.residual.sequence
 IMAGES = ("cstr", "ef")
 SCALE_FLOOR = 0.01  # smallest standardizing scale: a feature nearly constant in training (the size
 # velocities under the published CV preset) is not blown up when the rollout moves it
 
 @dataclass(frozen=True)
 class ResidualConfig:
-    """Which Table 1 row: ``variant`` (linear | mlp | cnn) and, for cnn, ``image`` (cstr | ef)."""
+    """Which Table 1 row: ``variant`` (linear | mlp | cnn, or FRED's lstm | transformer |
+    cnn-transformer) and, for cnn, ``image`` (cstr | ef; cnn-transformer: ef)."""
 
     variant: str = "mlp"
     image: str | None = None
@@ -45,20 +47,25 @@ class ResidualConfig:
     image_dim: int = 128
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise DronecastError(f"unknown model variant {self.variant!r}; expected one of {', '.join(VARIANTS)}")
-        if (self.variant == "cnn") != (self.image is not None):
-            raise DronecastError("a cnn model needs an image input (cstr or ef); linear and mlp take none")
+        if self.variant not in VARIANTS + SEQUENCE_VARIANTS:
+            raise DronecastError(f"unknown model variant {self.variant!r}; expected one of "
+                                 f"{', '.join(VARIANTS + SEQUENCE_VARIANTS)}")
+        if self.variant.startswith("cnn") != (self.image is not None):
+            raise DronecastError("a cnn model needs an image input (cstr or ef); the others take none")
         if self.image is not None and self.image not in IMAGES:
             raise DronecastError(f"unknown image input {self.image!r}; expected cstr or ef")
+        if self.variant == "cnn-transformer" and self.image != "ef":
+            raise DronecastError("cnn-transformer reads event-frame (ef) cutouts, as in FRED's baseline")
 
     @property
     def name(self) -> str:
-        return self.variant if self.image is None else f"{self.variant}-{self.image}"
+        return f"{self.variant}-{self.image}" if self.variant == "cnn" else self.variant
 
     @classmethod
     def from_name(cls, name: str) -> ResidualConfig:
-        """'linear', 'mlp', 'cnn-cstr' or 'cnn-ef'."""
+        """'linear', 'mlp', 'cnn-cstr', 'cnn-ef', 'lstm', 'transformer' or 'cnn-transformer'."""
+        if name in SEQUENCE_VARIANTS:
+            return cls(variant=name, image="ef" if name == "cnn-transformer" else None)
         variant, _, image = name.partition("-")
         return cls(variant=variant, image=image or None)
 
@@ -121,6 +128,8 @@ def history_features(history_boxes: torch.Tensor, history_t_s: torch.Tensor, ste
 class ResidualForecaster(nn.Module):
     """Acceleration-residual rollout on top of a CV Kalman filter with fixed noise ``kalman``."""
 
+    reconstructs_history = False  # trained on the future boxes only
+
     def __init__(self, config: ResidualConfig, kalman: KalmanParams):
         super().__init__()
         if kalman.model != "cv":
@@ -146,10 +155,12 @@ class ResidualForecaster(nn.Module):
         self.register_buffer("state_scale", torch.ones(8))
 
     @torch.no_grad()
-    def fit_input_scaling(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor) -> None:
+    def fit_input_scaling(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
+                          future_boxes: torch.Tensor | None = None) -> None:
         """Set the standardization of φ_h and FS (also applied to x_k) to the mean and standard
         deviation over training windows [N,S,4], [N,S], scales at least :data:`SCALE_FLOOR`. The
-        forecasts of an untrained model do not change (its last layer is zero)."""
+        forecasts of an untrained model do not change (its last layer is zero). ``future_boxes``
+        are not used (the sequence models scale their outputs by them)."""
         history_boxes, history_t_s = history_boxes.to(self.state_shift), history_t_s.to(self.state_shift)
         history = history_features(history_boxes, history_t_s, self.config.history_steps)
         state = filter_state_features(filter_history(history_boxes, history_t_s, self.kalman))

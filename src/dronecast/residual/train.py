@@ -33,7 +33,8 @@ from dronecast.evaluation import summarize
 from dronecast.filters.params import KalmanParams
 from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.residual.data import ForecastData, batches
-from dronecast.residual.model import ResidualConfig, ResidualForecaster
+from dronecast.residual.model import SEQUENCE_VARIANTS, ResidualConfig, ResidualForecaster
+from dronecast.residual.sequence import PAST_WEIGHT, SequenceForecaster
 
 RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints
 OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json")
@@ -115,7 +116,8 @@ def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[Residu
     if desc.get("version") != RUN_VERSION:
         raise DronecastError(f"run written by format version {desc.get('version')}, this dronecast reads "
                              f"{RUN_VERSION}; train again", desc_path)
-    model = ResidualForecaster(ResidualConfig(**desc["model"]), KalmanParams(model="cv", **desc["kalman"]))
+    model = build_forecaster(ResidualConfig(**desc["model"]), KalmanParams(model="cv", **desc["kalman"]),
+                             desc["train"]["horizon_steps"])
     path = run_dir / checkpoint
     if not path.is_file():
         raise DronecastError(f"no {checkpoint}: the run has not finished an epoch", run_dir)
@@ -194,10 +196,11 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
            eval_data: ForecastData, config: TrainConfig, resume: bool, device: str, progress: bool, rank: int,
            world: int) -> dict:
     torch.manual_seed(config.seed)
-    model = ResidualForecaster(model_config, kalman).to(device)
+    model = build_forecaster(model_config, kalman, config.horizon_steps).to(device)
     if config.standardize_inputs:  # the same on every rank (each holds all training windows); resuming reloads it
         w = train_data.windows
-        model.fit_input_scaling(torch.from_numpy(w.history_boxes).float(), torch.from_numpy(w.history_t_s).float())
+        model.fit_input_scaling(*(torch.from_numpy(a).float() for a in (w.history_boxes, w.history_t_s,
+                                                                         w.future_boxes)))
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     start_epoch, best = 0, {"loss": float("inf"), "epoch": -1}
     if resume and (run_dir / "last.pt").is_file():
@@ -228,8 +231,13 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
             b = train_data.batch(index, device)
             if config.mirror:
                 b = mirror_batch(b, np.random.default_rng([config.seed, epoch, step, rank]).random(len(index)) < 0.5)
-            pred = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
-            loss = loss_fn(pred, b["future_boxes"])
+            if model.reconstructs_history:  # FRED's baselines: L_future + 0.5 · L_past
+                pred, past = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"),
+                                     with_past=True)
+                loss = loss_fn(pred, b["future_boxes"]) + PAST_WEIGHT * loss_fn(past, b["history_boxes"])
+            else:
+                pred = trained(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
+                loss = loss_fn(pred, b["future_boxes"])
             if not torch.isfinite(loss.detach()):
                 kept = f"last.pt keeps epoch {epoch}" if epoch else "no epoch had finished"
                 raise DronecastError(f"the loss became {loss.item()} at epoch {epoch + 1}, step {step + 1}; stopped "
@@ -267,6 +275,14 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         write_json(run_dir / FINISHED, best)
         (run_dir / "last.pt").unlink(missing_ok=True)
     return best
+
+
+def build_forecaster(config: ResidualConfig, kalman: KalmanParams, horizon_steps: int) -> torch.nn.Module:
+    """The model of a row: a residual forecaster on the CV filter ``kalman``, or one of FRED's
+    sequence baselines (no filter) with heads for ``horizon_steps`` future boxes."""
+    if config.variant in SEQUENCE_VARIANTS:
+        return SequenceForecaster(config, horizon_steps)
+    return ResidualForecaster(config, kalman)
 
 
 def mirror_batch(batch: dict[str, torch.Tensor], flip: np.ndarray) -> dict[str, torch.Tensor]:
