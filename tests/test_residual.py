@@ -225,7 +225,7 @@ def test_cnn_trains_on_prepared_inputs_and_evaluates(root, tmp_path, capsys):
     assert recorded["train_cap"] == 256  # what the windows were cut with, not a default
     assert main(["evaluate", str(run), "--json", str(tmp_path / "eval.json")]) == 0
     results = json.loads((tmp_path / "eval.json").read_text())
-    assert set(results["0.4"]) == {"cnn-cstr", "cv_kalman", "ca_kalman", "last_four"}
+    assert set(results["0.4"]) == {"cnn-cstr", "cv_kalman", "ca_kalman", "centre_kalman", "last_four"}
     assert "| CNN→Acc | CSTR+Boxes+FS |" in capsys.readouterr().out
     with pytest.raises(DronecastError, match="needs ef inputs"):
         load_split(ResidualConfig.from_name("cnn-ef"), "train", 12, prepared=prepared)
