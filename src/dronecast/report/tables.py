@@ -14,6 +14,9 @@ METHOD_ROWS = {
     "mlp": ("MLP→Acc", "Boxes+FS"),
     "cnn-ef": ("CNN→Acc", "EF+Boxes+FS"),
     "cnn-cstr": ("CNN→Acc", "CSTR+Boxes+FS"),
+    "lstm": ("LSTM (FRED's)", "Boxes"),
+    "transformer": ("Transformer (FRED's)", "Boxes"),
+    "cnn-transformer": ("CNN+Transformer (FRED's)", "EF+Boxes"),
 }
 
 
