@@ -289,9 +289,12 @@ def test_table1_runner_writes_tables_and_caches(root, tmp_path):
     config = scaled("small", rows=("linear", "mlp"), epochs=1)
     results = run_table1(root, tmp_path / "t1", config, workers=1, progress=False)
     assert set(results) == {"0.4", "0.8"}
-    assert set(results["0.8"]) == {"cv_kalman", "ca_kalman", "last_four", "linear", "mlp"}
+    # box-only rows: the plain centre filter is scored, the RPM one (it reads events) is not
+    assert set(results["0.8"]) == {"cv_kalman", "ca_kalman", "centre_kalman", "last_four", "linear", "mlp"}
     md, tex = (tmp_path / "t1" / "table1.md").read_text(), (tmp_path / "t1" / "table1.tex").read_text()
     assert "| MLP→Acc | Boxes+FS |" in md and "\\begin{tabular}" in tex and "MLP$\\rightarrow$Acc" in tex
+    assert "| Box Centers+RPM (Kalman) | Box centers+RPM | — | 15.35/34.85 |" in md  # quoted, marked as such
+    assert "Quoted from their papers" in md
     stamp = (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
     assert run_table1(root, tmp_path / "t1", config, workers=1, progress=False) == results
     assert (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained

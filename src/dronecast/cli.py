@@ -217,13 +217,13 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 def cmd_table1(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
-    from dronecast.report.table1 import ROWS, run_table1, scaled
+    from dronecast.report.table1 import run_table1, scaled
     from dronecast.report.tables import table1_markdown
 
-    scale = scaled(args.scale).split  # its caps unless given
-    split = replace(_split_config(args), train_cap=args.train_cap or scale.train_cap,
-                    train_eval_cap=args.train_eval_cap or scale.train_eval_cap)
-    config = scaled(args.scale, rows=tuple(args.rows or ROWS), epochs=args.epochs or scaled(args.scale).epochs,
+    scale = scaled(args.scale)  # its caps, rows and epochs unless given
+    split = replace(_split_config(args), train_cap=args.train_cap or scale.split.train_cap,
+                    train_eval_cap=args.train_eval_cap or scale.split.train_eval_cap)
+    config = scaled(args.scale, rows=tuple(args.rows or scale.rows), epochs=args.epochs or scale.epochs,
                     split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed,
                     clock=_clock(args))
     results = run_table1(args.data, args.out, config, workers=args.workers, force=args.force)
@@ -444,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
                    help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
     p.add_argument("--rows", nargs="+", choices=MODEL_ROWS,
-                   help="learned rows to train (default: linear mlp cnn-ef cnn-cstr)")
+                   help="learned rows to train (default: every one; the Kalman rows are always scored)")
     p.add_argument("--epochs", type=int, help="override the scale's epochs")
     p.add_argument("--kalman-params", default="fred-paper",
                    help="filter parameters: preset or fit-kalman JSON (default fred-paper)")

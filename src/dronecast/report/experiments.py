@@ -24,18 +24,20 @@ from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.train import load_model, predict, run_finished
-from dronecast.stages import DataSource, score, train_row
+from dronecast.stages import DataSource, rpm_forecasts, score, train_row
 from dronecast.windows import SplitConfig, Windows
 
-ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")
+ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")  # the paper's learned rows (Tables 1, 3 and 4)
+PEER_ROWS = ("lstm", "transformer", "cnn-transformer")  # FRED's baselines under our protocol (Table 1)
 BASELINES = ("cv_kalman", "ca_kalman", "last_four")
+PEER_BASELINES = ("centre_kalman", "rpm_kalman")  # Hari Prasanth et al.'s filter, plain and RPM-modulated
 
 
 @dataclass(frozen=True)
 class ExperimentConfig:
     """Rows, horizons and training budget; ``split`` holds the window caps."""
 
-    rows: tuple[str, ...] = ROWS
+    rows: tuple[str, ...] = ROWS + PEER_ROWS
     horizons: tuple[float, ...] = HORIZONS_S
     epochs: int = 20
     split: SplitConfig = field(default_factory=SplitConfig)
@@ -123,5 +125,8 @@ class Experiment:
         with ``kalman``'s parameters, by default the experiment's) on the test windows, or a subset."""
         windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
         predictions = {row: self.predictions(row, horizon, training, test_subset) for row, training in runs.items()}
-        chosen = {k: f for k, f in baseline_forecasters(kalman or self.kalman).items() if k in baselines}
+        kalman = kalman or self.kalman
+        chosen = {k: f for k, f in baseline_forecasters(kalman).items() if k in baselines}
+        if "rpm_kalman" in baselines and "rpm" in kalman and self.prepared is not None:  # it reads the events
+            chosen["rpm_kalman"] = rpm_forecasts(self.root, windows, kalman["rpm"], self.progress)
         return score({**chosen, **predictions}, windows, (horizon,))[f"{horizon:g}"]

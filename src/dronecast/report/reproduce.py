@@ -35,16 +35,18 @@ from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
-from dronecast.report.experiments import Experiment, ExperimentConfig
+from dronecast.report.experiments import BASELINES, PEER_BASELINES, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import forecast_examples, model_inputs
 from dronecast.report.table1 import SCALES, write_table1
 from dronecast.report.tables import (
     METHOD_ROWS,
+    quoted_markdown,
     relative_latex,
     relative_markdown,
     table1_markdown,
     table2_markdown,
 )
+from dronecast.residual.model import ResidualConfig
 from dronecast.residual.train import run_finished
 from dronecast.stages import analyze, decorrelate, fit_filters
 from dronecast.windows import Windows, split_windows
@@ -119,7 +121,9 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows), clock=clock)
     _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows)})
     dataset = dataset_label(root)
-    bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS])
+    paper_rows = tuple(r for r in base.rows if r in ROWS)  # Tables 3 and 4 are about the paper's rows
+    bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS
+                               if t == "canonical" or r in paper_rows])
     bar.begin(1, "Kalman noise")
     kalman_path = _fit_kalman(root, out, base, FIT_STEPS[scale], progress)
     config = replace(base, kalman_params=str(kalman_path))
@@ -135,7 +139,8 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
         return training
 
     bar.begin(2, "Table 1")
-    table1 = {f"{h:g}": exp.score({r: train(r, h) for r in config.rows}, h) for h in config.horizons}
+    table1 = {f"{h:g}": exp.score({r: train(r, h) for r in config.rows}, h, baselines=BASELINES + PEER_BASELINES)
+              for h in config.horizons}
     write_table1(out, table1)
     bar.begin(3, "decorrelation")
     subsets = {part: _subsets(root, out, config, part) for part in ("train", "test")}
@@ -149,20 +154,20 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     for h in config.horizons:
         by_training = {}
         for t in ("decorrelated", "random"):
-            runs = {r: train(r, h, t, subsets["train"][t]) for r in config.rows}
+            runs = {r: train(r, h, t, subsets["train"][t]) for r in paper_rows}
             by_training[t] = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
         table3[f"{h:g}"] = {r: (by_training["decorrelated"][r], by_training["random"][r])
-                            for r in (*FILTERS, *config.rows)}
+                            for r in (*FILTERS, *paper_rows)}
     _write_relative(out, "table3", [(horizon_label(h), r, *v) for h, rs in table3.items() for r, v in rs.items()])
     bar.begin(6, "Table 4")
     table4: dict[str, dict] = {}
     for h in config.horizons:
         entries = {}
         for t in ("canonical", "decorrelated"):
-            runs = {r: train(r, h, t, subsets["train"][t] if t != "canonical" else None) for r in config.rows}
+            runs = {r: train(r, h, t, subsets["train"][t] if t != "canonical" else None) for r in paper_rows}
             on_dec = exp.score(runs, h, subsets["test"]["decorrelated"], baselines=FILTERS, kalman=filters[t])
             on_can = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
-            entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTERS, *config.rows)}
+            entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTERS, *paper_rows)}
         table4[f"{h:g}"] = entries
     _write_relative(out, "table4", [(horizon_label(h), r, *v, t) for h, es in table4.items()
                                     for (r, t), v in es.items()])
@@ -203,7 +208,8 @@ def _check_config(out: Path, wanted: dict) -> None:
 
 def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, progress: bool,
                 training: str = "canonical", subset: Path | None = None) -> Path:
-    """CV and CA noise fitted from the presets on the train part (or a subset of it), cached."""
+    """CV and CA noise fitted from the presets on the train part (or a subset of it), cached; for the
+    canonical training also the centre filters (the RPM one when the rows read events: it reads them too)."""
     path = out / ("kalman_params.json" if training == "canonical" else f"kalman_params_{training}.json")
     if path.is_file():
         return path
@@ -211,7 +217,11 @@ def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, pro
     if subset is not None:
         windows = windows.take(subset_mask(subset, windows, root, config.split.split, "train"))
     meta = {"data": str(root), "part": "train", "training": training}
-    fit_filters(windows, path, ("cv", "ca"), "fred-paper", FitConfig(max_steps=steps), meta, progress)
+    models = ("cv", "ca")
+    if training == "canonical":
+        events = any(ResidualConfig.from_name(r).image for r in config.rows)
+        models += ("centre", "rpm") if events else ("centre",)
+    fit_filters(windows, path, models, "fred-paper", FitConfig(max_steps=steps), meta, progress, root=root)
     return path
 
 
@@ -316,7 +326,7 @@ def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, fig
         f"Scale: `{scale}`. Every figure below was computed by `dronecast reproduce`; LaTeX versions of the "
         "tables are beside this file (`table*.tex`).", "",
         "## The paper's claims on these measurements", "", (out / "claims.md").read_text(),
-        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1),
+        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1), quoted_markdown(),
         f"## Table 2 — {dataset}: motion-prior predictability before → after decorrelation", "",
         table2_markdown(table2),
         f"## Table 3 — {dataset}: trained on the decorrelated half vs the random half (canonical test)", "",

@@ -11,11 +11,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from dronecast.outputs import output_folder, write_json
-from dronecast.report.experiments import ROWS, Experiment, ExperimentConfig
-from dronecast.report.tables import table1_latex, table1_markdown
+from dronecast.report.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
+from dronecast.report.tables import quoted_markdown, table1_latex, table1_markdown
 from dronecast.windows import SplitConfig, split_windows
 
-__all__ = ["ROWS", "SCALES", "run_table1", "scaled"]
+__all__ = ["PEER_ROWS", "ROWS", "SCALES", "run_table1", "scaled"]
 
 SCALES = {
     # the paper's recipe: epochs 1..20, inputs as given, no augmentation
@@ -43,14 +43,15 @@ def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | 
     for h in config.horizons:
         for row in config.rows:
             exp.model(row, h)  # trained now unless finished
-    results = {f"{h:g}": exp.score(dict.fromkeys(config.rows, "canonical"), h) for h in config.horizons}
+    results = {f"{h:g}": exp.score(dict.fromkeys(config.rows, "canonical"), h, baselines=BASELINES + PEER_BASELINES)
+               for h in config.horizons}
     write_table1(exp.out, results)
     return results
 
 
 def write_table1(out: Path, results: dict) -> None:
     write_json(out / "results.json", results)
-    (out / "table1.md").write_text(table1_markdown(results))
+    (out / "table1.md").write_text(table1_markdown(results) + "\n" + quoted_markdown())
     (out / "table1.tex").write_text(table1_latex(results))
 
 

@@ -20,6 +20,30 @@ METHOD_ROWS = {
 }
 
 
+# Published numbers of the other systems, each under its own protocol (SPEC §11): (system, inputs,
+# {horizon: (ADE/FDE_BB, ADE/FDE_C, mIoU)}, source); "—" where the paper gives none
+QUOTED_ROWS = (
+    ("Box Centers+RPM (Kalman)", "Box centers+RPM",
+     {"0.4": ("—", "15.35/34.85", "—"), "0.8": ("—", "31.16/77.76", "—")}, "Hari Prasanth et al. 2026"),
+    ("Linear extrapolation", "Box centers",
+     {"0.4": ("—", "16.45/32.90", "—"), "0.8": ("—", "37.93/83.32", "—")}, "Hari Prasanth et al. 2026"),
+    ("CNN+Transformer", "EF+Boxes",
+     {"0.4": ("48.46/66.67", "—", "0.284"), "0.8": ("72.85/119.60", "—", "0.206")}, "Magrini et al. 2025"),
+)
+
+
+def quoted_markdown() -> str:
+    """The other systems' published rows, as quoted (their protocols, splits and targets, not ours)."""
+    head = ["Method (quoted)", "Inputs", "400 ms (ADE/FDE)_BB", "400 ms (ADE/FDE)_C", "400 ms mIoU",
+            "800 ms (ADE/FDE)_BB", "800 ms (ADE/FDE)_C", "800 ms mIoU", "Source"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, inputs, cells, source in QUOTED_ROWS:
+        lines.append("| " + " | ".join([name, inputs, *cells["0.4"], *cells["0.8"], source]) + " |")
+    return ("Quoted from their papers, under their own protocols, splits and forecast targets: not comparable "
+            "cell by cell with the rows above, which dronecast measured on one set of windows (docs/peers.md).\n\n"
+            + "\n".join(lines) + "\n")
+
+
 def _metric_cells(m: dict) -> list[str]:
     return [f"{m['ade_bb_px']:.2f}/{m['fde_bb_px']:.2f}", f"{m['ade_center_px']:.2f}/{m['fde_center_px']:.2f}",
             f"{m['miou']:.3f}"]
