@@ -74,3 +74,19 @@ def test_short_training_beats_last_four_and_reloads(parts, name, tmp_path):
     assert torch.equal(predict(load_model(run)[0], test), pred)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert len(lines) == EPOCHS + 1 and all(np.isfinite(x.get("train_loss", 0.0)) for x in lines)
+
+
+def test_trains_on_real_annotations_and_rpm_needs_events(sample, tmp_path, capsys):
+    """FRED's box-only baselines train on the real sample's annotations through the CLI (both
+    recordings listed for training, so that train-eval holds one); the RPM row asks for events,
+    which that root does not have, and says so in one line."""
+    from conftest import make_root
+    from dronecast.cli import main
+
+    real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[132])
+    assert main(["train", "--model", "transformer", "--data", str(real_root), "--out", str(tmp_path / "run"),
+                 "--epochs", "1", "--horizon", "0.4"]) == 0
+    assert "Transformer (FRED's)" in capsys.readouterr().out
+    assert main(["baselines", "--data", str(real_root), "--rpm"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no event file" in err[0]

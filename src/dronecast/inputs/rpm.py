@@ -171,13 +171,19 @@ def window_rpm(folders: dict[int, Path], windows, config: RPMConfig = RPMConfig(
     """[N,S] RPM at the S history labels of each window (NaN where no interval was seen). Windows
     share labels, so each distinct (recording, track, time) is estimated once; ``folders`` maps a
     recording id to its folder (:func:`dronecast.fred.layout.find_recordings`)."""
+    from dronecast.fred.events import find_event_file
     from dronecast.outputs import worker_pool
 
+    recordings = sorted(set(windows.recording.tolist()))
+    missing = [rec for rec in recordings if find_event_file(folders[rec]) is None]
+    if missing:  # said before any work starts
+        raise DronecastError(f"propeller RPM reads events, and recording(s) {', '.join(map(str, missing))} have no "
+                             "event file (Event/events.raw, events.hdf5 or output_events.npz)", folders[missing[0]])
     n, s = windows.history_t_s.shape
     t_us = windows.anchor_t_us[:, None] + np.rint(windows.history_t_s * 1e6).astype(np.int64)
     out = np.full((n, s), np.nan)
     jobs, places = [], {}
-    for rec in sorted(set(windows.recording.tolist())):
+    for rec in recordings:
         mine = np.flatnonzero(windows.recording == rec)
         keys = np.stack([np.repeat(windows.track[mine], s), t_us[mine].ravel()], 1)
         unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
