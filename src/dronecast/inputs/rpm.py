@@ -30,8 +30,6 @@ from tqdm import tqdm
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 
-EVENT_BLOCK_US = 1_000_000  # labels whose events are read at once
-
 
 @dataclass(frozen=True)
 class RPMConfig:
@@ -144,20 +142,16 @@ def label_rpm(folder: str | Path, anchor_t_us: np.ndarray, boxes: np.ndarray, co
     """[K] RPM of labels of one recording folder: their times [K] (µs, label clock) and normalized
     boxes [K,4] (cx, cy, w, h); the events are read in one-second blocks (memory bounded by a block)."""
     from dronecast.fred.events import RecordingEvents  # the readers load only when events are read
+    from dronecast.inputs.prepare import EVENT_BLOCK_US, anchor_blocks
 
     events = RecordingEvents(folder, clock)
     b = np.asarray(boxes, dtype=np.float64) * [SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX]
     corners = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2], 1)
-    out = np.full(len(anchor_t_us), np.nan)
-    order = np.argsort(anchor_t_us, kind="stable")
-    t = np.asarray(anchor_t_us, dtype=np.int64)[order]
-    start = 0
-    while start < len(t):
-        end = int(np.searchsorted(t, t[start] + EVENT_BLOCK_US, side="left"))
-        rows = order[start:end]
-        ev = events.window(int(t[start]) - config.window_us, int(t[end - 1]))
-        out[rows] = estimate_rpm(ev.x, ev.y, ev.p, ev.t_us, corners[rows], anchor_t_us[rows], config)
-        start = end
+    t_us = np.asarray(anchor_t_us, dtype=np.int64)
+    out = np.full(len(t_us), np.nan)
+    for rows in anchor_blocks(t_us, EVENT_BLOCK_US):
+        ev = events.window(int(t_us[rows].min()) - config.window_us, int(t_us[rows].max()))
+        out[rows] = estimate_rpm(ev.x, ev.y, ev.p, ev.t_us, corners[rows], t_us[rows], config)
     return out
 
 

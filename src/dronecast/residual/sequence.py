@@ -70,8 +70,9 @@ class SequenceForecaster(nn.Module):
     @torch.no_grad()
     def fit_input_scaling(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
                           future_boxes: torch.Tensor | None = None) -> None:
-        """Standardize the tokens, and scale the heads' offsets, by their spread over training windows
-        (scales at least :data:`dronecast.residual.model.SCALE_FLOOR` × their mean spread)."""
+        """Standardize the tokens by their spread over training windows (scales at least
+        :data:`dronecast.residual.model.SCALE_FLOOR`), and scale the heads' offsets by theirs (at
+        least SCALE_FLOOR × their mean spread: the final box's offset is always zero)."""
         history_boxes, history_t_s = history_boxes.to(self.token_shift), history_t_s.to(self.token_shift)
         tokens = self._tokens(history_boxes, history_t_s).reshape(-1, 5)
         self.token_shift.copy_(tokens.mean(0))
