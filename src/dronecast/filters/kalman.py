@@ -59,6 +59,19 @@ def channel_gains(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> torc
     Step 0 updates the initial covariance with the first box; step j >= 1 predicts over
     dt_s[:, j-1] and updates. Covariance update in Joseph form.
     """
+    return channel_filter(dt_s, log_std, model)[0]
+
+
+def process_covariance(dt_s: torch.Tensor, proc: torch.Tensor) -> torch.Tensor:
+    """Q [G,4,n,n] of one prediction over Δt [G]: the position std is per second (× Δt), the rest per step."""
+    scale = torch.ones(len(dt_s), proc.shape[-1], dtype=dt_s.dtype, device=dt_s.device)
+    scale[:, 0] = dt_s
+    return torch.diag_embed((proc[None] * scale[:, None, :]) ** 2)
+
+
+def channel_filter(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gains K [G,4,S,n] and the filtered covariance P [G,4,n,n] after the last box, of the channel
+    filters for G Δt sequences dt_s [G,S-1] (see :func:`channel_gains`)."""
     init, proc, meas = channel_noise(log_std.to(dt_s), model)
     order = init.shape[-1]
     n_groups, n_steps = dt_s.shape[0], dt_s.shape[1] + 1
@@ -68,17 +81,13 @@ def channel_gains(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> torc
     gains = []
     for j in range(n_steps):
         if j > 0:
-            dt = dt_s[:, j - 1]
-            F = transition(dt, order)[:, None]  # [G,1,n,n]
-            scale = torch.ones(n_groups, order, dtype=dt.dtype, device=dt.device)
-            scale[:, 0] = dt
-            Q = torch.diag_embed((proc[None] * scale[:, None, :]) ** 2)  # [G,4,n,n]
-            P = F @ P @ F.transpose(-1, -2) + Q
+            F = transition(dt_s[:, j - 1], order)[:, None]  # [G,1,n,n]
+            P = F @ P @ F.transpose(-1, -2) + process_covariance(dt_s[:, j - 1], proc)
         K = P[..., :, 0] / (P[..., 0, 0] + r2)[..., None]  # [G,4,n]
         IKH = eye - K[..., :, None] * eye[0]
         P = IKH @ P @ IKH.transpose(-1, -2) + r2[..., None, None] * (K[..., :, None] * K[..., None, :])
         gains.append(K)
-    return torch.stack(gains, 2)
+    return torch.stack(gains, 2), P
 
 
 def _history_steps(history_t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -34,6 +34,13 @@ def filter_history_full(
     history_boxes: torch.Tensor, history_t_s: torch.Tensor, params: KalmanParams, log_std: torch.Tensor | None = None
 ) -> torch.Tensor:
     """Oracle filter: the full state [N, 4n] after the history, with 4n×4n matrices throughout."""
+    return filter_full(history_boxes, history_t_s, params, log_std)[0]
+
+
+def filter_full(
+    history_boxes: torch.Tensor, history_t_s: torch.Tensor, params: KalmanParams, log_std: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Oracle filter: the full state [N, 4n] and its covariance [N, 4n, 4n] after the history."""
     n_win, n_steps = history_boxes.shape[:2]
     dtype = history_boxes.dtype
     if log_std is None:
@@ -60,7 +67,26 @@ def filter_history_full(
         IKH = eye - K @ H
         P = IKH @ P @ IKH.transpose(1, 2) + K @ R @ K.transpose(1, 2)
         x = torch.cat([x[:, :4].clamp(0.0, 1.0), x[:, 4:]], 1)
-    return x
+    return x, P
+
+
+def forecast_covariance_full(P: torch.Tensor, future_t_s: torch.Tensor, params: KalmanParams,
+                             log_std: torch.Tensor | None = None) -> torch.Tensor:
+    """Oracle predictive covariance of the measured box [N,T,4,4]: the full covariance P [N,4n,4n]
+    rolled forward (F P Fᵀ + Q) to future times relative to the last box [N,T], plus R."""
+    if log_std is None:
+        log_std = params.log_std(P.dtype).to(P.device)
+    _, proc, scaled, meas = full_model(params, log_std)
+    out = []
+    prev = torch.zeros_like(future_t_s[:, 0])
+    for k in range(future_t_s.shape[1]):
+        dt = future_t_s[:, k] - prev
+        prev = future_t_s[:, k]
+        F = block_transition(transition(dt, params.order))
+        std = torch.where(scaled, proc * dt[:, None], proc)
+        P = F @ P @ F.transpose(1, 2) + torch.diag_embed(std**2)
+        out.append(P[:, :4, :4] + torch.diag(meas**2))
+    return torch.stack(out, 1)
 
 
 def forecast_full(state: torch.Tensor, future_t_s: torch.Tensor, order: int) -> torch.Tensor:
