@@ -8,13 +8,24 @@ import torch
 
 from dronecast.constants import LABEL_PERIOD_S
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.filters.rpm_kalman import CENTRE_START, centre_forecast, filter_centres, rpm_modulation
+from dronecast.filters.rpm_kalman import (
+    CENTRE_START,
+    centre_forecast,
+    centre_forecast_std,
+    filter_centres,
+    rpm_modulation,
+)
 
 PRESET_CV = FRED_PAPER_CV.values()
 
 
 def reference_centre_filter(boxes, t_s, params, alpha):
     """Textbook 4-state Kalman filter [cx, cy, vx, vy] with full matrices (one window)."""
+    return reference_centre_covariance(boxes, t_s, params, alpha)[0]
+
+
+def reference_centre_covariance(boxes, t_s, params, alpha):
+    """The reference filter's state and covariance P [4,4] after the last box."""
     ip, iv, qp, qv, rp, rv = (params.initial_pos_std, params.initial_vel_std, params.process_pos_std,
                               params.process_vel_std, params.measurement_pos_std, params.measurement_vel_std)
     c = boxes[:, :2]
@@ -35,7 +46,29 @@ def reference_centre_filter(boxes, t_s, params, alpha):
         K = P @ np.linalg.inv(P + R)
         x = x + K @ (z - x)
         P = (np.eye(4) - K) @ P @ (np.eye(4) - K).T + K @ R @ K.T
-    return x
+    return x, P
+
+
+def test_forecast_std_equals_the_reference_covariance_rolled_forward():
+    rng = np.random.default_rng(4)
+    n, s = 4, 13
+    t = np.cumsum(rng.uniform(0.02, 0.05, (n, s)), 1)
+    t -= t[:, -1:]
+    boxes = np.concatenate([0.5 + rng.normal(0, 0.01, (n, s, 2)), np.full((n, s, 2), 0.05)], -1)
+    alpha = rng.uniform(0.5, 3.0, (n, s))
+    ft = np.cumsum(rng.uniform(0.02, 0.05, (n, 6)), 1)
+    p = CENTRE_START
+    std = centre_forecast_std(*(torch.from_numpy(a) for a in (boxes, t, ft)), p, torch.from_numpy(alpha)).numpy()
+    assert np.isnan(std[..., 2:]).all()  # the size is held, not modelled
+    for i in range(n):
+        P = reference_centre_covariance(boxes[i], t[i], p, alpha[i])[1]
+        prev = 0.0
+        for k in range(ft.shape[1]):
+            dt, prev = ft[i, k] - prev, ft[i, k]
+            F = np.eye(4)
+            F[0, 2] = F[1, 3] = dt
+            P = F @ P @ F.T + np.diag([(p.process_pos_std * dt) ** 2] * 2 + [p.process_vel_std**2] * 2)
+            np.testing.assert_allclose(std[i, k, :2], np.sqrt(np.diag(P)[:2] + p.measurement_pos_std**2), rtol=1e-9)
 
 
 def test_filter_equals_the_reference_with_and_without_modulation():

@@ -12,8 +12,14 @@ from __future__ import annotations
 
 import torch
 
-from dronecast.filters.kalman import _history_steps, _rows_shared, channel_filter, channel_noise, process_covariance
-from dronecast.filters.kalman import transition
+from dronecast.filters.kalman import (
+    _history_steps,
+    _rows_shared,
+    channel_filter,
+    channel_noise,
+    process_covariance,
+    transition,
+)
 from dronecast.filters.params import KalmanParams
 
 

@@ -48,6 +48,12 @@ def filter_centres(history_boxes: torch.Tensor, history_t_s: torch.Tensor, param
     """Final filtered [N,2,2] state (axis, (position, velocity)) from history [N,S,4], [N,S] (s).
     ``alpha`` [N,S]: α_v of each step (entry k scales the prediction into box k; None: 1);
     ``log_std``: the parameters as a log tensor (for fitting; overrides ``params``)."""
+    return centre_filter(history_boxes, history_t_s, params, alpha, log_std)[0]
+
+
+def centre_filter(history_boxes: torch.Tensor, history_t_s: torch.Tensor, params: CentreKalmanParams,
+                  alpha: torch.Tensor | None = None, log_std: torch.Tensor | None = None):
+    """:func:`filter_centres` with the filtered covariance: (state [N,2,2], (P00, P01, P11) each [N,2])."""
     std = (log_std if log_std is not None else params.log_std(history_boxes.dtype)).to(history_boxes).exp()
     ip, iv, qp, qv, rp, rv = std
     c = history_boxes[..., :2]  # [N,S,2]
@@ -79,7 +85,7 @@ def filter_centres(history_boxes: torch.Tensor, history_t_s: torch.Tensor, param
         p00 = m00 * a00 + m01 * a01 + g00**2 * rp**2 + g01**2 * rv**2
         p01 = m00 * a10 + m01 * a11 + g00 * g10 * rp**2 + g01 * g11 * rv**2
         p11 = m10 * a10 + m11 * a11 + g10**2 * rp**2 + g11**2 * rv**2
-    return x
+    return x, (p00, p01, p11)
 
 
 def centre_forecast(history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
@@ -92,6 +98,24 @@ def centre_forecast(history_boxes: torch.Tensor, history_t_s: torch.Tensor, futu
     centre = x[:, None, :, 0] + lead * x[:, None, :, 1]
     size = history_boxes[:, -1:, 2:].expand(-1, future_t_s.shape[1], -1)
     return torch.cat([centre, size], -1).clamp(0.0, 1.0)
+
+
+def centre_forecast_std(history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
+                        params: CentreKalmanParams, alpha: torch.Tensor | None = None) -> torch.Tensor:
+    """Standard deviations [N,T,4] of the future centres under the filter's own model (the filtered
+    covariance rolled forward step by step with α_v = 1, plus the centre's measurement noise); NaN
+    for the size, which the filter does not model."""
+    _, (p00, p01, p11) = centre_filter(history_boxes, history_t_s, params, alpha)
+    _, _, qp, qv, rp, _ = params.log_std(history_boxes.dtype).to(history_boxes).exp()
+    lead = future_t_s - history_t_s[:, -1:]
+    dt = torch.diff(lead, dim=1, prepend=torch.zeros_like(lead[:, :1]))[..., None]
+    out = []
+    for k in range(lead.shape[1]):
+        d = dt[:, k]
+        p00, p01, p11 = p00 + 2 * d * p01 + d**2 * p11 + (qp * d) ** 2, p01 + d * p11, p11 + qv**2
+        out.append(torch.sqrt(p00 + rp**2))
+    centre = torch.stack(out, 1) if out else p00.new_zeros(len(p00), 0, 2)
+    return torch.cat([centre, torch.full_like(centre, float("nan"))], -1)
 
 
 def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams = CENTRE_START,
