@@ -9,6 +9,7 @@ import pytest
 
 from dronecast.cli import main
 from dronecast.evaluation import baseline_forecasters, evaluate
+from dronecast.uncertainty import SCORES
 from dronecast.filters.params import PRESETS
 from dronecast.windows import split_windows
 from reference import kalman_forecast_reference, last_four_reference, metrics_reference, reference_windows
@@ -46,7 +47,7 @@ def test_evaluate_equals_reference(real_root, reference_results):
     ours = evaluate(baseline_forecasters(PRESETS["fred-paper"]), windows, (0.4, 0.8))
     for label, by_method in reference_results.items():
         for method, ref in by_method.items():
-            got = {k: v for k, v in ours[label][method].items() if k != "curves"}
+            got = {k: v for k, v in ours[label][method].items() if k in ref}
             assert got == pytest.approx(ref, rel=1e-9), (label, method)
 
 
@@ -61,9 +62,13 @@ def test_cli_json(real_root, reference_results, tmp_path, capsys):
     for label in data:
         assert set(data[label]) == {"cv_kalman", "ca_kalman", "centre_kalman", "last_four"}
         for method, metrics in data[label].items():
-            assert set(metrics) == {"ade_bb_px", "fde_bb_px", "ade_center_px", "fde_center_px", "miou", "windows"}
+            point = {"ade_bb_px", "fde_bb_px", "ade_center_px", "fde_center_px", "miou", "windows"}
+            # one train recording, so no train-eval to calibrate on: the box filters give their own spread,
+            # last-four none and the centre filter none for the size
+            spread = set() if method in ("last_four", "centre_kalman") else set(SCORES) | {"reliability"}
+            assert set(metrics) == point | spread
             if method != "centre_kalman":  # the reference implements the box filters (tests/test_rpm_kalman.py: the centre one)
-                assert metrics == pytest.approx(reference_results[label][method], rel=1e-9)
+                assert {k: metrics[k] for k in point} == pytest.approx(reference_results[label][method], rel=1e-9)
     curves = json.loads((tmp_path / "res" / "baselines_curves.json").read_text())
     assert len(curves["0.8"]["cv_kalman"]["center_px"]) == 24
     assert curves["0.8"]["cv_kalman"]["center_px"][-1] == pytest.approx(data["0.8"]["cv_kalman"]["fde_center_px"])

@@ -80,9 +80,11 @@ def _print_report(report) -> None:
 
 
 def _print_results(results: dict, json_out: Path | None) -> None:
-    from dronecast.report.tables import table1_markdown
+    from dronecast.report.tables import table1_markdown, uncertainty_markdown
 
     print(table1_markdown(results))
+    if any("nll_center" in m for by_method in results.values() for m in by_method.values()):
+        print(uncertainty_markdown(results))
     if json_out:
         print(f"results written to {json_out}")
 
@@ -102,10 +104,26 @@ def cmd_baselines(args: argparse.Namespace) -> None:
         if "rpm" not in kalman:
             raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
                                  "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
-        forecasters["rpm_kalman"] = rpm_forecasts(args.data, windows, kalman["rpm"])
-    results = score(forecasters, windows, tuple(args.horizons), args.json)
+    held_out, note = _calibration_windows(args)
+    if args.rpm:
+        forecasters["rpm_kalman"] = rpm_forecasts(args.data, windows, kalman["rpm"], held_out=held_out)
+    results = score(forecasters, windows, tuple(args.horizons), args.json, held_out)
     _print_results(results, args.json)
+    if note:
+        print(f"dronecast: {note}", file=sys.stderr)
     _print_report(report)
+
+
+def _calibration_windows(args: argparse.Namespace):
+    """(train-eval windows to calibrate the uncertainty on when scoring the test part, else None; a
+    note saying why there are none)."""
+    if args.split != "test":
+        return None, (f"scoring {args.split}: the uncertainty is the filters' own, not calibrated (calibration uses "
+                      "train-eval and applies to test)")
+    try:
+        return _windows(args, "train-eval")[0], None
+    except DronecastError as exc:
+        return None, f"the uncertainty is the filters' own, not calibrated: {exc}"
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:

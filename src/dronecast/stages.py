@@ -18,6 +18,7 @@ Each takes its configuration and returns what it wrote or computed; none prints 
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -32,7 +33,7 @@ from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predic
 from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.diagnostics.subsets import save_subset
 from dronecast.errors import DronecastError
-from dronecast.evaluation import Forecaster, baseline_forecasters, evaluate, horizon_steps
+from dronecast.evaluation import Forecaster, baseline_forecasters, calibrate_forecasters, evaluate, horizon_steps
 from dronecast.filters.fit import fit_kalman_noise
 from dronecast.filters.params import (
     CENTRE_MODELS,
@@ -42,7 +43,7 @@ from dronecast.filters.params import (
     load_kalman_params,
     save_kalman_params,
 )
-from dronecast.filters.rpm_kalman import centre_forecast, fit_centre_kalman, rpm_modulation
+from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, fit_centre_kalman, rpm_modulation
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.rpm import window_rpm
 from dronecast.outputs import write_json
@@ -50,7 +51,9 @@ from dronecast.report.figures import acceleration_fields, realism_figure
 from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.train import load_model, predict, train_model
+from dronecast.residual.scale import fit_run_uncertainty, has_uncertainty, predict_distribution
+from dronecast.residual.train import load_model, rank_device, train_model
+from dronecast.uncertainty import fit_calibration
 from dronecast.windows import SplitConfig, Windows, recording_windows
 
 
@@ -115,26 +118,48 @@ def _history_rpm(root: Path | None, windows: Windows, progress: bool) -> np.ndar
     return window_rpm(find_recordings(root), windows, progress=progress)
 
 
-def rpm_forecasts(root: Path, windows: Windows, params: CentreKalmanParams, progress: bool = True) -> torch.Tensor:
-    """Forecasts [N,T,4] of the RPM-modulated centre filter for ``windows`` (all their future steps),
-    the RPM estimated from the events in each history box of ``root``'s recordings."""
-    alpha = rpm_modulation(_history_rpm(root, windows, progress), windows.history_t_s)
-    hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in
-                  (windows.history_boxes, windows.history_t_s, windows.future_t_s))
-    with torch.no_grad():
-        return centre_forecast(hb, ht, ft, params, alpha)
+def rpm_forecasts(root: Path, windows: Windows, params: CentreKalmanParams, progress: bool = True,
+                  held_out: Windows | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forecasts of the RPM-modulated centre filter for ``windows`` (all their future steps), the
+    RPM estimated from the events in each history box of ``root``'s recordings: (boxes [N,T,4],
+    std [N,T,4]). The std is the filter's own for the centre, NaN for the held size; with
+    ``held_out`` windows (train-eval) it is calibrated on them, and complete."""
+    def forecast(w: Windows) -> tuple[torch.Tensor, torch.Tensor]:
+        alpha = rpm_modulation(_history_rpm(root, w, progress), w.history_t_s)
+        hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (w.history_boxes, w.history_t_s, w.future_t_s))
+        with torch.no_grad():
+            return centre_forecast(hb, ht, ft, params, alpha), centre_forecast_std(hb, ht, ft, params, alpha)
+
+    mean, std = forecast(windows)
+    if held_out is None:
+        return mean, std
+    held = held_out.horizon(windows.future_boxes.shape[1])
+    held_mean, held_std = forecast(held)
+    calibration = fit_calibration(held_mean, torch.from_numpy(np.ascontiguousarray(held.future_boxes)), held_std)
+    return mean, calibration.apply(std, mean)
 
 
 def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizons_s: tuple[float, ...],
-          json_out: Path | None = None) -> dict[str, dict[str, dict]]:
-    """Metrics of every forecaster (a function or its forecasts [N,T,4]) on the same windows, per
-    horizon and method; with ``json_out``, written there and the per-step curves beside it
-    (``<stem>_curves.json``). Returns the metrics without the curves."""
+          json_out: Path | None = None, held_out: Windows | None = None) -> dict[str, dict[str, dict]]:
+    """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
+    windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
+    uncertainty is calibrated on them first (:func:`dronecast.evaluation.calibrate_forecasters`).
+    With ``json_out``, the metrics are written there, the per-step curves beside it
+    (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``). Returns the
+    metrics without the curves."""
+    calibrations = {}
+    if held_out is not None:
+        steps = max(horizon_steps(h) for h in horizons_s)
+        forecasters, calibrations = calibrate_forecasters(forecasters, held_out, steps)
     results = evaluate(forecasters, windows, horizons_s)
     curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
     if json_out is not None:
         write_json(json_out, results)
         write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
+        if calibrations:
+            used = {"recordings": sorted({int(r) for r in held_out.recording})}
+            write_json(json_out.with_name(json_out.stem + "_calibration.json"),
+                       {name: c.as_dict() | used for name, c in calibrations.items()})
     return results
 
 
@@ -153,8 +178,14 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
         print(f"training {row} ({horizon_s:g} s) on {len(train)} windows, checkpoint selection on {len(held)}",
               flush=True)
     described = source.as_dict() | {"kalman_params": kalman_params, "subset": str(subset) if subset else None}
-    return train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
+    best = train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
                        progress=progress, force=force)
+    if int(os.environ.get("RANK", "0")) == 0 and "ade_center_px" in best and not has_uncertainty(run):
+        if progress:
+            print(f"fitting the uncertainty of {row} ({horizon_s:g} s): scale head on train, calibration on "
+                  "train-eval", flush=True)
+        fit_run_uncertainty(run, train, held, rank_device(device))
+    return best
 
 
 def run_horizon_s(desc: dict) -> float:
@@ -165,13 +196,17 @@ def run_horizon_s(desc: dict) -> float:
 def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
              device: str = "cpu") -> dict[str, dict]:
     """A trained run's best checkpoint beside the baselines (with the run's filter parameters) on the
-    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon."""
+    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon. The run's
+    uncertainty is its own calibrated one; on the test part the baselines' is calibrated on the
+    run's train-eval windows, elsewhere it is the filters' raw spread."""
     model, desc = load_model(run)
     horizon = run_horizon_s(desc)
-    data = DataSource.from_dict(desc["source"]).load(model.config, part, horizon, subset)
-    forecasters = {model.config.name: predict(model, data, device)}
+    source = DataSource.from_dict(desc["source"])
+    data = source.load(model.config, part, horizon, subset)
+    forecasters = {model.config.name: predict_distribution(run, data, device)}
     forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
-    return score(forecasters, data.windows, (horizon,), json_out)[f"{horizon:g}"]
+    held_out = source.load(model.config, "train-eval", horizon).windows if part == "test" else None
+    return score(forecasters, data.windows, (horizon,), json_out, held_out)[f"{horizon:g}"]
 
 
 def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),

@@ -23,7 +23,8 @@ from dronecast.filters.params import load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.train import load_model, predict, run_finished
+from dronecast.residual.scale import predict_distribution
+from dronecast.residual.train import load_model, run_finished
 from dronecast.stages import DataSource, rpm_forecasts, score, train_row
 from dronecast.windows import SplitConfig, Windows
 
@@ -61,7 +62,7 @@ class Experiment:
     def __post_init__(self) -> None:
         self.root, self.out = Path(self.root), Path(self.out)
         self.kalman = load_kalman_params(self.config.kalman_params)
-        self._predictions: dict[tuple, tuple[torch.Tensor, Windows]] = {}
+        self._predictions: dict[tuple, tuple[tuple[torch.Tensor, torch.Tensor], Windows]] = {}
         self.images = tuple(sorted({ResidualConfig.from_name(r).image for r in self.config.rows} - {None}))
         self.prepared = self.out / "prepared" if self.images else None
 
@@ -102,31 +103,35 @@ class Experiment:
         return load_model(run)[0]
 
     def predictions(self, row: str, horizon: float, training: str = "canonical",
-                    test_subset: Path | None = None) -> torch.Tensor:
-        """Forecasts [N,T,4] of a trained run on the scored test windows (or a subset of them),
-        computed once per run: a subset's forecasts are rows of the whole test split's."""
+                    test_subset: Path | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forecasts (boxes [N,T,4], calibrated std [N,T,4]) of a trained run on the scored test
+        windows (or a subset of them), computed once per run: a subset's are rows of the whole
+        test split's."""
         key = (row, horizon, training)
         if key not in self._predictions:
             run = self.run_dir(row, horizon, training)
             if not run_finished(run):
                 raise DronecastError(f"run {row} {horizon:g} s ({training}) has not finished training", run)
             test = self.data(row, "test", horizon, scored=True)
-            self._predictions[key] = (predict(load_model(run)[0], test, self.config.device), test.windows)
+            self._predictions[key] = (predict_distribution(run, test, self.config.device), test.windows)
         full, windows = self._predictions[key]
         if test_subset is None:
             return full
         # the scored windows already lack those without inputs: the subset's other windows
-        mask = subset_mask(test_subset, windows, self.root, self.config.split.split, "test", strict=False)
-        return full[torch.from_numpy(mask)]
+        mask = torch.from_numpy(subset_mask(test_subset, windows, self.root, self.config.split.split, "test",
+                                            strict=False))
+        return full[0][mask], full[1][mask]
 
     def score(self, runs: dict[str, str], horizon: float, test_subset: Path | None = None,
               baselines: tuple[str, ...] = BASELINES, kalman: dict | None = None) -> dict[str, dict]:
         """Metrics of trained runs (row → training they had) and of the named baselines (filters
-        with ``kalman``'s parameters, by default the experiment's) on the test windows, or a subset."""
+        with ``kalman``'s parameters, by default the experiment's) on the test windows, or a subset;
+        every row's uncertainty calibrated on the scored train-eval windows."""
         windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
+        held_out = self.data("mlp", "train-eval", horizon, scored=True).windows
         predictions = {row: self.predictions(row, horizon, training, test_subset) for row, training in runs.items()}
         kalman = kalman or self.kalman
         chosen = {k: f for k, f in baseline_forecasters(kalman).items() if k in baselines}
         if "rpm_kalman" in baselines and "rpm" in kalman and self.prepared is not None:  # it reads the events
-            chosen["rpm_kalman"] = rpm_forecasts(self.root, windows, kalman["rpm"], self.progress)
-        return score({**chosen, **predictions}, windows, (horizon,))[f"{horizon:g}"]
+            chosen["rpm_kalman"] = rpm_forecasts(self.root, windows, kalman["rpm"], self.progress, held_out)
+        return score({**chosen, **predictions}, windows, (horizon,), held_out=held_out)[f"{horizon:g}"]

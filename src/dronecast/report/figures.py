@@ -202,3 +202,29 @@ def realism_figure(path: str | Path, samples: dict[str, dict[str, np.ndarray]], 
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def reliability_diagram(path: str | Path, by_horizon: dict[str, dict], title: str) -> Path:
+    """A reliability diagram: for each horizon (``{"0.4": {"levels": [...], "center": [...]}}``), the
+    share of true future centres inside the nominal p-region of the forecast against p, all steps
+    pooled; on the diagonal the regions mean what they say, above it they are too wide."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=120)
+    ax.plot([0, 1], [0, 1], color="grey", linewidth=0.8, linestyle="--", label="calibrated")
+    for (h, rel), colour in zip(sorted(by_horizon.items(), key=lambda kv: float(kv[0])), ("#3b6fd8", "#d8553b"),
+                                strict=False):
+        ax.plot(rel["levels"], rel["center"], "o-", color=colour, markersize=3.5, linewidth=1.4,
+                label=f"{float(h) * 1000:.0f} ms horizon")
+    ax.axvline(0.9, color="#2bb34b", linewidth=0.6, alpha=0.6)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("nominal level of the centre region")
+    ax.set_ylabel("share of true centres inside")
+    ax.set_title(title, fontsize=9, loc="left")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

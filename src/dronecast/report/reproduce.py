@@ -37,7 +37,7 @@ from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import BASELINES, PEER_BASELINES, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import forecast_examples, model_inputs
-from dronecast.report.table1 import SCALES, write_table1
+from dronecast.report.table1 import SCALES, diagrams_markdown, write_table1
 from dronecast.report.tables import (
     METHOD_ROWS,
     quoted_markdown,
@@ -45,6 +45,7 @@ from dronecast.report.tables import (
     relative_markdown,
     table1_markdown,
     table2_markdown,
+    uncertainty_markdown,
 )
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.train import run_finished
@@ -141,7 +142,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     bar.begin(2, "Table 1")
     table1 = {f"{h:g}": exp.score({r: train(r, h) for r in config.rows}, h, baselines=BASELINES + PEER_BASELINES)
               for h in config.horizons}
-    write_table1(out, table1)
+    diagrams = write_table1(out, table1)
     bar.begin(3, "decorrelation")
     subsets = {part: _subsets(root, out, config, part) for part in ("train", "test")}
     bar.begin(4, "motion priors (Table 2, Figure 3)")
@@ -175,7 +176,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     figures = _figures(root, out, exp, config, dataset)
     claims = table1_claims(table1) + table2_claims(table2) + table3_claims(table3) + table4_claims(table4)
     (out / "claims.md").write_text(claims_markdown(claims, dataset))
-    return _report(out, scale, dataset, table1, table2, figures)
+    return _report(out, scale, dataset, table1, table2, figures, diagrams)
 
 
 def _run_label(row: str, h: float, training: str) -> str:
@@ -273,7 +274,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     horizon = max(config.horizons)
     row = next((r for r in ("cnn-cstr", "cnn-ef", "mlp", "linear") if r in config.rows), config.rows[0])
     test = exp.data(row, "test", horizon, scored=True)
-    residual = exp.predictions(row, horizon).double()
+    residual = exp.predictions(row, horizon)[0].double()
     w = test.windows
     hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a)) for a in
                       (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
@@ -317,7 +318,8 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     return figures
 
 
-def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, figures: dict) -> Path:
+def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, figures: dict,
+            diagrams: dict[str, Path]) -> Path:
     synthetic = dataset != "FRED"
     parts = [
         f"# Residual Kalman Dynamics on {dataset} — reproduction report", "",
@@ -327,6 +329,11 @@ def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, fig
         "tables are beside this file (`table*.tex`).", "",
         "## The paper's claims on these measurements", "", (out / "claims.md").read_text(),
         f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1), quoted_markdown(),
+        f"## Table 1's companion — {dataset}: how sure each row is", "",
+        "Every row's predictive spread (the filters' own covariance, the learned rows' scale head, last-four's "
+        "train-eval errors), calibrated on train-eval and scored on the same test windows (docs/uncertainty.md). "
+        "Reliability diagrams: the share of true centres inside each nominal region.", "",
+        uncertainty_markdown(table1), diagrams_markdown(diagrams, out),
         f"## Table 2 — {dataset}: motion-prior predictability before → after decorrelation", "",
         table2_markdown(table2),
         f"## Table 3 — {dataset}: trained on the decorrelated half vs the random half (canonical test)", "",

@@ -12,7 +12,8 @@ from pathlib import Path
 
 from dronecast.outputs import output_folder, write_json
 from dronecast.report.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
-from dronecast.report.tables import quoted_markdown, table1_latex, table1_markdown
+from dronecast.report.figures import reliability_diagram
+from dronecast.report.tables import METHOD_ROWS, quoted_markdown, table1_latex, table1_markdown, uncertainty_markdown
 from dronecast.windows import SplitConfig, split_windows
 
 __all__ = ["PEER_ROWS", "ROWS", "SCALES", "run_table1", "scaled"]
@@ -25,7 +26,7 @@ SCALES = {
 }
 
 
-OWNED = ("prepared", "runs", "results.json", "table1.md", "table1.tex")  # what table1 writes
+OWNED = ("prepared", "runs", "results.json", "table1.md", "table1.tex", "figures")  # what table1 writes
 
 
 def run_table1(root: str | Path, out: str | Path, config: ExperimentConfig = ExperimentConfig(),
@@ -49,10 +50,29 @@ def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | 
     return results
 
 
-def write_table1(out: Path, results: dict) -> None:
+def write_table1(out: Path, results: dict) -> dict[str, Path]:
+    """results.json, table1.md (with its uncertainty companion and the quoted rows), table1.tex and a
+    reliability diagram per method under figures/; returns {method: diagram path}."""
     write_json(out / "results.json", results)
-    (out / "table1.md").write_text(table1_markdown(results) + "\n" + quoted_markdown())
+    diagrams = reliability_diagrams(out / "figures", results)
+    (out / "table1.md").write_text(table1_markdown(results) + "\n" + uncertainty_markdown(results) + "\n"
+                                   + quoted_markdown() + "\n" + diagrams_markdown(diagrams, out))
     (out / "table1.tex").write_text(table1_latex(results))
+    return diagrams
+
+
+def reliability_diagrams(folder: Path, results: dict) -> dict[str, Path]:
+    """One reliability diagram per method that has an uncertainty: ``folder/reliability_<method>.png``."""
+    methods = [m for m in next(iter(results.values())) if all("reliability" in r.get(m, {}) for r in results.values())]
+    return {m: reliability_diagram(folder / f"reliability_{m}.png",
+                                   {h: r[m]["reliability"] for h, r in results.items()},
+                                   f"{' '.join(METHOD_ROWS.get(m, (m, ''))).strip()}: calibrated on train-eval, "
+                                   "scored on test") for m in methods}
+
+
+def diagrams_markdown(diagrams: dict[str, Path], out: Path) -> str:
+    """The reliability diagrams as Markdown images, relative to ``out``."""
+    return "".join(f"![reliability, {m}]({p.relative_to(out)})\n" for m, p in diagrams.items())
 
 
 def scaled(name: str, **changes) -> ExperimentConfig:

@@ -68,6 +68,32 @@ def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at {SENSOR_WIDTH_PX}×{SENSOR_HEIGHT_PX}.\n"
 
 
+UNCERTAINTY_COLUMNS = (("nll_center", "NLL_C", "{:.2f}"), ("cover50_center", "50 % C", "{:.1%}"),
+                       ("cover90_center", "90 % C", "{:.1%}"), ("cover90_corners", "90 % corners", "{:.1%}"),
+                       ("radius90_center_px", "r90_C px", "{:.1f}"), ("crps_center_px", "CRPS_C px", "{:.2f}"))
+
+
+def uncertainty_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """Table 1's companion: per method and horizon, the NLL of the true centre, the share of true
+    centres inside the 50 / 90 % regions and of corners inside their 90 % intervals, the 90 %
+    region's radius and the CRPS (methods without a complete uncertainty are left out)."""
+    horizons = sorted(results, key=float)
+    methods = [m for m in results[horizons[0]] if "nll_center" in results[horizons[0]][m]]
+    head = ["Method"]
+    for h in horizons:
+        ms = int(round(float(h) * 1000))
+        head += [f"{ms} ms {name}" for _, name, _ in UNCERTAINTY_COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for method in methods:
+        cells = [METHOD_ROWS.get(method, (method, ""))[0]]
+        for h in horizons:
+            cells += [fmt.format(results[h][method][key]) for key, _, fmt in UNCERTAINTY_COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return ("\n".join(lines) + "\n\nUncertainty, calibrated on train-eval: NLL of the true centre (px², lower is "
+            "better); coverage of the nominal 50 / 90 % centre regions and 90 % corner intervals (90 % is the "
+            "target); r90: radius of a circle with the 90 % region's area; CRPS of cx and cy (px).\n")
+
+
 def table1_latex(results: dict[str, dict[str, dict]]) -> str:
     """The same table as a LaTeX tabular in the paper's layout (booktabs)."""
     horizons = sorted(results, key=float)

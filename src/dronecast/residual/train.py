@@ -37,7 +37,8 @@ from dronecast.residual.model import SEQUENCE_VARIANTS, ResidualConfig, Residual
 from dronecast.residual.sequence import PAST_WEIGHT, SequenceForecaster
 
 RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints
-OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json")
+OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json", "scale.pt*",
+         "uncertainty.json*")
 FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
 
 
@@ -301,8 +302,11 @@ def mirror_batch(batch: dict[str, torch.Tensor], flip: np.ndarray) -> dict[str, 
 
 
 def run_finished(run_dir: str | Path) -> bool:
-    """Whether a run folder holds a finished run (its best checkpoint chosen, nothing to resume)."""
-    return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file()
+    """Whether a run folder holds a finished run (its best checkpoint chosen and its uncertainty
+    fitted, :mod:`dronecast.residual.scale`: nothing to resume)."""
+    from dronecast.residual.scale import has_uncertainty
+
+    return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file() and has_uncertainty(run_dir)
 
 
 def _truncate_metrics(path: Path, last_epoch: int) -> None:

@@ -1,0 +1,193 @@
+"""How sure a trained row is: a scale head fitted after training, the row's mean forecasts frozen.
+
+For every learned row (residual and FRED's sequence models alike) a small MLP predicts, per future
+step and box channel, a factor on the CV filter's own predictive std
+(:func:`dronecast.filters.predictive.kalman_forecast_std`, with the run's filter):
+σ = σ_CV · exp(g(φ_h, m − b_last, log σ_CV)), from the history offsets φ_h and the row's own forecast
+offsets m − b_last. Its last layer starts at zero, so the untrained head is the CV filter's spread.
+It is trained on the row's training windows with the Gaussian negative log-likelihood, the epoch
+with the lowest train-eval NLL kept (epoch 0, the CV spread, competes), and then calibrated on
+train-eval (:func:`dronecast.uncertainty.fit_calibration`).
+
+Why a second stage rather than the NLL added to the paper's loss: the means, and so every Table 1
+error figure, stay those of the paper's training; the head fits in seconds for any row, FRED's
+included, and a run trained before it existed gains one without retraining.
+
+A run folder gains ``scale.pt`` (the head) and ``uncertainty.json`` (its per-epoch NLL and the
+calibration); :func:`predict_distribution` gives a run's calibrated forecasts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from dronecast.errors import DronecastError
+from dronecast.filters.params import KalmanParams
+from dronecast.filters.predictive import kalman_forecast_std
+from dronecast.outputs import read_json, write_json
+from dronecast.residual.data import ForecastData, batches
+from dronecast.residual.model import SCALE_FLOOR, history_features
+from dronecast.uncertainty import Calibration, fit_calibration
+
+SCALE_FILE = "scale.pt"
+UNCERTAINTY_FILE = "uncertainty.json"  # written last: a run with it has its uncertainty
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    epochs: int = 8
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    hidden: int = 128
+    history_steps: int = 12
+    seed: int = 0
+
+
+class ScaleHead(nn.Module):
+    """Per-step, per-channel std [B,T,4] of a row's forecasts (normalized units)."""
+
+    def __init__(self, horizon_steps: int, config: ScaleConfig = ScaleConfig()):
+        super().__init__()
+        self.config = config
+        width = config.history_steps * 5 + 2 * horizon_steps * 4
+        self.net = nn.Sequential(nn.Linear(width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, config.hidden),
+                                 nn.ReLU(), nn.Linear(config.hidden, horizon_steps * 4))
+        nn.init.zeros_(self.net[-1].weight)  # start as the CV filter's spread
+        nn.init.zeros_(self.net[-1].bias)
+        self.register_buffer("shift", torch.zeros(width))
+        self.register_buffer("scale", torch.ones(width))
+
+    def features(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, mean: torch.Tensor,
+                 base_std: torch.Tensor) -> torch.Tensor:
+        return torch.cat([history_features(history_boxes, history_t_s, self.config.history_steps),
+                          (mean - history_boxes[:, -1:]).flatten(1), base_std.log().flatten(1)], 1)
+
+    @torch.no_grad()
+    def fit_input_scaling(self, features: torch.Tensor) -> None:
+        self.shift.copy_(features.mean(0))
+        self.scale.copy_(features.std(0).clamp_min(SCALE_FLOOR))
+
+    def forward(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, mean: torch.Tensor,
+                base_std: torch.Tensor) -> torch.Tensor:
+        """history [B,S,4], [B,S]; the row's forecasts [B,T,4] and the CV std [B,T,4] → std [B,T,4]."""
+        x = (self.features(history_boxes, history_t_s, mean, base_std) - self.shift) / self.scale
+        return base_std * torch.exp(self.net(x).view_as(mean).clamp(-8.0, 8.0))
+
+
+def gaussian_nll(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """Mean Gaussian negative log-likelihood per channel, log σ + ½ (e/σ)² (constant dropped)."""
+    return (torch.log(std) + 0.5 * ((true - mean) / std) ** 2).mean()
+
+
+@dataclass
+class _Inputs:
+    history_boxes: torch.Tensor
+    history_t_s: torch.Tensor
+    mean: torch.Tensor
+    base_std: torch.Tensor
+    true: torch.Tensor
+
+    def take(self, index) -> tuple[torch.Tensor, ...]:
+        return tuple(getattr(self, k)[index] for k in ("history_boxes", "history_t_s", "mean", "base_std", "true"))
+
+
+def _inputs(model: nn.Module, data: ForecastData, kalman: KalmanParams, device: str) -> _Inputs:
+    from dronecast.residual.train import predict
+
+    w = data.windows
+    hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)) for a in
+                      (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
+    base = kalman_forecast_std(ht.double(), ft.double(), kalman).float()
+    return _Inputs(hb, ht, predict(model, data, device), base, fb)
+
+
+def _nll(head: ScaleHead, inputs: _Inputs) -> float:
+    with torch.no_grad():
+        hb, ht, mean, base, true = inputs.take(slice(None))
+        return float(gaussian_nll(mean, head(hb, ht, mean, base), true))
+
+
+def fit_scale_head(model: nn.Module, kalman: KalmanParams, train: ForecastData, held: ForecastData,
+                   config: ScaleConfig = ScaleConfig(), device: str = "cpu") -> tuple[ScaleHead, Calibration, dict]:
+    """Train the scale head of a trained row on ``train``, keep the epoch with the lowest ``held``
+    NLL and calibrate it on ``held``. Returns (head, calibration, record of the fit)."""
+    if len(train) == 0 or len(held) == 0:
+        raise DronecastError("the scale head needs train and train-eval windows")
+    torch.manual_seed(config.seed)
+    fit, ev = _inputs(model, train, kalman, device), _inputs(model, held, kalman, device)
+    head = ScaleHead(fit.mean.shape[1], config)
+    head.fit_input_scaling(head.features(fit.history_boxes, fit.history_t_s, fit.mean, fit.base_std))
+    optimizer = torch.optim.AdamW(head.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    history = [{"epoch": 0, "eval_nll": _nll(head, ev)}]
+    best_state, best = {k: v.clone() for k, v in head.state_dict().items()}, history[0]
+    for epoch in range(config.epochs):
+        for index in batches(len(fit.mean), config.batch_size, config.seed, epoch):
+            hb, ht, mean, base, true = fit.take(torch.from_numpy(index))
+            loss = gaussian_nll(mean, head(hb, ht, mean, base), true)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        history.append({"epoch": epoch + 1, "eval_nll": _nll(head, ev)})
+        if history[-1]["eval_nll"] < best["eval_nll"]:
+            best, best_state = history[-1], {k: v.clone() for k, v in head.state_dict().items()}
+    head.load_state_dict(best_state)
+    with torch.no_grad():
+        hb, ht, mean, base, true = ev.take(slice(None))
+        calibration = fit_calibration(mean, true, head(hb, ht, mean, base))
+    return head, calibration, {"config": asdict(config), "epochs": history, "best_epoch": best["epoch"]}
+
+
+def fit_run_uncertainty(run_dir: str | Path, train: ForecastData, held: ForecastData, device: str = "cpu",
+                        config: ScaleConfig = ScaleConfig()) -> dict:
+    """Fit a finished run's scale head and calibration (rank 0 only) and write them into the run
+    folder; returns the record written to ``uncertainty.json``."""
+    from dronecast.residual.train import load_model
+
+    run_dir = Path(run_dir)
+    model, desc = load_model(run_dir)
+    kalman = KalmanParams(model="cv", **desc["kalman"])
+    head, calibration, record = fit_scale_head(model, kalman, train, held, config, device)
+    torch.save({"model": head.state_dict(), "config": asdict(config), "horizon_steps": desc["train"]["horizon_steps"]},
+               run_dir / SCALE_FILE)
+    record["calibration"] = calibration.as_dict()
+    write_json(run_dir / UNCERTAINTY_FILE, record)
+    return record
+
+
+def has_uncertainty(run_dir: str | Path) -> bool:
+    return (Path(run_dir) / UNCERTAINTY_FILE).is_file() and (Path(run_dir) / SCALE_FILE).is_file()
+
+
+def load_scale_head(run_dir: str | Path) -> tuple[ScaleHead, Calibration]:
+    run_dir = Path(run_dir)
+    if not has_uncertainty(run_dir):
+        raise DronecastError("this run has no uncertainty yet (no scale.pt / uncertainty.json): rerun "
+                             "'dronecast train' with --resume to fit it", run_dir)
+    try:
+        state = torch.load(run_dir / SCALE_FILE, map_location="cpu", weights_only=True)
+        head = ScaleHead(int(state["horizon_steps"]), ScaleConfig(**state["config"]))
+        head.load_state_dict(state["model"])
+    except (OSError, RuntimeError, EOFError, ValueError, KeyError, TypeError) as exc:
+        raise DronecastError(f"unreadable scale head ({str(exc).splitlines()[0][:120] or type(exc).__name__})",
+                             run_dir / SCALE_FILE) from None
+    return head, Calibration.from_dict(read_json(run_dir / UNCERTAINTY_FILE)["calibration"])
+
+
+def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = "cpu"
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """A run's forecasts for all windows of ``data``: (boxes [N,T,4], calibrated std [N,T,4]),
+    float32 on the CPU, normalized units."""
+    from dronecast.residual.train import load_model
+
+    loaded, desc = load_model(run_dir)
+    head, calibration = load_scale_head(run_dir)
+    inputs = _inputs(loaded, data, KalmanParams(model="cv", **desc["kalman"]), device)
+    with torch.no_grad():
+        std = head(inputs.history_boxes, inputs.history_t_s, inputs.mean, inputs.base_std)
+    return inputs.mean, calibration.apply(std, inputs.mean)

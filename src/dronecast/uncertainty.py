@@ -1,0 +1,160 @@
+"""Forecast uncertainty: Gaussian predictive boxes, their scores, and post-hoc calibration.
+
+A probabilistic forecast is a pair (mean [N,T,4], std [N,T,4]) in normalized cx, cy, w, h, the four
+channels independent Gaussians (the box filters' predictive covariance is diagonal:
+:mod:`dronecast.filters.predictive`). NaN in ``std`` means the model gives no spread for that
+channel (last-four: none; the centre filters: the size); :func:`fit_calibration` then supplies an
+empirical one, the RMS error of that step and channel on the calibration windows.
+
+Scores per window and future step (:func:`interval_scores`), in px of the 1280×720 frame:
+
+- ``nll_center``: −log density of the true centre under the 2-D Gaussian, log(2π σx σy) + d²/2, with
+  d² = (ex/σx)² + (ey/σy)² (density per px²);
+- ``cover50_center``, ``cover90_center``: the true centre inside the 50 / 90 % ellipse, d² ≤ −2 ln(1 − p);
+- ``cover50_corners``, ``cover90_corners``: the share of the four corner coordinates (x1, y1, x2, y2)
+  inside their central 50 / 90 % interval; x1 = cx − w/2 has σ² = σ_cx² + σ_w²/4;
+- ``radius90_center_px``: the radius of the circle with the area of the 90 % ellipse, sqrt(χ²₂(0.9) σx σy);
+- ``width90_corners_px``: the mean width of the corners' 90 % intervals, 2 · 1.645 · σ;
+- ``crps_center_px``: the continuous ranked probability score of cx and cy (Gaussian closed form), their mean.
+
+Calibration (:class:`Calibration`) multiplies the std of each future step by temperatures fitted on
+held-out windows (train-eval, never test) so that the nominal 90 % regions hold 90 % of them: for the
+centre one temperature per step, from the 90 % quantile of d; for w and h one per step each, from
+the 90 % quantile of |e|/σ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.errors import DronecastError
+
+LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)  # reliability diagram levels
+SCORES = ("nll_center", "cover50_center", "cover90_center", "cover50_corners", "cover90_corners",
+          "radius90_center_px", "width90_corners_px", "crps_center_px")
+CALIBRATION_LEVEL = 0.9
+
+
+def chi2_2d(level: float) -> float:
+    """The ``level`` quantile of χ² with 2 degrees of freedom, −2 ln(1 − level)."""
+    return -2.0 * math.log(1.0 - level)
+
+
+def normal_quantile(level: float) -> float:
+    """The half-width in σ of the central ``level`` interval of a Gaussian (0.9 → 1.645)."""
+    return float(torch.special.ndtri(torch.tensor(0.5 + level / 2, dtype=torch.float64)))
+
+
+def _pixels(x: torch.Tensor) -> torch.Tensor:
+    return x * x.new_tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
+
+
+def corners(mean: torch.Tensor, std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Means and std [...,4] of the corners (x1, y1, x2, y2) of independent Gaussian (cx, cy, w, h) boxes."""
+    half = mean[..., 2:] / 2
+    c = torch.cat([mean[..., :2] - half, mean[..., :2] + half], -1)
+    s = torch.sqrt(std[..., :2] ** 2 + std[..., 2:] ** 2 / 4)
+    return c, torch.cat([s, s], -1)
+
+
+def center_d2(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """Squared Mahalanobis distance [N,T] of the true centre (unit-free)."""
+    return (((true[..., :2] - mean[..., :2]) / std[..., :2]) ** 2).sum(-1)
+
+
+def gaussian_crps(error: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """CRPS of N(0, σ²) at the error e (same unit as e): σ [z(2Φ(z) − 1) + 2φ(z) − 1/√π], z = e/σ."""
+    z = error / std
+    pdf = torch.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+    return std * (z * torch.erf(z / math.sqrt(2)) + 2 * pdf - 1 / math.sqrt(math.pi))
+
+
+def interval_scores(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The scores of the module docstring per window and step [N,T] for normalized boxes [N,T,4]."""
+    m, s, t = _pixels(mean), _pixels(std), _pixels(true)
+    d2 = center_d2(m, s, t)
+    log_area = torch.log(s[..., 0]) + torch.log(s[..., 1])
+    cm, cs = corners(m, s)
+    tc, _ = corners(t, torch.zeros_like(s))
+    z_corner = (tc - cm).abs() / cs
+    out = {
+        "nll_center": math.log(2 * math.pi) + log_area + d2 / 2,
+        "radius90_center_px": torch.sqrt(chi2_2d(0.9) * s[..., 0] * s[..., 1]),
+        "width90_corners_px": (2 * normal_quantile(0.9) * cs).mean(-1),
+        "crps_center_px": gaussian_crps(t[..., :2] - m[..., :2], s[..., :2]).mean(-1),
+    }
+    for level in (0.5, 0.9):
+        pct = round(level * 100)
+        out[f"cover{pct}_center"] = (d2 <= chi2_2d(level)).to(mean.dtype)
+        out[f"cover{pct}_corners"] = (z_corner <= normal_quantile(level)).to(mean.dtype).mean(-1)
+    return out
+
+
+def reliability_counts(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """[T, len(LEVELS)]: how many windows have their true centre inside each level's ellipse, per step."""
+    d2 = center_d2(_pixels(mean), _pixels(std), _pixels(true))
+    bounds = d2.new_tensor([chi2_2d(p) for p in LEVELS])
+    return (d2[..., None] <= bounds).sum(0).to(torch.float64)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per future step k and channel c: std ← (model std, or ``empirical_std`` where it gives none) ×
+    ``temperature``. Arrays [T,4] (normalized units for ``empirical_std``, NaN where unused)."""
+
+    temperature: np.ndarray
+    empirical_std: np.ndarray
+    windows: int
+    level: float = CALIBRATION_LEVEL
+
+    def apply(self, std: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
+        """Calibrated std [N,T,4] (T at most the calibrated steps) for a model's std (None: none)
+        and its mean forecasts ``like`` [N,T,4]."""
+        steps = like.shape[1]
+        if steps > len(self.temperature):
+            raise DronecastError(f"calibrated for {len(self.temperature)} future steps, {steps} asked for")
+        empirical = torch.from_numpy(self.empirical_std[:steps]).to(like)
+        base = empirical.expand_as(like) if std is None else torch.where(torch.isnan(std), empirical, std)
+        return base * torch.from_numpy(self.temperature[:steps]).to(like)
+
+    def as_dict(self) -> dict:
+        return {"temperature": self.temperature.tolist(), "empirical_std": np.where(
+            np.isnan(self.empirical_std), None, self.empirical_std).tolist(), "windows": self.windows,
+            "level": self.level}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Calibration:
+        empirical = np.array([[np.nan if v is None else v for v in row] for row in d["empirical_std"]],
+                             dtype=np.float64)
+        return cls(np.asarray(d["temperature"], dtype=np.float64), empirical.reshape(-1, 4), int(d["windows"]),
+                   float(d["level"]))
+
+
+def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | None = None,
+                    level: float = CALIBRATION_LEVEL) -> Calibration:
+    """Fit :class:`Calibration` on held-out forecasts: means and true boxes [N,T,4], the model's std
+    [N,T,4] (NaN per channel, or None, where it gives none). The temperatures make the nominal
+    ``level`` centre ellipse and size intervals hold exactly ``level`` of these windows."""
+    if len(mean) == 0:
+        raise DronecastError("no windows to calibrate the forecast uncertainty on")
+    mean, true = mean.double(), true.double()
+    error = true - mean
+    std = torch.full_like(mean, float("nan")) if std is None else std.double()
+    missing = torch.isnan(std).any(0)  # [T,4]: channels without a model std at some window
+    if (torch.isnan(std).any(0) != torch.isnan(std).all(0)).any():
+        raise DronecastError("a model's std must be NaN for a channel in every window or in none")
+    rms = error.pow(2).mean(0).sqrt().clamp_min(1e-9)
+    empirical = torch.where(missing, rms, torch.full_like(rms, float("nan")))
+    base = torch.where(torch.isnan(std), rms.expand_as(std), std)
+    d = torch.sqrt(center_d2(_pixels(mean), _pixels(base), _pixels(true)))  # [N,T]
+    size_z = (error[..., 2:] / base[..., 2:]).abs()  # [N,T,2]
+    q = lambda x: torch.from_numpy(np.quantile(x.numpy(), level, axis=0))  # noqa: E731
+    centre = q(d) / math.sqrt(chi2_2d(level))
+    sizes = q(size_z) / normal_quantile(level)
+    temperature = torch.cat([centre[:, None], centre[:, None], sizes], 1).clamp_min(1e-6)
+    return Calibration(temperature.numpy(), empirical.numpy(), int(len(mean)), level)
