@@ -8,18 +8,26 @@
 [[680.0, 350.0, 720.0, 380.0]]
 >>> np.round(forecast_boxes(boxes, t, t[-1] + np.array([0.5]), method="last_four"), 0).tolist()
 [[681.0, 350.0, 721.0, 380.0]]
+>>> future, std = forecast_boxes(boxes, t, t[-1] + np.array([0.1, 0.5]), return_std=True)
+>>> bool(std[1, 0] > std[0, 0] > 0)  # px; wider the further ahead
+True
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import KalmanParams, load_kalman_params
+from dronecast.filters.predictive import kalman_forecast_std
+from dronecast.outputs import read_json
+from dronecast.uncertainty import Calibration
 
 METHODS = ("cv", "ca", "last_four")
 
@@ -31,13 +39,23 @@ def forecast_boxes(
     method: str = "cv",
     params: KalmanParams | str = "fred-paper",
     frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX),
-) -> np.ndarray:
+    return_std: bool = False,
+    calibration: Calibration | str | Path | None = None,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Forecast corner boxes (x1, y1, x2, y2) in pixels at ``future_t_s``.
 
     history_xyxy_px [S,4] or [N,S,4] (oldest first); history_t_s [S] or [N,S] and future_t_s
     [T] or [N,T] on one clock (any origin, seconds). ``method`` is "cv", "ca" (Kalman filters
     with ``params``: a preset name, a parameter file or :class:`KalmanParams`) or "last_four".
     Returns [T,4] or [N,T,4] in pixels of a frame of ``frame_size_px`` (width, height).
+
+    ``return_std``: also return the standard deviation of each corner coordinate, same shape, in
+    px: the filter's own predictive spread (Gaussian; the 90 % interval is ±1.645 σ), multiplied by
+    ``calibration`` when given (a :class:`~dronecast.uncertainty.Calibration`, or the
+    ``<stem>_calibration.json`` that ``dronecast baselines --json`` writes, its entry for this
+    method). Its per-step factors apply to the nearest future step of the 30 Hz label grid, so
+    leads beyond the calibrated horizon take the last step's. last_four has no spread of its own
+    and needs a calibration.
     """
     if method not in METHODS:
         raise DronecastError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
@@ -60,6 +78,7 @@ def forecast_boxes(
     norm = np.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1) / scale
     t_last = ht[:, -1:]
     args = [torch.from_numpy(np.ascontiguousarray(a)) for a in (norm, ht - t_last, ft - t_last)]
+    chosen = None
     with torch.no_grad():
         if method == "last_four":
             if boxes.shape[1] < 2:
@@ -70,7 +89,35 @@ def forecast_boxes(
             if chosen is None or chosen.model != method:
                 raise DronecastError(f"no {method} Kalman parameters in {params}")
             pred = kalman_forecast(*args, chosen)
+        std = _box_std(method, chosen, calibration, args[1], args[2]) if return_std else None
     c = pred.numpy() * scale
     half = c[..., 2:] / 2
     out = np.concatenate([c[..., :2] - half, c[..., :2] + half], -1)
-    return out[0] if single else out
+    if not return_std:
+        return out[0] if single else out
+    corner = np.sqrt(std[..., :2] ** 2 + std[..., 2:] ** 2 / 4) * scale[:2]  # x1 = cx − w/2: σ² = σ_cx² + σ_w²/4
+    corner = np.concatenate([corner, corner], -1)
+    return (out[0], corner[0]) if single else (out, corner)
+
+
+def _box_std(method: str, params: KalmanParams | None, calibration, history_t_s, future_t_s) -> np.ndarray:
+    """Std [N,T,4] of (cx, cy, w, h), normalized: the filter's own, calibrated when asked."""
+    if params is not None:
+        std = kalman_forecast_std(history_t_s, future_t_s, params).numpy()
+    else:
+        std = np.full((*future_t_s.shape, 4), np.nan)
+    if calibration is None:
+        if method == "last_four":
+            raise DronecastError("the last-four extrapolator has no spread of its own: pass calibration= (the "
+                                 "<stem>_calibration.json of 'dronecast baselines --json')")
+        return std
+    if not isinstance(calibration, Calibration):
+        entries = read_json(Path(calibration))
+        key = "last_four" if method == "last_four" else f"{method}_kalman"
+        if key not in entries:
+            raise DronecastError(f"no {key} calibration here (it has {', '.join(entries) or 'none'})", calibration)
+        calibration = Calibration.from_dict(entries[key])
+    lead = future_t_s.numpy()
+    k = np.clip(np.rint(lead / LABEL_PERIOD_S).astype(int) - 1, 0, len(calibration.temperature) - 1)
+    base = np.where(np.isnan(std), calibration.empirical_std[k], std)
+    return base * calibration.temperature[k]
