@@ -295,6 +295,12 @@ def test_table1_runner_writes_tables_and_caches(root, tmp_path):
     assert "| MLP→Acc | Boxes+FS |" in md and "\\begin{tabular}" in tex and "MLP$\\rightarrow$Acc" in tex
     assert "| Box Centers+RPM (Kalman) | Box centers+RPM | — | 15.35/34.85 |" in md  # quoted, marked as such
     assert "Quoted from their papers" in md
+    # the uncertainty companion: every row calibrated on train-eval, with a reliability diagram each
+    assert "400 ms NLL_C" in md and "![reliability, mlp](figures/reliability_mlp.png)" in md
+    for method in results["0.8"]:
+        assert 0.0 < results["0.8"][method]["cover90_center"] <= 1.0
+        from PIL import Image
+        assert Image.open(tmp_path / "t1" / "figures" / f"reliability_{method}.png").size[0] > 300
     stamp = (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
     assert run_table1(root, tmp_path / "t1", config, workers=1, progress=False) == results
     assert (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained

@@ -3,6 +3,7 @@
 Readers, windows, filters, metrics and baselines, usable without the CLI::
 
     from dronecast import read_coordinates, split_windows, kalman_forecast, FRED_PAPER_CV, summarize
+    from dronecast import kalman_forecast_std, fit_calibration, interval_scores  # how sure a forecast is
 
 Names load on first use (PEP 562), so that importing the package, and ``dronecast --help``, do not
 wait for torch and numba.
@@ -25,6 +26,8 @@ _SOURCES = {
     "dronecast.inputs.rpm": ("RPMConfig", "estimate_rpm"),
     "dronecast.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
     "dronecast.filters.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
+    "dronecast.filters.predictive": ("kalman_forecast_std",),
+    "dronecast.uncertainty": ("Calibration", "fit_calibration", "interval_scores"),
     "dronecast.filters.params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
     "dronecast.windows": ("SplitConfig", "WindowConfig", "Windows", "annotation_windows", "split_windows"),
 }

@@ -79,13 +79,13 @@ def uncertainty_markdown(results: dict[str, dict[str, dict]]) -> str:
     region's radius and the CRPS (methods without a complete uncertainty are left out)."""
     horizons = sorted(results, key=float)
     methods = [m for m in results[horizons[0]] if "nll_center" in results[horizons[0]][m]]
-    head = ["Method"]
+    head = ["Method", "Inputs"]
     for h in horizons:
         ms = int(round(float(h) * 1000))
         head += [f"{ms} ms {name}" for _, name, _ in UNCERTAINTY_COLUMNS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for method in methods:
-        cells = [METHOD_ROWS.get(method, (method, ""))[0]]
+        cells = list(METHOD_ROWS.get(method, (method, "")))
         for h in horizons:
             cells += [fmt.format(results[h][method][key]) for key, _, fmt in UNCERTAINTY_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")

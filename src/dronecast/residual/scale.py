@@ -3,8 +3,9 @@
 For every learned row (residual and FRED's sequence models alike) a small MLP predicts, per future
 step and box channel, a factor on the CV filter's own predictive std
 (:func:`dronecast.filters.predictive.kalman_forecast_std`, with the run's filter):
-σ = σ_CV · exp(g(φ_h, m − b_last, log σ_CV)), from the history offsets φ_h and the row's own forecast
-offsets m − b_last. Its last layer starts at zero, so the untrained head is the CV filter's spread.
+σ = σ_CV · exp(B tanh(g(φ_h, m − b_last, log σ_CV) / B)), B = ln 4, from the history offsets φ_h and
+the row's own forecast offsets m − b_last. Its last layer starts at zero, so the untrained head is
+the CV filter's spread; the bound keeps it within a factor 4 of it.
 It is trained on the row's training windows with the Gaussian negative log-likelihood, the epoch
 with the lowest train-eval NLL kept (epoch 0, the CV spread, competes), and then calibrated on
 train-eval (:func:`dronecast.uncertainty.fit_calibration`).
@@ -18,6 +19,8 @@ calibration); :func:`predict_distribution` gives a run's calibrated forecasts.
 """
 
 from __future__ import annotations
+
+import math
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -34,6 +37,8 @@ from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import SCALE_FLOOR, history_features
 from dronecast.uncertainty import Calibration, fit_calibration
 
+LOG_FACTOR_BOUND = math.log(4.0)  # the head scales the CV spread by 1/4 to 4 (tanh-squashed): unbounded, it
+# made a few test windows 1/3000 as wide as their error, and those few dominated the mean NLL
 SCALE_FILE = "scale.pt"
 UNCERTAINTY_FILE = "uncertainty.json"  # written last: a run with it has its uncertainty
 
@@ -77,7 +82,8 @@ class ScaleHead(nn.Module):
                 base_std: torch.Tensor) -> torch.Tensor:
         """history [B,S,4], [B,S]; the row's forecasts [B,T,4] and the CV std [B,T,4] → std [B,T,4]."""
         x = (self.features(history_boxes, history_t_s, mean, base_std) - self.shift) / self.scale
-        return base_std * torch.exp(self.net(x).view_as(mean).clamp(-8.0, 8.0))
+        bound = LOG_FACTOR_BOUND
+        return base_std * torch.exp(bound * torch.tanh(self.net(x).view_as(mean) / bound))
 
 
 def gaussian_nll(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
