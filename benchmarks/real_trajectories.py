@@ -5,8 +5,10 @@
 Trains ``linear`` and ``mlp`` on one recording (its first 80 % of anchors; the last 20 %, never
 trained on, select the checkpoint, the untrained filter being a candidate) and evaluates them with
 the CV/CA Kalman and last-four baselines on the other, in both directions (0 → 132, 132 → 0) and
-for both horizons. No event files are needed. Prints Markdown tables and a summary of the ratios
-to the CV filter.
+for both horizons. No event files are needed. Every row's uncertainty is calibrated on the held-out
+20 % of the training recording (the learned rows' scale heads are fitted on its first 80 %). Prints
+Markdown tables, their uncertainty companions, and summaries of the ratios to the CV filter and of
+the 90 % coverage and NLL.
 """
 
 from __future__ import annotations
@@ -18,13 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.configs import TrainConfig
-from dronecast.evaluation import baseline_forecasters, evaluate
+from dronecast.evaluation import baseline_forecasters, calibrate_forecasters, evaluate
 from dronecast.filters.params import PRESETS
 from dronecast.fred.annotations import read_coordinates
-from dronecast.report.tables import table1_markdown
+from dronecast.report.tables import table1_markdown, uncertainty_markdown
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.train import load_model, predict, train_model
+from dronecast.residual.scale import fit_run_uncertainty, predict_distribution
+from dronecast.residual.train import train_model
 from dronecast.windows import annotation_windows
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
@@ -37,7 +40,7 @@ def main() -> None:
     windows = {r: annotation_windows(read_coordinates(SAMPLE / f"recordings/{r}/coordinates.txt"), r)[0]
                for r in (0, 132)}
     kalman = PRESETS["fred-paper"]
-    summary = []
+    summary, spread = [], []
     for source, target in ((0, 132), (132, 0)):
         train_all = windows[source]
         cut = int(0.8 * len(train_all))
@@ -51,12 +54,16 @@ def main() -> None:
                     run = Path(tmp) / row
                     best = train_model(run, ResidualConfig.from_name(row), kalman["cv"], train, held,
                                        TrainConfig(epochs=args.epochs, horizon_steps=steps), progress=False)
-                    predictions[row], epochs[row] = predict(load_model(run)[0], test), best["epoch"]
-            results = evaluate({**baseline_forecasters(kalman), **predictions}, test.windows, [horizon])
+                    fit_run_uncertainty(run, train, held)
+                    predictions[row], epochs[row] = predict_distribution(run, test), best["epoch"]
+            baselines, _ = calibrate_forecasters(baseline_forecasters(kalman), held.windows, steps)
+            results = evaluate({**baselines, **predictions}, test.windows, [horizon])
             print(f"train: recording {source} ({len(train)} + {len(held)} windows), test: recording {target}, "
                   f"{horizon:g} s; chosen epochs {epochs} (0 = the untrained filter)\n")
             print(table1_markdown(results))
+            print(uncertainty_markdown(results))
             by = results[f"{horizon:g}"]
+            spread.append((source, target, horizon, {m: (r["cover90_center"], r["nll_center"]) for m, r in by.items()}))
             cv = by["cv_kalman"]["ade_center_px"]
             summary.append((source, target, horizon, cv, *(by[r]["ade_center_px"] / cv for r in ("linear", "mlp")),
                             epochs["linear"], epochs["mlp"]))
@@ -64,6 +71,12 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for source, target, horizon, cv, lin, mlp, e_lin, e_mlp in summary:
         print(f"| {source} → {target} | {horizon:g} s | {cv:.2f} | {lin:.3f} | {mlp:.3f} | {e_lin}, {e_mlp} |")
+    methods = list(spread[0][3])
+    print("\n| train → test | horizon | " + " | ".join(f"{m} cover90 / NLL_C" for m in methods) + " |")
+    print("|---|---|" + "---|" * len(methods))
+    for source, target, horizon, by in spread:
+        print(f"| {source} → {target} | {horizon:g} s | "
+              + " | ".join(f"{by[m][0]:.1%} / {by[m][1]:.2f}" for m in methods) + " |")
 
 
 if __name__ == "__main__":

@@ -171,3 +171,11 @@ def test_trained_run_has_a_calibrated_uncertainty(synth_root, tmp_path, capsys):
     test = load_split(ResidualConfig.from_name("linear"), "test", 12, data=synth_root)
     mean, std = predict_distribution(run, test)
     assert mean.shape == std.shape == (len(test), 12, 4) and bool((std > 0).all())
+
+
+def test_a_track_held_still_gives_the_pixel_floor_not_zero():
+    mean = torch.full((50, 3, 4), 0.5, dtype=torch.float64)
+    cal = fit_calibration(mean, mean.clone(), None)  # every error exactly 0
+    std = cal.apply(None, mean) * PX
+    np.testing.assert_allclose(std, 0.5)  # px, every channel
+    assert bool(torch.isfinite(interval_scores(mean, cal.apply(None, mean), mean)["nll_center"]).all())

@@ -20,7 +20,7 @@ Scores per window and future step (:func:`interval_scores`), in px of the 1280×
 Calibration (:class:`Calibration`) multiplies the std of each future step by temperatures fitted on
 held-out windows (train-eval, never test) so that the nominal 90 % regions hold 90 % of them: for the
 centre one temperature per step, from the 90 % quantile of d; for w and h one per step each, from
-the 90 % quantile of |e|/σ.
+the 90 % quantile of |e|/σ. No calibrated std is below :data:`STD_FLOOR_PX`.
 """
 
 from __future__ import annotations
@@ -38,6 +38,8 @@ LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)  # reliabilit
 SCORES = ("nll_center", "cover50_center", "cover90_center", "cover50_corners", "cover90_corners",
           "radius90_center_px", "width90_corners_px", "crps_center_px")
 CALIBRATION_LEVEL = 0.9
+STD_FLOOR_PX = 0.5  # no forecast is surer than the labels' whole-pixel rounding: a track held still in the
+# calibration windows would otherwise give an empirical std of 0 px
 
 
 def chi2_2d(level: float) -> float:
@@ -48,6 +50,11 @@ def chi2_2d(level: float) -> float:
 def normal_quantile(level: float) -> float:
     """The half-width in σ of the central ``level`` interval of a Gaussian (0.9 → 1.645)."""
     return float(torch.special.ndtri(torch.tensor(0.5 + level / 2, dtype=torch.float64)))
+
+
+def std_floor(like: torch.Tensor) -> torch.Tensor:
+    """[4] :data:`STD_FLOOR_PX` in normalized units of cx, cy, w, h."""
+    return STD_FLOOR_PX / like.new_tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
 
 
 def _pixels(x: torch.Tensor) -> torch.Tensor:
@@ -120,7 +127,7 @@ class Calibration:
             raise DronecastError(f"calibrated for {len(self.temperature)} future steps, {steps} asked for")
         empirical = torch.from_numpy(self.empirical_std[:steps]).to(like)
         base = empirical.expand_as(like) if std is None else torch.where(torch.isnan(std), empirical, std)
-        return base * torch.from_numpy(self.temperature[:steps]).to(like)
+        return torch.maximum(base * torch.from_numpy(self.temperature[:steps]).to(like), std_floor(like))
 
     def as_dict(self) -> dict:
         return {"temperature": self.temperature.tolist(), "empirical_std": np.where(
@@ -148,9 +155,9 @@ def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | 
     missing = torch.isnan(std).any(0)  # [T,4]: channels without a model std at some window
     if (torch.isnan(std).any(0) != torch.isnan(std).all(0)).any():
         raise DronecastError("a model's std must be NaN for a channel in every window or in none")
-    rms = error.pow(2).mean(0).sqrt().clamp_min(1e-9)
+    rms = torch.maximum(error.pow(2).mean(0).sqrt(), std_floor(error))
     empirical = torch.where(missing, rms, torch.full_like(rms, float("nan")))
-    base = torch.where(torch.isnan(std), rms.expand_as(std), std)
+    base = torch.maximum(torch.where(torch.isnan(std), rms.expand_as(std), std), std_floor(error))
     d = torch.sqrt(center_d2(_pixels(mean), _pixels(base), _pixels(true)))  # [N,T]
     size_z = (error[..., 2:] / base[..., 2:]).abs()  # [N,T,2]
     q = lambda x: torch.from_numpy(np.quantile(x.numpy(), level, axis=0))  # noqa: E731
