@@ -210,13 +210,13 @@ def reliability_diagram(path: str | Path, by_horizon: dict[str, dict], title: st
     pooled; on the diagonal the regions mean what they say, above it they are too wide."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=120)
-    ax.plot([0, 1], [0, 1], color="grey", linewidth=0.8, linestyle="--", label="calibrated")
+    fig, ax = plt.subplots(figsize=(4.6, 4.6), dpi=120)
+    ax.plot([0, 1], [0, 1], color="grey", linewidth=0.8, linestyle="--", label="ideal: inside = nominal")
     for (h, rel), colour in zip(sorted(by_horizon.items(), key=lambda kv: float(kv[0])), ("#3b6fd8", "#d8553b"),
                                 strict=False):
         ax.plot(rel["levels"], rel["center"], "o-", color=colour, markersize=3.5, linewidth=1.4,
                 label=f"{float(h) * 1000:.0f} ms horizon")
-    ax.axvline(0.9, color="#2bb34b", linewidth=0.6, alpha=0.6)
+    ax.axvline(0.9, color="#2bb34b", linewidth=0.6, alpha=0.6, label="calibrated level (90 %)")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("nominal level of the centre region")

@@ -66,7 +66,7 @@ def reliability_diagrams(folder: Path, results: dict) -> dict[str, Path]:
     methods = [m for m in next(iter(results.values())) if all("reliability" in r.get(m, {}) for r in results.values())]
     return {m: reliability_diagram(folder / f"reliability_{m}.png",
                                    {h: r[m]["reliability"] for h, r in results.items()},
-                                   f"{' '.join(METHOD_ROWS.get(m, (m, ''))).strip()}: calibrated on train-eval, "
+                                   f"{' '.join(METHOD_ROWS.get(m, (m, ''))).strip()}\ncalibrated on train-eval, "
                                    "scored on test") for m in methods}
 
 
