@@ -21,7 +21,6 @@ calibration); :func:`predict_distribution` gives a run's calibrated forecasts.
 from __future__ import annotations
 
 import math
-
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
