@@ -20,14 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.constants import LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import KalmanParams, load_kalman_params
 from dronecast.filters.predictive import kalman_forecast_std
-from dronecast.outputs import read_json
-from dronecast.uncertainty import Calibration
+from dronecast.uncertainty import Calibration, load_calibration
 
 METHODS = ("cv", "ca", "last_four")
 
@@ -111,13 +110,5 @@ def _box_std(method: str, params: KalmanParams | None, calibration, history_t_s,
             raise DronecastError("the last-four extrapolator has no spread of its own: pass calibration= (the "
                                  "<stem>_calibration.json of 'dronecast baselines --json')")
         return std
-    if not isinstance(calibration, Calibration):
-        entries = read_json(Path(calibration))
-        key = "last_four" if method == "last_four" else f"{method}_kalman"
-        if key not in entries:
-            raise DronecastError(f"no {key} calibration here (it has {', '.join(entries) or 'none'})", calibration)
-        calibration = Calibration.from_dict(entries[key])
-    lead = future_t_s.numpy()
-    k = np.clip(np.rint(lead / LABEL_PERIOD_S).astype(int) - 1, 0, len(calibration.temperature) - 1)
-    base = np.where(np.isnan(std), calibration.empirical_std[k], std)
-    return base * calibration.temperature[k]
+    key = "last_four" if method == "last_four" else f"{method}_kalman"
+    return load_calibration(calibration, key).apply_at_leads(std, future_t_s.numpy())

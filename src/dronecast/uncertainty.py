@@ -27,11 +27,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 
 LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)  # reliability diagram levels
@@ -129,6 +130,14 @@ class Calibration:
         base = empirical.expand_as(like) if std is None else torch.where(torch.isnan(std), empirical, std)
         return torch.maximum(base * torch.from_numpy(self.temperature[:steps]).to(like), std_floor(like))
 
+    def apply_at_leads(self, std: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
+        """Calibrated std [...,4] (NaN in ``std``: no model std) for forecasts ``lead_s`` [...] seconds
+        after the last box, at any times: each takes the factors of the nearest label step, and
+        leads past the calibrated horizon the last step's."""
+        k = np.clip(np.rint(np.asarray(lead_s) / LABEL_PERIOD_S).astype(np.int64) - 1, 0, len(self.temperature) - 1)
+        base = np.where(np.isnan(std), self.empirical_std[k], std)
+        return np.maximum(base * self.temperature[k], std_floor(torch.zeros(1, dtype=torch.float64)).numpy())
+
     def as_dict(self) -> dict:
         return {"temperature": self.temperature.tolist(), "empirical_std": np.where(
             np.isnan(self.empirical_std), None, self.empirical_std).tolist(), "windows": self.windows,
@@ -140,6 +149,19 @@ class Calibration:
                              dtype=np.float64)
         return cls(np.asarray(d["temperature"], dtype=np.float64), empirical.reshape(-1, 4), int(d["windows"]),
                    float(d["level"]))
+
+
+def load_calibration(source: Calibration | str | Path, method: str) -> Calibration:
+    """A calibration, or a method's entry (e.g. ``cv_kalman``) of the ``<stem>_calibration.json`` that
+    ``dronecast baselines --json`` writes."""
+    if isinstance(source, Calibration):
+        return source
+    from dronecast.outputs import read_json
+
+    entries = read_json(Path(source))
+    if method not in entries:
+        raise DronecastError(f"no {method} calibration here (it has {', '.join(entries) or 'none'})", source)
+    return Calibration.from_dict(entries[method])
 
 
 def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | None = None,

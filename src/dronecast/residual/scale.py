@@ -184,15 +184,59 @@ def load_scale_head(run_dir: str | Path) -> tuple[ScaleHead, Calibration]:
     return head, Calibration.from_dict(read_json(run_dir / UNCERTAINTY_FILE)["calibration"])
 
 
-def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = "cpu"
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
-    """A run's forecasts for all windows of ``data``: (boxes [N,T,4], calibrated std [N,T,4]),
-    float32 on the CPU, normalized units."""
-    from dronecast.residual.train import load_model
+@dataclass
+class TrainedRow:
+    """A finished run ready to forecast: the row's model, its scale head and calibration, and the CV
+    filter the head scales (the run's)."""
 
-    loaded, desc = load_model(run_dir)
-    head, calibration = load_scale_head(run_dir)
-    inputs = _inputs(loaded, data, KalmanParams(model="cv", **desc["kalman"]), device)
-    with torch.no_grad():
-        std = head(inputs.history_boxes, inputs.history_t_s, inputs.mean, inputs.base_std)
-    return inputs.mean, calibration.apply(std, inputs.mean)
+    model: nn.Module
+    head: ScaleHead
+    calibration: Calibration
+    kalman: KalmanParams
+    horizon_steps: int
+    device: str = "cpu"
+
+    @classmethod
+    def load(cls, run_dir: str | Path, device: str = "cpu") -> TrainedRow:
+        from dronecast.residual.train import load_model
+
+        model, desc = load_model(run_dir)
+        head, calibration = load_scale_head(run_dir)
+        model.to(device).eval()
+        return cls(model, head.to(device).eval(), calibration, KalmanParams(model="cv", **desc["kalman"]),
+                   int(desc["train"]["horizon_steps"]), device)
+
+    @property
+    def image(self) -> str | None:
+        """The event input the row reads (cstr | ef), or None."""
+        return self.model.config.image
+
+    def forecast(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
+                 image: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(boxes, calibrated std) [B,T,4], float32 on the CPU, for float32 history [B,S,4], [B,S], future
+        times [B,T] (s after the last box) and, for CNN rows, cutouts [B,3,64,64] in [0, 1]."""
+        with torch.no_grad():
+            d = self.device
+            mean = self.model(history_boxes.to(d), history_t_s.to(d), future_t_s.to(d),
+                              None if image is None else image.to(d))
+            base = kalman_forecast_std(history_t_s.double(), future_t_s.double(), self.kalman).float()
+            std = self.head(history_boxes.to(d), history_t_s.to(d), mean, base.to(d))
+            mean, std = mean.cpu(), std.cpu()
+        return mean, self.calibration.apply(std, mean)
+
+
+def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = "cpu", batch_size: int = 1024
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """A run's forecasts for all windows of ``data``, in order: (boxes [N,T,4], calibrated std
+    [N,T,4]), float32 on the CPU, normalized units."""
+    row = TrainedRow.load(run_dir, device)
+    means, stds = [], []
+    for start in range(0, len(data), batch_size):
+        b = data.batch(np.arange(start, min(start + batch_size, len(data))))
+        mean, std = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
+        means.append(mean)
+        stds.append(std)
+    if not means:
+        empty = torch.zeros(0, data.windows.future_boxes.shape[1], 4)
+        return empty, empty.clone()
+    return torch.cat(means), torch.cat(stds)
