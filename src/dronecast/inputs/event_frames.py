@@ -33,17 +33,19 @@ def halve(region: np.ndarray, config: CutoutConfig) -> np.ndarray:
 
 
 def event_frame_cutouts(
-    frame_label_t_us: np.ndarray, frame_paths: list[Path], anchor_t_us: np.ndarray, center_px: np.ndarray,
-    config: CutoutConfig = CutoutConfig(),
+    frame_label_t_us: np.ndarray, frame_paths: list[Path | np.ndarray], anchor_t_us: np.ndarray,
+    center_px: np.ndarray, config: CutoutConfig = CutoutConfig(),
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cutouts [N,3,size,size] float32 and a mask [N] of windows that had a frame ending by t0.
+    A frame is a PNG path or its [2,H,W] negative/positive masks, already read.
 
     Frames are decoded once each, however many windows use them."""
     index = frame_at(frame_label_t_us, np.asarray(anchor_t_us))
     origins = cutout_origin(center_px, config)
     out = np.zeros((len(index), 3, config.size, config.size), dtype=np.float32)
     for frame in np.unique(index[index >= 0]):
-        masks = read_event_frame(frame_paths[frame])
+        source = frame_paths[frame]
+        masks = source if isinstance(source, np.ndarray) else read_event_frame(source)
         for w in np.flatnonzero(index == frame):
             neg, pos = cutout_region(masks, origins[w], config)
             out[w] = halve(np.stack([neg, np.maximum(neg, pos), pos]), config)
