@@ -227,7 +227,8 @@ class Forecaster:
                 mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows],
                                                       np.array([tr.last_t_s for tr in tracks])[rows])
             method = np.where(full, self.method, f"cv (short history for {self.method})")
-        return {k: self._prediction(times[i], mean[i], std[i], str(method[i])) for i, k in enumerate(ids)}
+        return {k: self._prediction(times[i], mean[i], None if std is None else std[i], str(method[i]))
+                for i, k in enumerate(ids)}
 
     def _filters(self, boxes, count, t_rel, lead):
         if self.method == "last_four" and (count < 2).any():
