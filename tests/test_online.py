@@ -24,17 +24,21 @@ def test_docstring_example():
     assert doctest.testmod(dronecast.online).failed == 0
 
 
-def _stream(forecaster, ann, windows, horizons_of):
-    """Feed every box in time order; right after each window's anchor box, forecast its future times.
-    Returns {window index: Prediction}."""
+def _stream(f, ann, windows, horizons_of, events=None):
+    """Feed every box in time order (with ``events``, every event up to each box's time first);
+    right after each window's anchor box, forecast its future times. Returns {window index: Prediction}."""
     anchors = {(int(tr), int(t)): i for i, (tr, t) in enumerate(zip(windows.track, windows.anchor_t_us, strict=True))}
-    out = {}
+    out, fed_us = {}, 0
     for k in np.argsort(ann.t_us, kind="stable"):
         t_us, track = int(ann.t_us[k]), int(ann.track_id[k])
-        forecaster.update(track, t_us / 1e6, ann.boxes_px[k])
+        if events is not None and t_us + 1 > fed_us:
+            ev = events.window(fed_us, t_us + 1)
+            f.add_events(ev.x, ev.y, ev.p, ev.t_us)
+            fed_us = t_us + 1
+        f.update(track, t_us / 1e6, ann.boxes_px[k])
         i = anchors.get((track, t_us))
         if i is not None:
-            out[i] = forecaster.predict(track, horizons_of(i))
+            out[i] = f.predict(track, horizons_of(i))
     return out
 
 
@@ -99,3 +103,79 @@ def test_predict_all_batches_every_live_track():
     for track in (0, 7, 19):
         one = f.predict(track, [0.2, 0.4])
         np.testing.assert_allclose(both[track].boxes_xyxy_px, one.boxes_xyxy_px, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def event_root(tmp_path_factory):
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=4, duration_s=6.0, seed=5),
+                                workers=2)
+
+
+def _test_stream(root, forecaster, windows, horizon_steps, with_events=False):
+    """Stream each test recording (boxes, and with_events its events) through a new forecaster."""
+    from dronecast.fred.events import RecordingEvents
+    from dronecast.fred.layout import find_recordings
+
+    folders = find_recordings(root)
+    got = {}
+    grid = np.arange(1, horizon_steps + 1) / 30
+    for rec in np.unique(windows.recording):
+        ann = read_coordinates(folders[int(rec)] / "coordinates.txt")
+        mine = np.flatnonzero(windows.recording == rec)
+        events = RecordingEvents(folders[int(rec)]) if with_events else None
+        for i, p in _stream(forecaster(), ann, windows.take(mine), lambda _: grid, events).items():
+            got[int(mine[i])] = p
+    return got
+
+
+def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
+    from dronecast.cli import main
+    from dronecast.residual.data import load_split
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.scale import predict_distribution
+
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(event_root), "--model", "mlp", "--horizon", "0.4", "--epochs", "1",
+                 "--out", str(run)]) == 0
+    test = load_split(ResidualConfig.from_name("mlp"), "test", 12, data=event_root)
+    mean, std = predict_distribution(run, test)
+    got = _test_stream(event_root, lambda: Forecaster.from_run(run), test.windows, 12)
+    assert len(got) == len(test) and {p.method for p in got.values()} == {"mlp"}
+    order = sorted(got)
+    np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(mean.double().numpy()),
+                               atol=1e-3)  # px; float32 model, batches of different sizes
+    corner = torch.sqrt(std[..., 0].double() ** 2 + std[..., 2].double() ** 2 / 4).numpy() * 1280
+    np.testing.assert_allclose(np.stack([got[i].std_px[:, 0] for i in order]), corner, rtol=1e-4)
+
+
+def test_online_cstr_cutouts_equal_the_prepared_ones(event_root, tmp_path):
+    """A CNN-CSTR row whose head reads the image (random weights): online from the event stream equals
+    offline from ``dronecast prepare``'s stored cutouts."""
+    from dronecast.cli import main
+    from dronecast.residual.data import load_split
+    from dronecast.residual.model import ResidualConfig, ResidualForecaster
+    from dronecast.residual.scale import ScaleHead, TrainedRow
+    from dronecast.uncertainty import Calibration
+
+    prepared = tmp_path / "prepared"
+    assert main(["prepare", "--data", str(event_root), "--split", "test", "--out", str(prepared / "test"),
+                 "--inputs", "cstr", "--workers", "1"]) == 0
+    config = ResidualConfig.from_name("cnn-cstr")
+    torch.manual_seed(0)
+    model = ResidualForecaster(config, FRED_PAPER_CV)
+    torch.nn.init.normal_(model.head[-1].weight, std=0.5)  # the image now moves the forecast
+    model.eval()
+    row = TrainedRow(model, ScaleHead(12), Calibration(np.ones((12, 4)), np.full((12, 4), np.nan), 1),
+                     FRED_PAPER_CV, 12)
+    test = load_split(config, "test", 12, prepared=prepared)
+    b = test.batch(np.arange(len(test)))
+    mean, _ = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], b["image"])
+    blank, _ = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], torch.zeros_like(b["image"]))
+    assert float((mean - blank).abs().max()) * 1280 > 1.0  # the cutouts matter by more than a pixel
+    got = _test_stream(event_root, lambda: Forecaster.from_row(row), test.windows, 12, with_events=True)
+    order = sorted(got)
+    assert order == list(range(len(test)))
+    np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(mean.double().numpy()),
+                               atol=1e-3)

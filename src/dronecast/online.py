@@ -274,7 +274,10 @@ class Forecaster:
         centre = boxes[:, -1, :2] * np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
         if self.row.image == "cstr":
             ev = self.events
-            out = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, anchors, centre, cut, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)
+            a, b = np.searchsorted(ev.t_us, [anchors.min() - cut.window_us, anchors.max()], side="left")
+            b = int(np.searchsorted(ev.t_us, anchors.max(), side="right"))
+            out = cstr_cutouts(ev.x[a:b], ev.y[a:b], ev.p[a:b], ev.t_us[a:b], anchors, centre, cut, SENSOR_WIDTH_PX,
+                               SENSOR_HEIGHT_PX)
         else:
             if not self.frames:
                 raise DronecastError(f"{self.method} reads event frames: add them with add_frame")
