@@ -24,17 +24,21 @@ def test_docstring_example():
     assert doctest.testmod(dronecast.online).failed == 0
 
 
-def _stream(f, ann, windows, horizons_of, events=None):
-    """Feed every box in time order (with ``events``, every event up to each box's time first);
-    right after each window's anchor box, forecast its future times. Returns {window index: Prediction}."""
+def _stream(f, ann, windows, horizons_of, events=None, frames=None):
+    """Feed every box in time order (with ``events`` or ``frames`` (label times, paths), every event or
+    frame up to each box's time first); right after each window's anchor box, forecast its future
+    times. Returns {window index: Prediction}."""
     anchors = {(int(tr), int(t)): i for i, (tr, t) in enumerate(zip(windows.track, windows.anchor_t_us, strict=True))}
-    out, fed_us = {}, 0
+    out, fed_us, next_frame = {}, 0, 0
     for k in np.argsort(ann.t_us, kind="stable"):
         t_us, track = int(ann.t_us[k]), int(ann.track_id[k])
         if events is not None and t_us + 1 > fed_us:
             ev = events.window(fed_us, t_us + 1)
             f.add_events(ev.x, ev.y, ev.p, ev.t_us)
             fed_us = t_us + 1
+        while frames is not None and next_frame < len(frames[0]) and frames[0][next_frame] <= t_us:
+            f.add_frame(int(frames[0][next_frame]), frames[1][next_frame])
+            next_frame += 1
         f.update(track, t_us / 1e6, ann.boxes_px[k])
         i = anchors.get((track, t_us))
         if i is not None:
@@ -113,9 +117,10 @@ def event_root(tmp_path_factory):
                                 workers=2)
 
 
-def _test_stream(root, forecaster, windows, horizon_steps, with_events=False):
-    """Stream each test recording (boxes, and with_events its events) through a new forecaster."""
+def _test_stream(root, forecaster, windows, horizon_steps, with_events=False, with_frames=False):
+    """Stream each test recording (boxes, and its events or event frames) through a new forecaster."""
     from dronecast.fred.events import RecordingEvents
+    from dronecast.fred.frames import frames_on_label_clock
     from dronecast.fred.layout import find_recordings
 
     folders = find_recordings(root)
@@ -125,7 +130,8 @@ def _test_stream(root, forecaster, windows, horizon_steps, with_events=False):
         ann = read_coordinates(folders[int(rec)] / "coordinates.txt")
         mine = np.flatnonzero(windows.recording == rec)
         events = RecordingEvents(folders[int(rec)]) if with_events else None
-        for i, p in _stream(forecaster(), ann, windows.take(mine), lambda _: grid, events).items():
+        frames = frames_on_label_clock(folders[int(rec)], ann.t_us)[:2] if with_frames else None
+        for i, p in _stream(forecaster(), ann, windows.take(mine), lambda _: grid, events, frames).items():
             got[int(mine[i])] = p
     return got
 
@@ -150,9 +156,10 @@ def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
     np.testing.assert_allclose(np.stack([got[i].std_px[:, 0] for i in order]), corner, rtol=1e-4)
 
 
-def test_online_cstr_cutouts_equal_the_prepared_ones(event_root, tmp_path):
-    """A CNN-CSTR row whose head reads the image (random weights): online from the event stream equals
-    offline from ``dronecast prepare``'s stored cutouts."""
+@pytest.mark.parametrize("image", ["cstr", "ef"])
+def test_online_cutouts_equal_the_prepared_ones(event_root, tmp_path, image):
+    """A CNN row whose head reads the image (random weights): online from the event stream (CSTR) or
+    the event frames (EF) equals offline from ``dronecast prepare``'s stored cutouts."""
     from dronecast.cli import main
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig, ResidualForecaster
@@ -161,8 +168,8 @@ def test_online_cstr_cutouts_equal_the_prepared_ones(event_root, tmp_path):
 
     prepared = tmp_path / "prepared"
     assert main(["prepare", "--data", str(event_root), "--split", "test", "--out", str(prepared / "test"),
-                 "--inputs", "cstr", "--workers", "1"]) == 0
-    config = ResidualConfig.from_name("cnn-cstr")
+                 "--inputs", image, "--workers", "1"]) == 0
+    config = ResidualConfig.from_name(f"cnn-{image}")
     torch.manual_seed(0)
     model = ResidualForecaster(config, FRED_PAPER_CV)
     torch.nn.init.normal_(model.head[-1].weight, std=0.5)  # the image now moves the forecast
@@ -174,7 +181,8 @@ def test_online_cstr_cutouts_equal_the_prepared_ones(event_root, tmp_path):
     mean, _ = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], b["image"])
     blank, _ = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], torch.zeros_like(b["image"]))
     assert float((mean - blank).abs().max()) * 1280 > 1.0  # the cutouts matter by more than a pixel
-    got = _test_stream(event_root, lambda: Forecaster.from_row(row), test.windows, 12, with_events=True)
+    got = _test_stream(event_root, lambda: Forecaster.from_row(row), test.windows, 12, with_events=image == "cstr",
+                       with_frames=image == "ef")
     order = sorted(got)
     assert order == list(range(len(test)))
     np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(mean.double().numpy()),
