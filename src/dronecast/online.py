@@ -39,7 +39,7 @@ import torch
 
 from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.filters.online import filter_forecast_windows
+from dronecast.filters.online import filter_forecast_windows, filter_noise
 from dronecast.filters.params import KalmanParams, load_kalman_params
 from dronecast.fred.annotations import MAX_STEP_US
 from dronecast.uncertainty import Calibration, load_calibration
@@ -111,7 +111,7 @@ class Forecaster:
         chosen = params if isinstance(params, KalmanParams) else load_kalman_params(params).get(filter_model)
         if chosen is None or chosen.model != filter_model:
             raise DronecastError(f"no {filter_model} Kalman parameters in {params}")
-        self.kalman = chosen
+        self.kalman, self.noise = chosen, filter_noise(chosen)
         key = "last_four" if method == "last_four" else f"{method}_kalman"
         self.calibration = None if calibration is None else load_calibration(calibration, key)
         self.scale = np.array([*frame_size_px, *frame_size_px], dtype=np.float64)
@@ -133,6 +133,7 @@ class Forecaster:
         """A forecaster over a loaded :class:`~dronecast.residual.scale.TrainedRow`."""
         out = cls("cv", row.kalman, config)
         out.row, out.method = row, row.model.config.name
+        out.noise = filter_noise(row.kalman)
         return out
 
     # -- input ---------------------------------------------------------------------------------
@@ -233,7 +234,7 @@ class Forecaster:
     def _filters(self, boxes, count, t_rel, lead):
         if self.method == "last_four" and (count < 2).any():
             raise DronecastError("the last-four extrapolator needs 2 boxes of a track's current segment")
-        mean, std = filter_forecast_windows(boxes, count, t_rel, lead, self.kalman)
+        mean, std = filter_forecast_windows(boxes, count, t_rel, lead, self.noise)
         if self.method == "last_four":
             from dronecast.filters.extrapolate import last_four_forecast
 

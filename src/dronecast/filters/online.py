@@ -19,13 +19,18 @@ from dronecast.filters.kalman import channel_noise
 from dronecast.filters.params import KalmanParams
 
 
+def filter_noise(params: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The channel filters' std (init [4,n], process [4,n], measurement [4]) as float64 arrays."""
+    return tuple(x.numpy() for x in channel_noise(params.log_std(torch.float64), params.model))
+
+
 def filter_forecast_windows(history_boxes: np.ndarray, history_count: np.ndarray, history_t_s: np.ndarray,
-                            lead_s: np.ndarray, params: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+                            lead_s: np.ndarray, params: KalmanParams | tuple) -> tuple[np.ndarray, np.ndarray]:
     """Forecast boxes and their std, both [N,T,4] (normalized cx, cy, w, h), at ``lead_s`` [N,T]
     seconds after each window's last box. Window i's history is its last ``history_count[i]``
     (>= 1) rows of ``history_boxes`` [N,S,4] at ``history_t_s`` [N,S] (seconds, one clock per
-    window); earlier rows are ignored."""
-    init, proc, meas = (x.numpy() for x in channel_noise(params.log_std(torch.float64), params.model))
+    window); earlier rows are ignored. ``params``: the filter, or its :func:`filter_noise`."""
+    init, proc, meas = filter_noise(params) if isinstance(params, KalmanParams) else params
     n, t = lead_s.shape
     mean, std = np.empty((n, t, 4)), np.empty((n, t, 4))
     _kernel(np.ascontiguousarray(history_boxes, dtype=np.float64), np.asarray(history_count, dtype=np.int64),
@@ -35,49 +40,69 @@ def filter_forecast_windows(history_boxes: np.ndarray, history_count: np.ndarray
 
 
 @numba.njit(cache=True)
-def _predict(x, P, dt, q, order):
-    """x ← F x, P ← F P Fᵀ + Q for one channel (position noise per second: × Δt)."""
+def _predict(x, P, tmp, dt, q, order):
+    """x ← F x, P ← F P Fᵀ + Q for one channel (position noise per second: × Δt), in place."""
+    half = 0.5 * dt * dt
     if order == 2:
         x[0] += x[1] * dt
     else:
-        x[0] += x[1] * dt + 0.5 * x[2] * dt * dt
+        x[0] += x[1] * dt + half * x[2]
         x[1] += x[2] * dt
-    F = np.eye(order)
-    F[0, 1] = dt
-    if order == 3:
-        F[0, 2] = 0.5 * dt * dt
-        F[1, 2] = dt
-    P[:, :] = F @ P @ F.T
+    for c in range(order):  # tmp = F P
+        tmp[0, c] = P[0, c] + dt * P[1, c] + (half * P[2, c] if order == 3 else 0.0)
+        tmp[1, c] = P[1, c] + (dt * P[2, c] if order == 3 else 0.0)
+        if order == 3:
+            tmp[2, c] = P[2, c]
+    for r in range(order):  # P = tmp Fᵀ
+        P[r, 0] = tmp[r, 0] + dt * tmp[r, 1] + (half * tmp[r, 2] if order == 3 else 0.0)
+        P[r, 1] = tmp[r, 1] + (dt * tmp[r, 2] if order == 3 else 0.0)
+        if order == 3:
+            P[r, 2] = tmp[r, 2]
     P[0, 0] += (q[0] * dt) ** 2
     for k in range(1, order):
         P[k, k] += q[k] ** 2
 
 
 @numba.njit(cache=True)
+def _update(x, P, tmp, K, z, r2, order):
+    """Measure the position z: gain, state, Joseph-form covariance (I − K h) P (I − K h)ᵀ + r² K Kᵀ."""
+    s = P[0, 0] + r2
+    for r in range(order):
+        K[r] = P[r, 0] / s
+    innovation = z - x[0]
+    for r in range(order):
+        x[r] += K[r] * innovation
+    for r in range(order):  # tmp = (I − K h) P
+        for c in range(order):
+            tmp[r, c] = P[r, c] - K[r] * P[0, c]
+    for r in range(order):  # P = tmp (I − K h)ᵀ + r² K Kᵀ
+        for c in range(order):
+            P[r, c] = tmp[r, c] - tmp[r, 0] * K[c] + r2 * K[r] * K[c]
+    x[0] = min(max(x[0], 0.0), 1.0)
+
+
+@numba.njit(cache=True)
 def _kernel(boxes, count, t, lead, init, proc, meas, mean, std):
     n, s, _ = boxes.shape
     order = init.shape[1]
-    eye = np.eye(order)
+    x, K = np.zeros(order), np.zeros(order)
+    P, tmp = np.zeros((order, order)), np.zeros((order, order))
     for i in range(n):
         first = s - count[i]
         for c in range(4):
-            x = np.zeros(order)
+            x[:] = 0.0
             x[0] = boxes[i, first, c]
-            P = np.diag(init[c] ** 2)
+            P[:, :] = 0.0
+            for k in range(order):
+                P[k, k] = init[c, k] ** 2
             r2 = meas[c] ** 2
             for j in range(first, s):
                 if j > first:
-                    _predict(x, P, t[i, j] - t[i, j - 1], proc[c], order)
-                K = P[:, 0] / (P[0, 0] + r2)
-                innovation = boxes[i, j, c] - x[0]
-                x += K * innovation
-                IKH = eye.copy()
-                IKH[:, 0] -= K
-                P = IKH @ P @ IKH.T + r2 * np.outer(K, K)
-                x[0] = min(max(x[0], 0.0), 1.0)
+                    _predict(x, P, tmp, t[i, j] - t[i, j - 1], proc[c], order)
+                _update(x, P, tmp, K, boxes[i, j, c], r2, order)
             prev = 0.0
             for k in range(lead.shape[1]):
-                _predict(x, P, lead[i, k] - prev, proc[c], order)
+                _predict(x, P, tmp, lead[i, k] - prev, proc[c], order)
                 prev = lead[i, k]
                 x[0] = min(max(x[0], 0.0), 1.0)
                 mean[i, k, c] = x[0]
