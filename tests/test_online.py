@@ -88,8 +88,7 @@ def test_track_rules():
         f.update("b", 1.1, (1, 2, 3))
     lf = Forecaster("last_four")
     lf.update("c", 0.0, box)
-    with pytest.raises(DronecastError, match="last-four extrapolator needs 2 boxes"):
-        lf.predict("c", [0.1])
+    np.testing.assert_allclose(lf.predict("c", [0.1]).boxes_xyxy_px[0], box)  # a lone box is held
     lf.update("c", 1 / 30, (603, 350, 643, 380))
     assert lf.predict("c", [0.1]).boxes_xyxy_px[0, 0] == pytest.approx(612)  # a line through the two boxes
     assert lf.predict("c", [0.1]).std_px is None  # no calibration: last-four has no spread

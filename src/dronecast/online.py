@@ -19,8 +19,9 @@ Rules, per track (``track_id``: any hashable), on one stream clock (seconds; eve
 - between boxes a track *coasts*: ``predict(..., now_s=t)`` forecasts for t + horizons from its last box;
 - a track whose last box is more than ``drop_after_s`` behind the newest time the stream has seen
   (boxes or events) is dropped;
-- the box filters (cv, ca, last_four) forecast from one box on (last_four: two); a trained row needs a
-  full history and, until it has one, answers with its CV filter (``Prediction.method`` says which);
+- the box filters (cv, ca, last_four) forecast from one box on (last_four holds a lone box still); a
+  trained row needs a full history and, until it has one, answers with its CV filter
+  (``Prediction.method`` says which);
 - a trained row forecasts on the 30 Hz label grid after the last box: a requested time takes the
   nearest step, 1 to the trained horizon's count. The filters forecast at any time.
 
@@ -232,14 +233,13 @@ class Forecaster:
                 for i, k in enumerate(ids)}
 
     def _filters(self, boxes, count, t_rel, lead):
-        if self.method == "last_four" and (count < 2).any():
-            raise DronecastError("the last-four extrapolator needs 2 boxes of a track's current segment")
         mean, std = filter_forecast_windows(boxes, count, t_rel, lead, self.noise)
         if self.method == "last_four":
             from dronecast.filters.extrapolate import last_four_forecast
 
             points = np.minimum(count, 4)
-            for n_points in np.unique(points):  # at most 3 groups: 2, 3 or 4 points
+            mean[points == 1] = boxes[points == 1, -1:]  # one box: no line yet, the box is held
+            for n_points in np.unique(points[points > 1]):  # at most 3 groups: 2, 3 or 4 points
                 rows = np.flatnonzero(points == n_points)
                 mean[rows] = last_four_forecast(*(torch.from_numpy(np.ascontiguousarray(a[rows])) for a in
                                                   (boxes, t_rel, lead)), points=int(n_points)).numpy()
@@ -259,7 +259,10 @@ class Forecaster:
         grid = np.arange(1, row.horizon_steps + 1) * LABEL_PERIOD_S
         f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
-        mean, std = row.forecast(f32(boxes), f32(t_rel), f32(np.broadcast_to(grid, (len(boxes), len(grid)))), image)
+        future = np.broadcast_to(grid, (len(boxes), len(grid)))
+        # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
+        cv_std = filter_forecast_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)[1]
+        mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std))
         pick = np.take_along_axis
         idx = (steps - 1)[..., None].repeat(4, -1)
         return pick(mean.double().numpy(), idx, 1), pick(std.double().numpy(), idx, 1)
