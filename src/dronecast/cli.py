@@ -232,6 +232,13 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     _print_results({f"{horizon:g}": results}, args.json)
 
 
+def cmd_export(args: argparse.Namespace) -> None:
+    from dronecast.export import export_run
+
+    path = export_run(args.run, args.out or args.run, args.format)
+    print(f"{path} (inputs and outputs: {path.name}.json)")
+
+
 def cmd_table1(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
@@ -452,6 +459,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("export", help="a trained run as one ONNX or TorchScript graph, to run without dronecast",
+                       description="Export a run's row, its calibrated spread included, for FRED's 30 Hz grid: "
+                                   "history_boxes [B,13,4] (and image [B,3,64,64] for CNN rows) -> boxes, std "
+                                   "[B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
+                                   "examples/run_onnx.py for running it with ONNX Runtime alone.")
+    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
+    p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"), help="default onnx")
+    p.add_argument("--out", type=Path, help="file or folder to write (default: the run folder)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("table1", help="train every Table 1 row for both horizons and write the table",
                        description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "

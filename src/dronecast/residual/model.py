@@ -177,6 +177,11 @@ class ResidualForecaster(nn.Module):
         and, for cnn models, the cutout [B,3,64,64] in [0, 1]."""
         with torch.no_grad():
             state = filter_history(history_boxes, history_t_s, self.kalman)
+        return self.rollout(state, history_boxes, history_t_s, future_t_s, image)
+
+    def rollout(self, state: torch.Tensor, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
+                future_t_s: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`forward` from the CV filter's final state [B,4,2] (the filter already run)."""
         fs = self._state_input(state)
         if self.config.variant == "linear":
             context = torch.cat([fs[:, :2], fs[:, 4:6]], 1)

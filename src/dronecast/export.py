@@ -1,0 +1,117 @@
+"""A trained row as one self-contained graph, to run without dronecast (ONNX Runtime, TorchScript).
+
+The graph takes FRED's 30 Hz label grid as given: inputs ``history_boxes`` [B,13,4] (normalized cx,
+cy, w, h, the last box the anchor, one label period apart) and, for CNN rows, ``image`` [B,3,64,64]
+(the cutout in [0, 1]); outputs ``boxes`` [B,T,4] and ``std`` [B,T,4] at the T label periods after
+the anchor. On that grid everything that depends only on the times is a constant of the graph: the
+CV filter's gains (the filter then runs as the exact channel recursion, clamps included), its
+predictive std (the scale head's base) and the calibration. Histories on another clock need the
+Python model (:class:`dronecast.online.Forecaster` or :func:`dronecast.residual.scale.predict_distribution`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S
+from dronecast.errors import DronecastError
+from dronecast.filters.kalman import channel_gains, channel_recursion
+from dronecast.filters.predictive import kalman_forecast_std
+from dronecast.outputs import write_json
+from dronecast.residual.model import ResidualForecaster
+from dronecast.residual.scale import TrainedRow
+from dronecast.uncertainty import std_floor
+
+FORMATS = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
+
+
+class ExportableRow(nn.Module):
+    """:class:`TrainedRow` on FRED's label grid with the grid's constants folded in (float32)."""
+
+    def __init__(self, row: TrainedRow, history_boxes: int = HISTORY_BOXES):
+        super().__init__()
+        self.model, self.head, self.image = row.model.cpu().eval(), row.head.cpu().eval(), row.image
+        steps = row.horizon_steps
+        history_t = (torch.arange(history_boxes, dtype=torch.float64) - (history_boxes - 1)) * LABEL_PERIOD_S
+        future_t = torch.arange(1, steps + 1, dtype=torch.float64) * LABEL_PERIOD_S
+        self.register_buffer("history_t_s", history_t.float()[None])
+        self.register_buffer("future_t_s", future_t.float()[None])
+        self.register_buffer("step_s", history_t.diff().float()[None])
+        self.register_buffer("gains", channel_gains(history_t.diff()[None], row.kalman.log_std(), "cv").float())
+        self.register_buffer("cv_std", kalman_forecast_std(history_t[None], future_t[None], row.kalman).float())
+        self.register_buffer("temperature", torch.from_numpy(row.calibration.temperature[:steps]).float()[None])
+        self.register_buffer("floor", std_floor(torch.zeros(1)).float())
+
+    def forward(self, history_boxes: torch.Tensor, image: torch.Tensor | None = None):
+        b = history_boxes.shape[0]
+        ht, ft = self.history_t_s.expand(b, -1), self.future_t_s.expand(b, -1)
+        if isinstance(self.model, ResidualForecaster):
+            state = channel_recursion(history_boxes, self.step_s.expand(b, -1), self.gains.expand(b, -1, -1, -1))
+            boxes = self.model.rollout(state, history_boxes, ht, ft, image)
+        else:
+            boxes = self.model(history_boxes, ht, ft, image)
+        std = self.head(history_boxes, ht, boxes, self.cv_std.expand(b, -1, -1))
+        return boxes, torch.maximum(std * self.temperature, self.floor)
+
+
+def export_run(run: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
+    """Write a finished run's row as ``fmt`` (onnx | torchscript) to ``out`` (a file, or a folder
+    for ``<row>-<horizon>.<ext>``), with ``<file>.json`` beside it saying what the inputs and
+    outputs are. Returns the model file."""
+    if fmt not in FORMATS:
+        raise DronecastError(f"unknown export format {fmt!r}; expected {' or '.join(FORMATS)}")
+    row = TrainedRow.load(run)
+    module = ExportableRow(row).eval()
+    out = Path(out)
+    name = f"{row.model.config.name}-{row.horizon_steps * LABEL_PERIOD_S:.1f}{FORMATS[fmt]}"
+    path = out / name if out.is_dir() or not out.suffix else out
+    path.parent.mkdir(parents=True, exist_ok=True)
+    example = (torch.full((2, HISTORY_BOXES, 4), 0.5),) + ((torch.zeros(2, 3, 64, 64),) if row.image else ())
+    names = ["history_boxes"] + (["image"] if row.image else [])
+    with torch.no_grad():
+        if fmt == "onnx":
+            _onnx(module, example, names, path)
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # torch.jit is deprecated upstream; the format still loads
+                torch.jit.trace(module, example).save(str(path))
+    write_json(path.with_name(path.name + ".json"), {
+        "row": row.model.config.name, "format": fmt, "inputs": {
+            "history_boxes": f"[B,{HISTORY_BOXES},4] float32: normalized (cx, cy, w, h) of the last {HISTORY_BOXES} "
+                             f"boxes, one label period ({LABEL_PERIOD_S:.6f} s) apart, oldest first",
+            **({"image": f"[B,3,64,64] float32 in [0, 1]: the {row.image} cutout at the last box"}
+               if row.image else {})},
+        "outputs": {"boxes": f"[B,{row.horizon_steps},4] float32: normalized (cx, cy, w, h) 1..{row.horizon_steps} "
+                             "label periods after the last box",
+                    "std": "[B,T,4] float32: calibrated standard deviation of each channel (Gaussian)"},
+        "normalized": "x / 1280, y / 720 (FRED's sensor)"})
+    return path
+
+
+def _onnx(module: nn.Module, example: tuple, names: list[str], path: Path) -> None:
+    try:
+        import onnxscript  # noqa: F401 - the exporter needs it
+    except ImportError:
+        raise DronecastError("ONNX export needs the onnx and onnxscript packages: pip install 'dronecast[export]'",
+                             path) from None
+    batch = torch.export.Dim("batch", min=1)
+    shapes = {"history_boxes": {0: batch}} | ({"image": {0: batch}} if len(example) > 1 else {})
+    logger = logging.getLogger("torch.onnx")
+    level = logger.level
+    logger.setLevel(logging.ERROR)  # the exporter logs every torchvision op it could register, and we use none
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
+            program = torch.onnx.export(module, example, dynamo=True, input_names=names,
+                                        output_names=["boxes", "std"], dynamic_shapes=shapes, external_data=False,
+                                        verbose=False)
+    finally:
+        logger.setLevel(level)
+    program.save(str(path))
