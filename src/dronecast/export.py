@@ -67,6 +67,12 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
     outputs are. Returns the model file."""
     if fmt not in FORMATS:
         raise DronecastError(f"unknown export format {fmt!r}; expected {' or '.join(FORMATS)}")
+    if fmt == "onnx":
+        try:
+            import onnxscript  # noqa: F401 - torch's ONNX exporter needs it
+        except ImportError:
+            raise DronecastError("ONNX export needs the onnx and onnxscript packages: pip install "
+                                 "'dronecast[export]'") from None
     row = TrainedRow.load(run)
     module = ExportableRow(row).eval()
     out = Path(out)
@@ -96,11 +102,6 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
 
 
 def _onnx(module: nn.Module, example: tuple, names: list[str], path: Path) -> None:
-    try:
-        import onnxscript  # noqa: F401 - the exporter needs it
-    except ImportError:
-        raise DronecastError("ONNX export needs the onnx and onnxscript packages: pip install 'dronecast[export]'",
-                             path) from None
     batch = torch.export.Dim("batch", min=1)
     shapes = {"history_boxes": {0: batch}} | ({"image": {0: batch}} if len(example) > 1 else {})
     logger = logging.getLogger("torch.onnx")
