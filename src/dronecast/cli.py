@@ -239,6 +239,32 @@ def cmd_export(args: argparse.Namespace) -> None:
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
 
+def cmd_show(args: argparse.Namespace) -> None:
+    from dronecast.fred.layout import find_recordings
+    from dronecast.online import Forecaster
+    from dronecast.show import replay, show
+
+    folders = find_recordings(args.data)
+    if args.recording not in folders:
+        raise DronecastError(f"no recording {args.recording} (it has {len(folders)}: "
+                             f"{', '.join(map(str, sorted(folders)[:8]))}{'…' if len(folders) > 8 else ''})", args.data)
+    forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params)}
+    for run in args.run:
+        f = Forecaster.from_run(run, device=args.device)
+        forecasters[f"{f.method} ({run.name})"] = f
+    folder, clock = folders[args.recording], _clock(args)
+    if args.replay:
+        final = replay(folder, forecasters, args.start, args.seconds, args.speed, clock)
+        print("final: " + "; ".join(f"{n}: latency p50 {s['p50_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, ADE_C "
+                                    f"{s['ade_0.4_px']:.1f} / {s['ade_0.8_px']:.1f} px over 0.4 / 0.8 s "
+                                    f"({s['scored_forecasts']} forecasts scored)" for n, s in final.items()))
+        return
+    if args.out is None:
+        raise DronecastError("give --out FILE.mp4 or FILE.gif, or --replay")
+    count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}")
+    print(f"{args.out}: {count} frames at 30 fps")
+
+
 def cmd_table1(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
@@ -469,6 +495,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"), help="default onnx")
     p.add_argument("--out", type=Path, help="file or folder to write (default: the run folder)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("show", help="watch forecasts over a recording: a video (MP4/GIF), or a real-time replay",
+                       description="Stream a recording's labels (and the events or event frames a CNN row reads) "
+                                   "through the CV filter and each --run, and draw every label time over the event "
+                                   "frame: history blue, ground truth green, CV cyan, trained rows yellow (then "
+                                   "orange, pink). --replay instead streams at the recording's pace and prints the "
+                                   "latency and running ADE.")
+    p.add_argument("--data", required=True, type=Path, help="FRED root (real or synthetic)")
+    p.add_argument("--recording", required=True, type=int, help="recording id")
+    p.add_argument("--start", type=float, default=0.0, help="first label time shown, s (default 0)")
+    p.add_argument("--seconds", type=float, default=10.0, help="how long, s (default 10)")
+    p.add_argument("--run", type=Path, action="append", default=[], help="a trained run to show (repeatable)")
+    p.add_argument("--kalman-params", default="fred-paper", help="the CV filter's parameters (default fred-paper)")
+    p.add_argument("--out", type=Path, help="video to write: .mp4 (H.264) or .gif")
+    p.add_argument("--replay", action="store_true", help="stream in real time and print latency and ADE instead")
+    p.add_argument("--speed", type=float, default=1.0, help="replay pace, × real time (0: as fast as possible)")
+    p.add_argument("--device", default="cpu", help="device of the trained rows (default cpu)")
+    _add_clock_arg(p)
+    p.set_defaults(func=cmd_show)
 
     p = sub.add_parser("table1", help="train every Table 1 row for both horizons and write the table",
                        description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "

@@ -1,0 +1,288 @@
+"""Watch forecasts: a recording streamed through :class:`~dronecast.online.Forecaster`, as a video or live.
+
+:func:`stream_recording` plays a recording's labels (and, for CNN rows, its events or event frames)
+through one forecaster per method, in time order, as a tracker and a camera would deliver them.
+:func:`write_video` draws every label time of a range over the event frame of that moment (FRED's
+PNG, or the events of the last frame period when a recording has none): the history (blue), the
+ground-truth future (green), the CV filter's forecast (cyan) and each trained row's (yellow, then
+other colours), with a legend and the time, and writes MP4 (PyAV) or GIF (Pillow).
+:func:`replay` streams at the recording's own pace and prints the latency and running ADE.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.errors import DronecastError
+from dronecast.fred.annotations import read_coordinates, segment_tracks
+from dronecast.fred.events import RecordingEvents, find_event_file
+from dronecast.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
+from dronecast.online import Forecaster, Prediction
+
+HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
+OTHERS = ("#f2d21b", "#ff7f0e", "#e377c2", "#ffffff")  # trained rows after the first
+FUTURE_STEPS = 24  # 0.8 s drawn ahead
+
+
+@dataclass
+class Moment:
+    """One label time of a stream: the boxes that arrived, each method's forecasts, and the seconds
+    each forecaster took for its updates and forecasts."""
+
+    t_us: int
+    boxes: dict[int, np.ndarray]  # track → x1 y1 x2 y2 px
+    forecasts: dict[str, dict[int, Prediction]]
+    seconds: dict[str, float]
+
+
+def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: float = 0.0,
+                     end_s: float = np.inf, clock: str | int = "auto") -> Iterator[Moment]:
+    """Every label time of a recording in [start_s, end_s) (s on the label clock), in order, after
+    feeding each forecaster the boxes of that time (and the events or frames its row reads). The
+    second before ``start_s`` is fed too, without forecasts, so that tracks have their history."""
+    from dronecast.inputs.cstr import CutoutConfig
+
+    ann = read_coordinates(folder / "coordinates.txt")
+    order = np.argsort(ann.t_us, kind="stable")
+    reads = {name: f.row.image for name, f in forecasters.items() if f.row is not None and f.row.image}
+    events = RecordingEvents(folder, clock) if "cstr" in reads.values() else None
+    frames = frames_on_label_clock(folder, ann.t_us, clock)[:2] if "ef" in reads.values() else None
+    if frames is not None and not frames[1]:
+        raise DronecastError("an EF row needs the recording's event frames (Event/Frames)", folder)
+    grid = np.arange(1, FUTURE_STEPS + 1) * LABEL_PERIOD_S
+    start_us, end_us = round(start_s * 1e6), end_s * 1e6
+    warm_us = start_us - 1_000_000
+    fed_us = warm_us - CutoutConfig().window_us
+    next_frame = dict.fromkeys(reads, 0)
+    for group in np.split(order, np.flatnonzero(np.diff(ann.t_us[order])) + 1):
+        t_us = int(ann.t_us[group[0]])
+        if t_us < warm_us:
+            continue
+        if t_us >= end_us:
+            break
+        boxes = {int(ann.track_id[i]): ann.boxes_px[i] for i in group}
+        ev = events.window(fed_us, t_us + 1) if events is not None else None
+        fed_us = t_us + 1
+        forecasts, seconds = {}, {}
+        for name, f in forecasters.items():
+            t0 = time.perf_counter()
+            if reads.get(name) == "cstr":
+                f.add_events(ev.x, ev.y, ev.p, ev.t_us)
+            while reads.get(name) == "ef" and next_frame[name] < len(frames[0]) and frames[0][next_frame[name]] <= t_us:
+                f.add_frame(int(frames[0][next_frame[name]]), frames[1][next_frame[name]])
+                next_frame[name] += 1
+            for track, box in boxes.items():
+                f.update(track, t_us / 1e6, box)
+            if t_us >= start_us:
+                forecasts[name] = f.predict_all(grid)
+            seconds[name] = time.perf_counter() - t0
+        if t_us >= start_us:
+            yield Moment(t_us, boxes, forecasts, seconds)
+
+
+@dataclass
+class _Labels:
+    """A recording's labels per track, in time order, with their segment (FRED's track cuts)."""
+
+    t_us: dict[int, np.ndarray]
+    boxes: dict[int, np.ndarray]
+    segment: dict[int, np.ndarray]
+
+    @classmethod
+    def read(cls, folder: Path) -> _Labels:
+        ann = read_coordinates(folder / "coordinates.txt")
+        seg = segment_tracks(ann)
+        ids = np.repeat(np.arange(len(seg.start)), seg.length)
+        order, tracks = seg.order, ann.track_id[seg.order]
+        out = cls({}, {}, {})
+        for track in np.unique(tracks):
+            rows = tracks == track
+            out.t_us[int(track)] = ann.t_us[order][rows]
+            out.boxes[int(track)] = ann.boxes_px[order][rows]
+            out.segment[int(track)] = ids[rows]
+        return out
+
+    def around(self, track: int, t_us: int, before: int, after: int) -> tuple[np.ndarray, np.ndarray]:
+        """The track's last ``before`` boxes up to t_us and next ``after`` boxes, within t_us's segment."""
+        t, boxes, seg = self.t_us[track], self.boxes[track], self.segment[track]
+        i = int(np.searchsorted(t, t_us, side="right")) - 1
+        same = seg == seg[i]
+        past = np.flatnonzero(same[: i + 1])[-before:]
+        future = i + 1 + np.flatnonzero(same[i + 1 :])[:after]
+        return boxes[past], boxes[future]
+
+
+class _Backdrop:
+    """The picture behind the boxes at a label time: FRED's event frame ending by then, or the
+    events of the last frame period drawn in FRED's colours, or the empty sky."""
+
+    def __init__(self, folder: Path, clock: str | int):
+        ann_t = read_coordinates(folder / "coordinates.txt").t_us
+        self.frame_t, self.paths = frames_on_label_clock(folder, ann_t, clock)[:2]
+        self.events = RecordingEvents(folder, clock) if not self.paths and find_event_file(folder) else None
+
+    def at(self, t_us: int) -> Image.Image:
+        if self.paths:
+            k = int(frame_at(self.frame_t, np.array([t_us]))[0])
+            if k >= 0:
+                return Image.open(self.paths[k]).convert("RGB")
+        image = np.empty((SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, 3), np.uint8)
+        image[:] = BACKGROUND_RGB
+        if self.events is not None:
+            ev = self.events.window(t_us - FRAME_PERIOD_US + 1, t_us + 1)
+            image[ev.y, ev.x] = np.where(ev.p[:, None] > 0, POSITIVE_RGB, NEGATIVE_RGB)
+        return Image.fromarray(image)
+
+
+def _centre(xyxy: np.ndarray) -> np.ndarray:
+    return (xyxy[..., :2] + xyxy[..., 2:]) / 2
+
+
+def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,
+           scale: float = 0.5) -> Image.Image:
+    """One video frame: backdrop, per track history (13 boxes), truth (next 24) and each method's
+    0.8 s forecast (centre paths, and the last box of each as a rectangle), legend and time."""
+    image = backdrop.at(moment.t_us)
+    size = (round(image.width * scale) // 2 * 2, round(image.height * scale) // 2 * 2)  # even: H.264
+    image = image.resize(size)
+    draw = ImageDraw.Draw(image)
+
+    def path(points_xyxy: np.ndarray, colour: str, width: int = 2) -> None:
+        if len(points_xyxy) == 0:
+            return
+        c = _centre(points_xyxy) * scale
+        if len(c) > 1:
+            draw.line([tuple(p) for p in c], fill=colour, width=width)
+        draw.rectangle(tuple(points_xyxy[-1] * scale), outline=colour, width=width)
+
+    for track in moment.boxes:
+        past, future = labels.around(track, moment.t_us, 13, FUTURE_STEPS)
+        path(past, HISTORY)
+        path(future, TRUTH)
+        for name, forecasts in moment.forecasts.items():
+            if track in forecasts:
+                path(forecasts[track].boxes_xyxy_px, colours[name])
+    entries = [("history", HISTORY), ("ground truth", TRUTH)] + list(colours.items())
+    draw.rectangle((4, 4, 10 + 8 * max(len(n) for n, _ in entries) + 24, 8 + 14 * len(entries)), fill=(0, 0, 0))
+    for i, (name, colour) in enumerate(entries):
+        y = 8 + 14 * i
+        draw.line((10, y + 6, 28, y + 6), fill=colour, width=3)
+        draw.text((34, y), name, fill="white")
+    stamp = f"{title}  t = {moment.t_us / 1e6:.3f} s"
+    draw.rectangle((size[0] - 8 - 6 * len(stamp), 4, size[0] - 4, 20), fill=(0, 0, 0))
+    draw.text((size[0] - 6 - 6 * len(stamp), 6), stamp, fill="white")
+    return image
+
+
+def write_video(path: Path, images: Iterator[Image.Image], fps: float = 1 / LABEL_PERIOD_S) -> int:
+    """Write the images as MP4 (H.264, PyAV) or GIF (Pillow), chosen by the suffix; returns the
+    frame count. A run that fails keeps nothing half-written (the file appears complete or not at all)."""
+    suffix = path.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise DronecastError("the video must be .mp4 or .gif", path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial" + suffix)
+    count = 0
+    if suffix == ".gif":
+        frames = [im.convert("P", palette=Image.Palette.ADAPTIVE) for im in images]
+        count = len(frames)
+        if count:
+            frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=round(1000 / fps), loop=0)
+    else:
+        import av
+
+        with av.open(str(tmp), "w") as container:
+            stream = None
+            for im in images:
+                if stream is None:
+                    stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "h264",
+                                                  rate=round(fps))
+                    stream.width, stream.height, stream.pix_fmt = im.width, im.height, "yuv420p"
+                for packet in stream.encode(av.VideoFrame.from_ndarray(np.asarray(im), format="rgb24")):
+                    container.mux(packet)
+                count += 1
+            if stream is not None:
+                for packet in stream.encode():
+                    container.mux(packet)
+    if count == 0:
+        tmp.unlink(missing_ok=True)
+        raise DronecastError("no label times in that range: nothing to show", path)
+    tmp.replace(path)
+    return count
+
+
+def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: float, seconds: float,
+         clock: str | int = "auto", title: str = "", progress: bool = True) -> int:
+    """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif); returns the frame count."""
+    from tqdm import tqdm
+
+    labels, backdrop = _Labels.read(folder), _Backdrop(folder, clock)
+    colours, others = {}, iter(OTHERS)
+    for name, f in forecasters.items():
+        colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")
+    frames = stream_recording(folder, forecasters, start_s, start_s + seconds, clock)
+    bar = tqdm(frames, desc=f"rendering {out.name}", unit="frame", disable=not progress,
+               total=round(seconds / LABEL_PERIOD_S))
+    return write_video(out, (render(m, labels, backdrop, colours, title) for m in bar))
+
+
+def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, seconds: float, speed: float = 1.0,
+           clock: str | int = "auto", every_s: float = 1.0, out=print) -> dict[str, dict[str, float]]:
+    """Stream a recording at ``speed`` × its own pace (0: as fast as possible), printing every
+    ``every_s`` of recording each method's latency (its updates and forecasts per label time, p50
+    and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s, each forecast step scored
+    when its label arrives (the next labels of the same track segment). Returns the final figures."""
+    labels = _Labels.read(folder)
+    pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
+    errors = {name: [[] for _ in range(FUTURE_STEPS)] for name in forecasters}
+    latency = {name: [] for name in forecasters}
+    wall0, first_us, printed_us = time.perf_counter(), None, None
+    for m in stream_recording(folder, forecasters, start_s, start_s + seconds, clock):
+        first_us = m.t_us if first_us is None else first_us
+        if speed > 0:  # wait until the labels of this time would have arrived
+            wait = (m.t_us - first_us) / 1e6 / speed - (time.perf_counter() - wall0)
+            if wait > 0:
+                time.sleep(wait)
+        for name in forecasters:
+            latency[name].append(m.seconds[name])
+            for track, step, centre in pending[name].pop(m.t_us, []):
+                if track in m.boxes:
+                    errors[name][step].append(float(np.linalg.norm(_centre(m.boxes[track]) - centre)))
+            for track, p in m.forecasts[name].items():
+                t, seg = labels.t_us[track], labels.segment[track]
+                i = int(np.searchsorted(t, m.t_us))
+                for step in range(min(FUTURE_STEPS, len(t) - 1 - i)):
+                    if seg[i + 1 + step] != seg[i]:
+                        break
+                    pending[name].setdefault(int(t[i + 1 + step]), []).append(
+                        (track, step, _centre(p.boxes_xyxy_px[step])))
+        if printed_us is None or m.t_us - printed_us >= every_s * 1e6:
+            printed_us = m.t_us
+            out(f"t = {m.t_us / 1e6:7.2f} s  " + "  |  ".join(
+                f"{name}: {s['p50_ms']:.2f} / {s['p99_ms']:.2f} ms, ADE_C {_px(s['ade_0.4_px'])} / "
+                f"{_px(s['ade_0.8_px'])}" for name, s in _replay_summary(latency, errors).items()))
+    return _replay_summary(latency, errors)
+
+
+def _px(value: float) -> str:
+    return "–" if np.isnan(value) else f"{value:.1f} px"
+
+
+def _replay_summary(latency: dict, errors: dict) -> dict[str, dict[str, float]]:
+    """p50/p99 latency (ms) and running ADE_C (px) over 12 and 24 steps, per method."""
+    out = {}
+    for name, times in latency.items():
+        ms = np.array(times) * 1e3 if times else np.zeros(1)
+        per_step = [float(np.mean(e)) for e in errors[name] if e]  # steps scored so far (the nearest first)
+        ade = lambda k: float(np.mean(per_step[:k])) if len(per_step) >= k else float("nan")  # noqa: E731
+        out[name] = {"p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
+                     "ade_0.4_px": ade(12), "ade_0.8_px": ade(FUTURE_STEPS),
+                     "scored_forecasts": len(errors[name][-1])}
+    return out

@@ -1,0 +1,63 @@
+"""dronecast show: decodable videos with one frame per label time; the real-time replay."""
+
+from __future__ import annotations
+
+import av
+import numpy as np
+import pytest
+from PIL import Image
+
+from dronecast.cli import main
+from dronecast.fred.annotations import read_coordinates
+from dronecast.fred.layout import find_recordings
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+
+    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=2, duration_s=6.0, seed=4),
+                                workers=2)
+
+
+def _label_times(root, rec, start_s, seconds):
+    t = np.unique(read_coordinates(find_recordings(root)[rec] / "coordinates.txt").t_us)
+    return int(((t >= start_s * 1e6) & (t < (start_s + seconds) * 1e6)).sum())
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".gif"])
+def test_show_writes_one_frame_per_label_time(root, tmp_path, suffix, capsys):
+    rec = min(find_recordings(root))
+    out = tmp_path / f"v{suffix}"
+    assert main(["show", "--data", str(root), "--recording", str(rec), "--start", "2", "--seconds", "1.5",
+                 "--out", str(out)]) == 0
+    expected = _label_times(root, rec, 2.0, 1.5)
+    assert expected > 30 and f"{expected} frames" in capsys.readouterr().out
+    if suffix == ".mp4":
+        with av.open(str(out)) as video:
+            frames = [f.to_ndarray(format="rgb24") for f in video.decode(video=0)]
+        assert len(frames) == expected and frames[0].shape == (360, 640, 3)
+    else:
+        with Image.open(out) as gif:
+            assert gif.n_frames == expected and gif.size == (640, 360)
+    assert not list(tmp_path.glob("*.partial*"))  # written whole, then moved into place
+
+
+def test_replay_prints_latency_and_running_ade(root, capsys):
+    rec = min(find_recordings(root))
+    assert main(["show", "--data", str(root), "--recording", str(rec), "--start", "2", "--seconds", "2",
+                 "--replay", "--speed", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "t =    2.0" in out and "final: CV Kalman: latency p50" in out
+    scored = int(out.rsplit("(", 1)[1].split()[0])
+    assert scored > 0
+
+
+def test_show_errors(root, tmp_path, capsys):
+    assert main(["show", "--data", str(root), "--recording", "99", "--out", str(tmp_path / "v.mp4")]) == 2
+    assert "no recording 99" in capsys.readouterr().err
+    rec = str(min(find_recordings(root)))
+    assert main(["show", "--data", str(root), "--recording", rec, "--out", str(tmp_path / "v.avi")]) == 2
+    assert main(["show", "--data", str(root), "--recording", rec, "--start", "100", "--out",
+                 str(tmp_path / "v.gif")]) == 2
+    assert "nothing to show" in capsys.readouterr().err
