@@ -281,8 +281,8 @@ def _replay_summary(latency: dict, errors: dict) -> dict[str, dict[str, float]]:
     for name, times in latency.items():
         ms = np.array(times) * 1e3 if times else np.zeros(1)
         per_step = [float(np.mean(e)) for e in errors[name] if e]  # steps scored so far (the nearest first)
-        ade = lambda k: float(np.mean(per_step[:k])) if len(per_step) >= k else float("nan")  # noqa: E731
+        ade = [float(np.mean(per_step[:k])) if len(per_step) >= k else float("nan") for k in (12, FUTURE_STEPS)]
         out[name] = {"p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
-                     "ade_0.4_px": ade(12), "ade_0.8_px": ade(FUTURE_STEPS),
+                     "ade_0.4_px": ade[0], "ade_0.8_px": ade[1],
                      "scored_forecasts": len(errors[name][-1])}
     return out
