@@ -28,6 +28,7 @@ _SOURCES = {
     "dronecast.filters.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
     "dronecast.filters.predictive": ("kalman_forecast_std",),
     "dronecast.uncertainty": ("Calibration", "fit_calibration", "interval_scores"),
+    "dronecast.online": ("Forecaster", "StreamConfig"),
     "dronecast.filters.params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
     "dronecast.windows": ("SplitConfig", "WindowConfig", "Windows", "annotation_windows", "split_windows"),
 }
