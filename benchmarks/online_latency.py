@@ -8,7 +8,8 @@ step's events (from a synthetic FRED recording written to a temporary folder) an
 cutout per track. A step's time divided by its track count is one "track-step"; the table gives
 its median and 99th percentile over the steps. Trained rows use untrained weights (the time does
 not depend on them). Targets (issue 12): p99 < 0.2 ms per track-step for box-only rows, < 5 ms for
-the CNN rows including the cutout.
+the CNN rows including the cutout. The reference row does the CV filter's work with filterpy (the
+textbook 8×8 filter per window, as ``benchmarks/kalman_throughput.py`` runs it) on the same stream.
 """
 
 from __future__ import annotations
@@ -41,6 +42,32 @@ def trained_row(name: str, device: str) -> TrainedRow:
     return TrainedRow(model, ScaleHead(STEPS_24).to(device).eval(), calibration, FRED_PAPER_CV, STEPS_24, device)
 
 
+class FilterpyStream:
+    """The reference: each track's last 13 boxes through filterpy's KalmanFilter at every forecast."""
+
+    def __init__(self):
+        self.history: dict[int, list] = {}
+
+    def add_events(self, *events) -> None:
+        pass
+
+    def update(self, track, t_s, xyxy) -> None:
+        x1, y1, x2, y2 = xyxy
+        box = [(x1 + x2) / 2560, (y1 + y2) / 1440, (x2 - x1) / 1280, (y2 - y1) / 720]
+        self.history.setdefault(track, []).append((t_s, box))
+        del self.history[track][:-13]
+
+    def predict_all(self, horizons_s):
+        from kalman_throughput import filterpy_loop
+
+        out = {}
+        for track, h in self.history.items():
+            t = torch.tensor([[x[0] - h[-1][0] for x in h]], dtype=torch.float64)
+            boxes = torch.tensor([[x[1] for x in h]], dtype=torch.float64)
+            out[track] = filterpy_loop(boxes, t, torch.tensor([horizons_s], dtype=torch.float64))
+        return out
+
+
 def run(make, tracks: int, steps: int, events: RecordingEvents | None) -> np.ndarray:
     """Seconds per track-step of ``steps`` measured steps (after 13 warm-up steps filling the histories)."""
     f = make()
@@ -70,13 +97,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--rows", nargs="+", help="only these rows (default: all)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=1, duration_s=12.0, seed=1), workers=1,
                                     progress=False)
         events = RecordingEvents(next(iter(find_recordings(root).values())))
-        rows = [("cv", lambda: Forecaster("cv"), None, 0.2), ("ca", lambda: Forecaster("ca"), None, 0.2),
+        rows = [("filterpy CV (reference)", FilterpyStream, None, 0.2), ("cv", lambda: Forecaster("cv"), None, 0.2),
+                ("ca", lambda: Forecaster("ca"), None, 0.2),
                 ("last_four", lambda: Forecaster("last_four"), None, 0.2)]
         for name in ("linear", "mlp", "lstm", "cnn-cstr"):
             row = trained_row(name, args.device)
@@ -87,6 +116,8 @@ def main() -> None:
         print("| row | tracks | p50 ms | p99 ms | target p99 ms |")
         print("|---|---|---|---|---|")
         for name, make, ev, target in rows:
+            if args.rows and name.split()[0] not in args.rows:
+                continue
             for tracks in (1, 100):
                 steps = args.steps if not name.startswith("cnn") or tracks == 1 else max(args.steps // 10, 10)
                 t = run(make, tracks, steps, ev) * 1e3
