@@ -2,10 +2,10 @@
 
 :func:`stream_recording` plays a recording's labels (and, for CNN rows, its events or event frames)
 through one forecaster per method, in time order, as a tracker and a camera would deliver them.
-:func:`write_video` draws every label time of a range over the event frame of that moment (FRED's
-PNG, or the events of the last frame period when a recording has none): the history (blue), the
-ground-truth future (green), the CV filter's forecast (cyan) and each trained row's (yellow, then
-other colours), with a legend and the time, and writes MP4 (PyAV) or GIF (Pillow).
+:func:`render` draws one label time over the event frame of that moment (FRED's PNG, or the
+events of the last frame period when a recording has none): the history (blue), the ground-truth
+future (green), the CV filter's forecast (cyan) and each trained row's (yellow, then other
+colours), with a legend and the time; :func:`write_video` writes MP4 (PyAV) or GIF (Pillow).
 :func:`replay` streams at the recording's own pace and prints the latency and running ADE.
 """
 
@@ -27,7 +27,7 @@ from dronecast.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, fr
 from dronecast.online import Forecaster, Prediction
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
-OTHERS = ("#f2d21b", "#ff7f0e", "#e377c2", "#ffffff")  # trained rows after the first
+ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
 FUTURE_STEPS = 24  # 0.8 s drawn ahead
 
 
@@ -60,7 +60,7 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
     start_us, end_us = round(start_s * 1e6), end_s * 1e6
     warm_us = start_us - 1_000_000
     fed_us = warm_us - CutoutConfig().window_us
-    next_frame = dict.fromkeys(reads, 0)
+    next_frame = dict.fromkeys(reads, int(np.searchsorted(frames[0], warm_us)) if frames is not None else 0)
     for group in np.split(order, np.flatnonzero(np.diff(ann.t_us[order])) + 1):
         t_us = int(ann.t_us[group[0]])
         if t_us < warm_us:
@@ -224,7 +224,7 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     from tqdm import tqdm
 
     labels, backdrop = _Labels.read(folder), _Backdrop(folder, clock)
-    colours, others = {}, iter(OTHERS)
+    colours, others = {}, iter(ROW_COLOURS)
     for name, f in forecasters.items():
         colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")
     frames = stream_recording(folder, forecasters, start_s, start_s + seconds, clock)
