@@ -50,6 +50,11 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
     from dronecast.inputs.cstr import CutoutConfig
 
     ann = read_coordinates(folder / "coordinates.txt")
+    inside = (ann.t_us >= start_s * 1e6) & (ann.t_us < end_s * 1e6)
+    if not inside.any():
+        span = f"{ann.t_us.min() / 1e6:.2f} to {ann.t_us.max() / 1e6:.2f} s" if len(ann.t_us) else "none"
+        raise DronecastError(f"no label times in [{start_s:g}, {end_s:g}) s: nothing to show (the labels span "
+                             f"{span})", folder / "coordinates.txt")
     order = np.argsort(ann.t_us, kind="stable")
     reads = {name: f.row.image for name, f in forecasters.items() if f.row is not None and f.row.image}
     events = RecordingEvents(folder, clock) if "cstr" in reads.values() else None
