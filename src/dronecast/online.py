@@ -221,22 +221,31 @@ class Forecaster:
         boxes = np.stack([tr.boxes for tr in tracks])
         t_rel = np.stack([tr.t_s for tr in tracks]) - last[:, None]
         count = np.array([tr.count for tr in tracks])
-        mean, std, method = self._filters(boxes, count, t_rel, lead)
-        if self.row is not None:
-            full = count >= self.config.history_boxes
-            if full.any():
-                rows = np.flatnonzero(full)
-                mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows],
-                                                      np.array([tr.last_t_s for tr in tracks])[rows])
-            method = np.where(full, self.method, f"cv (short history for {self.method})")
+        # a trained row forecasts the tracks with a full history; the others, and every track of a
+        # filter, get the filter
+        full = np.zeros(len(ids), bool) if self.row is None else count >= self.config.history_boxes
+        mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
+        if not full.all():
+            short = ~full
+            mean[short], short_std = self._filters(boxes[short], count[short], t_rel[short], lead[short])
+            if short_std is None:  # last-four without calibration (a filter forecaster: every track is short)
+                std = None
+            else:
+                std[short] = short_std
+        if full.any():
+            rows = np.flatnonzero(full)
+            mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows])
+        method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
+            np.where(full, self.method, f"cv (short history for {self.method})")
         return {k: self._prediction(times[i], mean[i], None if std is None else std[i], str(method[i]))
                 for i, k in enumerate(ids)}
 
     def _filters(self, boxes, count, t_rel, lead):
-        mean, std = filter_forecast_windows(boxes, count, t_rel, lead, self.noise)
+        """(boxes, std or None) of the box filter for these tracks."""
         if self.method == "last_four":
             from dronecast.filters.extrapolate import last_four_forecast
 
+            mean = np.empty((*lead.shape, 4))
             points = np.minimum(count, 4)
             mean[points == 1] = boxes[points == 1, -1:]  # one box: no line yet, the box is held
             for n_points in np.unique(points[points > 1]):  # at most 3 groups: 2, 3 or 4 points
@@ -244,11 +253,11 @@ class Forecaster:
                 mean[rows] = last_four_forecast(*(torch.from_numpy(np.ascontiguousarray(a[rows])) for a in
                                                   (boxes, t_rel, lead)), points=int(n_points)).numpy()
             std = np.full_like(mean, np.nan)
+        else:
+            mean, std = filter_forecast_windows(boxes, count, t_rel, lead, self.noise)
         if self.calibration is not None:
-            std = self.calibration.apply_at_leads(std, lead)
-        elif self.method == "last_four":
-            std = None
-        return mean, std, np.full(len(boxes), self.method, dtype=object)
+            return mean, self.calibration.apply_at_leads(std, lead)
+        return mean, None if self.method == "last_four" else std
 
     def _trained(self, boxes, t_rel, lead, anchor_s):
         row = self.row
@@ -271,7 +280,7 @@ class Forecaster:
         """[B,3,64,64] cutouts in [0, 1] at each anchor, quantized to 8 bits as prepared inputs are."""
         from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
         from dronecast.inputs.event_frames import event_frame_cutouts
-        from dronecast.inputs.prepare import _quantize
+        from dronecast.inputs.prepare import quantize_cutouts
 
         cut = CutoutConfig()
         anchors = np.rint(anchor_s * 1e6).astype(np.int64)
@@ -289,7 +298,7 @@ class Forecaster:
             out, found = event_frame_cutouts(t, [f[1] for f in self.frames], anchors, centre, cut)
             if not found.all():
                 raise DronecastError(f"{self.method}: no event frame ending by the anchor of some tracks")
-        return _quantize(out).astype(np.float32) / 255.0
+        return quantize_cutouts(out).astype(np.float32) / 255.0
 
     def _prediction(self, t_s, mean, std, method) -> Prediction:
         c = mean * self.scale

@@ -128,9 +128,8 @@ class _Backdrop:
     """The picture behind the boxes at a label time: FRED's event frame ending by then, or the
     events of the last frame period drawn in FRED's colours, or the empty sky."""
 
-    def __init__(self, folder: Path, clock: str | int):
-        ann_t = read_coordinates(folder / "coordinates.txt").t_us
-        self.frame_t, self.paths = frames_on_label_clock(folder, ann_t, clock)[:2]
+    def __init__(self, folder: Path, label_t_us: np.ndarray, clock: str | int):
+        self.frame_t, self.paths = frames_on_label_clock(folder, label_t_us, clock)[:2]
         self.events = RecordingEvents(folder, clock) if not self.paths and find_event_file(folder) else None
 
     def at(self, t_us: int) -> Image.Image:
@@ -228,7 +227,8 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif); returns the frame count."""
     from tqdm import tqdm
 
-    labels, backdrop = _Labels.read(folder), _Backdrop(folder, clock)
+    labels = _Labels.read(folder)
+    backdrop = _Backdrop(folder, np.sort(np.concatenate(list(labels.t_us.values()))), clock)
     colours, others = {}, iter(ROW_COLOURS)
     for name, f in forecasters.items():
         colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")

@@ -70,7 +70,8 @@ def _sources(folder: Path) -> list[Path]:
     return [folder / "coordinates.txt"] + ([event_file] if event_file else []) + ([index] if index.is_file() else [])
 
 
-def _quantize(x: np.ndarray) -> np.ndarray:
+def quantize_cutouts(x: np.ndarray) -> np.ndarray:
+    """Cutouts in [0, 1] as the uint8 values stored (training reads them back as value / 255)."""
     return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
 
 
@@ -115,8 +116,8 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
             for rows in anchor_blocks(windows.anchor_t_us, EVENT_BLOCK_US):
                 t0 = windows.anchor_t_us[rows]
                 ev = events.window(int(t0.min()) - cut.window_us, int(t0.max()) + 1)
-                outputs["cstr"][rows] = _quantize(cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, t0, center_px[rows], cut,
-                                                               ev.width, ev.height))
+                cutouts = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, t0, center_px[rows], cut, ev.width, ev.height)
+                outputs["cstr"][rows] = quantize_cutouts(cutouts)
     if "ef" in config.inputs:
         frame_t, paths, offset, warning = frames_on_label_clock(folder, windows.anchor_t_us, config.clock)
         if warning:
@@ -127,7 +128,7 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
         else:
             for rows in anchor_blocks(windows.anchor_t_us, EVENT_BLOCK_US):
                 cutouts, found = event_frame_cutouts(frame_t, paths, windows.anchor_t_us[rows], center_px[rows], cut)
-                outputs["ef"][rows] = _quantize(cutouts)
+                outputs["ef"][rows] = quantize_cutouts(cutouts)
                 has_events[rows] &= found
             notes.append(f"frame-name clock offset {offset} µs")
     np.savez(tmp / "windows.npz", has_events=has_events, **{f.name: getattr(windows, f.name) for f in fields(Windows)})
