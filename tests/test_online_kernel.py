@@ -35,3 +35,18 @@ def test_shorter_histories_are_the_last_boxes_alone(sample):
         np.testing.assert_allclose(mean[i], ref[0], atol=1e-9)
         np.testing.assert_allclose(std[i], kalman_forecast_std(ht[i : i + 1, -c:], ft[i : i + 1], FRED_PAPER_CV)[0],
                                    rtol=1e-10)
+
+
+@pytest.mark.parametrize("params", [FRED_PAPER_CV, FRED_SAMPLE_CA], ids=lambda p: p.model)
+def test_kernel_spread_off_the_grid_and_whatever_else_is_asked(params):
+    import torch
+
+    hb, ht, ft = _random_windows(80, seed=7, shared_steps=False)
+    ft = ft * (1 + 0.3 * torch.rand(ft.shape[0], 1, dtype=torch.float64, generator=torch.Generator().manual_seed(2)))
+    lead = (ft - ht[:, -1:]).numpy()
+    full = np.full(len(hb), hb.shape[1])
+    _, std = filter_forecast_windows(hb.numpy(), full, ht.numpy(), lead, params)
+    np.testing.assert_allclose(std, kalman_forecast_std(ht, ft, params), rtol=1e-10)  # the oracle-checked path
+    for cols in ([11], [23, 11], [0, 11, 5]):  # alone, after a later lead, among others
+        _, some = filter_forecast_windows(hb.numpy(), full, ht.numpy(), np.ascontiguousarray(lead[:, cols]), params)
+        np.testing.assert_allclose(some, std[:, cols], rtol=1e-12)

@@ -13,8 +13,20 @@ from test_kalman import _random_windows, _real
 
 
 def _oracle_cov(hb, ht, ft, params):
+    """The oracle's covariance at each lead, rolled on the window's label grid (its median history
+    step) up to the lead, one lead at a time: what the filter's clock gives whatever else is asked."""
     _, P = filter_full(hb, ht, params)
-    return forecast_covariance_full(P, ft - ht[:, -1:], params)
+    lead = (ft - ht[:, -1:]).numpy()
+    out = torch.empty(*lead.shape, 4, 4, dtype=P.dtype)
+    for i in range(lead.shape[0]):
+        period = float(np.median(np.diff(ht[i].numpy())))
+        for k in range(lead.shape[1]):
+            whole = int(np.floor(lead[i, k] / period + 1e-6))
+            path = [period * (j + 1) for j in range(whole)]
+            if lead[i, k] - whole * period > 1e-6 * period or not path:
+                path.append(lead[i, k])
+            out[i, k] = forecast_covariance_full(P[i : i + 1], torch.tensor([path], dtype=P.dtype), params)[0, -1]
+    return out
 
 
 @pytest.mark.parametrize("params", [FRED_PAPER_CV, FRED_SAMPLE_CA], ids=lambda p: p.model)
@@ -49,5 +61,30 @@ def test_std_hand_case():
     k = ip**2 / (ip**2 + r**2)
     p00 = (1 - k) ** 2 * ip**2 + k**2 * r**2
     expected = np.sqrt(p00 + iv**2 + qp**2 + r**2)  # Δt = 1: P00 + 2·P01 + P11 + q_p², P01 = 0
-    std = kalman_forecast_std(torch.zeros(1, 1, dtype=torch.float64), torch.ones(1, 1, dtype=torch.float64), p)
+    one = torch.ones(1, 1, dtype=torch.float64)
+    std = kalman_forecast_std(torch.zeros(1, 1, dtype=torch.float64), one, p, default_period_s=1.0)
     assert float(std[0, 0, 0]) == pytest.approx(expected, rel=1e-12)
+    # two label periods: P00 + 2 P01 + P11 + q_p² after the first, P01 = iv², P11 = iv² + q_v²
+    qv = v["process_vel_std"]
+    two = np.sqrt(p00 + 4 * iv**2 + 2 * qp**2 + qv**2 + r**2)
+    for leads in ([2.0], [1.0, 2.0], [0.5, 2.0]):
+        std = kalman_forecast_std(torch.zeros(1, 1, dtype=torch.float64), torch.tensor([leads], dtype=torch.float64),
+                                  p, default_period_s=1.0)
+        assert float(std[0, -1, 0]) == pytest.approx(two, rel=1e-12)
+
+
+@pytest.mark.parametrize("params", [FRED_PAPER_CV, FRED_SAMPLE_CA], ids=lambda p: p.model)
+def test_std_does_not_depend_on_the_other_leads_asked(sample, params):
+    """A lead's spread is the same asked alone, with another lead, or on the whole label grid
+    (it used to be 358.9 / 273.9 / 210.5 px for x1 at 0.4 s)."""
+    _, ht, ft, _ = _real(sample, 0)
+    ht, grid = ht[:50], ft[:50]
+    lead = grid - ht[:, -1:]
+    at = {k: kalman_forecast_std(ht, ht[:, -1:] + lead[:, [k]], params)[:, 0] for k in (5, 11, 23)}
+    full = kalman_forecast_std(ht, grid, params)
+    pair = kalman_forecast_std(ht, ht[:, -1:] + lead[:, [5, 11]], params)
+    off_grid = kalman_forecast_std(ht, ht[:, -1:] + torch.cat([lead[:, [5]] * 0.77, lead[:, [11]]], 1), params)
+    for k in (5, 11, 23):
+        np.testing.assert_allclose(at[k], full[:, k], rtol=1e-12)
+    np.testing.assert_allclose(pair[:, 1], at[11], rtol=1e-12)
+    np.testing.assert_allclose(off_grid[:, 1], at[11], rtol=1e-12)

@@ -113,12 +113,17 @@ def reliability_counts(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor
 @dataclass(frozen=True)
 class Calibration:
     """Per future step k and channel c: std ← (model std, or ``empirical_std`` where it gives none) ×
-    ``temperature``. Arrays [T,4] (normalized units for ``empirical_std``, NaN where unused)."""
+    ``temperature``. Arrays [T,4] (normalized units for ``empirical_std``, NaN where unused); step k
+    lies (k + 1) · ``period_s`` after the last box (the label grid it was fitted on)."""
 
     temperature: np.ndarray
     empirical_std: np.ndarray
     windows: int
     level: float = CALIBRATION_LEVEL
+    period_s: float = LABEL_PERIOD_S
+
+    def __post_init__(self) -> None:
+        _check_calibration(self)
 
     def apply(self, std: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
         """Calibrated std [N,T,4] (T at most the calibrated steps) for a model's std (None: none)
@@ -127,48 +132,91 @@ class Calibration:
         if steps > len(self.temperature):
             raise DronecastError(f"calibrated for {len(self.temperature)} future steps, {steps} asked for")
         empirical = torch.from_numpy(self.empirical_std[:steps]).to(like)
+        if std is None and torch.isnan(empirical).any():
+            raise DronecastError("this calibration scales a model's own spread and has no empirical one to give")
         base = empirical.expand_as(like) if std is None else torch.where(torch.isnan(std), empirical, std)
         return torch.maximum(base * torch.from_numpy(self.temperature[:steps]).to(like), std_floor(like))
 
     def apply_at_leads(self, std: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
         """Calibrated std [...,4] (NaN in ``std``: no model std) for forecasts ``lead_s`` [...] seconds
         after the last box, at any times: each takes the factors of the nearest label step, and
-        leads past the calibrated horizon the last step's."""
-        k = np.clip(np.rint(np.asarray(lead_s) / LABEL_PERIOD_S).astype(np.int64) - 1, 0, len(self.temperature) - 1)
+        leads past the calibrated horizon the last step's. The factors of a lead depend on that lead
+        alone, never on the other leads asked for."""
+        k = np.clip(np.rint(np.asarray(lead_s) / self.period_s).astype(np.int64) - 1, 0, len(self.temperature) - 1)
         base = np.where(np.isnan(std), self.empirical_std[k], std)
+        if np.isnan(base).any():
+            raise DronecastError("this calibration scales a model's own spread and has no empirical one to give")
         return np.maximum(base * self.temperature[k], std_floor(torch.zeros(1, dtype=torch.float64)).numpy())
 
     def as_dict(self) -> dict:
         return {"temperature": self.temperature.tolist(), "empirical_std": np.where(
             np.isnan(self.empirical_std), None, self.empirical_std).tolist(), "windows": self.windows,
-            "level": self.level}
+            "level": self.level, "period_s": self.period_s}
 
     @classmethod
-    def from_dict(cls, d: dict) -> Calibration:
-        empirical = np.array([[np.nan if v is None else v for v in row] for row in d["empirical_std"]],
-                             dtype=np.float64)
-        return cls(np.asarray(d["temperature"], dtype=np.float64), empirical.reshape(-1, 4), int(d["windows"]),
-                   float(d["level"]))
+    def from_dict(cls, d: dict, source: str | Path | None = None, steps: int | None = None) -> Calibration:
+        """The calibration written by :meth:`as_dict`, checked (``source``: the file it came from, for
+        the error; ``steps``: the future steps it must cover)."""
+        try:
+            empirical = np.array([[np.nan if v is None else v for v in row] for row in d["empirical_std"]],
+                                 dtype=np.float64)
+            out = cls(np.asarray(d["temperature"], dtype=np.float64), empirical, int(d["windows"]),
+                      float(d["level"]), float(d.get("period_s", LABEL_PERIOD_S)))
+        except DronecastError as exc:
+            raise DronecastError(f"invalid calibration: {exc.reason}", source) from None
+        except (KeyError, TypeError, ValueError) as exc:
+            what = f"no {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0][:100]
+            raise DronecastError(f"invalid calibration ({what}): not written by dronecast", source) from None
+        if steps is not None and len(out.temperature) != steps:
+            raise DronecastError(f"calibration for {len(out.temperature)} future steps, the model forecasts {steps}",
+                                 source)
+        return out
+
+
+def _check_calibration(c: Calibration) -> None:
+    """Temperatures finite and > 0, [T,4] like the empirical std (finite and > 0 where given, NaN
+    where the model gives its own), at least one window, a level in (0, 1) and a label period > 0."""
+    t, e = np.asarray(c.temperature), np.asarray(c.empirical_std)
+    if t.ndim != 2 or t.shape[1] != 4 or len(t) == 0 or e.shape != t.shape:
+        raise DronecastError(f"temperatures and empirical std must both be [T,4] with T >= 1, got "
+                             f"{list(t.shape)} and {list(e.shape)}")
+    if not (np.isfinite(t).all() and (t > 0).all()):
+        raise DronecastError("every temperature must be finite and positive")
+    given = ~np.isnan(e)
+    if not (np.isfinite(e[given]).all() and (e[given] > 0).all()):
+        raise DronecastError("every empirical std must be finite and positive (or null)")
+    if not (c.windows >= 1 and 0 < c.level < 1 and math.isfinite(c.period_s) and c.period_s > 0):
+        raise DronecastError(f"windows {c.windows}, level {c.level} or period {c.period_s} s out of range")
 
 
 def load_calibration(source: Calibration | str | Path, method: str) -> Calibration:
     """A calibration, or a method's entry (e.g. ``cv_kalman``) of the ``<stem>_calibration.json`` that
-    ``dronecast baselines --json`` writes."""
+    ``dronecast baselines --json`` writes, checked (:meth:`Calibration.from_dict`)."""
     if isinstance(source, Calibration):
         return source
     from dronecast.outputs import read_json
 
-    entries = read_json(Path(source))
+    path = Path(source)
+    if not path.is_file():
+        raise DronecastError("no such calibration file (dronecast baselines --json FILE writes "
+                             "FILE_calibration.json beside it when it scores the test part)", path)
+    entries = read_json(path)
+    if not isinstance(entries, dict):
+        raise DronecastError("not a calibration file (expected an object of methods)", path)
     if method not in entries:
-        raise DronecastError(f"no {method} calibration here (it has {', '.join(entries) or 'none'})", source)
-    return Calibration.from_dict(entries[method])
+        raise DronecastError(f"no {method} calibration here (it has {', '.join(entries) or 'none'})", path)
+    entry = entries[method]
+    if not isinstance(entry, dict):
+        raise DronecastError(f"invalid {method} calibration (not an object)", path)
+    return Calibration.from_dict(entry, path)
 
 
 def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | None = None,
-                    level: float = CALIBRATION_LEVEL) -> Calibration:
+                    level: float = CALIBRATION_LEVEL, period_s: float = LABEL_PERIOD_S) -> Calibration:
     """Fit :class:`Calibration` on held-out forecasts: means and true boxes [N,T,4], the model's std
     [N,T,4] (NaN per channel, or None, where it gives none). The temperatures make the nominal
-    ``level`` centre ellipse and size intervals hold exactly ``level`` of these windows."""
+    ``level`` centre ellipse and size intervals hold exactly ``level`` of these windows; step k of
+    the forecasts lies (k + 1) · ``period_s`` after the last box."""
     if len(mean) == 0:
         raise DronecastError("no windows to calibrate the forecast uncertainty on")
     mean, true = mean.double(), true.double()
@@ -186,4 +234,4 @@ def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | 
     centre = q(d) / math.sqrt(chi2_2d(level))
     sizes = q(size_z) / normal_quantile(level)
     temperature = torch.cat([centre[:, None], centre[:, None], sizes], 1).clamp_min(1e-6)
-    return Calibration(temperature.numpy(), empirical.numpy(), int(len(mean)), level)
+    return Calibration(temperature.numpy(), empirical.numpy(), int(len(mean)), level, period_s)

@@ -15,8 +15,10 @@ import numba
 import numpy as np
 import torch
 
+from dronecast.constants import LABEL_PERIOD_S
 from dronecast.filters.kalman import channel_noise
 from dronecast.filters.params import KalmanParams
+from dronecast.filters.predictive import GRID_TOLERANCE
 
 
 def filter_noise(params: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -25,18 +27,37 @@ def filter_noise(params: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def filter_forecast_windows(history_boxes: np.ndarray, history_count: np.ndarray, history_t_s: np.ndarray,
-                            lead_s: np.ndarray, params: KalmanParams | tuple) -> tuple[np.ndarray, np.ndarray]:
+                            lead_s: np.ndarray, params: KalmanParams | tuple,
+                            default_period_s: float = LABEL_PERIOD_S) -> tuple[np.ndarray, np.ndarray]:
     """Forecast boxes and their std, both [N,T,4] (normalized cx, cy, w, h), at ``lead_s`` [N,T]
     seconds after each window's last box. Window i's history is its last ``history_count[i]``
     (>= 1) rows of ``history_boxes`` [N,S,4] at ``history_t_s`` [N,S] (seconds, one clock per
-    window); earlier rows are ignored. ``params``: the filter, or its :func:`filter_noise`."""
+    window); earlier rows are ignored. ``params``: the filter, or its :func:`filter_noise`. The std
+    is rolled on each window's label grid (:func:`segment_period_s`; see
+    :mod:`dronecast.filters.predictive`), so it does not depend on the other leads asked for."""
     init, proc, meas = filter_noise(params) if isinstance(params, KalmanParams) else params
     n, t = lead_s.shape
     mean, std = np.empty((n, t, 4)), np.empty((n, t, 4))
-    _kernel(np.ascontiguousarray(history_boxes, dtype=np.float64), np.asarray(history_count, dtype=np.int64),
-            np.ascontiguousarray(history_t_s, dtype=np.float64), np.ascontiguousarray(lead_s, dtype=np.float64),
-            init, proc, meas, mean, std)
+    history_t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
+    count = np.asarray(history_count, dtype=np.int64)
+    _kernel(np.ascontiguousarray(history_boxes, dtype=np.float64), count, history_t_s,
+            np.ascontiguousarray(lead_s, dtype=np.float64), init, proc, meas,
+            segment_period_s(history_t_s, count, default_period_s), mean, std)
     return mean, std
+
+
+def segment_period_s(history_t_s: np.ndarray, history_count: np.ndarray, default_s: float) -> np.ndarray:
+    """Each window's label period [N]: the median step of its last ``history_count`` times (as
+    :func:`~dronecast.filters.predictive.history_period_s`), ``default_s`` for a single box."""
+    steps = np.diff(history_t_s, axis=1)
+    s = history_t_s.shape[1]
+    used = np.arange(s - 1)[None] >= (s - history_count)[:, None]  # steps inside the window's own history
+    masked = np.where(used, steps, np.nan)
+    out = np.full(len(history_t_s), float(default_s))
+    some = used.any(1)
+    if some.any():
+        out[some] = np.nanmedian(masked[some], axis=1)
+    return out
 
 
 @numba.njit(cache=True)
@@ -82,11 +103,12 @@ def _update(x, P, tmp, K, z, r2, order):
 
 
 @numba.njit(cache=True)
-def _kernel(boxes, count, t, lead, init, proc, meas, mean, std):
+def _kernel(boxes, count, t, lead, init, proc, meas, period, mean, std):
     n, s, _ = boxes.shape
     order = init.shape[1]
-    x, K = np.zeros(order), np.zeros(order)
+    x, K, spare = np.zeros(order), np.zeros(order), np.zeros(order)
     P, tmp = np.zeros((order, order)), np.zeros((order, order))
+    P_filtered, P_grid, P_lead = np.zeros((order, order)), np.zeros((order, order)), np.zeros((order, order))
     for i in range(n):
         first = s - count[i]
         for c in range(4):
@@ -100,10 +122,26 @@ def _kernel(boxes, count, t, lead, init, proc, meas, mean, std):
                 if j > first:
                     _predict(x, P, tmp, t[i, j] - t[i, j - 1], proc[c], order)
                 _update(x, P, tmp, K, boxes[i, j, c], r2, order)
+            P_filtered[:, :] = P
             prev = 0.0
-            for k in range(lead.shape[1]):
+            for k in range(lead.shape[1]):  # the mean: straight to each asked time (exact for CV and CA)
                 _predict(x, P, tmp, lead[i, k] - prev, proc[c], order)
                 prev = lead[i, k]
                 x[0] = min(max(x[0], 0.0), 1.0)
                 mean[i, k, c] = x[0]
-                std[i, k, c] = np.sqrt(P[0, 0] + r2)
+            # the spread: on the label grid up to each lead, then the rest (independent of the other leads)
+            grid = 0
+            P_grid[:, :] = P_filtered
+            for k in range(lead.shape[1]):
+                whole = max(int(np.floor(lead[i, k] / period[i] + GRID_TOLERANCE)), 0)
+                if whole < grid:
+                    grid = 0
+                    P_grid[:, :] = P_filtered
+                while grid < whole:
+                    _predict(spare, P_grid, tmp, period[i], proc[c], order)
+                    grid += 1
+                P_lead[:, :] = P_grid
+                rest = lead[i, k] - whole * period[i]
+                if rest > GRID_TOLERANCE * period[i]:
+                    _predict(spare, P_lead, tmp, rest, proc[c], order)
+                std[i, k, c] = np.sqrt(P_lead[0, 0] + r2)

@@ -47,6 +47,9 @@ class ResidualConfig:
     image_dim: int = 128
 
     def __post_init__(self) -> None:
+        sizes = {k: getattr(self, k) for k in ("history_steps", "hidden", "history_dim", "image_dim")}
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in sizes.values()):
+            raise DronecastError(f"model sizes must be positive integers, got {sizes}")
         if self.variant not in VARIANTS + SEQUENCE_VARIANTS:
             raise DronecastError(f"unknown model variant {self.variant!r}; expected one of "
                                  f"{', '.join(VARIANTS + SEQUENCE_VARIANTS)}")

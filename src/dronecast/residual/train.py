@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -53,14 +54,27 @@ def _atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _load_checkpoint(path: Path, device: str = "cpu", weights_only: bool = True) -> dict:
+def load_checkpoint(path: Path, device: str = "cpu", keys: tuple[str, ...] = ("model",)) -> dict:
+    """A checkpoint's content, loaded with ``weights_only=True``: tensors and plain values only, so a
+    crafted file can never run code here. Anything else (a pickle of other objects, a truncated or
+    foreign file, a dict without ``keys``) is a one-line error naming the file."""
     try:
-        state = torch.load(path, map_location=device, weights_only=weights_only)
-    except (OSError, RuntimeError, EOFError, ValueError) as exc:
-        raise DronecastError(f"unreadable checkpoint ({str(exc).splitlines()[0][:120] or type(exc).__name__}): "
-                             "truncated or not written by dronecast", path) from None
-    if not isinstance(state, dict) or "model" not in state:
-        raise DronecastError("not a dronecast checkpoint (no model weights)", path)
+        state = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        if "weights only" in str(exc).lower() or "unsupported global" in str(exc).lower():
+            raise DronecastError("refused: it holds Python objects besides tensors and plain values, which could "
+                                 "run code when loaded; dronecast never writes such files (a crafted or foreign "
+                                 "file: retrain, or ask its author for a plain state dict)", path) from None
+        raise DronecastError("not a PyTorch checkpoint (unreadable pickle)", path) from None
+    except (OSError, RuntimeError, EOFError, ValueError, KeyError, AttributeError) as exc:
+        reason = str(exc).splitlines()[0][:120] if str(exc).strip() else ("empty file" if isinstance(exc, EOFError)
+                                                                           else type(exc).__name__)
+        raise DronecastError(f"unreadable checkpoint ({reason}): truncated or not written by dronecast", path) from None
+    missing = [k for k in keys if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise DronecastError(f"not a dronecast checkpoint (no {', '.join(missing)})", path)
+    if not isinstance(state["model"], dict) or not all(isinstance(v, torch.Tensor) for v in state["model"].values()):
+        raise DronecastError("not a dronecast checkpoint (its model entry is not a dict of tensors)", path)
     return state
 
 
@@ -107,28 +121,53 @@ def run_description(model_config: ResidualConfig, kalman: KalmanParams, config: 
             "train": asdict(config), "source": source}
 
 
-def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[ResidualForecaster, dict]:
-    """The model of a run folder, with the weights of ``checkpoint``; errors say what is wrong."""
-    run_dir = Path(run_dir)
-    desc_path = run_dir / "run.json"
+def read_run_description(run_dir: str | Path) -> dict:
+    """A run folder's ``run.json``, checked: every field this dronecast reads is there and valid (a
+    hand-edited or foreign file is a one-line error naming it)."""
+    desc_path = Path(run_dir) / "run.json"
     if not desc_path.is_file():
         raise DronecastError("not a training run folder (no run.json); run 'dronecast train' first", run_dir)
     desc = read_json(desc_path)
-    if desc.get("version") != RUN_VERSION:
-        raise DronecastError(f"run written by format version {desc.get('version')}, this dronecast reads "
-                             f"{RUN_VERSION}; train again", desc_path)
+    if not isinstance(desc, dict) or desc.get("version") != RUN_VERSION:
+        found = desc.get("version") if isinstance(desc, dict) else None
+        raise DronecastError(f"run written by format version {found}, this dronecast reads {RUN_VERSION}; "
+                             "train again", desc_path)
+    try:
+        ResidualConfig(**desc["model"])
+        KalmanParams(model="cv", **desc["kalman"])
+        TrainConfig(**desc["train"])
+        if not isinstance(desc["source"], dict):
+            raise TypeError("source is not an object")
+    except DronecastError as exc:
+        raise DronecastError(f"invalid run description: {exc.reason}", desc_path) from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        what = f"no field {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0][:120]
+        raise DronecastError(f"invalid run description ({what}): hand-edited or not written by dronecast",
+                             desc_path) from None
+    return desc
+
+
+def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[ResidualForecaster, dict]:
+    """The model of a run folder, with the weights of ``checkpoint``; errors say what is wrong."""
+    run_dir = Path(run_dir)
+    desc = read_run_description(run_dir)
     model = build_forecaster(ResidualConfig(**desc["model"]), KalmanParams(model="cv", **desc["kalman"]),
                              desc["train"]["horizon_steps"])
     path = run_dir / checkpoint
     if not path.is_file():
         raise DronecastError(f"no {checkpoint}: the run has not finished an epoch", run_dir)
-    state = _load_checkpoint(path)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as exc:
-        raise DronecastError(f"checkpoint does not fit model {model.config.name}: {str(exc).splitlines()[0]}",
-                             path) from None
+    load_weights(model, load_checkpoint(path)["model"], path)
     return model, desc
+
+
+def load_weights(module: torch.nn.Module, weights: dict, path: Path) -> None:
+    """``module.load_state_dict(weights)``; weights of another model are a one-line error naming ``path``."""
+    try:
+        module.load_state_dict(weights)
+    except (RuntimeError, ValueError, KeyError, TypeError) as exc:
+        name = getattr(getattr(module, "config", None), "name", type(module).__name__)
+        raise DronecastError(f"checkpoint does not fit model {name}: {str(exc).splitlines()[0][:160]}",
+                             path) from None
 
 
 def train_model(
@@ -205,9 +244,15 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     start_epoch, best = 0, {"loss": float("inf"), "epoch": -1}
     if resume and (run_dir / "last.pt").is_file():
-        state = _load_checkpoint(run_dir / "last.pt", device, weights_only=False)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
+        last = run_dir / "last.pt"
+        state = load_checkpoint(last, device, keys=("model", "optimizer", "epoch", "best"))
+        if not (isinstance(state["epoch"], int) and 0 <= state["epoch"] < config.epochs
+                and isinstance(state["best"], dict) and isinstance(state["best"].get("loss"), float)
+                and isinstance(state["best"].get("epoch"), int)):
+            raise DronecastError(f"not this run's resume state (epoch {state['epoch']!r} of {config.epochs}, or no "
+                                 "best metrics)", last)
+        load_weights(model, state["model"], last)
+        load_weights(optimizer, state["optimizer"], last)
         start_epoch, best = state["epoch"] + 1, state["best"]
         if rank == 0:
             _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
