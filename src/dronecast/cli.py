@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from dronecast.configs import FitConfig, SensorConfig, TrainConfig
@@ -20,6 +22,78 @@ MODEL_ROWS = ("linear", "mlp", "cnn-cstr", "cnn-ef", "lstm", "transformer", "cnn
 
 PARTS = ("train", "train-eval", "test", "train-all")
 SPLIT_DEFAULTS = SplitConfig()
+# seconds per synthetic recording: one window's labels at least; at most an hour, since its flights are
+# simulated in memory at once (= dronecast.synth.write.MIN_DURATION_S, MAX_DURATION_S: that module loads numba)
+SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS = 1.24, 3600.0
+SEED_MAX = 2**32 - 1  # numpy and torch both take it
+
+
+@dataclass(frozen=True)
+class NumberRange:
+    """What a numeric option accepts: finite, from ``low`` (itself excluded when ``low_open``) to ``high``."""
+
+    low: float
+    low_open: bool = False
+    high: float = math.inf
+    what: str = "a finite number"
+
+    def holds(self, value: float) -> bool:
+        above = value > self.low if self.low_open else value >= self.low
+        return math.isfinite(value) and above and value <= self.high
+
+    def expected(self) -> str:
+        shown = lambda x: str(int(x)) if float(x).is_integer() else f"{x:g}"  # noqa: E731 (a seed bound in full)
+        bound = f"> {shown(self.low)}" if self.low_open else f"≥ {shown(self.low)}"
+        return f"{self.what} {bound}" + (f" and ≤ {shown(self.high)}" if math.isfinite(self.high) else "")
+
+
+COUNT = NumberRange(1, what="a whole number")
+SEED = NumberRange(0, high=SEED_MAX, what="a whole number")
+SECONDS = NumberRange(0, low_open=True, what="a finite number of seconds")
+SYNTH_SECONDS = NumberRange(SYNTH_MIN_SECONDS, high=SYNTH_MAX_SECONDS, what="a number of seconds")
+
+
+def _ranged(p: argparse.ArgumentParser, allowed: NumberRange, *flags: str, **kwargs) -> None:
+    """add_argument, remembering the option's range: :func:`check_numbers` checks it after parsing, so
+    that a value out of range is one line naming the option (an argparse type error prints the usage too)."""
+    action = p.add_argument(*flags, **kwargs)
+    ranges = dict(p.get_default("number_ranges") or {})
+    ranges[action.dest] = (action.option_strings[0] if action.option_strings else action.dest, allowed)
+    p.set_defaults(number_ranges=ranges)
+
+
+def check_numbers(args: argparse.Namespace) -> None:
+    """Every ranged option of the command within its range (None: not given, the command's default)."""
+    for dest, (flag, allowed) in (getattr(args, "number_ranges", None) or {}).items():
+        value = getattr(args, dest)
+        for v in value if isinstance(value, list) else [value]:
+            if v is not None and not allowed.holds(v):
+                raise DronecastError(f"{flag} must be {allowed.expected()}, got {v!r}")
+
+
+def check_device(text: str) -> None:
+    """A torch device this machine has: a missing GPU is one line here, not a traceback mid-run."""
+    if text == "cpu":
+        return  # needs no torch import
+    import torch
+
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        raise DronecastError(f"--device must be cpu, cuda, cuda:N or mps, got {text!r}") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            built = "" if torch.version.cuda else ", which was built without CUDA"
+            raise DronecastError(f"--device {text}: CUDA is not available to torch {torch.__version__}{built}; "
+                                 "use --device cpu")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise DronecastError(f"--device {text}: this machine has {torch.cuda.device_count()} CUDA device(s), "
+                                 f"numbered from 0")
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise DronecastError(f"--device {text}: MPS is not available here; use --device cpu")
+    elif device.type != "cpu":
+        raise DronecastError(f"--device must be cpu, cuda, cuda:N or mps, got {text!r}")
 
 
 def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
@@ -35,9 +109,9 @@ def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_re
     p.add_argument("--split-list", default="canonical", choices=("canonical", "challenging"),
                    help="split lists under dataset_splits/ (default canonical)")
     shown = [f"default {c}" if c is not None else caps_default for c in caps]
-    p.add_argument("--train-cap", type=int, default=caps[0], help=f"max train windows, seeded draw ({shown[0]})")
-    p.add_argument("--train-eval-cap", type=int, default=caps[1], help=f"max train-eval windows ({shown[1]})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the holdout and the caps (default 0)")
+    _ranged(p, COUNT, "--train-cap", type=int, default=caps[0], help=f"max train windows, seeded draw ({shown[0]})")
+    _ranged(p, COUNT, "--train-eval-cap", type=int, default=caps[1], help=f"max train-eval windows ({shown[1]})")
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the holdout and the caps (default 0)")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="skip malformed annotation lines and too-short tracks, and count them, instead of stopping")
 
@@ -242,7 +316,7 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_show(args: argparse.Namespace) -> None:
     from dronecast.fred.layout import find_recordings
     from dronecast.online import Forecaster
-    from dronecast.show import replay, show
+    from dronecast.show import replay, replay_summary_line, show
 
     folders = find_recordings(args.data)
     if args.recording not in folders:
@@ -254,10 +328,7 @@ def cmd_show(args: argparse.Namespace) -> None:
         forecasters[f"{f.method} ({run.name})"] = f
     folder, clock = folders[args.recording], _clock(args)
     if args.replay:
-        final = replay(folder, forecasters, args.start, args.seconds, args.speed, clock)
-        print("final: " + "; ".join(f"{n}: latency p50 {s['p50_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, ADE_C "
-                                    f"{s['ade_0.4_px']:.1f} / {s['ade_0.8_px']:.1f} px over 0.4 / 0.8 s "
-                                    f"({s['scored_forecasts']} forecasts scored)" for n, s in final.items()))
+        print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock)))
         return
     if args.out is None:
         raise DronecastError("give --out FILE.mp4 or FILE.gif, or --replay")
@@ -382,11 +453,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "FRED's layout and run 'dronecast reproduce --scale demo' on it (Tables 1-4, "
                                    "Figures 1-3, report.md).")
     p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
-    p.add_argument("--recordings", type=int, default=8, help="synthetic recordings (default 8)")
-    p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes for writing the data and preparing inputs (default: up to 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")
+    # three: a test recording and two train ones, one of them held out as train-eval
+    _ranged(p, NumberRange(3, what="a whole number"), "--recordings", type=int, default=8,
+            help="synthetic recordings, at least 3 (default 8)")
+    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    _ranged(p, COUNT, "--workers", type=int, default=None,
+            help="processes for writing the data and preparing inputs (default: up to 4)")
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")
     _add_force_arg(p)
     p.set_defaults(func=cmd_demo)
 
@@ -403,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="demo: 2k/500 windows, 3 epochs; small: 4k/1k, 4 epochs; paper: 80k/20k, 20 epochs "
                         "(default small)")
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
-    p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
+    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     _add_clock_arg(p)
     _add_force_arg(p)
     p.set_defaults(func=cmd_reproduce)
@@ -412,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
                                    "writes metrics per horizon and method, and per-step curves to <stem>_curves.json.")
     _add_data_args(p, "test")
-    p.add_argument("--horizons", type=float, nargs="+", default=list(HORIZONS_S),
+    _ranged(p, SECONDS, "--horizons", type=float, nargs="+", default=list(HORIZONS_S),
                    help=f"seconds (default {' '.join(map(str, HORIZONS_S))})")
     p.add_argument("--kalman-params", default="fred-paper",
                    help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
@@ -430,9 +503,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca", "centre", "rpm"),
                    help="filters to fit (default cv)")
     p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
-    p.add_argument("--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
-    p.add_argument("--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")
-    p.add_argument("--lr", type=float, default=FitConfig.learning_rate, help="Adam learning rate (log space)")
+    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
+    _ranged(p, COUNT, "--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")
+    _ranged(p, NumberRange(0, low_open=True), "--lr", type=float, default=FitConfig.learning_rate,
+            help="Adam learning rate (log space)")
     p.add_argument("--out", type=Path, default=Path("kalman_params.json"), help="output JSON")
     p.set_defaults(func=cmd_fit_kalman)
 
@@ -444,10 +518,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
                    help="CSTR and/or event-frame cutouts (default both)")
-    p.add_argument("--window-s", type=float, default=CSTR_WINDOW_S,
-                   help=f"CSTR trailing window, s (default {CSTR_WINDOW_S:g})")
+    # the kernel packs event times into 38 bits: a minute (dronecast.inputs.cstr.CutoutConfig)
+    _ranged(p, NumberRange(0, low_open=True, high=60, what="a finite number of seconds"), "--window-s", type=float,
+            default=CSTR_WINDOW_S, help=f"CSTR trailing window, s (default {CSTR_WINDOW_S:g})")
     _add_clock_arg(p)
-    p.add_argument("--workers", type=int, default=None, help="processes (default: up to 4)")
+    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes (default: up to 4)")
     p.add_argument("--shard", metavar="K/N",
                    help="prepare only every N-th recording from the K-th (1 <= K <= N) into OUT/shard-K-of-N, e.g. "
                         "one job of a cluster job array; once all N have run, OUT is read as one store")
@@ -467,8 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too); "
                         "FRED's baselines, no Kalman prior: lstm, transformer (boxes), cnn-transformer (EF+boxes)")
     p.add_argument("--out", type=Path, required=True, help="run folder")
-    p.add_argument("--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
-    p.add_argument("--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
+    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
+    _ranged(p, COUNT, "--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
     p.add_argument("--kalman-params", default="fred-paper",
                    help="CV filter the residual starts from: preset or fit-kalman JSON (default fred-paper)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -504,13 +579,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "latency and running ADE.")
     p.add_argument("--data", required=True, type=Path, help="FRED root (real or synthetic)")
     p.add_argument("--recording", required=True, type=int, help="recording id")
-    p.add_argument("--start", type=float, default=0.0, help="first label time shown, s (default 0)")
-    p.add_argument("--seconds", type=float, default=10.0, help="how long, s (default 10)")
+    _ranged(p, NumberRange(0, what="a finite number of seconds"), "--start", type=float, default=0.0,
+            help="first label time shown, s (default 0)")
+    _ranged(p, SECONDS, "--seconds", type=float, default=10.0, help="how long, s (default 10)")
     p.add_argument("--run", type=Path, action="append", default=[], help="a trained run to show (repeatable)")
     p.add_argument("--kalman-params", default="fred-paper", help="the CV filter's parameters (default fred-paper)")
     p.add_argument("--out", type=Path, help="video to write: .mp4 (H.264) or .gif")
     p.add_argument("--replay", action="store_true", help="stream in real time and print latency and ADE instead")
-    p.add_argument("--speed", type=float, default=1.0, help="replay pace, × real time (0: as fast as possible)")
+    _ranged(p, NumberRange(0), "--speed", type=float, default=1.0,
+            help="replay pace, × real time (0: as fast as possible)")
     p.add_argument("--device", default="cpu", help="device of the trained rows (default cpu)")
     _add_clock_arg(p)
     p.set_defaults(func=cmd_show)
@@ -525,11 +602,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
     p.add_argument("--rows", nargs="+", choices=MODEL_ROWS,
                    help="learned rows to train (default: every one; the Kalman rows are always scored)")
-    p.add_argument("--epochs", type=int, help="override the scale's epochs")
+    _ranged(p, COUNT, "--epochs", type=int, help="override the scale's epochs")
     p.add_argument("--kalman-params", default="fred-paper",
                    help="filter parameters: preset or fit-kalman JSON (default fred-paper)")
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
-    p.add_argument("--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
+    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     _add_clock_arg(p)
     _add_force_arg(p)
     p.set_defaults(func=cmd_table1)
@@ -540,8 +617,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "writes OUT/decorrelated.json, OUT/random.json (same size) and OUT/stats.json.")
     _add_data_args(p, "train")
     p.add_argument("--out", type=Path, required=True, help="folder for decorrelated.json, random.json, stats.json")
-    p.add_argument("--keep", type=float, default=0.5, help="fraction of the windows kept (default 0.5)")
-    p.add_argument("--candidates", type=int, default=64, help="candidates per step (default 64)")
+    _ranged(p, NumberRange(0, low_open=True, high=1, what="a fraction"), "--keep", type=float, default=0.5,
+            help="fraction of the windows kept (default 0.5)")
+    _ranged(p, COUNT, "--candidates", type=int, default=64, help="candidates per step (default 64)")
     _add_force_arg(p)
     p.set_defaults(func=cmd_decorrelate)
 
@@ -565,10 +643,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "copy against 'dronecast synth' output.")
     p.add_argument("roots", nargs="+", metavar="NAME=ROOT", help="roots to compare, each NAME=PATH or a PATH")
     p.add_argument("--out", type=Path, required=True, help="folder for compare.md, compare.json, compare.png")
-    p.add_argument("--cap", type=int, default=50_000,
+    _ranged(p, COUNT, "--cap", type=int, default=50_000,
                    help="windows per root: whole recordings in a seeded order until this many (default 50000)")
     p.add_argument("--kalman-params", default="fred-paper", help="filters of the ratios: preset or JSON")
-    p.add_argument("--seed", type=int, default=0, help="seed of the recording order (default 0)")
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the recording order (default 0)")
     p.add_argument("--skip-bad-lines", action="store_true", help="skip malformed annotation lines, counted")
     _add_force_arg(p)
     p.set_defaults(func=cmd_compare)
@@ -584,13 +662,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "<id>/coordinates.txt, Event/events.raw (+ .tmp_index), Event/Frames/*.png, "
                                    "Event_YOLO/*.txt and dataset_splits/. See docs/synthetic.md.")
     p.add_argument("out", type=Path, help="folder to write the FRED root into")
-    p.add_argument("--recordings", type=int, default=16, help="number of recordings (default 16)")
-    p.add_argument("--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
-    p.add_argument("--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
+    _ranged(p, COUNT, "--recordings", type=int, default=16, help="number of recordings (default 16)")
+    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    _ranged(p, NumberRange(0, what="a finite rate"), "--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
                    help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
     p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
     _add_force_arg(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the flights and events (default 0)")
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the flights and events (default 0)")
     p.set_defaults(func=cmd_synth)
     return parser
 
@@ -598,12 +676,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_numbers(args)  # before the command claims an output folder or loads torch
+        if getattr(args, "device", None) is not None:
+            check_device(args.device)
         args.func(args)
     except DronecastError as exc:
         print(f"dronecast: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"dronecast: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"dronecast: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dronecast: interrupted", file=sys.stderr)

@@ -28,7 +28,7 @@ from dronecast.online import Forecaster, Prediction
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
-FUTURE_STEPS = 24  # 0.8 s drawn ahead
+FUTURE_STEPS = 24  # 0.8 s drawn ahead (a trained row: its own horizon, at most this)
 
 
 @dataclass
@@ -61,7 +61,8 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
     frames = frames_on_label_clock(folder, ann.t_us, clock)[:2] if "ef" in reads.values() else None
     if frames is not None and not frames[1]:
         raise DronecastError("an EF row needs the recording's event frames (Event/Frames)", folder)
-    grid = np.arange(1, FUTURE_STEPS + 1) * LABEL_PERIOD_S
+    # a trained row forecasts only the steps it was trained for (a 0.4 s run: 12); the filters any
+    grids = {name: np.arange(1, forecast_steps(f) + 1) * LABEL_PERIOD_S for name, f in forecasters.items()}
     start_us, end_us = round(start_s * 1e6), end_s * 1e6
     warm_us = start_us - 1_000_000
     fed_us = warm_us - CutoutConfig().window_us
@@ -86,10 +87,15 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
             for track, box in boxes.items():
                 f.update(track, t_us / 1e6, box)
             if t_us >= start_us:
-                forecasts[name] = f.predict_all(grid)
+                forecasts[name] = f.predict_all(grids[name])
             seconds[name] = time.perf_counter() - t0
         if t_us >= start_us:
             yield Moment(t_us, boxes, forecasts, seconds)
+
+
+def forecast_steps(forecaster: Forecaster) -> int:
+    """Label periods ahead that ``forecaster`` is shown and scored over: a trained row's horizon, else 0.8 s."""
+    return FUTURE_STEPS if forecaster.row is None else min(FUTURE_STEPS, forecaster.row.horizon_steps)
 
 
 @dataclass
@@ -152,7 +158,8 @@ def _centre(xyxy: np.ndarray) -> np.ndarray:
 def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,
            scale: float = 0.5) -> Image.Image:
     """One video frame: backdrop, per track history (13 boxes), truth (next 24) and each method's
-    0.8 s forecast (centre paths, and the last box of each as a rectangle), legend and time."""
+    forecast over 0.8 s or its trained horizon (centre paths, and the last box of each as a rectangle),
+    legend and time."""
     image = backdrop.at(moment.t_us)
     size = (round(image.width * scale) // 2 * 2, round(image.height * scale) // 2 * 2)  # even: H.264
     image = image.resize(size)
@@ -242,11 +249,12 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
            clock: str | int = "auto", every_s: float = 1.0, out=print) -> dict[str, dict[str, float]]:
     """Stream a recording at ``speed`` × its own pace (0: as fast as possible), printing every
     ``every_s`` of recording each method's latency (its updates and forecasts per label time, p50
-    and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s, each forecast step scored
-    when its label arrives (the next labels of the same track segment). Returns the final figures."""
+    and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s (NaN beyond a trained row's
+    horizon), each forecast step scored when its label arrives (the next labels of the same track
+    segment). Returns the final figures."""
     labels = _Labels.read(folder)
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
-    errors = {name: [[] for _ in range(FUTURE_STEPS)] for name in forecasters}
+    errors = {name: [[] for _ in range(forecast_steps(f))] for name, f in forecasters.items()}  # px, per step
     latency = {name: [] for name in forecasters}
     wall0, first_us, printed_us = time.perf_counter(), None, None
     for m in stream_recording(folder, forecasters, start_s, start_s + seconds, clock):
@@ -263,7 +271,7 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
             for track, p in m.forecasts[name].items():
                 t, seg = labels.t_us[track], labels.segment[track]
                 i = int(np.searchsorted(t, m.t_us))
-                for step in range(min(FUTURE_STEPS, len(t) - 1 - i)):
+                for step in range(min(len(p.boxes_xyxy_px), len(t) - 1 - i)):
                     if seg[i + 1 + step] != seg[i]:
                         break
                     pending[name].setdefault(int(t[i + 1 + step]), []).append(
@@ -276,12 +284,21 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
     return _replay_summary(latency, errors)
 
 
+def replay_summary_line(final: dict[str, dict[str, float]]) -> str:
+    """:func:`replay`'s final figures in one line (an ADE over a horizon a row does not reach: –)."""
+    return "final: " + "; ".join(
+        f"{name}: latency p50 {s['p50_ms']:.2f} ms, p99 {s['p99_ms']:.2f} ms, ADE_C {_px(s['ade_0.4_px'])} / "
+        f"{_px(s['ade_0.8_px'])} over 0.4 / 0.8 s ({s['scored_forecasts']} forecasts scored)"
+        for name, s in final.items())
+
+
 def _px(value: float) -> str:
     return "–" if np.isnan(value) else f"{value:.1f} px"
 
 
 def _replay_summary(latency: dict, errors: dict) -> dict[str, dict[str, float]]:
-    """p50/p99 latency (ms) and running ADE_C (px) over 12 and 24 steps, per method."""
+    """p50/p99 latency (ms) and running ADE_C (px) over 12 and 24 steps, per method; forecasts scored
+    over the method's whole horizon."""
     out = {}
     for name, times in latency.items():
         ms = np.array(times) * 1e3 if times else np.zeros(1)

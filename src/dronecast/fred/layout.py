@@ -29,6 +29,12 @@ def dataset_label(root: str | Path) -> str:
     return "synthetic FRED" if (Path(root) / SYNTHETIC_MARKER).is_file() else "FRED"
 
 
+def _is_id(name: str) -> bool:
+    """A recording id: ASCII digits only. str.isdigit() also accepts '²' (int() refuses it) and
+    '٣' (int() reads 3, which would alias recording 3)."""
+    return name.isascii() and name.isdigit()
+
+
 def find_recordings(root: str | Path) -> dict[int, Path]:
     """Map recording id → recording folder, for both FRED layouts.
 
@@ -43,7 +49,7 @@ def find_recordings(root: str | Path) -> dict[int, Path]:
         if not parent.is_dir():
             continue
         for child in parent.iterdir():
-            if child.is_dir() and child.name.isdigit():
+            if child.is_dir() and _is_id(child.name):
                 rec = int(child.name)
                 if rec in found:
                     raise DronecastError(f"recording {rec} found twice: {found[rec]} and {child}", root)
@@ -66,7 +72,7 @@ def read_split_list(root: str | Path, split: str = "canonical", part: str = "tra
         text = raw.strip().rstrip("/")
         if not text:
             continue
-        if not text.isdigit():
+        if not _is_id(text):
             raise DronecastError(f"expected a recording id like '12/', got {raw!r}", path, line_no)
         ids.append(int(text))
     return ids

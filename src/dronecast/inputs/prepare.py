@@ -16,11 +16,14 @@ refused instead of silently reused. A recording without an event file keeps its 
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import re
 import shutil
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -75,6 +78,41 @@ def quantize_cutouts(x: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
 
 
+@contextmanager
+def writing(path: Path) -> Iterator[None]:
+    """A failed write inside (a full disk, a quota) as one error naming the file being written: the
+    OSError of a write() names none."""
+    try:
+        yield
+    except OSError as exc:
+        free = ""
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            try:
+                free = f" ({shutil.disk_usage(path.parent).free / 1e6:.0f} MB free there)"
+            except OSError:
+                pass
+        raise DronecastError(f"could not write it: {exc.strerror or exc}{free}", path) from exc
+
+
+def open_uint8_output(path: Path, shape: tuple[int, ...]) -> np.memmap:
+    """A new .npy file mapped for writing, its blocks reserved on disk first: on a full disk a write
+    into a sparse mapping kills the process (SIGBUS), with no message and a lock left behind."""
+    with writing(path):
+        arr = np.lib.format.open_memmap(path, mode="w+", dtype=np.uint8, shape=shape)
+        if hasattr(os, "posix_fallocate"):  # not on macOS: there the risk stays
+            fd = os.open(path, os.O_RDWR)
+            try:
+                os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
+            except OSError as exc:
+                if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):  # a file system that cannot reserve
+                    del arr
+                    path.unlink(missing_ok=True)
+                    raise
+            finally:
+                os.close(fd)
+    return arr
+
+
 def anchor_blocks(anchor_t_us: np.ndarray, block_us: int) -> list[np.ndarray]:
     """Window indices grouped so that each group's anchors span less than ``block_us``: one event
     read per group, whatever the order of the windows."""
@@ -94,7 +132,21 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
     folder, shard = Path(folder), Path(shard)
     tmp = shard.with_name(shard.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    with writing(tmp):
+        tmp.mkdir(parents=True)
+    try:
+        notes, warnings = _write_shard(folder, windows, config, tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # never resumed from; on a full disk, its space back
+        raise
+    shutil.rmtree(shard, ignore_errors=True)
+    with writing(shard):
+        tmp.replace(shard)
+    return int(windows.recording[0]) if len(windows) else -1, len(windows), "; ".join(notes), warnings
+
+
+def _write_shard(folder: Path, windows: Windows, config: PrepareConfig, tmp: Path) -> tuple[list[str], list[str]]:
+    """One recording's windows and inputs written into ``tmp``; returns (notes, warnings)."""
     n = len(windows)
     last = windows.history_boxes[:, -1]
     center_px = np.stack([last[:, 0] * SENSOR_WIDTH_PX, last[:, 1] * SENSOR_HEIGHT_PX], 1)
@@ -102,8 +154,7 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
     has_events = np.ones(n, dtype=bool)  # every requested input was available
     cut = config.cutout
     # written into the shard's files as they are computed: memory does not grow with the recording
-    outputs = {name: np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=np.uint8,
-                                               shape=(n, 3, cut.size, cut.size)) for name in config.inputs}
+    outputs = {name: open_uint8_output(tmp / f"{name}.npy", (n, 3, cut.size, cut.size)) for name in config.inputs}
     if "cstr" in config.inputs:
         if find_event_file(folder) is None:
             notes.append("no event file: windows kept without CSTR inputs")
@@ -131,18 +182,18 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
                 outputs["ef"][rows] = quantize_cutouts(cutouts)
                 has_events[rows] &= found
             notes.append(f"frame-name clock offset {offset} µs")
-    np.savez(tmp / "windows.npz", has_events=has_events, **{f.name: getattr(windows, f.name) for f in fields(Windows)})
-    for arr in outputs.values():
-        arr.flush()
-    del outputs
-    shutil.rmtree(shard, ignore_errors=True)
-    tmp.replace(shard)
-    return int(windows.recording[0]) if n else -1, n, "; ".join(notes), warnings
+    with writing(tmp / "windows.npz"):
+        np.savez(tmp / "windows.npz", has_events=has_events,
+                 **{f.name: getattr(windows, f.name) for f in fields(Windows)})
+    for name, arr in outputs.items():
+        with writing(tmp / f"{name}.npy"):
+            arr.flush()
+    return notes, warnings
 
 
 def parse_shard(text: str) -> tuple[int, int]:
     """``--shard K/N`` → (K, N), 1 <= K <= N."""
-    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text, re.ASCII)
     if m is None or not 1 <= int(m.group(1)) <= int(m.group(2)):
         raise DronecastError(f"--shard must be K/N with 1 <= K <= N (e.g. 2/8), got {text!r}")
     return int(m.group(1)), int(m.group(2))
@@ -195,7 +246,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
         kept = {r: v for r, v in old.get(key, {}).items() if (out / "shards" / r / "windows.npz").is_file()}
         if kept:
             manifest[key] = kept
-    write_json(manifest_path, manifest)
+    _write_manifest(manifest_path, manifest)
     jobs = []
     for rec in recordings:
         shard = out / "shards" / str(rec)
@@ -217,7 +268,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
             for warning in warnings:  # a guessed clock: said at once, and kept in the manifest
                 bar.write(f"dronecast: warning: recording {rec}: {warning}", file=sys.stderr)
                 manifest.setdefault("warnings", {}).setdefault(str(rec), []).append(warning)
-            write_json(manifest_path, manifest)  # progress survives a kill
+            _write_manifest(manifest_path, manifest)  # progress survives a kill
             bar.update()
     finally:
         if runner:
@@ -227,8 +278,13 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
     manifest["complete"] = True
     manifest["total_windows"] = int(sum(manifest["windows"].values()))
     manifest["skipped"] = report.summary()
-    write_json(manifest_path, manifest)
+    _write_manifest(manifest_path, manifest)
     return manifest
+
+
+def _write_manifest(path: Path, manifest: dict) -> None:
+    with writing(path):
+        write_json(path, manifest)
 
 
 def _assemble(out: Path, recordings: list[int], config: PrepareConfig) -> None:
@@ -236,18 +292,19 @@ def _assemble(out: Path, recordings: list[int], config: PrepareConfig) -> None:
     shards = [out / "shards" / str(r) for r in recordings]
     parts = [dict(np.load(s / "windows.npz")) for s in shards]
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
-    np.savez(out / "windows.npz.tmp.npz", **merged)
-    os.replace(out / "windows.npz.tmp.npz", out / "windows.npz")
+    with writing(out / "windows.npz"):
+        np.savez(out / "windows.npz.tmp.npz", **merged)
+        os.replace(out / "windows.npz.tmp.npz", out / "windows.npz")
     total = len(merged.get("anchor_t_us", []))
     for name in config.inputs:
         tmp = out / f"{name}.npy.tmp"
-        arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8,
-                                        shape=(total, 3, config.cutout.size, config.cutout.size))
+        arr = open_uint8_output(tmp, (total, 3, config.cutout.size, config.cutout.size))
         at = 0
         for s in shards:
             part = np.load(s / f"{name}.npy", mmap_mode="r")
             arr[at : at + len(part)] = part
             at += len(part)
-        arr.flush()
+        with writing(tmp):
+            arr.flush()
         del arr
         os.replace(tmp, out / f"{name}.npy")

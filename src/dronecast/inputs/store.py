@@ -70,8 +70,9 @@ def open_prepared(out: str | Path) -> PreparedSplit:
 
 
 def _open_shards(out: Path, shards: list[Path]) -> PreparedSplit:
-    counts = {int(re.fullmatch(r"shard-\d+-of-(\d+)", s.name).group(1)) for s in shards
-              if re.fullmatch(r"shard-\d+-of-\d+", s.name)}
+    # ASCII digits: \d also matches other scripts' digits
+    counts = {int(re.fullmatch(r"shard-\d+-of-(\d+)", s.name, re.ASCII).group(1)) for s in shards
+              if re.fullmatch(r"shard-\d+-of-\d+", s.name, re.ASCII)}
     if len(counts) != 1:
         raise DronecastError(f"shard folders of different splits ({', '.join(s.name for s in shards)}): keep one N",
                              out)

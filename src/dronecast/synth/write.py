@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from dronecast.configs import SensorConfig
 from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
+from dronecast.errors import DronecastError
 from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
 from dronecast.fred.frames import write_event_frame
 from dronecast.fred.layout import SYNTHETIC_MARKER
@@ -34,6 +35,9 @@ from dronecast.synth.truth import ROTOR_RPM_FILE, rotor_rpm_line
 from dronecast.windows import WindowConfig
 
 INDEX_PERIOD_US = 10_000
+# one window's labels at least (37 at 30 Hz); at most an hour, since the flights are simulated in memory at once
+MIN_DURATION_S = 1.24
+MAX_DURATION_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,18 @@ class SynthConfig:
     seed: int = 0
     flight: FlightConfig = field(default_factory=FlightConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
+
+    def __post_init__(self) -> None:
+        if self.recordings < 1:
+            raise DronecastError(f"a synthetic FRED needs at least 1 recording, got {self.recordings}")
+        if not MIN_DURATION_S <= self.duration_s <= MAX_DURATION_S:  # NaN fails too
+            raise DronecastError(f"seconds per synthetic recording must be {MIN_DURATION_S:g} to {MAX_DURATION_S:g} "
+                                 f"(one window is {WindowConfig().length} labels), got {self.duration_s:g}")
+        if not (np.isfinite(self.sensor.noise_rate_hz) and self.sensor.noise_rate_hz >= 0):
+            raise DronecastError("the background event rate must be finite and ≥ 0 Hz, got "
+                                 f"{self.sensor.noise_rate_hz:g}")
+        if self.seed < 0:  # numpy's seed sequences take none
+            raise DronecastError(f"the seed must be a whole number ≥ 0, got {self.seed}")
 
 
 def _labels(boxes_px: np.ndarray, present: np.ndarray, rng: np.random.Generator, cfg: SynthConfig,
