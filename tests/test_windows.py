@@ -58,3 +58,43 @@ def test_split_windows_on_a_fred_root(real_root):
     assert set(train_all.recording.tolist()) == {0}
     capped, _ = split_windows(real_root, "train", SplitConfig(holdout_fraction=0.0, train_cap=500))
     assert len(capped) == 500
+
+
+def _long_annotations(root, recordings=2, labels=20_000):
+    """A FRED root of long two-drone recordings, FRED's 5-column lines, a lost label every 500."""
+    for rec in range(recordings):
+        k = np.arange(labels)
+        lines = [f"{i * 0.033333:.6f}: {300 + 200 * np.sin(i / 300 + d):.4f}, {200 + d * 90 + i % 50:.4f}, "
+                 f"{340 + 200 * np.sin(i / 300 + d):.4f}, {230 + d * 90 + i % 50:.4f}, {d + 1}.0\n"
+                 for i in k for d in (0, 1) if (i + 250 * d) % 500]
+        (root / str(rec)).mkdir(parents=True)
+        (root / str(rec) / "coordinates.txt").write_text("".join(lines))
+    splits = root / "dataset_splits" / "canonical"
+    splits.mkdir(parents=True)
+    (splits / "train_split.txt").write_text("".join(f"{r}/\n" for r in range(recordings)))
+    (splits / "test_split.txt").write_text(f"{recordings}/\n")  # not read: the tests use the train list
+    return root
+
+
+def test_capped_split_builds_only_the_drawn_windows(tmp_path):
+    """The capped part is the same seeded draw over every window, bit for bit, and its memory stays
+    within 8× the annotation files: it used to build every window (1.5 kB each) before drawing."""
+    import tracemalloc
+    from dataclasses import fields
+
+    from dronecast.fred.layout import find_recordings
+    from dronecast.windows import Windows, recording_windows
+
+    root = _long_annotations(tmp_path / "fred")
+    config = SplitConfig(holdout_fraction=0.0, train_cap=1000, seed=4)
+    tracemalloc.start()
+    capped, _ = split_windows(root, "train", config)
+    peak_bytes = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    every, _ = recording_windows(find_recordings(root))
+    drawn = cap_windows(every, 1000, seed=4)
+    assert len(capped) == 1000 and len(every) > 70_000
+    for f in fields(Windows):
+        assert getattr(capped, f.name).tobytes() == getattr(drawn, f.name).tobytes(), f.name
+    file_bytes = sum((root / str(r) / "coordinates.txt").stat().st_size for r in (0, 1))
+    assert peak_bytes < 8 * file_bytes, peak_bytes / file_bytes

@@ -97,15 +97,28 @@ class WindowReport:
         return "\n".join(lines)
 
 
-def annotation_windows(
-    ann: Annotations, recording: int, config: WindowConfig = WindowConfig(), skip_short_tracks: bool = False
-) -> tuple[Windows, list[str]]:
-    """Every window (stride 1) of one recording's annotations.
+@dataclass
+class _WindowSource:
+    """One recording's boxes in track-segment order and where its windows lie in them: window k of
+    segment s starts at box ``seg_start[s] + k``. About 40 bytes a box, against 1.5 kB a window
+    built: a split holds every recording's source while it draws the windows to keep, and builds
+    only those."""
 
-    A track whose longest segment is shorter than ``config.length`` boxes gives no window: that
-    is an error naming the file and the track's lines, or, with ``skip_short_tracks``, returned
-    in the list of skipped-track descriptions.
-    """
+    recording: int
+    boxes: np.ndarray  # [M,4] normalized (cx, cy, w, h), in segment order
+    t_us: np.ndarray  # [M] in segment order
+    seg_start: np.ndarray  # [S] first box of each segment long enough for a window
+    seg_first_window: np.ndarray  # [S] windows of the earlier segments
+    seg_track: np.ndarray  # [S]
+    count: int  # windows
+
+    def __len__(self) -> int:
+        return self.count
+
+
+def _window_source(ann: Annotations, recording: int, config: WindowConfig,
+                   skip_short_tracks: bool) -> tuple[_WindowSource, list[str]]:
+    """The source of every window (stride 1) of one recording; short tracks as :func:`annotation_windows`."""
     seg = segment_tracks(ann)
     need = config.length
     short: list[str] = []
@@ -123,53 +136,103 @@ def annotation_windows(
                 raise DronecastError(msg + " (use --skip-bad-lines to skip it)", ann.path, int(lines.min()))
             short.append(f"{ann.path}: {msg}")
     n_per_seg = np.maximum(seg.length - need + 1, 0)
-    if n_per_seg.sum() == 0:
-        return empty_windows(config), short
-    # first box (in sorted order) of every window, all segments at once
-    seg_of_window = np.repeat(np.arange(len(seg.start)), n_per_seg)
-    offset_in_seg = np.arange(n_per_seg.sum()) - np.repeat(np.cumsum(n_per_seg) - n_per_seg, n_per_seg)
-    first = seg.start[seg_of_window] + offset_in_seg
-    rows = seg.order[first[:, None] + np.arange(need)]
-    boxes = ann.normalized_boxes()[rows]
-    t_us = ann.t_us[rows]
-    anchor_us = t_us[:, config.history - 1]
-    rel_s = (t_us - anchor_us[:, None]) / 1e6
-    h = config.history
-    return (
-        Windows(
-            history_boxes=boxes[:, :h],
-            history_t_s=rel_s[:, :h],
-            future_boxes=boxes[:, h:],
-            future_t_s=rel_s[:, h:],
-            recording=np.full(len(rows), recording, dtype=np.int64),
-            track=seg.track[seg_of_window],
-            anchor_t_us=anchor_us,
-        ),
-        short,
+    used = n_per_seg > 0
+    n_per_seg = n_per_seg[used]
+    source = _WindowSource(
+        recording=recording,
+        boxes=ann.normalized_boxes()[seg.order],  # the same numbers as normalizing each window's boxes
+        t_us=ann.t_us[seg.order],
+        seg_start=seg.start[used],
+        seg_first_window=np.cumsum(n_per_seg) - n_per_seg,
+        seg_track=seg.track[used],
+        count=int(n_per_seg.sum()),
     )
+    return source, short
+
+
+GATHER_CHUNK = 16_384  # windows whose box indices are held at once (5 MB)
+
+
+def _build_windows(sources: list[_WindowSource], keep: np.ndarray | None, config: WindowConfig) -> Windows:
+    """The windows at the sorted indices ``keep`` (None: all) of the sources' concatenation, written
+    straight into the output arrays: no per-recording parts concatenated afterwards."""
+    total = sum(len(s) for s in sources)
+    keep = np.arange(total) if keep is None else np.asarray(keep, dtype=np.int64)
+    n, h, need = len(keep), config.history, config.length
+    if n == 0:
+        return empty_windows(config)
+    out = Windows(
+        history_boxes=np.empty((n, h, 4)), history_t_s=np.empty((n, h)),
+        future_boxes=np.empty((n, config.future, 4)), future_t_s=np.empty((n, config.future)),
+        recording=np.empty(n, np.int64), track=np.empty(n, np.int64), anchor_t_us=np.empty(n, np.int64),
+    )
+    source_end = np.cumsum([len(s) for s in sources])
+    bounds = np.searchsorted(keep, np.concatenate([[0], source_end]))  # keep[bounds[r]:bounds[r+1]]: source r's
+    for r, src in enumerate(sources):
+        for a in range(bounds[r], bounds[r + 1], GATHER_CHUNK):
+            b = min(a + GATHER_CHUNK, bounds[r + 1])
+            local = keep[a:b] - (source_end[r] - len(src))
+            seg = np.searchsorted(src.seg_first_window, local, side="right") - 1
+            rows = (src.seg_start[seg] + local - src.seg_first_window[seg])[:, None] + np.arange(need)
+            # mode "clip": the indices are in range, and "raise" would go through a temporary copy
+            np.take(src.boxes, rows[:, :h], axis=0, out=out.history_boxes[a:b], mode="clip")
+            np.take(src.boxes, rows[:, h:], axis=0, out=out.future_boxes[a:b], mode="clip")
+            anchor_us = src.t_us[rows[:, h - 1]]
+            np.divide(src.t_us[rows[:, :h]] - anchor_us[:, None], 1e6, out=out.history_t_s[a:b])
+            np.divide(src.t_us[rows[:, h:]] - anchor_us[:, None], 1e6, out=out.future_t_s[a:b])
+            out.recording[a:b] = src.recording
+            out.track[a:b] = src.seg_track[seg]
+            out.anchor_t_us[a:b] = anchor_us
+    return out
+
+
+def annotation_windows(
+    ann: Annotations, recording: int, config: WindowConfig = WindowConfig(), skip_short_tracks: bool = False
+) -> tuple[Windows, list[str]]:
+    """Every window (stride 1) of one recording's annotations.
+
+    A track whose longest segment is shorter than ``config.length`` boxes gives no window: that
+    is an error naming the file and the track's lines, or, with ``skip_short_tracks``, returned
+    in the list of skipped-track descriptions.
+    """
+    source, short = _window_source(ann, recording, config, skip_short_tracks)
+    return _build_windows([source], None, config), short
+
+
+def _window_sources(folders: dict[int, Path], config: WindowConfig,
+                    skip_bad_lines: bool) -> tuple[list[_WindowSource], WindowReport]:
+    """Each recording's window source; one annotation file parsed at a time."""
+    sources = []
+    report = WindowReport()
+    for rec, folder in folders.items():
+        ann = read_coordinates(Path(folder) / "coordinates.txt", skip_bad_lines=skip_bad_lines)
+        report.skipped_lines.update(ann.skipped)
+        source, short = _window_source(ann, rec, config, skip_short_tracks=skip_bad_lines)
+        del ann  # only the source is kept
+        report.short_tracks.extend(short)
+        sources.append(source)
+    return sources, report
 
 
 def recording_windows(
     folders: dict[int, Path], config: WindowConfig = WindowConfig(), skip_bad_lines: bool = False
 ) -> tuple[Windows, WindowReport]:
     """Windows of several recordings (id → folder holding ``coordinates.txt``), concatenated."""
-    parts = []
-    report = WindowReport()
-    for rec, folder in folders.items():
-        ann = read_coordinates(Path(folder) / "coordinates.txt", skip_bad_lines=skip_bad_lines)
-        report.skipped_lines.update(ann.skipped)
-        win, short = annotation_windows(ann, rec, config, skip_short_tracks=skip_bad_lines)
-        report.short_tracks.extend(short)
-        parts.append(win)
-    return Windows.concat(parts, config), report
+    sources, report = _window_sources(folders, config, skip_bad_lines)
+    return _build_windows(sources, None, config), report
+
+
+def _cap_draw(count: int, cap: int | None, seed: int) -> np.ndarray | None:
+    """Sorted indices of a seeded draw of ``cap`` of ``count`` windows; None: keep them all."""
+    if cap is None or count <= cap:
+        return None
+    return np.sort(np.random.default_rng(seed).choice(count, size=cap, replace=False))
 
 
 def cap_windows(windows: Windows, cap: int | None, seed: int = 0) -> Windows:
     """A seeded random draw of at most ``cap`` windows, kept in their original order."""
-    if cap is None or len(windows) <= cap:
-        return windows
-    keep = np.sort(np.random.default_rng(seed).choice(len(windows), size=cap, replace=False))
-    return windows.take(keep)
+    keep = _cap_draw(len(windows), cap, seed)
+    return windows if keep is None else windows.take(keep)
 
 
 @dataclass(frozen=True)
@@ -203,8 +266,10 @@ def split_windows(
         why = (" (a 20 % folder holdout of a one-recording train list is empty: train-eval needs at least two train "
                "recordings)" if part == "train-eval" else "")
         raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root)
-    win, report = recording_windows(folders, windows, config.skip_bad_lines)
-    if len(win) == 0:
+    sources, report = _window_sources(folders, windows, config.skip_bad_lines)
+    count = sum(len(s) for s in sources)
+    if count == 0:
         raise DronecastError(f"the {part} part of the {config.split} split has no windows: its {len(folders)} "
                              f"recording(s) have no track of {windows.length} consecutive boxes", root)
-    return cap_windows(win, cap, config.seed), report
+    # the same draw as cap_windows over all the windows, but only the drawn ones are built
+    return _build_windows(sources, _cap_draw(count, cap, config.seed), windows), report
