@@ -7,18 +7,36 @@
 >>> [round(v) for v in p.boxes_xyxy_px[0]], bool(p.std_px[0, 0] > 0)
 ([671, 350, 711, 380], True)
 
-Rules, per track (``track_id``: any hashable), on one stream clock (seconds; events in µs on it):
+Rules, per track (``track_id``: any hashable), on one stream clock (seconds; events and frames in µs
+on it):
 
-- a forecast uses the newest ``StreamConfig.history_boxes`` boxes (13) of the track's current
-  *segment*, the last one its anchor, exactly as an offline window of FRED does;
-- a box more than ``max_step_s`` after the previous one (FRED's windows: 1.5 label periods) starts a
-  new segment, and so does a box at the same time as the previous one (FRED cuts its tracks there:
-  the label is ambiguous);
-- a box older than the track's last is dropped and counted (``stats["late"]``); streams in time
-  order therefore give what the offline windows give;
+- every input is checked before it changes anything. A box is 4 finite numbers with x1 <= x2 and
+  y1 <= y2 that overlap the frame (zero size is allowed: FRED has a point box); events are four
+  equal-length integer arrays inside the sensor (0 <= x < width, 0 <= y < height), polarity 0/1,
+  times in int64 µs that do not decrease and do not precede the stored ones; a frame is [2,H,W]
+  finite masks in [0, 1] of the sensor's size, later than the previous frame; horizons are finite,
+  positive and non-decreasing, ``now_s`` finite. A bad input raises
+  :class:`~dronecast.errors.DronecastError` for that call and leaves the forecaster as it was;
+- the stream clock is the newest time seen (boxes, events, frames). The first input sets it; after
+  that an input more than ``StreamConfig.max_jump_s`` (60 s) from it, ahead or behind, is an error:
+  it is on another clock (µs given as s, another epoch), and taking it would drop every live track
+  and refuse every later event;
+- a forecast uses the newest ``history_boxes`` boxes (13) of the track's current *segment*, the last
+  one its anchor, exactly as an offline window of FRED does;
+- a track's *typical step* is the lower quartile of its last ``rate_steps`` (32) steps between
+  boxes (a missed box only lengthens a step), pooled with the stream's last 32 steps until it has 32
+  of its own (one tracker, one rate: a track that starts or comes back with missed boxes is not
+  taken for a slower one), and at most ``max_period_s`` (0.2 s: 5 Hz, the slowest tracker served;
+  also its value before the stream has a step). A step longer than ``gap_factor`` (1.5) typical
+  steps starts a new segment, and so does a box at the same time as the previous one: on FRED's
+  30 Hz labels these are FRED's own segments (unless the stream's very first step misses a label).
+  Trackers from 5 to 120 Hz keep their history; trackers of different rates are best given a
+  forecaster each. A warning says when most of a track's boxes start a new segment;
+- a box older than the track's last is dropped and counted (``stats["late"]``), with a warning when
+  most boxes are; streams in time order therefore give what the offline windows give;
 - between boxes a track *coasts*: ``predict(..., now_s=t)`` forecasts for t + horizons from its last box;
-- a track whose last box is more than ``drop_after_s`` behind the newest time the stream has seen
-  (boxes or events) is dropped;
+- a track whose last box is more than ``drop_after_s`` behind the stream clock is dropped. The
+  tracks wait in a heap by last box time, so an update costs the same with 10 or 10,000 live tracks;
 - the box filters (cv, ca, last_four) forecast from one box on (last_four holds a lone box still); a
   trained row needs a full history and, until it has one, answers with its CV filter
   (``Prediction.method`` says which);
@@ -31,6 +49,12 @@ rows); the cutout is taken at the anchor as ``dronecast prepare`` takes it.
 
 from __future__ import annotations
 
+import heapq
+import itertools
+import math
+import operator
+import warnings
+from collections import deque
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,22 +66,31 @@ from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S, SENSOR_HEIGHT_PX,
 from dronecast.errors import DronecastError
 from dronecast.filters.online import filter_forecast_windows, filter_noise
 from dronecast.filters.params import KalmanParams, load_kalman_params
-from dronecast.fred.annotations import MAX_STEP_US
 from dronecast.uncertainty import Calibration, load_calibration
 
 FILTERS = ("cv", "ca", "last_four")
-_SCALE = np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=np.float64)
+_INT64 = np.iinfo(np.int64)
+_MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
 
 
 @dataclass(frozen=True)
 class StreamConfig:
     history_boxes: int = HISTORY_BOXES  # boxes a forecast uses, the newest of the current segment
-    max_step_s: float = MAX_STEP_US / 1e6  # a longer gap between boxes starts a new segment
+    gap_factor: float = 1.5  # a step longer than this many typical steps starts a new segment (FRED: 1.5 periods)
+    rate_steps: int = 32  # a track's typical step is the lower quartile of its last this many steps
+    max_period_s: float = 0.2  # the slowest tracker served (5 Hz): the longest a typical step can be
     drop_after_s: float = 1.0  # a track this far behind the stream clock is dropped
+    max_jump_s: float = 60.0  # an input this far from the stream clock is on another clock: refused
 
     def __post_init__(self) -> None:
-        if self.history_boxes < 2 or self.max_step_s <= 0 or self.drop_after_s <= 0:
-            raise DronecastError("history_boxes must be at least 2, max_step_s and drop_after_s positive")
+        if self.history_boxes < 2 or self.rate_steps < 1:
+            raise DronecastError(f"history_boxes must be at least 2 and rate_steps at least 1, got "
+                                 f"{self.history_boxes} and {self.rate_steps}")
+        if not self.gap_factor >= 1:
+            raise DronecastError(f"gap_factor must be at least 1 (a regular step is no gap), got {self.gap_factor!r}")
+        for name in ("max_period_s", "drop_after_s", "max_jump_s"):
+            if not getattr(self, name) > 0:  # NaN fails too
+                raise DronecastError(f"{name} must be positive, got {getattr(self, name)!r}")
 
 
 @dataclass
@@ -75,10 +108,13 @@ class Prediction:
 class _Track:
     boxes: np.ndarray  # [S,4] normalized cx, cy, w, h, newest last
     t_s: np.ndarray  # [S]
+    recent_steps_s: deque[float]  # its newest steps > 0, rate_steps at most: its rate
     count: int = 0  # boxes of the current segment held (at most S)
     last_t_s: float = -np.inf
+    boxes_seen: int = 0
+    segment_starts: int = 0
 
-    def push(self, t_s: float, box: np.ndarray) -> None:
+    def push(self, t_s: float, box: tuple[float, float, float, float]) -> None:
         self.boxes[:-1], self.t_s[:-1] = self.boxes[1:], self.t_s[1:]
         self.boxes[-1], self.t_s[-1] = box, t_s
         self.count = min(self.count + 1, len(self.t_s))
@@ -95,6 +131,26 @@ class _Events:
     t_us: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
+def _integers(name: str, values, low: int, high: int, kinds: str = "iu") -> np.ndarray:
+    """``values`` as a 1-D integer array with every value in [low, high], or a DronecastError."""
+    a = np.asarray(values)
+    if a.ndim != 1:
+        raise DronecastError(f"{name} must be a 1-D array, got shape {a.shape}")
+    if a.size and a.dtype.kind not in kinds:
+        raise DronecastError(f"{name} must be integers, got dtype {a.dtype}")
+    if a.size and (a.min() < low or a.max() > high):
+        bad = int(np.flatnonzero((a < low) | (a > high))[0])
+        raise DronecastError(f"{name} must lie in [{low}, {high}], got {a[bad]} at index {bad}")
+    return a
+
+
+def _check_hashable(track_id) -> None:
+    try:
+        hash(track_id)
+    except TypeError:
+        raise DronecastError(f"a track id must be hashable, got {type(track_id).__name__} {track_id!r}") from None
+
+
 class Forecaster:
     """Per-track online forecaster over a box filter (``method``: cv | ca | last_four, with
     ``params``: a preset, a parameter file or :class:`KalmanParams`) or a trained run
@@ -107,6 +163,10 @@ class Forecaster:
         if method not in FILTERS:
             raise DronecastError(f"unknown method {method!r}; expected one of {', '.join(FILTERS)} "
                                  "(a trained row: Forecaster.from_run)")
+        if len(frame_size_px) != 2 or not all(isinstance(v, int | np.integer) and 0 < v <= _MAX_SENSOR_PX
+                                              for v in frame_size_px):
+            raise DronecastError(f"frame_size_px is (width, height), integers in [1, {_MAX_SENSOR_PX}], got "
+                                 f"{frame_size_px!r}")
         self.method, self.config, self.row = method, config, None
         filter_model = "cv" if method == "last_four" else method
         chosen = params if isinstance(params, KalmanParams) else load_kalman_params(params).get(filter_model)
@@ -115,12 +175,19 @@ class Forecaster:
         self.kalman, self.noise = chosen, filter_noise(chosen)
         key = "last_four" if method == "last_four" else f"{method}_kalman"
         self.calibration = None if calibration is None else load_calibration(calibration, key)
-        self.scale = np.array([*frame_size_px, *frame_size_px], dtype=np.float64)
+        self.frame_size_px = (int(frame_size_px[0]), int(frame_size_px[1]))
+        self.scale = np.array([*self.frame_size_px, *self.frame_size_px], dtype=np.float64)
         self.tracks: dict[Hashable, _Track] = {}
+        # (a last box time of the track, tie-break, id, track): one entry per live track, oldest first.
+        # An entry is refreshed only when it reaches the front, so updates never touch the heap.
+        self._by_last_box: list[tuple[float, int, Hashable, _Track]] = []
+        self._tie_break = itertools.count()
+        self._recent_steps_s: deque[float] = deque(maxlen=config.rate_steps)  # of any track: a young track's too
         self.events = _Events()
         self.frames: list[tuple[int, np.ndarray]] = []  # (label time µs, [2,H,W] masks), newest last
         self.now_s = -np.inf
         self.stats = {"boxes": 0, "late": 0, "segments": 0, "dropped": 0}
+        self._warned: set[str] = set()
 
     @classmethod
     def from_run(cls, run: str | Path, config: StreamConfig = StreamConfig(), device: str = "cpu") -> Forecaster:
@@ -137,28 +204,34 @@ class Forecaster:
         out.noise = filter_noise(row.kalman)
         return out
 
-    # -- input ---------------------------------------------------------------------------------
+    # -- input: each method checks everything first, then changes state ------------------------
     def update(self, track_id: Hashable, t_s: float, box_xyxy_px: Sequence[float]) -> bool:
         """Add a box (x1, y1, x2, y2 px) of a track at ``t_s``; False when it was dropped as late."""
-        t_s = float(t_s)
-        box = np.asarray(box_xyxy_px, dtype=np.float64)
-        if box.shape != (4,) or not (np.isfinite(box).all() and np.isfinite(t_s)):
-            raise DronecastError(f"a box is 4 finite numbers x1 y1 x2 y2 at a finite time, got {box_xyxy_px!r} "
-                                 f"at {t_s!r}")
+        _check_hashable(track_id)
+        x1, y1, x2, y2 = self._checked_box(box_xyxy_px)
+        t_s = self._checked_time_s(t_s, "box time")
         self._advance(t_s)
         track = self.tracks.get(track_id)
         if track is None:
-            s = self.config.history_boxes
-            track = self.tracks[track_id] = _Track(np.zeros((s, 4)), np.zeros(s))
-        if t_s < track.last_t_s:
+            track = self._new_track(track_id, t_s)
+        elif t_s < track.last_t_s:
             self.stats["late"] += 1
+            self._warn_if_most_late()
             return False
-        if not 0 < t_s - track.last_t_s <= self.config.max_step_s:  # a gap, a duplicate time, or the first box
+        step_s = t_s - track.last_t_s  # inf for the track's first box
+        if not 0 < step_s <= self._longest_joining_step_s(track):  # a gap, a duplicate time, the first box
             track.count = 0
+            track.segment_starts += 1
             self.stats["segments"] += 1
-        x1, y1, x2, y2 = box
-        track.push(t_s, np.array([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]) / self.scale)
+        if 0 < step_s < math.inf:
+            track.recent_steps_s.append(step_s)
+            self._recent_steps_s.append(step_s)
+        width, height = self.frame_size_px
+        track.push(t_s, ((x1 + x2) / 2 / width, (y1 + y2) / 2 / height, (x2 - x1) / width, (y2 - y1) / height))
+        track.boxes_seen += 1
         self.stats["boxes"] += 1
+        if track.count == 1:
+            self._warn_if_most_start_segments(track_id, track)
         return True
 
     def add_events(self, x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray) -> None:
@@ -166,40 +239,141 @@ class Forecaster:
         those older than any cutout still needs are let go."""
         from dronecast.inputs.cstr import CutoutConfig
 
-        t_us = np.asarray(t_us, dtype=np.int64)
+        width, height = self.frame_size_px
+        x, y = _integers("event x", x, 0, width - 1), _integers("event y", y, 0, height - 1)
+        p = _integers("event polarity", p, 0, 1, kinds="iub")
+        t_us = _integers("event t_us", t_us, _INT64.min, _INT64.max)
+        if not len(x) == len(y) == len(p) == len(t_us):
+            raise DronecastError(f"events' x, y, p and t_us must have equal lengths, got {len(x)}, {len(y)}, "
+                                 f"{len(p)} and {len(t_us)}")
         if len(t_us) == 0:
             return
-        if (np.diff(t_us) < 0).any() or (len(self.events.t_us) and t_us[0] < self.events.t_us[-1]):
-            raise DronecastError("events must arrive in time order")
+        t_us = t_us.astype(np.int64)
+        back = np.flatnonzero(t_us[1:] < t_us[:-1])
+        if len(back):
+            raise DronecastError(f"event times must not decrease: event {back[0] + 1} at {t_us[back[0] + 1]} µs "
+                                 f"follows {t_us[back[0]]} µs")
         ev = self.events
+        if len(ev.t_us) and t_us[0] < ev.t_us[-1]:
+            raise DronecastError(f"events must follow the stored ones: the first is at {t_us[0]} µs, the newest "
+                                 f"stored at {ev.t_us[-1]} µs")
+        self._checked_time_s(t_us[0] / 1e6, "first event time")
+        newest_s = self._checked_time_s(t_us[-1] / 1e6, "last event time")
         keep_from = t_us[-1] - CutoutConfig().window_us - round(self.config.drop_after_s * 1e6)
         start = int(np.searchsorted(ev.t_us, keep_from))
-        self.events = _Events(*(np.concatenate([old[start:], np.asarray(new, dtype=old.dtype)]) for old, new in
+        self.events = _Events(*(np.concatenate([old[start:], new.astype(old.dtype)]) for old, new in
                                 ((ev.x, x), (ev.y, y), (ev.p, p), (ev.t_us, t_us))))
-        self._advance(t_us[-1] / 1e6)
+        self._advance(newest_s)
 
     def add_frame(self, t_us: int, frame: np.ndarray | str | Path) -> None:
         """Add a FRED event frame (a PNG path or its [2,H,W] negative/positive masks) whose label
         time is ``t_us`` (µs: the end of its accumulation), for EF rows."""
         from dronecast.fred.frames import read_event_frame
 
-        masks = read_event_frame(frame) if isinstance(frame, str | Path) else np.asarray(frame)
+        try:
+            t_us = operator.index(t_us)
+        except TypeError:
+            raise DronecastError(f"a frame's time is an integer (µs), got {t_us!r}") from None
+        if not _INT64.min <= t_us <= _INT64.max:
+            raise DronecastError(f"a frame's time must fit int64 µs, got {t_us}")
+        if self.frames and t_us <= self.frames[-1][0]:
+            raise DronecastError(f"frames must arrive in time order: {t_us} µs after {self.frames[-1][0]} µs")
+        t_s = self._checked_time_s(t_us / 1e6, "frame time")
+        width, height = self.frame_size_px
+        # a copy of an array: the caller may reuse its buffer for the next frame
+        masks = read_event_frame(frame, width, height) if isinstance(frame, str | Path) else np.array(frame)
+        if masks.shape != (2, height, width):
+            raise DronecastError(f"an event frame is [2, {height}, {width}] negative/positive masks, got shape "
+                                 f"{masks.shape}")
+        if masks.dtype.kind not in "biuf" or not np.isfinite(masks).all() or masks.min() < 0 or masks.max() > 1:
+            raise DronecastError(f"an event frame's masks must be finite values in [0, 1], got dtype {masks.dtype}"
+                                 + (f", values {masks.min()} to {masks.max()}" if masks.dtype.kind in "biuf" else ""))
         self.frames = [f for f in self.frames if f[0] >= t_us - round(self.config.drop_after_s * 1e6)]
-        self.frames.append((int(t_us), masks))
-        self._advance(t_us / 1e6)
+        self.frames.append((t_us, masks))
+        self._advance(t_s)
+
+    def _checked_box(self, box_xyxy_px) -> tuple[float, float, float, float]:
+        try:
+            box = np.asarray(box_xyxy_px, dtype=np.float64)
+        except (TypeError, ValueError):
+            box = None
+        values = box.tolist() if box is not None and box.shape == (4,) else None
+        if values is None or not all(map(math.isfinite, values)):
+            raise DronecastError(f"a box is 4 finite numbers x1 y1 x2 y2 (px), got {box_xyxy_px!r}")
+        x1, y1, x2, y2 = values
+        if x2 < x1 or y2 < y1:
+            raise DronecastError(f"a box has x1 <= x2 and y1 <= y2, got ({x1:g}, {y1:g}, {x2:g}, {y2:g})")
+        width, height = self.frame_size_px
+        if x2 <= 0 or y2 <= 0 or x1 >= width or y1 >= height:  # as read_coordinates refuses an off-frame line
+            raise DronecastError(f"a box must overlap the {width}x{height} frame, got ({x1:g}, {y1:g}, {x2:g}, "
+                                 f"{y2:g})")
+        return x1, y1, x2, y2
+
+    def _checked_time_s(self, t_s, what: str) -> float:
+        """``t_s`` as a float, if finite and within ``max_jump_s`` of the stream clock (once it is set)."""
+        try:
+            t_s = float(t_s)
+        except (TypeError, ValueError):
+            raise DronecastError(f"{what} must be a number (s), got {t_s!r}") from None
+        if not math.isfinite(t_s):
+            raise DronecastError(f"{what} must be finite, got {t_s}")
+        if self.now_s > -math.inf and abs(t_s - self.now_s) > self.config.max_jump_s:
+            raise DronecastError(f"{what} {t_s:.6g} s is {t_s - self.now_s:+.6g} s from the stream clock "
+                                 f"({self.now_s:.6g} s); an input more than max_jump_s = "
+                                 f"{self.config.max_jump_s:g} s away is on another clock (µs given as s?)")
+        return t_s
+
+    def _longest_joining_step_s(self, track: _Track) -> float:
+        """``gap_factor`` typical steps: the lower quartile of the track's recent steps (with the
+        stream's, until it has ``rate_steps``), at most ``max_period_s``."""
+        own = track.recent_steps_s
+        steps = own if len(own) == self.config.rate_steps else [*own, *self._recent_steps_s]
+        typical_s = sorted(steps)[len(steps) // 4] if steps else self.config.max_period_s
+        return self.config.gap_factor * min(typical_s, self.config.max_period_s)
+
+    def _new_track(self, track_id: Hashable, t_s: float) -> _Track:
+        s = self.config.history_boxes
+        track = self.tracks[track_id] = _Track(np.zeros((s, 4)), np.zeros(s), deque(maxlen=self.config.rate_steps))
+        heapq.heappush(self._by_last_box, (t_s, next(self._tie_break), track_id, track))
+        return track
 
     def _advance(self, t_s: float) -> None:
+        """Move the stream clock to ``t_s`` (if later) and drop the tracks it leaves silent."""
         if t_s <= self.now_s:
             return
         self.now_s = t_s
-        silent = [k for k, tr in self.tracks.items() if t_s - tr.last_t_s > self.config.drop_after_s]
-        for k in silent:
-            del self.tracks[k]
-        self.stats["dropped"] += len(silent)
+        heap, drop_after_s = self._by_last_box, self.config.drop_after_s
+        while heap and t_s - heap[0][0] > drop_after_s:
+            _, _, track_id, track = heap[0]
+            if t_s - track.last_t_s > drop_after_s:
+                heapq.heappop(heap)
+                del self.tracks[track_id]
+                self.stats["dropped"] += 1
+            else:  # it had boxes since the entry was made: back in, at its last box
+                heapq.heapreplace(heap, (track.last_t_s, next(self._tie_break), track_id, track))
+
+    def _warn_if_most_start_segments(self, track_id: Hashable, track: _Track) -> None:
+        if ("segments" in self._warned or track.boxes_seen < self.config.history_boxes
+                or 2 * track.segment_starts <= track.boxes_seen):
+            return
+        self._warned.add("segments")
+        warnings.warn(f"track {track_id!r}: {track.segment_starts} of its {track.boxes_seen} boxes started a new "
+                      f"segment (a step over {self._longest_joining_step_s(track):.3g} s is a gap for it), so "
+                      f"its forecasts see few boxes; trackers slower than {1 / self.config.max_period_s:g} Hz or "
+                      "with irregular steps need a larger StreamConfig.max_period_s or gap_factor", stacklevel=3)
+
+    def _warn_if_most_late(self) -> None:
+        late, seen = self.stats["late"], self.stats["late"] + self.stats["boxes"]
+        if "late" in self._warned or seen < self.config.history_boxes or 2 * late <= seen:
+            return
+        self._warned.add("late")
+        warnings.warn(f"{late} of {seen} boxes were older than their track's last and were dropped as late: are "
+                      "the boxes in time order, on one clock?", stacklevel=3)
 
     # -- output --------------------------------------------------------------------------------
     def predict(self, track_id: Hashable, horizons_s: Sequence[float], now_s: float | None = None) -> Prediction:
         """The forecast of one track for the times ``now_s`` (default: its last box's) + ``horizons_s``."""
+        _check_hashable(track_id)
         if track_id not in self.tracks:
             raise DronecastError(f"no track {track_id!r} (never seen, or dropped after "
                                  f"{self.config.drop_after_s:g} s of silence)")
@@ -208,13 +382,20 @@ class Forecaster:
     def predict_all(self, horizons_s: Sequence[float], now_s: float | None = None,
                     track_ids: Sequence[Hashable] | None = None) -> dict[Hashable, Prediction]:
         """Forecasts of every live track (or of ``track_ids``), computed in one batch."""
+        horizons = self._checked_horizons(horizons_s)
+        if now_s is not None:
+            try:
+                now_s = float(now_s)
+            except (TypeError, ValueError):
+                raise DronecastError(f"now_s must be a number (s), got {now_s!r}") from None
+            if not math.isfinite(now_s):
+                raise DronecastError(f"now_s must be finite, got {now_s}")
         ids = [k for k in (self.tracks if track_ids is None else track_ids) if k in self.tracks]
         if not ids:
             return {}
         tracks = [self.tracks[k] for k in ids]
-        horizons = np.asarray(horizons_s, dtype=np.float64)
         last = np.array([tr.last_t_s for tr in tracks])
-        times = (last if now_s is None else np.full(len(ids), float(now_s)))[:, None] + horizons[None]
+        times = (last if now_s is None else np.full(len(ids), now_s))[:, None] + horizons[None]
         lead = times - last[:, None]
         if (lead <= 0).any():
             raise DronecastError("forecast times must lie after each track's last box")
@@ -308,3 +489,16 @@ class Forecaster:
             return Prediction(t_s, xyxy, None, method)
         corner = np.sqrt(std[:, :2] ** 2 + std[:, 2:] ** 2 / 4) * self.scale[:2]
         return Prediction(t_s, xyxy, np.concatenate([corner, corner], -1), method)
+
+    @staticmethod
+    def _checked_horizons(horizons_s) -> np.ndarray:
+        try:
+            horizons = np.asarray(horizons_s, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise DronecastError(f"horizons are seconds after now, got {horizons_s!r}") from None
+        if horizons.ndim != 1 or len(horizons) == 0:
+            raise DronecastError(f"horizons must be a non-empty 1-D sequence of seconds, got shape {horizons.shape}")
+        if not (np.isfinite(horizons).all() and (horizons > 0).all() and (np.diff(horizons) >= 0).all()):
+            raise DronecastError(f"horizons must be finite, positive and non-decreasing seconds, got "
+                                 f"{horizons.tolist()}")
+        return horizons
