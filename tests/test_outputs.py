@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import lock_held_elsewhere
 from dronecast.errors import DronecastError
 from dronecast.outputs import LOCK, MARKER, claim_output_folder, output_lock
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
@@ -43,19 +44,15 @@ def test_claim_new_empty_own_and_foreign_folders(tmp_path):
 
 
 def test_lock_refuses_a_second_writer_and_takes_over_a_stale_one(tmp_path):
+    with lock_held_elsewhere(tmp_path) as pid:
+        with pytest.raises(DronecastError, match=f"another dronecast process \\(pid {pid}\\)"):
+            with output_lock(tmp_path):
+                pass
+    # its holder was killed: the kernel released its lock, and the file it left is taken over
     with output_lock(tmp_path):
-        sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-        try:
-            (tmp_path / LOCK).write_text(f"{sleeper.pid}\n")  # as if that live process held it
-            with pytest.raises(DronecastError, match=f"another dronecast process \\(pid {sleeper.pid}\\)"):
-                with output_lock(tmp_path):
-                    pass
-        finally:
-            sleeper.kill()
-            sleeper.wait()
-        # its holder is gone now: the lock is stale and taken over
-        with output_lock(tmp_path):
-            assert (tmp_path / LOCK).read_text().strip() == str(os.getpid())
+        assert (tmp_path / LOCK).read_text().strip() == str(os.getpid())
+        with output_lock(tmp_path):  # the same process again (a command's stages nest)
+            pass
     assert not (tmp_path / LOCK).exists()
 
 
@@ -69,7 +66,7 @@ def test_synth_refuses_an_existing_fred_root(real_root):
 def test_decorrelate_and_train_refuse_foreign_folders(sample, tmp_path):
     from conftest import make_root
 
-    real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[132])
+    real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[1132], copies={1132: 132})
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "stats.json").write_text("{}")
@@ -129,14 +126,8 @@ def test_prepare_workers_die_with_a_killed_parent(synth_root, tmp_path):
 
 def test_a_second_prepare_into_the_same_folder_is_refused(synth_root, tmp_path):
     claim_output_folder(tmp_path / "p", "prepare")
-    with output_lock(tmp_path / "p"):  # a first writer (this process) is running
-        sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-        try:
-            (tmp_path / "p" / LOCK).write_text(f"{sleeper.pid}\n")
-            out = _run("prepare", "--data", synth_root, "--split", "test", "--out", tmp_path / "p")
-        finally:
-            sleeper.kill()
-            sleeper.wait()
+    with lock_held_elsewhere(tmp_path / "p"):  # a first writer is running
+        out = _run("prepare", "--data", synth_root, "--split", "test", "--out", tmp_path / "p")
     assert out.returncode == 2 and "is writing here" in out.stderr
 
 
@@ -167,15 +158,10 @@ def test_force_removes_nothing_while_another_writer_holds_the_lock(tmp_path):
 
     folder = claim_output_folder(tmp_path / "p", "prepare")
     (folder / "manifest.json").write_text("{}")
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-    try:
-        (folder / LOCK).write_text(f"{sleeper.pid}\n")  # a live writer
+    with lock_held_elsewhere(folder):  # a live writer
         with pytest.raises(DronecastError, match="is writing here"):
             with output_folder(folder, "prepare", ("manifest.json",), force=True):
                 pass
-    finally:
-        sleeper.kill()
-        sleeper.wait()
     assert (folder / "manifest.json").read_text() == "{}"
 
 

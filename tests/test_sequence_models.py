@@ -78,12 +78,13 @@ def test_short_training_beats_last_four_and_reloads(parts, name, tmp_path):
 
 def test_trains_on_real_annotations_and_rpm_needs_events(sample, tmp_path, capsys):
     """FRED's box-only baselines train on the real sample's annotations through the CLI (both
-    recordings listed for training, so that train-eval holds one); the RPM row asks for events,
+    recordings listed for training, so that train-eval holds one, and a copy of one as the test
+    recording: a recording may be in one part only); the RPM row asks for events,
     which that root does not have, and says so in one line."""
     from conftest import make_root
     from dronecast.cli import main
 
-    real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[132])
+    real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[1132], copies={1132: 132})
     assert main(["train", "--model", "transformer", "--data", str(real_root), "--out", str(tmp_path / "run"),
                  "--epochs", "1", "--horizon", "0.4"]) == 0
     assert "Transformer (FRED's)" in capsys.readouterr().out

@@ -141,6 +141,12 @@ def _add_force_arg(p: argparse.ArgumentParser) -> None:
                         "writes there is replaced, other files are kept")
 
 
+def _add_file_force_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="replace an output file this command did not write, or one it reads (a symbolic link is "
+                        "replaced, not followed)")
+
+
 def _windows(args: argparse.Namespace, part: str | None = None):
     from dronecast.windows import split_windows
 
@@ -163,12 +169,22 @@ def _print_results(results: dict, json_out: Path | None) -> None:
         print(f"results written to {json_out}")
 
 
+def _file_inputs(kalman_params: str) -> tuple[Path, ...]:
+    """The parameter file a command reads (none for a preset): never one of its outputs without --force."""
+    return () if kalman_params in PRESETS else (Path(kalman_params),)
+
+
 def cmd_baselines(args: argparse.Namespace) -> None:
     from dronecast.evaluation import baseline_forecasters, horizon_steps
-    from dronecast.stages import score
+    from dronecast.outputs import check_output_files
+    from dronecast.stages import results_files, score
 
     for h in args.horizons:
         horizon_steps(h)
+    inputs = _file_inputs(args.kalman_params)
+    if args.json:  # refused now, not after the scoring (the calibration is written for the test part only)
+        check_output_files(results_files(args.json)[:3 if args.split == "test" else 2], "baselines", args.force,
+                           inputs)
     windows, report = _windows(args)
     kalman = load_kalman_params(args.kalman_params)
     forecasters = baseline_forecasters(kalman)
@@ -181,7 +197,7 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     held_out, note = _calibration_windows(args)
     if args.rpm:
         forecasters["rpm_kalman"] = rpm_forecasts(args.data, windows, kalman["rpm"], held_out=held_out)
-    results = score(forecasters, windows, tuple(args.horizons), args.json, held_out)
+    results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs)
     _print_results(results, args.json)
     if note:
         print(f"dronecast: {note}", file=sys.stderr)
@@ -208,11 +224,14 @@ def cmd_fit_kalman(args: argparse.Namespace) -> None:
                        learning_rate=args.lr, seed=args.seed)
     windows, report = _windows(args, "train")
     meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
-    results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta, root=args.data)
+    results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta, root=args.data,
+                          force=args.force)
     fitted = load_kalman_params(args.out)
     for model, info in results.items():
         print(f"{model}: validation J {info['initial_validation_j']:.3f} → {info['best_validation_j']:.3f} "
               f"after {info['steps']} steps on {info['fit_windows']} + {info['validation_windows']} windows")
+        if "note" in info:
+            print(f"  {info['note']}")
         for name, value in fitted[model].values().items():
             print(f"  {name:22s} {value:.8g}")
     print(f"parameters written to {args.out}")
@@ -236,8 +255,13 @@ def cmd_windows(args: argparse.Namespace) -> None:
     recs = np.unique(windows.recording)
     print(f"{len(windows)} windows from {len(recs)} recordings ({args.split_list} {args.split})")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(args.out, **vars(windows))
+        from dronecast.outputs import write_output_files
+
+        def write_arrays(tmp: Path) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
+                np.savez(f, **vars(windows))
+
+        write_output_files({args.out: write_arrays}, "windows", args.force)
         print(f"windows written to {args.out}")
     _print_report(report)
 
@@ -281,18 +305,18 @@ def _train_source(args: argparse.Namespace):
 
 def cmd_train(args: argparse.Namespace) -> None:
     from dronecast.evaluation import horizon_steps
-    from dronecast.stages import test_run, train_row
+    from dronecast.stages import train_row
 
     config = TrainConfig(epochs=args.epochs, horizon_steps=horizon_steps(args.horizon), seed=args.seed)
-    best = train_row(args.out, args.model, args.horizon, _train_source(args), args.kalman_params, config,
-                     args.subset, device=args.device, resume=args.resume, force=args.force)
+    json_out = args.out / "test_metrics.json"
+    best, results = train_row(args.out, args.model, args.horizon, _train_source(args), args.kalman_params, config,
+                              args.subset, device=args.device, resume=args.resume, force=args.force,
+                              test_json=json_out)
     if int(os.environ.get("RANK", "0")) != 0:
         return
     if "ade_center_px" not in best:
         raise DronecastError("no epoch gave a finite train-eval loss, so no checkpoint was kept", args.out)
     print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
-    json_out = args.out / "test_metrics.json"
-    results = test_run(args.out, json_out=json_out)
     print(f"\ntest split ({next(iter(results.values()))['windows']} windows), beside the baselines:\n")
     _print_results({f"{args.horizon:g}": results}, json_out)
 
@@ -302,14 +326,14 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     from dronecast.stages import run_horizon_s, test_run
 
     horizon = run_horizon_s(load_model(args.run)[1])
-    results = test_run(args.run, args.split, args.subset, args.json)
+    results = test_run(args.run, args.split, args.subset, args.json, force=args.force)
     _print_results({f"{horizon:g}": results}, args.json)
 
 
 def cmd_export(args: argparse.Namespace) -> None:
     from dronecast.export import export_run
 
-    path = export_run(args.run, args.out or args.run, args.format)
+    path = export_run(args.run, args.out or args.run, args.format, force=args.force)
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
 
@@ -426,18 +450,18 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
 def cmd_demo(args: argparse.Namespace) -> None:
     from dronecast.fred.layout import SYNTHETIC_MARKER
-    from dronecast.outputs import claim_output_folder
+    from dronecast.outputs import output_folder
     from dronecast.report.reproduce import reproduce
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
-    out: Path = claim_output_folder(args.out, "demo", ("synthetic-fred", "reproduction"), args.force,
-                                    signature="reproduction/reproduce.json")
-    data = out / "synthetic-fred"
-    if not (data / SYNTHETIC_MARKER).is_file():  # written last: an interrupted synth is redone
-        print(f"writing a small synthetic FRED to {data} …")
-        write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds, seed=args.seed),
-                             workers=args.workers, progress=True, force=True)
-    report = reproduce(data, out / "reproduction", "demo", workers=args.workers)
+    with output_folder(args.out, "demo", ("synthetic-fred", "reproduction"), args.force,
+                       signature="reproduction/reproduce.json") as out:  # held until the report is written
+        data = out / "synthetic-fred"
+        if not (data / SYNTHETIC_MARKER).is_file():  # written last: an interrupted synth is redone
+            print(f"writing a small synthetic FRED to {data} …")
+            write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds,
+                                                   seed=args.seed), workers=args.workers, progress=True, force=True)
+        report = reproduce(data, out / "reproduction", "demo", workers=args.workers)
     print(f"\nthe whole paper on synthetic FRED: open {report}")
 
 
@@ -493,6 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also the RPM-modulated centre Kalman filter (Hari Prasanth et al. 2026): reads the events "
                         "in every history box to estimate propeller RPM")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
+    _add_file_force_arg(p)
     p.set_defaults(func=cmd_baselines)
 
     p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
@@ -508,6 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     _ranged(p, NumberRange(0, low_open=True), "--lr", type=float, default=FitConfig.learning_rate,
             help="Adam learning rate (log space)")
     p.add_argument("--out", type=Path, default=Path("kalman_params.json"), help="output JSON")
+    _add_file_force_arg(p)
     p.set_defaults(func=cmd_fit_kalman)
 
     p = sub.add_parser("prepare", help="compute windows and their CSTR / event-frame cutouts for a split",
@@ -559,6 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="part to evaluate on, with the run's own split configuration (default test)")
     p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
+    _add_file_force_arg(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("export", help="a trained run as one ONNX or TorchScript graph, to run without dronecast",
@@ -569,6 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
     p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"), help="default onnx")
     p.add_argument("--out", type=Path, help="file or folder to write (default: the run folder)")
+    _add_file_force_arg(p)
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("show", help="watch forecasts over a recording: a video (MP4/GIF), or a real-time replay",
@@ -655,6 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Build the 13+24-box windows of a split and report their number.")
     _add_data_args(p, "train")
     p.add_argument("--out", type=Path, help="save the window arrays as .npz")
+    _add_file_force_arg(p)
     p.set_defaults(func=cmd_windows)
 
     p = sub.add_parser("synth", help="write a synthetic FRED root (annotations, events, frames, splits)",

@@ -24,7 +24,7 @@ from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import channel_gains, channel_recursion
 from dronecast.filters.predictive import kalman_forecast_std
-from dronecast.outputs import write_json
+from dronecast.outputs import check_output_files, json_file, write_output_files
 from dronecast.residual.model import ResidualForecaster
 from dronecast.residual.scale import TrainedRow
 from dronecast.uncertainty import std_floor
@@ -61,10 +61,14 @@ class ExportableRow(nn.Module):
         return boxes, torch.maximum(std * self.temperature, self.floor)
 
 
-def export_run(run: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
+def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool = False) -> Path:
     """Write a finished run's row as ``fmt`` (onnx | torchscript) to ``out`` (a file, or a folder
     for ``<row>-<horizon>.<ext>``), with ``<file>.json`` beside it saying what the inputs and
-    outputs are. Returns the model file."""
+    outputs are: one set of ``export``'s output files (:func:`dronecast.outputs.write_output_files`;
+    a file export did not write, a link or one of the run's own files is replaced only with
+    ``force``). Returns the model file."""
+    from dronecast.stages import run_inputs
+
     if fmt not in FORMATS:
         raise DronecastError(f"unknown export format {fmt!r}; expected {' or '.join(FORMATS)}")
     if fmt == "onnx":
@@ -78,17 +82,18 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
     out = Path(out)
     name = f"{row.model.config.name}-{row.horizon_steps * LABEL_PERIOD_S:.1f}{FORMATS[fmt]}"
     path = out / name if out.is_dir() or not out.suffix else out
-    path.parent.mkdir(parents=True, exist_ok=True)
+    described = path.with_name(path.name + ".json")
+    check_output_files([path, described], "export", force, run_inputs(Path(run)))  # before the export's work
     example = (torch.full((2, HISTORY_BOXES, 4), 0.5),) + ((torch.zeros(2, 3, 64, 64),) if row.image else ())
     names = ["history_boxes"] + (["image"] if row.image else [])
     with torch.no_grad():
         if fmt == "onnx":
-            _onnx(module, example, names, path)
+            graph = _onnx_program(module, example, names)
         else:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # torch.jit is deprecated upstream; the format still loads
-                torch.jit.trace(module, example).save(str(path))
-    write_json(path.with_name(path.name + ".json"), {
+                graph = torch.jit.trace(module, example)
+    write_output_files({path: lambda tmp: graph.save(str(tmp)), described: json_file({
         "row": row.model.config.name, "format": fmt, "inputs": {
             "history_boxes": f"[B,{HISTORY_BOXES},4] float32: normalized (cx, cy, w, h) of the last {HISTORY_BOXES} "
                              f"boxes, one label period ({LABEL_PERIOD_S:.6f} s) apart, oldest first",
@@ -97,11 +102,15 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
         "outputs": {"boxes": f"[B,{row.horizon_steps},4] float32: normalized (cx, cy, w, h) 1..{row.horizon_steps} "
                              "label periods after the last box",
                     "std": "[B,T,4] float32: calibrated standard deviation of each channel (Gaussian)"},
-        "normalized": "x / 1280, y / 720 (FRED's sensor)"})
+        "normalized": "x / 1280, y / 720 (FRED's sensor)"})}, "export", force, run_inputs(Path(run)))
     return path
 
 
 def _onnx(module: nn.Module, example: tuple, names: list[str], path: Path) -> None:
+    _onnx_program(module, example, names).save(str(path))
+
+
+def _onnx_program(module: nn.Module, example: tuple, names: list[str]):
     batch = torch.export.Dim("batch", min=1)
     shapes = {"history_boxes": {0: batch}} | ({"image": {0: batch}} if len(example) > 1 else {})
     logger = logging.getLogger("torch.onnx")
@@ -115,4 +124,4 @@ def _onnx(module: nn.Module, example: tuple, names: list[str], path: Path) -> No
                                         verbose=False)
     finally:
         logger.setLevel(level)
-    program.save(str(path))
+    return program

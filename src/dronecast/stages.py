@@ -18,7 +18,6 @@ Each takes its configuration and returns what it wrote or computed; none prints 
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -34,10 +33,11 @@ from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.diagnostics.subsets import save_subset
 from dronecast.errors import DronecastError
 from dronecast.evaluation import Forecaster, baseline_forecasters, calibrate_forecasters, evaluate, horizon_steps
-from dronecast.filters.fit import fit_kalman_noise
+from dronecast.filters.fit import fit_kalman_noise, kept_start_note
 from dronecast.filters.params import (
     CENTRE_MODELS,
     CENTRE_START,
+    PRESETS,
     CentreKalmanParams,
     KalmanParams,
     load_kalman_params,
@@ -46,12 +46,19 @@ from dronecast.filters.params import (
 from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, fit_centre_kalman, rpm_modulation
 from dronecast.fred.layout import find_recordings
 from dronecast.inputs.rpm import window_rpm
-from dronecast.outputs import write_json
+from dronecast.outputs import (
+    check_output_files,
+    json_file,
+    output_set_intact,
+    write_json,
+    write_output_files,
+    write_text,
+)
 from dronecast.report.figures import acceleration_fields, realism_figure
 from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.scale import fit_run_uncertainty, has_uncertainty, predict_distribution
+from dronecast.residual.scale import UNCERTAINTY_FILE, fit_run_uncertainty, has_uncertainty, predict_distribution
 from dronecast.residual.train import load_model, rank_device, train_model
 from dronecast.uncertainty import fit_calibration
 from dronecast.windows import SplitConfig, Windows, recording_windows
@@ -92,10 +99,15 @@ def start_params(init: dict[str, KalmanParams], model: str, source: str) -> Kalm
 
 def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("cv", "ca"),
                 init: str = "fred-paper", config: FitConfig = FitConfig(), meta: dict | None = None,
-                progress: bool = True, root: Path | None = None) -> dict[str, dict]:
+                progress: bool = True, root: Path | None = None, command: str = "fit-kalman",
+                force: bool = False) -> dict[str, dict]:
     """Fit the noise of each filter (cv, ca, centre, rpm) on windows of the train part (never
     train-eval, which later chooses residual checkpoints), starting from ``init`` (preset or JSON),
-    and write them to ``out``; "rpm" reads the events of ``root``. Returns {model: fit metadata}."""
+    and write them to ``out`` as ``command``'s output (:func:`dronecast.outputs.write_output_files`:
+    a file it did not write, or ``init`` itself, only with ``force``); "rpm" reads the events of
+    ``root``. Returns {model: fit metadata}, with a "note" where a fit kept its start and why."""
+    inputs = [] if str(init) in PRESETS else [Path(init)]
+    check_output_files([out], command, force, inputs)  # before minutes of fitting
     start = load_kalman_params(init)
     fitted, record = {}, dict(meta or {}) | {"init": init, "windows": len(train_windows)}
     for model in models:
@@ -107,8 +119,9 @@ def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("c
         else:
             result = fit_kalman_noise(train_windows, start_params(start, model, init), config, progress=progress)
             fitted[model], info = result.params, result.meta()
-        record[model] = info | {"seconds": round(time.perf_counter() - t0, 2)}
-    save_kalman_params(out, fitted, record)
+        note = kept_start_note(info)
+        record[model] = info | {"seconds": round(time.perf_counter() - t0, 2)} | ({"note": note} if note else {})
+    write_output_files({Path(out): lambda tmp: save_kalman_params(tmp, fitted, record)}, command, force, inputs)
     return {m: record[m] for m in models}
 
 
@@ -139,14 +152,23 @@ def rpm_forecasts(root: Path, windows: Windows, params: CentreKalmanParams, prog
     return mean, calibration.apply(std, mean)
 
 
+def results_files(json_out: Path) -> tuple[Path, Path, Path]:
+    """The files of one results set: the metrics, their per-step curves and the calibrations."""
+    return json_out, json_out.with_name(json_out.stem + "_curves.json"), \
+        json_out.with_name(json_out.stem + "_calibration.json")
+
+
 def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizons_s: tuple[float, ...],
-          json_out: Path | None = None, held_out: Windows | None = None) -> dict[str, dict[str, dict]]:
+          json_out: Path | None = None, held_out: Windows | None = None, command: str = "baselines",
+          force: bool = False, inputs: tuple[Path, ...] = ()) -> dict[str, dict[str, dict]]:
     """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
     windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
     uncertainty is calibrated on them first (:func:`dronecast.evaluation.calibrate_forecasters`).
     With ``json_out``, the metrics are written there, the per-step curves beside it
-    (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``). Returns the
-    metrics without the curves."""
+    (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``), as one set of
+    ``command``'s output files (:func:`dronecast.outputs.write_output_files`: a stale calibration of
+    an earlier set goes; files it did not write, and ``inputs``, are replaced only with ``force``).
+    Returns the metrics without the curves."""
     calibrations = {}
     if held_out is not None:
         steps = max(horizon_steps(h) for h in horizons_s)
@@ -154,21 +176,25 @@ def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizon
     results = evaluate(forecasters, windows, horizons_s)
     curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
     if json_out is not None:
-        write_json(json_out, results)
-        write_json(json_out.with_name(json_out.stem + "_curves.json"), curves)
+        metrics_path, curves_path, calibration_path = results_files(Path(json_out))
+        files = {curves_path: json_file(curves)}
         if calibrations:
             used = {"recordings": sorted({int(r) for r in held_out.recording})}
-            write_json(json_out.with_name(json_out.stem + "_calibration.json"),
-                       {name: c.as_dict() | used for name, c in calibrations.items()})
+            files[calibration_path] = json_file({name: c.as_dict() | used for name, c in calibrations.items()})
+        files[metrics_path] = json_file(results)  # last: the set's name is in place once the rest is
+        write_output_files(files, command, force, inputs)
     return results
 
 
 def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_params: str,
               config: TrainConfig, subset: Path | None = None, *, device: str = "cpu", resume: bool = False,
-              force: bool = False, progress: bool = True) -> dict:
+              force: bool = False, progress: bool = True, test_json: Path | None = None
+              ) -> tuple[dict, dict | None]:
     """Train (or resume) one residual row on the train part (within ``subset``), choosing the best
-    checkpoint on train-eval; the filter it corrects is ``kalman_params``' CV set. Returns the best
-    epoch's train-eval metrics."""
+    checkpoint on train-eval; the filter it corrects is ``kalman_params``' CV set. Then its
+    uncertainty is fitted and, with ``test_json``, its test metrics beside the baselines written
+    there (:func:`test_run`), all under the run folder's lock. Returns (the best epoch's train-eval
+    metrics, the test metrics or None)."""
     kalman = load_kalman_params(kalman_params)
     if "cv" not in kalman:
         raise DronecastError(f"{kalman_params} has no CV parameters for the residual model's filter")
@@ -178,14 +204,25 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
         print(f"training {row} ({horizon_s:g} s) on {len(train)} windows, checkpoint selection on {len(held)}",
               flush=True)
     described = source.as_dict() | {"kalman_params": kalman_params, "subset": str(subset) if subset else None}
+    tested = {}
+
+    def finish(best: dict) -> None:
+        """Rank 0's last files, still under the run folder's lock: released after the checkpoints, a
+        second 'train --force' would write them concurrently."""
+        if "ade_center_px" not in best:
+            return
+        # a set a kill left mixed (scale.pt new, uncertainty.json old) is fitted again, not read
+        if not has_uncertainty(run) or not output_set_intact(run / UNCERTAINTY_FILE):
+            if progress:
+                print(f"fitting the uncertainty of {row} ({horizon_s:g} s): scale head on train, calibration on "
+                      "train-eval", flush=True)
+            fit_run_uncertainty(run, train, held, rank_device(device))
+        if test_json is not None:
+            tested["results"] = test_run(run, json_out=test_json, command="train")
+
     best = train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
-                       progress=progress, force=force)
-    if int(os.environ.get("RANK", "0")) == 0 and "ade_center_px" in best and not has_uncertainty(run):
-        if progress:
-            print(f"fitting the uncertainty of {row} ({horizon_s:g} s): scale head on train, calibration on "
-                  "train-eval", flush=True)
-        fit_run_uncertainty(run, train, held, rank_device(device))
-    return best
+                       progress=progress, force=force, then=finish)
+    return best, tested.get("results")
 
 
 def run_horizon_s(desc: dict) -> float:
@@ -194,11 +231,15 @@ def run_horizon_s(desc: dict) -> float:
 
 
 def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
-             device: str = "cpu") -> dict[str, dict]:
+             device: str = "cpu", command: str = "evaluate", force: bool = False) -> dict[str, dict]:
     """A trained run's best checkpoint beside the baselines (with the run's filter parameters) on the
-    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon. The run's
-    uncertainty is its own calibrated one; on the test part the baselines' is calibrated on the
-    run's train-eval windows, elsewhere it is the filters' raw spread."""
+    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon, written to
+    ``json_out`` (as :func:`score` does) as ``command``'s output. The run's uncertainty is its own
+    calibrated one; on the test part the baselines' is calibrated on the run's train-eval windows,
+    elsewhere it is the filters' raw spread."""
+    inputs = run_inputs(run) + ((subset,) if subset else ())
+    if json_out is not None:  # refused before the scoring, not after (the calibration only on the test part)
+        check_output_files(results_files(Path(json_out))[:3 if part == "test" else 2], command, force, inputs)
     model, desc = load_model(run)
     horizon = run_horizon_s(desc)
     source = DataSource.from_dict(desc["source"])
@@ -206,7 +247,14 @@ def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out
     forecasters = {model.config.name: predict_distribution(run, data, device)}
     forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
     held_out = source.load(model.config, "train-eval", horizon).windows if part == "test" else None
-    return score(forecasters, data.windows, (horizon,), json_out, held_out)[f"{horizon:g}"]
+    return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs)[f"{horizon:g}"]
+
+
+def run_inputs(run: Path) -> tuple[Path, ...]:
+    """The files of a run folder that evaluating or exporting it reads (never to be written over)."""
+    from dronecast.residual.scale import SCALE_FILE
+
+    return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
 
 
 def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),
@@ -244,8 +292,8 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
             stats[part]["after"] = predictability(features[m], acc[m])
             acceleration_fields(c0[m], v0[m], acc[m], figures, f"{part}_decorrelated", dataset=dataset)
     write_json(out / "motion_prior.json", stats)
-    (out / "table2.md").write_text(table2_markdown(stats))
-    (out / "table2.tex").write_text(table2_latex(stats))
+    write_text(out / "table2.md", table2_markdown(stats))
+    write_text(out / "table2.tex", table2_latex(stats))
     return stats
 
 
@@ -272,7 +320,7 @@ def compare(roots: dict[str, Path], out: Path, kalman_params: str = "fred-paper"
         stats[name], samples[name] = motion_statistics(windows, kalman)
         stats[name]["root"] = str(root)
     write_json(out / "compare.json", stats)
-    (out / "compare.md").write_text(compare_markdown(stats))
+    write_text(out / "compare.md", compare_markdown(stats))
     realism_figure(out / "compare.png", samples, {n: s["acc_autocorrelation"] for n, s in stats.items()},
                    FRAME_PERIOD_US / 1e6)
     return stats

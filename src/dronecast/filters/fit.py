@@ -3,7 +3,9 @@
 The log standard deviations are optimized with Adam on J = FDE_C + 0.25·ADE_C − 100·mIoU over the
 training windows (full batch, deterministic; the CV objective runs as a fused kernel). Windows are
 split by (recording, track) into an internal fit and validation part; the parameters with the
-best validation J are kept and the optimization stops after ``patience`` steps without improvement.
+best validation J are kept and the optimization stops after ``patience`` steps without improvement,
+counted once the first :data:`WARMUP_STEPS` are done. A fit that never improved on its start keeps
+the start and says why (:func:`kept_start_note`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,11 @@ from dronecast.filters.kalman import filter_history, kalman_forecast
 from dronecast.filters.objective import cv_forecast_objective
 from dronecast.filters.params import KalmanParams
 from dronecast.windows import Windows
+
+# Adam's first steps from a poor start can raise the validation J for a while before it falls (from
+# every std 0.01 on the FRED sample, the CV filter's rose over steps 3-10 and the centre filter's over
+# its first 16): patience counts only after these steps
+WARMUP_STEPS = 60
 
 
 @dataclass
@@ -97,8 +104,9 @@ def fit_kalman_noise(
 def minimize_objective(log_std: torch.Tensor, objective, fit, val, config: FitConfig, desc: str,
                        progress: bool = True) -> tuple[torch.Tensor, float, float, int, list[dict]]:
     """Adam on ``objective(fit, log_std)`` from ``log_std``, keeping the parameters of the best
-    ``objective(val, log_std)`` and stopping after ``config.patience`` steps without improvement.
-    Returns (best log_std, best and initial validation value, steps run, per-step trace)."""
+    ``objective(val, log_std)`` and stopping after ``config.patience`` steps without improvement
+    (counted after the first :data:`WARMUP_STEPS`). Returns (best log_std, best and initial
+    validation value, steps run, per-step trace)."""
     log_std = log_std.detach().clone().requires_grad_(True)
     optimizer = torch.optim.Adam([log_std], lr=config.learning_rate)
     with torch.no_grad():
@@ -122,8 +130,19 @@ def minimize_objective(log_std: torch.Tensor, objective, fit, val, config: FitCo
         bar.set_postfix(fit_j=f"{fit_j:.3f}", val_j=f"{val_j:.3f}")
         if val_j < best_val - 1e-9:
             best_val, best, since_best = val_j, log_std.detach().clone(), 0
-        else:
+        elif step >= WARMUP_STEPS:
             since_best += 1
             if since_best >= config.patience:
                 break
     return best, best_val, initial_val, step + 1, trace
+
+
+def kept_start_note(meta: dict) -> str | None:
+    """Why a fit returned its starting parameters (its validation J never fell below the start's),
+    from the fit metadata; None when it improved."""
+    if meta["best_validation_j"] < meta["initial_validation_j"]:
+        return None
+    return (f"kept the starting parameters: the validation J never fell below the start's "
+            f"{meta['initial_validation_j']:.3f} in {meta['steps']} steps (what lowered J on the "
+            f"{meta['fit_windows']} fit windows did not carry over to the {meta['validation_windows']} held-out "
+            "ones, other tracks: more train recordings, more --steps or a lower --lr may)")

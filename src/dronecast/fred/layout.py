@@ -79,9 +79,18 @@ def read_split_list(root: str | Path, split: str = "canonical", part: str = "tra
 
 
 def split_recordings(root: str | Path, split: str = "canonical", part: str = "train") -> dict[int, Path]:
-    """Recording folders of a split, in split-list order; a listed id with no folder is an error."""
+    """Recording folders of a split, in split-list order; a listed id with no folder is an error,
+    and so is one listed in both parts (the test recording would train)."""
     folders = find_recordings(root)
     listed = read_split_list(root, split, part)
+    other = "test" if part == "train" else "train"
+    if (Path(root) / SPLIT_FILES[(split, other)]).is_file():
+        both = sorted(set(listed) & set(read_split_list(root, split, other)))
+        if both:
+            shown = ", ".join(map(str, both[:5])) + (" …" if len(both) > 5 else "")
+            raise DronecastError(f"{len(both)} recording(s) listed for training are also listed in "
+                                 f"{SPLIT_FILES[(split, 'test')]} ({shown}): a recording belongs to one part",
+                                 Path(root) / SPLIT_FILES[(split, "train")])
     missing = [rec for rec in listed if rec not in folders]
     if missing:
         path = Path(root) / SPLIT_FILES[(split, part)]

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.outputs import replacing
 
 
 def binned_field(keys: np.ndarray, acc: np.ndarray, edges_x: np.ndarray, edges_y: np.ndarray):
@@ -60,7 +61,7 @@ def _field_plot(path: Path, edges_x, edges_y, mean, count, xlabel, ylabel, title
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10, loc="left")
     fig.tight_layout()
-    fig.savefig(path)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -124,7 +125,7 @@ def forecast_examples(path: str | Path, examples: list[dict], residual_name: str
     handles, names = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, names, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -153,7 +154,7 @@ def model_inputs(path: str | Path, frame_rgb: np.ndarray, region_px: tuple[int, 
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -199,7 +200,7 @@ def realism_figure(path: str | Path, samples: dict[str, dict[str, np.ndarray]], 
     ax.legend(fontsize=7)
     fig.suptitle("Motion statistics side by side (per window: constant-acceleration fit over 1.2 s)", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -225,6 +226,12 @@ def reliability_diagram(path: str | Path, by_horizon: dict[str, dict], title: st
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path)
+    _save(fig, path)
     plt.close(fig)
     return path
+
+
+def _save(fig, path: Path, **kwargs) -> None:
+    """``fig.savefig`` under a temporary name (ending in the format's suffix), renamed into place."""
+    with replacing(path) as tmp:
+        fig.savefig(tmp, **kwargs)

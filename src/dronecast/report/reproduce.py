@@ -33,7 +33,7 @@ from dronecast.fred.frames import frame_at, frames_on_label_clock
 from dronecast.fred.layout import dataset_label, find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
-from dronecast.outputs import output_folder, read_json, write_json
+from dronecast.outputs import output_folder, read_json, write_json, write_text
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.experiments import BASELINES, PEER_BASELINES, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import forecast_examples, model_inputs
@@ -175,7 +175,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     bar.begin(7, "Figures 1 and 2")
     figures = _figures(root, out, exp, config, dataset)
     claims = table1_claims(table1) + table2_claims(table2) + table3_claims(table3) + table4_claims(table4)
-    (out / "claims.md").write_text(claims_markdown(claims, dataset))
+    write_text(out / "claims.md", claims_markdown(claims, dataset))
     return _report(out, scale, dataset, table1, table2, figures, diagrams)
 
 
@@ -184,8 +184,8 @@ def _run_label(row: str, h: float, training: str) -> str:
 
 
 def _write(out: Path, name: str, markdown: str, latex: str) -> None:
-    (out / f"{name}.md").write_text(markdown)
-    (out / f"{name}.tex").write_text(latex)
+    write_text(out / f"{name}.md", markdown)
+    write_text(out / f"{name}.tex", latex)
 
 
 def _write_relative(out: Path, name: str, entries: list[tuple]) -> None:
@@ -222,7 +222,8 @@ def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, pro
     if training == "canonical":
         events = any(ResidualConfig.from_name(r).image for r in config.rows)
         models += ("centre", "rpm") if events else ("centre",)
-    fit_filters(windows, path, models, "fred-paper", FitConfig(max_steps=steps), meta, progress, root=root)
+    fit_filters(windows, path, models, "fred-paper", FitConfig(max_steps=steps), meta, progress, root=root,
+                command="reproduce")
     return path
 
 
@@ -360,5 +361,5 @@ def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, fig
         parts += [f"![position, {name}](figures/acceleration_by_position_{name}.png)",
                   f"![velocity, {name}](figures/acceleration_by_velocity_{name}.png)", ""]
     path = out / "report.md"
-    path.write_text("\n".join(parts) + "\n")
+    write_text(path, "\n".join(parts) + "\n")
     return path

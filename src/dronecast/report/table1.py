@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from dronecast.outputs import output_folder, write_json
+from dronecast.outputs import output_folder, write_json, write_text
 from dronecast.report.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import reliability_diagram
 from dronecast.report.tables import METHOD_ROWS, quoted_markdown, table1_latex, table1_markdown, uncertainty_markdown
@@ -55,9 +55,9 @@ def write_table1(out: Path, results: dict) -> dict[str, Path]:
     reliability diagram per method under figures/; returns {method: diagram path}."""
     write_json(out / "results.json", results)
     diagrams = reliability_diagrams(out / "figures", results)
-    (out / "table1.md").write_text(table1_markdown(results) + "\n" + uncertainty_markdown(results) + "\n"
-                                   + quoted_markdown() + "\n" + diagrams_markdown(diagrams, out))
-    (out / "table1.tex").write_text(table1_latex(results))
+    write_text(out / "table1.md", table1_markdown(results) + "\n" + uncertainty_markdown(results) + "\n"
+               + quoted_markdown() + "\n" + diagrams_markdown(diagrams, out))
+    write_text(out / "table1.tex", table1_latex(results))
     return diagrams
 
 

@@ -31,7 +31,7 @@ from torch import nn
 from dronecast.errors import DronecastError
 from dronecast.filters.params import KalmanParams
 from dronecast.filters.predictive import kalman_forecast_std
-from dronecast.outputs import read_json, write_json
+from dronecast.outputs import json_file, read_json, write_output_files
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import SCALE_FLOOR, history_features
 from dronecast.uncertainty import Calibration, fit_calibration
@@ -158,10 +158,12 @@ def fit_run_uncertainty(run_dir: str | Path, train: ForecastData, held: Forecast
     model, desc = load_model(run_dir)
     kalman = KalmanParams(model="cv", **desc["kalman"])
     head, calibration, record = fit_scale_head(model, kalman, train, held, config, device)
-    torch.save({"model": head.state_dict(), "config": asdict(config), "horizon_steps": desc["train"]["horizon_steps"]},
-               run_dir / SCALE_FILE)
+    state = {"model": head.state_dict(), "config": asdict(config), "horizon_steps": desc["train"]["horizon_steps"]}
     record["calibration"] = calibration.as_dict()
-    write_json(run_dir / UNCERTAINTY_FILE, record)
+    # one set, each file renamed into place (uncertainty.json last, its presence marking the set complete):
+    # a kill never leaves a half-written head, nor a head read with another fit's calibration
+    write_output_files({run_dir / SCALE_FILE: lambda tmp: torch.save(state, tmp),
+                        run_dir / UNCERTAINTY_FILE: json_file(record)}, "train")
     return record
 
 

@@ -19,6 +19,7 @@ import json
 import os
 import pickle
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -174,9 +175,11 @@ def train_model(
     run_dir: str | Path, model_config: ResidualConfig, kalman: KalmanParams, train_data: ForecastData,
     eval_data: ForecastData, config: TrainConfig = TrainConfig(), source: dict | None = None,
     resume: bool = False, device: str = "cpu", progress: bool = True, force: bool = False,
+    then: Callable[[dict], None] | None = None,
 ) -> dict:
     """Train (or resume) a run; returns the best train-eval metrics. ``run_dir`` must be new, empty or
-    a run folder (``force``: replace the run files there); one writer (rank 0) at a time."""
+    a run folder (``force``: replace the run files there); one writer (rank 0) at a time, holding the
+    folder's lock until ``then(best)`` (rank 0's last files of the run) has run too."""
     run_dir = Path(run_dir)
     if len(train_data) == 0 or len(eval_data) == 0:
         raise DronecastError(f"nothing to {'train on' if len(train_data) == 0 else 'choose a checkpoint on'}: "
@@ -195,7 +198,10 @@ def train_model(
             finished = _setup_run(run_dir, desc, resume)
             _to_ranks(world, ("ok", finished))
             told = True
-            return finished if finished is not None else _train(*args)
+            best = finished if finished is not None else _train(*args)
+            if then is not None:
+                then(best)
+            return best
     except DronecastError as exc:
         if not told:
             _to_ranks(world, ("error", str(exc)))
