@@ -176,14 +176,20 @@ def load_scale_head(run_dir: str | Path) -> tuple[ScaleHead, Calibration]:
     if not has_uncertainty(run_dir):
         raise DronecastError("this run has no uncertainty yet (no scale.pt / uncertainty.json): rerun "
                              "'dronecast train' with --resume to fit it", run_dir)
+    from dronecast.residual.train import load_checkpoint, load_weights
+
+    path = run_dir / SCALE_FILE
+    state = load_checkpoint(path, keys=("model", "config", "horizon_steps"))
     try:
-        state = torch.load(run_dir / SCALE_FILE, map_location="cpu", weights_only=True)
         head = ScaleHead(int(state["horizon_steps"]), ScaleConfig(**state["config"]))
-        head.load_state_dict(state["model"])
-    except (OSError, RuntimeError, EOFError, ValueError, KeyError, TypeError) as exc:
-        raise DronecastError(f"unreadable scale head ({str(exc).splitlines()[0][:120] or type(exc).__name__})",
-                             run_dir / SCALE_FILE) from None
-    return head, Calibration.from_dict(read_json(run_dir / UNCERTAINTY_FILE)["calibration"])
+    except (TypeError, ValueError) as exc:
+        raise DronecastError(f"unreadable scale head ({str(exc).splitlines()[0][:120]})", path) from None
+    load_weights(head, state["model"], path)
+    record_path = run_dir / UNCERTAINTY_FILE
+    record = read_json(record_path)
+    if not isinstance(record, dict) or not isinstance(record.get("calibration"), dict):
+        raise DronecastError("no calibration in it: not written by dronecast", record_path)
+    return head, Calibration.from_dict(record["calibration"], record_path, steps=head.net[-1].out_features // 4)
 
 
 @dataclass
