@@ -126,9 +126,9 @@ def iou_reference(a, b):
     return inter / union if union > 0 else 0.0
 
 
-def metrics_reference(pred, true):
-    """ADE/FDE (box, centre) px and mIoU by loops over windows and steps."""
-    scale = np.array([W, H, W, H])
+def metrics_reference(pred, true, width=W, height=H):
+    """ADE/FDE (box, centre) px of a width × height sensor and mIoU by loops over windows and steps."""
+    scale = np.array([width, height, width, height])
     c_err, b_err, ious, c_fin, b_fin = [], [], [], [], []
     for p, t in zip(pred, true):
         p, t = p * scale, t * scale
@@ -140,3 +140,21 @@ def metrics_reference(pred, true):
         b_fin.append(b_err[-1])
     return {"ade_bb_px": np.mean(b_err), "fde_bb_px": np.mean(b_fin), "ade_center_px": np.mean(c_err),
             "fde_center_px": np.mean(c_fin), "miou": np.mean(ious)}
+
+
+def anti_uav_windows(path, fps=25.0, width=640.0, height=512.0, history=13, future=20):
+    """Windows straight from an Anti-UAV410 file (line k: frame k−1, ``x,y,w,h``, zero size: not
+    visible): runs of consecutive visible frames, boxes normalized by the sensor, times frame / fps."""
+    rows = []
+    for k, line in enumerate(open(path)):
+        x, y, w, h = map(float, line.split(",")[:4])
+        rows.append(None if w <= 0 or h <= 0 else (k / fps, (x + w / 2) / width, (y + h / 2) / height, w / width,
+                                                   h / height))
+    windows, run = [], []
+    for row in rows + [None]:
+        if row is None:
+            windows += _run_windows(run, history, future)
+            run = []
+        else:
+            run.append(row)
+    return windows

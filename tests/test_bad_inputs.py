@@ -92,7 +92,7 @@ def test_impossible_cstr_window(window_s):
 def test_prepare_with_zero_window_is_a_one_line_error(tmp_path):
     out = subprocess.run([sys.executable, "-m", "dronecast.cli", "prepare", "--data", str(tmp_path), "--out",
                           str(tmp_path / "p"), "--window-s", "0"], capture_output=True, text=True)
-    assert out.returncode == 2 and "CSTR window must be in (0, 60] s" in out.stderr
+    assert out.returncode == 2 and "--window-s must be a finite number of seconds > 0 and ≤ 60, got 0.0" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
 
 

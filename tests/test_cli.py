@@ -38,7 +38,7 @@ def test_bad_line_is_one_line_error_or_counted_skip(real_root):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["baselines", "--data", "/nonexistent/fred"], "FRED root folder not found"),
+        (["baselines", "--data", "/nonexistent/fred"], "root folder not found"),
         (["baselines", "--data", "ROOT", "--kalman-params", "nope.json"], "not a preset"),
         (["baselines", "--data", "ROOT", "--horizons", "0.41"], "not a positive multiple"),
         (["baselines", "--data", "ROOT", "--horizons", "1.0"], "future boxes"),

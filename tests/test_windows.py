@@ -80,10 +80,9 @@ def test_capped_split_builds_only_the_drawn_windows(tmp_path):
     """The capped part is the same seeded draw over every window, bit for bit, and its memory stays
     within 8× the annotation files: it used to build every window (1.5 kB each) before drawing."""
     import tracemalloc
-    from dataclasses import fields
 
     from dronecast.fred.layout import find_recordings
-    from dronecast.windows import Windows, recording_windows
+    from dronecast.windows import recording_windows
 
     root = _long_annotations(tmp_path / "fred")
     config = SplitConfig(holdout_fraction=0.0, train_cap=1000, seed=4)
@@ -94,7 +93,7 @@ def test_capped_split_builds_only_the_drawn_windows(tmp_path):
     every, _ = recording_windows(find_recordings(root))
     drawn = cap_windows(every, 1000, seed=4)
     assert len(capped) == 1000 and len(every) > 70_000
-    for f in fields(Windows):
-        assert getattr(capped, f.name).tobytes() == getattr(drawn, f.name).tobytes(), f.name
+    for name, values in capped.arrays().items():
+        assert values.tobytes() == drawn.arrays()[name].tobytes(), name
     file_bytes = sum((root / str(r) / "coordinates.txt").stat().st_size for r in (0, 1))
     assert peak_bytes < 8 * file_bytes, peak_bytes / file_bytes

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from dronecast.configs import FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
+from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 from dronecast.filters.params import PRESETS, load_kalman_params
 from dronecast.windows import SplitConfig
@@ -179,8 +180,9 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     from dronecast.outputs import check_output_files
     from dronecast.stages import results_files, score
 
+    frame = Root.open(args.data).frame  # horizons become steps at the root's label rate
     for h in args.horizons:
-        horizon_steps(h)
+        horizon_steps(h, frame)
     inputs = _file_inputs(args.kalman_params)
     if args.json:  # refused now, not after the scoring (the calibration is written for the test part only)
         check_output_files(results_files(args.json)[:3 if args.split == "test" else 2], "baselines", args.force,
@@ -220,7 +222,7 @@ def cmd_fit_kalman(args: argparse.Namespace) -> None:
     from dronecast.evaluation import horizon_steps
     from dronecast.stages import fit_filters
 
-    config = FitConfig(horizon_steps=horizon_steps(args.horizon), max_steps=args.steps,
+    config = FitConfig(horizon_steps=horizon_steps(args.horizon, Root.open(args.data).frame), max_steps=args.steps,
                        learning_rate=args.lr, seed=args.seed)
     windows, report = _windows(args, "train")
     meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
@@ -246,6 +248,18 @@ def cmd_synth(args: argparse.Namespace) -> None:
                       events=not args.annotations_only)
     write_synthetic_fred(args.out, cfg, progress=True, force=args.force)
     print(f"synthetic FRED ({args.recordings} recordings × {args.seconds:g} s) written to {args.out}")
+
+
+def cmd_import(args: argparse.Namespace) -> None:
+    from dronecast.datasets.imports import import_anti_uav, import_mot
+
+    if args.format == "anti-uav":
+        d = import_anti_uav(args.src, args.out, args.fps, args.force)
+    else:
+        d = import_mot(args.src, args.out, args.fps, tuple(args.size), args.force)
+    parts = ", ".join(f"{n} {part}" for part, n in d["parts"].items() if n)
+    print(f"{d['source']}: {len(d['recordings'])} sequences ({parts}), {d['sensor_px'][0]}×{d['sensor_px'][1]} px at "
+          f"{d['label_rate_hz']:g} Hz, written to {args.out}")
 
 
 def cmd_windows(args: argparse.Namespace) -> None:
@@ -449,7 +463,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
-    from dronecast.fred.layout import SYNTHETIC_MARKER
+    from dronecast.datasets.root import SYNTHETIC_MARKER
     from dronecast.outputs import output_folder
     from dronecast.report.reproduce import reproduce
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
@@ -685,6 +699,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="save the window arrays as .npz")
     _add_file_force_arg(p)
     p.set_defaults(func=cmd_windows)
+
+    p = sub.add_parser("import", help="a real box-track dataset (Anti-UAV410, MOT-style gt.txt) as a root",
+                       description="Write a dataset of box tracks as a root every command reads: <id>/coordinates.txt "
+                                   "at the labels' true times, dataset_splits/canonical/ (train, test, and the "
+                                   "validation part as train-eval) and dronecast_root.json (sensor size, label rate, "
+                                   "which sequence each id is). See docs/data.md.")
+    formats = p.add_subparsers(dest="format", required=True, metavar="FORMAT", help="anti-uav or mot")
+    for name, text in (("anti-uav", "Anti-UAV410 annos: SRC/{train,val,test}/<sequence>.txt, x,y,w,h per frame "
+                                    "(0,0,0,0: not visible); thermal 640x512"),
+                       ("mot", "MOT-style ground truth: one folder per sequence with gt/gt.txt or gt.txt "
+                               "(frame,id,x,y,w,h[,conf,...]), in SRC/{train,val,test}/ or SRC/")):
+        q = formats.add_parser(name, help=text, description=text)
+        q.add_argument("src", type=Path, help="the dataset's annotation folder")
+        q.add_argument("out", type=Path, help="root folder to write (new, empty, or an earlier import of it)")
+        _ranged(q, NumberRange(0, low_open=True, high=10_000, what="a frame rate (Hz)"), "--fps", type=float,
+                default=25.0 if name == "anti-uav" else None, required=name == "mot",
+                help="label (video frame) rate" + (" (default 25, the Anti-UAV rig's)" if name == "anti-uav" else ""))
+        if name == "mot":
+            _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2, required=True,
+                    metavar=("W", "H"), help="sensor width and height, px")
+        _add_force_arg(q)
+        q.set_defaults(func=cmd_import)
 
     p = sub.add_parser("synth", help="write a synthetic FRED root (annotations, events, frames, splits)",
                        description="Simulate multirotor flights and their events and write them in FRED's layout: "

@@ -1,6 +1,6 @@
-"""Scoring forecasts under one protocol (SPEC §3–4): horizons, metrics in pixels of the 1280×720
-frame, and :func:`evaluate`, which scores any forecasters (the baselines, trained models' forecasts)
-on the same windows.
+"""Scoring forecasts under one protocol (SPEC §3–4): horizons, metrics in pixels of the sensor (FRED:
+1280×720; an imported root: its own, carried by the windows), and :func:`evaluate`, which scores any
+forecasters (the baselines, trained models' forecasts) on the same windows.
 
 Metrics take normalized center-size boxes [N,T,4] and return torch values, so the same code serves
 evaluation and the differentiable fitting objective. Forecasts are computed once for the longest
@@ -15,7 +15,8 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import torch
 
-from dronecast.constants import HORIZONS_S, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import HORIZONS_S
+from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX, Frame
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
@@ -24,11 +25,10 @@ from dronecast.uncertainty import LEVELS, SCORES, Calibration, fit_calibration, 
 from dronecast.windows import Windows
 
 
-def to_pixels(boxes: torch.Tensor) -> torch.Tensor:
-    """Normalized (cx, cy, w, h) [...,4] → pixels."""
-    scale = torch.tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=boxes.dtype,
-                         device=boxes.device)
-    return boxes * scale
+def to_pixels(boxes: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
+    """Normalized (cx, cy, w, h) [...,4] → pixels of a ``sensor_px`` (width, height) frame."""
+    w, h = sensor_px
+    return boxes * torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)
 
 
 def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -47,9 +47,10 @@ def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
     return torch.where(union > 0, overlap / union.clamp(min=torch.finfo(union.dtype).tiny), torch.zeros_like(union))
 
 
-def step_errors(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+def step_errors(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                ) -> dict[str, torch.Tensor]:
     """Per window and step [N,T]: center error, box (4-vector) error in px, and IoU."""
-    p, t = to_pixels(pred), to_pixels(true)
+    p, t = to_pixels(pred, sensor_px), to_pixels(true, sensor_px)
     return {
         "center_px": torch.linalg.vector_norm(p[..., :2] - t[..., :2], dim=-1),
         "bb_px": torch.linalg.vector_norm(p - t, dim=-1),
@@ -57,9 +58,10 @@ def step_errors(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tenso
     }
 
 
-def forecast_metrics(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+def forecast_metrics(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                     ) -> dict[str, torch.Tensor]:
     """ADE/FDE (box and center, px) and mIoU over windows and future steps; tensors of shape []."""
-    e = step_errors(pred, true)
+    e = step_errors(pred, true, sensor_px)
     return {
         "ade_bb_px": e["bb_px"].mean(),
         "fde_bb_px": e["bb_px"][:, -1].mean(),
@@ -69,22 +71,24 @@ def forecast_metrics(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.
     }
 
 
-def metric_curves(pred: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+def metric_curves(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                  ) -> dict[str, torch.Tensor]:
     """Per-horizon-step curves [T]: mean center error, box error (px) and IoU at each future step."""
-    return {name: v.mean(0) for name, v in step_errors(pred, true).items()}
+    return {name: v.mean(0) for name, v in step_errors(pred, true, sensor_px).items()}
 
 
-def summarize(pred: torch.Tensor, true: torch.Tensor) -> dict[str, float]:
+def summarize(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> dict[str, float]:
     """:func:`forecast_metrics` as plain floats plus the window count (the results-JSON entry)."""
     with torch.no_grad():
-        out = {k: float(v) for k, v in forecast_metrics(pred, true).items()}
+        out = {k: float(v) for k, v in forecast_metrics(pred, true, sensor_px).items()}
     out["windows"] = int(pred.shape[0])
     return out
 
 
-def kalman_objective(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+def kalman_objective(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                     ) -> torch.Tensor:
     """The paper's tuning objective J = FDE_C + 0.25·ADE_C − 100·mIoU (px)."""
-    m = forecast_metrics(pred, true)
+    m = forecast_metrics(pred, true, sensor_px)
     return m["fde_center_px"] + 0.25 * m["ade_center_px"] - 100.0 * m["miou"]
 
 # history [N,S,4], history times [N,S], future times [N,T] → boxes [N,T,4], or (boxes, std [N,T,4])
@@ -93,13 +97,9 @@ Forecaster = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor |
 CHUNK_WINDOWS = 32_768
 
 
-def horizon_steps(horizon_s: float) -> int:
-    """Future boxes in a horizon: 0.4 s → 12, 0.8 s → 24."""
-    steps = int(round(horizon_s / LABEL_PERIOD_S))
-    if steps < 1 or abs(steps * LABEL_PERIOD_S - horizon_s) > 1e-3:
-        raise DronecastError(f"horizon {horizon_s} s is not a positive multiple of the label period "
-                             f"{LABEL_PERIOD_S} s (e.g. 0.4 or 0.8)")
-    return steps
+def horizon_steps(horizon_s: float, frame: Frame = FRED_FRAME) -> int:
+    """Future boxes in a horizon at ``frame``'s label rate: 0.4 s → 12, 0.8 s → 24 at FRED's 30 Hz."""
+    return frame.horizon_steps(horizon_s)
 
 
 def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, Forecaster]:
@@ -152,7 +152,7 @@ def calibrate_forecasters(forecasters: dict[str, Forecaster | object], held_out:
             continue
         mean, std = forecast_windows(forecast, held_out, steps)
         true = torch.from_numpy(np.ascontiguousarray(held_out.horizon(steps).future_boxes))
-        calibration = calibrations[name] = fit_calibration(mean, true, std)
+        calibration = calibrations[name] = fit_calibration(mean, true, std, frame=held_out.frame)
 
         def calibrated(hb, ht, ft, f=forecast, c=calibration):
             result = f(hb, ht, ft)
@@ -175,7 +175,8 @@ def evaluate(
     the scores of :data:`dronecast.uncertainty.SCORES` (means over steps, and their curves) and
     ``reliability``: ``{levels, center}``, the share of true centres inside each level's ellipse.
     """
-    horizons = {f"{h:g}": horizon_steps(h) for h in horizons_s}
+    horizons = {f"{h:g}": horizon_steps(h, windows.frame) for h in horizons_s}
+    sensor = windows.frame.sensor_px
     if len(windows) == 0:
         raise DronecastError("no windows to evaluate")
     longest = max(horizons.values())
@@ -196,14 +197,14 @@ def evaluate(
                     out = forecast(hb, ht, ft)
                     out = out if isinstance(out, tuple) else (out,)
                 pred = out[0]
-                for key, err in step_errors(pred, fb).items():
+                for key, err in step_errors(pred, fb, sensor).items():
                     sums[name][key] += err.sum(0).numpy()
                 spread[name] = spread[name] and len(out) == 2 and not bool(torch.isnan(out[1]).any())
                 if spread[name]:
-                    for key, score in interval_scores(pred, out[1].to(fb.dtype), fb).items():
+                    for key, score in interval_scores(pred, out[1].to(fb.dtype), fb, sensor).items():
                         sums[name][key] = sums[name].get(key, 0) + score.sum(0).numpy()
                     sums[name]["reliability"] = sums[name].get("reliability", 0) + reliability_counts(
-                        pred, out[1].to(fb.dtype), fb).numpy()
+                        pred, out[1].to(fb.dtype), fb, sensor).numpy()
     n = len(windows)
     inside = {name: s.pop("reliability", None) for name, s in sums.items()}  # [T, levels] counts
     results: dict[str, dict[str, dict]] = {}

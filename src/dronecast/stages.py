@@ -148,7 +148,8 @@ def rpm_forecasts(root: Path, windows: Windows, params: CentreKalmanParams, prog
         return mean, std
     held = held_out.horizon(windows.future_boxes.shape[1])
     held_mean, held_std = forecast(held)
-    calibration = fit_calibration(held_mean, torch.from_numpy(np.ascontiguousarray(held.future_boxes)), held_std)
+    calibration = fit_calibration(held_mean, torch.from_numpy(np.ascontiguousarray(held.future_boxes)), held_std,
+                                  frame=held.frame)
     return mean, calibration.apply(std, mean)
 
 

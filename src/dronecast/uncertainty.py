@@ -6,7 +6,7 @@ channels independent Gaussians (the box filters' predictive covariance is diagon
 channel (last-four: none; the centre filters: the size); :func:`fit_calibration` then supplies an
 empirical one, the RMS error of that step and channel on the calibration windows.
 
-Scores per window and future step (:func:`interval_scores`), in px of the 1280×720 frame:
+Scores per window and future step (:func:`interval_scores`), in px of the sensor (FRED's 1280×720 by default):
 
 - ``nll_center``: −log density of the true centre under the 2-D Gaussian, log(2π σx σy) + d²/2, with
   d² = (ex/σx)² + (ey/σy)² (density per px²);
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.constants import LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX, Frame
 from dronecast.errors import DronecastError
 
 LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)  # reliability diagram levels
@@ -53,13 +53,15 @@ def normal_quantile(level: float) -> float:
     return float(torch.special.ndtri(torch.tensor(0.5 + level / 2, dtype=torch.float64)))
 
 
-def std_floor(like: torch.Tensor) -> torch.Tensor:
-    """[4] :data:`STD_FLOOR_PX` in normalized units of cx, cy, w, h."""
-    return STD_FLOOR_PX / like.new_tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
+def std_floor(like: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
+    """[4] :data:`STD_FLOOR_PX` in normalized units of cx, cy, w, h on a ``sensor_px`` (width, height) frame."""
+    w, h = sensor_px
+    return STD_FLOOR_PX / like.new_tensor([w, h, w, h])
 
 
-def _pixels(x: torch.Tensor) -> torch.Tensor:
-    return x * x.new_tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
+def _pixels(x: torch.Tensor, sensor_px: tuple[int, int]) -> torch.Tensor:
+    w, h = sensor_px
+    return x * x.new_tensor([w, h, w, h])
 
 
 def corners(mean: torch.Tensor, std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,9 +84,10 @@ def gaussian_crps(error: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     return std * (z * torch.erf(z / math.sqrt(2)) + 2 * pdf - 1 / math.sqrt(math.pi))
 
 
-def interval_scores(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> dict[str, torch.Tensor]:
+def interval_scores(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor,
+                    sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> dict[str, torch.Tensor]:
     """The scores of the module docstring per window and step [N,T] for normalized boxes [N,T,4]."""
-    m, s, t = _pixels(mean), _pixels(std), _pixels(true)
+    m, s, t = (_pixels(x, sensor_px) for x in (mean, std, true))
     d2 = center_d2(m, s, t)
     log_area = torch.log(s[..., 0]) + torch.log(s[..., 1])
     cm, cs = corners(m, s)
@@ -103,9 +106,10 @@ def interval_scores(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -
     return out
 
 
-def reliability_counts(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+def reliability_counts(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor,
+                       sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
     """[T, len(LEVELS)]: how many windows have their true centre inside each level's ellipse, per step."""
-    d2 = center_d2(_pixels(mean), _pixels(std), _pixels(true))
+    d2 = center_d2(*(_pixels(x, sensor_px) for x in (mean, std, true)))
     bounds = d2.new_tensor([chi2_2d(p) for p in LEVELS])
     return (d2[..., None] <= bounds).sum(0).to(torch.float64)
 
@@ -114,13 +118,15 @@ def reliability_counts(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor
 class Calibration:
     """Per future step k and channel c: std ← (model std, or ``empirical_std`` where it gives none) ×
     ``temperature``. Arrays [T,4] (normalized units for ``empirical_std``, NaN where unused); step k
-    lies (k + 1) · ``period_s`` after the last box (the label grid it was fitted on)."""
+    lies (k + 1) · ``period_s`` after the last box (the label grid it was fitted on), and no std is
+    below :data:`STD_FLOOR_PX` of a ``sensor_px`` (width, height) frame."""
 
     temperature: np.ndarray
     empirical_std: np.ndarray
     windows: int
     level: float = CALIBRATION_LEVEL
-    period_s: float = LABEL_PERIOD_S
+    period_s: float = FRED_FRAME.label_period_s
+    sensor_px: tuple[int, int] = FRED_SENSOR_PX
 
     def __post_init__(self) -> None:
         _check_calibration(self)
@@ -135,7 +141,8 @@ class Calibration:
         if std is None and torch.isnan(empirical).any():
             raise DronecastError("this calibration scales a model's own spread and has no empirical one to give")
         base = empirical.expand_as(like) if std is None else torch.where(torch.isnan(std), empirical, std)
-        return torch.maximum(base * torch.from_numpy(self.temperature[:steps]).to(like), std_floor(like))
+        return torch.maximum(base * torch.from_numpy(self.temperature[:steps]).to(like),
+                             std_floor(like, self.sensor_px))
 
     def apply_at_leads(self, std: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
         """Calibrated std [...,4] (NaN in ``std``: no model std) for forecasts ``lead_s`` [...] seconds
@@ -146,12 +153,13 @@ class Calibration:
         base = np.where(np.isnan(std), self.empirical_std[k], std)
         if np.isnan(base).any():
             raise DronecastError("this calibration scales a model's own spread and has no empirical one to give")
-        return np.maximum(base * self.temperature[k], std_floor(torch.zeros(1, dtype=torch.float64)).numpy())
+        return np.maximum(base * self.temperature[k],
+                          std_floor(torch.zeros(1, dtype=torch.float64), self.sensor_px).numpy())
 
     def as_dict(self) -> dict:
         return {"temperature": self.temperature.tolist(), "empirical_std": np.where(
             np.isnan(self.empirical_std), None, self.empirical_std).tolist(), "windows": self.windows,
-            "level": self.level, "period_s": self.period_s}
+            "level": self.level, "period_s": self.period_s, "sensor_px": list(self.sensor_px)}
 
     @classmethod
     def from_dict(cls, d: dict, source: str | Path | None = None, steps: int | None = None) -> Calibration:
@@ -160,8 +168,10 @@ class Calibration:
         try:
             empirical = np.array([[np.nan if v is None else v for v in row] for row in d["empirical_std"]],
                                  dtype=np.float64)
+            sensor = d.get("sensor_px", FRED_SENSOR_PX)
             out = cls(np.asarray(d["temperature"], dtype=np.float64), empirical, int(d["windows"]),
-                      float(d["level"]), float(d.get("period_s", LABEL_PERIOD_S)))
+                      float(d["level"]), float(d.get("period_s", FRED_FRAME.label_period_s)),
+                      (int(sensor[0]), int(sensor[1])))
         except DronecastError as exc:
             raise DronecastError(f"invalid calibration: {exc.reason}", source) from None
         except (KeyError, TypeError, ValueError) as exc:
@@ -185,8 +195,10 @@ def _check_calibration(c: Calibration) -> None:
     given = ~np.isnan(e)
     if not (np.isfinite(e[given]).all() and (e[given] > 0).all()):
         raise DronecastError("every empirical std must be finite and positive (or null)")
-    if not (c.windows >= 1 and 0 < c.level < 1 and math.isfinite(c.period_s) and c.period_s > 0):
-        raise DronecastError(f"windows {c.windows}, level {c.level} or period {c.period_s} s out of range")
+    if not (c.windows >= 1 and 0 < c.level < 1 and math.isfinite(c.period_s) and c.period_s > 0
+            and min(c.sensor_px) >= 1):
+        raise DronecastError(f"windows {c.windows}, level {c.level}, period {c.period_s} s or sensor {c.sensor_px} "
+                             "out of range")
 
 
 def load_calibration(source: Calibration | str | Path, method: str) -> Calibration:
@@ -212,11 +224,11 @@ def load_calibration(source: Calibration | str | Path, method: str) -> Calibrati
 
 
 def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | None = None,
-                    level: float = CALIBRATION_LEVEL, period_s: float = LABEL_PERIOD_S) -> Calibration:
+                    level: float = CALIBRATION_LEVEL, frame: Frame = FRED_FRAME) -> Calibration:
     """Fit :class:`Calibration` on held-out forecasts: means and true boxes [N,T,4], the model's std
     [N,T,4] (NaN per channel, or None, where it gives none). The temperatures make the nominal
-    ``level`` centre ellipse and size intervals hold exactly ``level`` of these windows; step k of
-    the forecasts lies (k + 1) · ``period_s`` after the last box."""
+    ``level`` centre ellipse and size intervals hold exactly ``level`` of these windows; ``frame``:
+    the sensor and label period of the windows (step k lies (k + 1) periods after the last box)."""
     if len(mean) == 0:
         raise DronecastError("no windows to calibrate the forecast uncertainty on")
     mean, true = mean.double(), true.double()
@@ -225,13 +237,14 @@ def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | 
     missing = torch.isnan(std).any(0)  # [T,4]: channels without a model std at some window
     if (torch.isnan(std).any(0) != torch.isnan(std).all(0)).any():
         raise DronecastError("a model's std must be NaN for a channel in every window or in none")
-    rms = torch.maximum(error.pow(2).mean(0).sqrt(), std_floor(error))
+    sensor = frame.sensor_px
+    rms = torch.maximum(error.pow(2).mean(0).sqrt(), std_floor(error, sensor))
     empirical = torch.where(missing, rms, torch.full_like(rms, float("nan")))
-    base = torch.maximum(torch.where(torch.isnan(std), rms.expand_as(std), std), std_floor(error))
-    d = torch.sqrt(center_d2(_pixels(mean), _pixels(base), _pixels(true)))  # [N,T]
+    base = torch.maximum(torch.where(torch.isnan(std), rms.expand_as(std), std), std_floor(error, sensor))
+    d = torch.sqrt(center_d2(*(_pixels(x, sensor) for x in (mean, base, true))))  # [N,T]
     size_z = (error[..., 2:] / base[..., 2:]).abs()  # [N,T,2]
     q = lambda x: torch.from_numpy(np.quantile(x.numpy(), level, axis=0))  # noqa: E731
     centre = q(d) / math.sqrt(chi2_2d(level))
     sizes = q(size_z) / normal_quantile(level)
     temperature = torch.cat([centre[:, None], centre[:, None], sizes], 1).clamp_min(1e-6)
-    return Calibration(temperature.numpy(), empirical.numpy(), int(len(mean)), level, period_s)
+    return Calibration(temperature.numpy(), empirical.numpy(), int(len(mean)), level, frame.label_period_s, sensor)

@@ -15,17 +15,24 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.constants import HISTORY_BOXES
+from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.errors import DronecastError
 from dronecast.fred.annotations import Annotations, read_coordinates, segment_tracks
-from dronecast.fred.layout import split_recordings, validation_holdout
+from dronecast.fred.layout import split_recordings, train_eval_recordings, validation_holdout
 
 
 @dataclass(frozen=True)
 class WindowConfig:
-    """Window shape: ``history`` boxes up to and including the anchor, ``future`` boxes after it."""
+    """Window shape: ``history`` boxes up to and including the anchor, ``future`` boxes after it
+    (24: 0.8 s at FRED's 30 Hz; :meth:`for_frame` gives the same horizon at another rate)."""
 
     history: int = HISTORY_BOXES
     future: int = 24
+
+    @classmethod
+    def for_frame(cls, frame: Frame, future_s: float = 0.8) -> WindowConfig:
+        """13 history boxes and ``future_s`` of future ones at ``frame``'s label rate (0.8 s: 20 at 25 Hz)."""
+        return cls(HISTORY_BOXES, frame.horizon_steps(future_s))
 
     @property
     def length(self) -> int:
@@ -37,7 +44,8 @@ class Windows:
     """N forecast windows as arrays; boxes normalized (cx, cy, w, h), times relative to the anchor.
 
     history_boxes [N,H,4], history_t_s [N,H] (last is 0), future_boxes [N,T,4], future_t_s [N,T],
-    recording [N], track [N], anchor_t_us [N] (label clock, µs).
+    recording [N], track [N], anchor_t_us [N] (label clock, µs); ``frame``: the sensor the boxes
+    are normalized by and the label period of the root they come from.
     """
 
     history_boxes: np.ndarray
@@ -47,13 +55,18 @@ class Windows:
     recording: np.ndarray
     track: np.ndarray
     anchor_t_us: np.ndarray
+    frame: Frame = FRED_FRAME
 
     def __len__(self) -> int:
         return len(self.recording)
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-window arrays by field name."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "frame"}
+
     def take(self, index: np.ndarray) -> Windows:
         """The windows at ``index`` (integer indices or a boolean mask)."""
-        return Windows(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+        return Windows(**{k: v[index] for k, v in self.arrays().items()}, frame=self.frame)
 
     def horizon(self, steps: int) -> Windows:
         """The same windows with only the first ``steps`` future boxes (12 for 400 ms)."""
@@ -68,14 +81,18 @@ class Windows:
     def concat(parts: list[Windows], config: WindowConfig = WindowConfig()) -> Windows:
         if not parts:
             return empty_windows(config)
-        return Windows(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(Windows)})
+        if len({p.frame for p in parts}) > 1:
+            raise DronecastError("windows of roots with different sensors or label rates cannot be joined: "
+                                 f"{', '.join(sorted({str(p.frame) for p in parts}))}")
+        keys = parts[0].arrays()
+        return Windows(**{k: np.concatenate([p.arrays()[k] for p in parts]) for k in keys}, frame=parts[0].frame)
 
 
-def empty_windows(config: WindowConfig = WindowConfig()) -> Windows:
+def empty_windows(config: WindowConfig = WindowConfig(), frame: Frame = FRED_FRAME) -> Windows:
     h, t = config.history, config.future
     return Windows(
         np.zeros((0, h, 4)), np.zeros((0, h)), np.zeros((0, t, 4)), np.zeros((0, t)),
-        np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+        np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), frame,
     )
 
 
@@ -116,10 +133,10 @@ class _WindowSource:
         return self.count
 
 
-def _window_source(ann: Annotations, recording: int, config: WindowConfig,
-                   skip_short_tracks: bool) -> tuple[_WindowSource, list[str]]:
+def _window_source(ann: Annotations, recording: int, config: WindowConfig, skip_short_tracks: bool,
+                   frame: Frame = FRED_FRAME) -> tuple[_WindowSource, list[str]]:
     """The source of every window (stride 1) of one recording; short tracks as :func:`annotation_windows`."""
-    seg = segment_tracks(ann)
+    seg = segment_tracks(ann, frame.max_step_us)
     need = config.length
     short: list[str] = []
     for track in np.unique(seg.track):
@@ -153,18 +170,20 @@ def _window_source(ann: Annotations, recording: int, config: WindowConfig,
 GATHER_CHUNK = 16_384  # windows whose box indices are held at once (5 MB)
 
 
-def _build_windows(sources: list[_WindowSource], keep: np.ndarray | None, config: WindowConfig) -> Windows:
+def _build_windows(sources: list[_WindowSource], keep: np.ndarray | None, config: WindowConfig,
+                   frame: Frame = FRED_FRAME) -> Windows:
     """The windows at the sorted indices ``keep`` (None: all) of the sources' concatenation, written
     straight into the output arrays: no per-recording parts concatenated afterwards."""
     total = sum(len(s) for s in sources)
     keep = np.arange(total) if keep is None else np.asarray(keep, dtype=np.int64)
     n, h, need = len(keep), config.history, config.length
     if n == 0:
-        return empty_windows(config)
+        return empty_windows(config, frame)
     out = Windows(
         history_boxes=np.empty((n, h, 4)), history_t_s=np.empty((n, h)),
         future_boxes=np.empty((n, config.future, 4)), future_t_s=np.empty((n, config.future)),
         recording=np.empty(n, np.int64), track=np.empty(n, np.int64), anchor_t_us=np.empty(n, np.int64),
+        frame=frame,
     )
     source_end = np.cumsum([len(s) for s in sources])
     bounds = np.searchsorted(keep, np.concatenate([[0], source_end]))  # keep[bounds[r]:bounds[r+1]]: source r's
@@ -187,7 +206,8 @@ def _build_windows(sources: list[_WindowSource], keep: np.ndarray | None, config
 
 
 def annotation_windows(
-    ann: Annotations, recording: int, config: WindowConfig = WindowConfig(), skip_short_tracks: bool = False
+    ann: Annotations, recording: int, config: WindowConfig = WindowConfig(), skip_short_tracks: bool = False,
+    frame: Frame = FRED_FRAME,
 ) -> tuple[Windows, list[str]]:
     """Every window (stride 1) of one recording's annotations.
 
@@ -195,19 +215,19 @@ def annotation_windows(
     is an error naming the file and the track's lines, or, with ``skip_short_tracks``, returned
     in the list of skipped-track descriptions.
     """
-    source, short = _window_source(ann, recording, config, skip_short_tracks)
-    return _build_windows([source], None, config), short
+    source, short = _window_source(ann, recording, config, skip_short_tracks, frame)
+    return _build_windows([source], None, config, frame), short
 
 
-def _window_sources(folders: dict[int, Path], config: WindowConfig,
-                    skip_bad_lines: bool) -> tuple[list[_WindowSource], WindowReport]:
+def _window_sources(folders: dict[int, Path], config: WindowConfig, skip_bad_lines: bool,
+                    frame: Frame = FRED_FRAME) -> tuple[list[_WindowSource], WindowReport]:
     """Each recording's window source; one annotation file parsed at a time."""
     sources = []
     report = WindowReport()
     for rec, folder in folders.items():
-        ann = read_coordinates(Path(folder) / "coordinates.txt", skip_bad_lines=skip_bad_lines)
+        ann = read_coordinates(Path(folder) / "coordinates.txt", skip_bad_lines, frame.sensor_px)
         report.skipped_lines.update(ann.skipped)
-        source, short = _window_source(ann, rec, config, skip_short_tracks=skip_bad_lines)
+        source, short = _window_source(ann, rec, config, skip_bad_lines, frame)
         del ann  # only the source is kept
         report.short_tracks.extend(short)
         sources.append(source)
@@ -215,11 +235,12 @@ def _window_sources(folders: dict[int, Path], config: WindowConfig,
 
 
 def recording_windows(
-    folders: dict[int, Path], config: WindowConfig = WindowConfig(), skip_bad_lines: bool = False
+    folders: dict[int, Path], config: WindowConfig = WindowConfig(), skip_bad_lines: bool = False,
+    frame: Frame = FRED_FRAME,
 ) -> tuple[Windows, WindowReport]:
     """Windows of several recordings (id → folder holding ``coordinates.txt``), concatenated."""
-    sources, report = _window_sources(folders, config, skip_bad_lines)
-    return _build_windows(sources, None, config), report
+    sources, report = _window_sources(folders, config, skip_bad_lines, frame)
+    return _build_windows(sources, None, config, frame), report
 
 
 def _cap_draw(count: int, cap: int | None, seed: int) -> np.ndarray | None:
@@ -248,28 +269,35 @@ class SplitConfig:
 
 
 def split_windows(
-    root: str | Path, part: str, config: SplitConfig = SplitConfig(), windows: WindowConfig = WindowConfig()
+    root: str | Path | Root, part: str, config: SplitConfig = SplitConfig(), windows: WindowConfig | None = None
 ) -> tuple[Windows, WindowReport]:
-    """Windows of one part: ``train`` / ``train-eval`` (folder-level holdout of the train list, capped)
-    or ``test`` (whole) or ``train-all`` (the whole train list, uncapped)."""
+    """Windows of one part: ``train`` / ``train-eval`` (capped; train-eval is the root's train-eval
+    list where it has one, else a folder-level holdout of the train list, and train is then the
+    rest) or ``test`` (whole) or ``train-all`` (the whole train list, uncapped). ``windows``
+    defaults to 13 history boxes and 0.8 s of future ones at the root's label rate."""
     if part not in ("train", "train-eval", "test", "train-all"):
         raise DronecastError(f"unknown part {part!r}; expected train, train-eval, test or train-all")
-    list_part = "test" if part == "test" else "train"
-    folders = split_recordings(root, config.split, list_part)
+    root = root if isinstance(root, Root) else Root.open(root)
+    windows = WindowConfig.for_frame(root.frame) if windows is None else windows
+    listed_eval = train_eval_recordings(root.path, config.split)
+    if part == "train-eval" and listed_eval is not None:
+        folders = listed_eval
+    else:
+        folders = split_recordings(root.path, config.split, "test" if part == "test" else "train")
     cap = None
     if part in ("train", "train-eval"):
-        train_ids, eval_ids = validation_holdout(list(folders), config.holdout_fraction, config.seed)
-        ids = train_ids if part == "train" else eval_ids
-        folders = {rec: folders[rec] for rec in ids}
+        if listed_eval is None:
+            train_ids, eval_ids = validation_holdout(list(folders), config.holdout_fraction, config.seed)
+            folders = {rec: folders[rec] for rec in (train_ids if part == "train" else eval_ids)}
         cap = config.train_cap if part == "train" else config.train_eval_cap
     if not folders:
         why = (" (a 20 % folder holdout of a one-recording train list is empty: train-eval needs at least two train "
                "recordings)" if part == "train-eval" else "")
-        raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root)
-    sources, report = _window_sources(folders, windows, config.skip_bad_lines)
+        raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root.path)
+    sources, report = _window_sources(folders, windows, config.skip_bad_lines, root.frame)
     count = sum(len(s) for s in sources)
     if count == 0:
         raise DronecastError(f"the {part} part of the {config.split} split has no windows: its {len(folders)} "
-                             f"recording(s) have no track of {windows.length} consecutive boxes", root)
+                             f"recording(s) have no track of {windows.length} consecutive boxes", root.path)
     # the same draw as cap_windows over all the windows, but only the drawn ones are built
-    return _build_windows(sources, _cap_draw(count, cap, config.seed), windows), report
+    return _build_windows(sources, _cap_draw(count, cap, config.seed), windows, root.frame), report

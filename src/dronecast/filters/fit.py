@@ -81,12 +81,13 @@ def fit_kalman_noise(
     fit = _tensors(windows.take(fit_mask), config.horizon_steps)
     val = _tensors(windows.take(val_mask), config.horizon_steps)
     log_std = init.log_std(torch.float64)
+    sensor = windows.frame.sensor_px  # J in px of the windows' own sensor
 
     def objective(data, log_std) -> torch.Tensor:
         hb, ht, ft, fb = data
         if init.model == "cv":  # fused kernel with its own gradient; same value as the torch path
-            return cv_forecast_objective(filter_history(hb, ht, init, log_std), ft - ht[:, -1:], fb)
-        return kalman_objective(kalman_forecast(hb, ht, ft, init, log_std), fb)
+            return cv_forecast_objective(filter_history(hb, ht, init, log_std), ft - ht[:, -1:], fb, sensor)
+        return kalman_objective(kalman_forecast(hb, ht, ft, init, log_std), fb, sensor)
 
     best, best_val, initial_val, steps, trace = minimize_objective(log_std, objective, fit, val, config,
                                                                    f"fit {init.model} Kalman", progress)

@@ -16,15 +16,16 @@ import numba
 import numpy as np
 import torch
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.root import FRED_SENSOR_PX
 
 ADE_WEIGHT = 0.25
 IOU_WEIGHT = 100.0
 
 
 @numba.njit(cache=True, fastmath=False)
-def _window_objective(state, t_s, truth, grad):
-    """j of one window (state [4,2], t_s [T], truth [T,4]); writes dj/dstate into grad [4,2]."""
+def _window_objective(state, t_s, truth, grad, width_px, height_px):
+    """j of one window (state [4,2], t_s [T], truth [T,4]) on a width_px × height_px sensor; writes
+    dj/dstate into grad [4,2]."""
     n_steps = t_s.shape[0]
     for c in range(4):
         grad[c, 0] = 0.0
@@ -42,13 +43,13 @@ def _window_objective(state, t_s, truth, grad):
             gbox[c] = 0.0
         # centre error in px: weight 0.25/T for ADE, plus 1 at the last step for FDE
         w_err = ADE_WEIGHT / n_steps + (1.0 if k == n_steps - 1 else 0.0)
-        dx = (box[0] - truth[k, 0]) * SENSOR_WIDTH_PX
-        dy = (box[1] - truth[k, 1]) * SENSOR_HEIGHT_PX
+        dx = (box[0] - truth[k, 0]) * width_px
+        dy = (box[1] - truth[k, 1]) * height_px
         err = math.sqrt(dx * dx + dy * dy)
         total += w_err * err
         if err > 0.0:
-            gbox[0] += w_err * dx * SENSOR_WIDTH_PX / err
-            gbox[1] += w_err * dy * SENSOR_HEIGHT_PX / err
+            gbox[0] += w_err * dx * width_px / err
+            gbox[1] += w_err * dy * height_px / err
         # IoU, weight −100/T
         w_iou = -IOU_WEIGHT / n_steps
         pw, ph = max(box[2], 0.0), max(box[3], 0.0)
@@ -91,21 +92,22 @@ def _window_objective(state, t_s, truth, grad):
 
 
 @numba.njit(parallel=True, cache=True)
-def _objective_batch(state, t_s, truth, grad):
+def _objective_batch(state, t_s, truth, grad, width_px, height_px):
     n = state.shape[0]
     per_window = np.empty(n)
     for i in numba.prange(n):
-        per_window[i] = _window_objective(state[i], t_s[i], truth[i], grad[i])
+        per_window[i] = _window_objective(state[i], t_s[i], truth[i], grad[i], width_px, height_px)
     return per_window
 
 
 class _CVObjective(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, state, future_t_s, future_boxes):
+    def forward(ctx, state, future_t_s, future_boxes, sensor_px):
         s = state.detach().double().contiguous().numpy()
         grad = np.empty_like(s)
         per_window = _objective_batch(s, future_t_s.double().contiguous().numpy(),
-                                      future_boxes.double().contiguous().numpy(), grad)
+                                      future_boxes.double().contiguous().numpy(), grad, float(sensor_px[0]),
+                                      float(sensor_px[1]))
         n = max(len(s), 1)
         ctx.save_for_backward(torch.from_numpy(grad / n).to(state.dtype))
         return state.new_tensor(per_window.sum() / n)
@@ -113,11 +115,12 @@ class _CVObjective(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out):
         (grad,) = ctx.saved_tensors
-        return grad_out * grad, None, None
+        return grad_out * grad, None, None, None
 
 
-def cv_forecast_objective(state: torch.Tensor, future_t_s: torch.Tensor, future_boxes: torch.Tensor) -> torch.Tensor:
+def cv_forecast_objective(state: torch.Tensor, future_t_s: torch.Tensor, future_boxes: torch.Tensor,
+                          sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
     """J of CV forecasts from filtered states [N,4,2] at future times [N,T] (s after the last box)
-    against true boxes [N,T,4]; differentiable in ``state``. Equals
-    ``kalman_objective(forecast_states(state, future_t_s), future_boxes)``."""
-    return _CVObjective.apply(state, future_t_s, future_boxes)
+    against true boxes [N,T,4], in px of a ``sensor_px`` (width, height) frame; differentiable in
+    ``state``. Equals ``kalman_objective(forecast_states(state, future_t_s), future_boxes, sensor_px)``."""
+    return _CVObjective.apply(state, future_t_s, future_boxes, tuple(sensor_px))

@@ -141,7 +141,7 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
 
     def objective(data, log_std):
         hb, ht, ft, fb, a = data
-        return kalman_objective(centre_forecast(hb, ht, ft, init, a, log_std), fb)
+        return kalman_objective(centre_forecast(hb, ht, ft, init, a, log_std), fb, windows.frame.sensor_px)
 
     name = "plain" if rpm is None else "RPM-modulated"
     best, best_val, initial_val, steps, _ = minimize_objective(

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.constants import LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX
 from dronecast.errors import DronecastError
 
-# A step longer than 1.5 label periods is a gap; a step <= 0 is a duplicate.
-MAX_STEP_US = int(1.5 * LABEL_PERIOD_S * 1e6)
+# A step longer than 1.5 label periods is a gap; a step <= 0 is a duplicate (at FRED's rate; a root's own: Frame).
+MAX_STEP_US = FRED_FRAME.max_step_us
 
 
 @dataclass
@@ -30,7 +30,8 @@ class Annotations:
 
     t_us [M] int64 label time in µs; boxes_px [M,4] float64 corners (x1, y1, x2, y2);
     track_id [M] int64 (0 when the file has no id column); line [M] int64 1-based line numbers;
-    skipped: count of skipped bad lines per reason (only with ``skip_bad_lines``).
+    skipped: count of skipped bad lines per reason (only with ``skip_bad_lines``); sensor_px: the
+    (width, height) the corners are pixels of.
     """
 
     path: Path
@@ -39,25 +40,20 @@ class Annotations:
     track_id: np.ndarray
     line: np.ndarray
     skipped: Counter = field(default_factory=Counter)
+    sensor_px: tuple[int, int] = FRED_SENSOR_PX
 
     def __len__(self) -> int:
         return len(self.t_us)
 
     def normalized_boxes(self) -> np.ndarray:
-        """[M,4] center-size boxes (cx/1280, cy/720, w/1280, h/720)."""
+        """[M,4] center-size boxes normalized by the sensor (cx/W, cy/H, w/W, h/H; FRED: 1280×720)."""
         x1, y1, x2, y2 = self.boxes_px.T
-        return np.stack(
-            [
-                (x1 + x2) / (2 * SENSOR_WIDTH_PX),
-                (y1 + y2) / (2 * SENSOR_HEIGHT_PX),
-                (x2 - x1) / SENSOR_WIDTH_PX,
-                (y2 - y1) / SENSOR_HEIGHT_PX,
-            ],
-            axis=1,
-        )
+        width, height = self.sensor_px
+        return np.stack([(x1 + x2) / (2 * width), (y1 + y2) / (2 * height), (x2 - x1) / width, (y2 - y1) / height],
+                        axis=1)
 
 
-def _parse_line(text: str) -> tuple[float, float, float, float, float, int]:
+def _parse_line(text: str, width: int, height: int) -> tuple[float, float, float, float, float, int]:
     """One line → (t_s, x1, y1, x2, y2, id); raises ValueError with the reason."""
     head, sep, rest = text.partition(":")
     if not sep:
@@ -80,19 +76,20 @@ def _parse_line(text: str) -> tuple[float, float, float, float, float, int]:
         raise ValueError(f"inverted box|expected x1 <= x2 and y1 <= y2, got ({x1}, {y1}, {x2}, {y2})")
     if track != int(track) or track < 0:
         raise ValueError(f"bad id|track id must be a non-negative integer, got {fields[4].strip()!r}")
-    if x2 <= 0 or y2 <= 0 or x1 >= SENSOR_WIDTH_PX or y1 >= SENSOR_HEIGHT_PX:
-        raise ValueError(f"off frame|box ({x1}, {y1}, {x2}, {y2}) does not overlap the "
-                         f"{SENSOR_WIDTH_PX}x{SENSOR_HEIGHT_PX} frame")
+    if x2 <= 0 or y2 <= 0 or x1 >= width or y1 >= height:
+        raise ValueError(f"off frame|box ({x1}, {y1}, {x2}, {y2}) does not overlap the {width}x{height} frame")
     return t_s, x1, y1, x2, y2, int(track)
 
 
-def read_coordinates(path: str | Path, skip_bad_lines: bool = False) -> Annotations:
+def read_coordinates(path: str | Path, skip_bad_lines: bool = False,
+                     sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> Annotations:
     """Parse one ``coordinates.txt`` (UTF-8, a byte-order mark allowed).
 
     A malformed line raises :class:`DronecastError` naming file and line; with
     ``skip_bad_lines`` it is skipped and counted per reason in ``Annotations.skipped``.
-    Blank lines are ignored. The file is read line by line into packed arrays (about 56 bytes a
-    box), so memory stays near the file's own size however long it is.
+    Blank lines are ignored; corners are pixels of a ``sensor_px`` (width, height) frame. The file
+    is read line by line into packed arrays (about 56 bytes a box), so memory stays near the file's
+    own size however long it is.
     """
     path = Path(path)
     if not path.is_file():
@@ -110,7 +107,7 @@ def read_coordinates(path: str | Path, skip_bad_lines: bool = False) -> Annotati
             if not raw.strip():
                 continue
             try:
-                values.extend(_parse_line(raw))
+                values.extend(_parse_line(raw, *sensor_px))
             except ValueError as exc:
                 reason, _, detail = str(exc).partition("|")
                 if not skip_bad_lines:
@@ -126,6 +123,7 @@ def read_coordinates(path: str | Path, skip_bad_lines: bool = False) -> Annotati
         track_id=table[:, 5].astype(np.int64),
         line=np.frombuffer(lines, dtype=np.int64).copy() if len(lines) else np.zeros(0, np.int64),
         skipped=skipped,
+        sensor_px=tuple(sensor_px),
     )
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 
 SPLIT_FILES = {
@@ -18,15 +19,16 @@ SPLIT_FILES = {
     ("challenging", "train"): "dataset_splits/challenging/challenging_train_split.txt",
     ("challenging", "test"): "dataset_splits/challenging/challenging_test_split.txt",
 }
-
-
-SYNTHETIC_MARKER = "dronecast_synthetic.json"  # written by ``dronecast synth`` at the root it makes
+TRAIN_EVAL_FILES = {  # written by 'dronecast import' where the source has a validation part
+    "canonical": "dataset_splits/canonical/train_eval_split.txt",
+    "challenging": "dataset_splits/challenging/challenging_train_eval_split.txt",
+}
 
 
 def dataset_label(root: str | Path) -> str:
-    """"synthetic FRED" for a root written by ``dronecast synth``, else "FRED": every report says
-    which one its numbers come from."""
-    return "synthetic FRED" if (Path(root) / SYNTHETIC_MARKER).is_file() else "FRED"
+    """What a root holds, as every report names it: "FRED", "synthetic FRED" (written by
+    ``dronecast synth``) or an imported dataset's source (see :class:`~dronecast.datasets.root.Root`)."""
+    return Root.open(root).name
 
 
 def _is_id(name: str) -> bool:
@@ -43,7 +45,7 @@ def find_recordings(root: str | Path) -> dict[int, Path]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise DronecastError("FRED root folder not found", root)
+        raise DronecastError("root folder not found", root)
     found: dict[int, Path] = {}
     for parent in (root, root / "train", root / "test"):
         if not parent.is_dir():
@@ -67,6 +69,10 @@ def read_split_list(root: str | Path, split: str = "canonical", part: str = "tra
     path = Path(root) / SPLIT_FILES[key]
     if not path.is_file():
         raise DronecastError("split list not found (expected one '<id>/' per line)", path)
+    return _read_ids(path)
+
+
+def _read_ids(path: Path) -> list[int]:
     ids: list[int] = []
     for line_no, raw in enumerate(path.read_text().splitlines(), start=1):
         text = raw.strip().rstrip("/")
@@ -116,3 +122,25 @@ def validation_holdout(ids: list[int], fraction: float = 0.2, seed: int = 0) -> 
     train = [rec for i, rec in enumerate(ordered) if i not in picked]
     held = [rec for i, rec in enumerate(ordered) if i in picked]
     return train, held
+
+
+def train_eval_recordings(root: str | Path, split: str = "canonical") -> dict[int, Path] | None:
+    """The recordings of the split's train-eval list (``train_eval_split.txt``), or None when the
+    root has none (the train-eval part is then a folder holdout of the train list). A listed
+    recording that is also in the train or test list, or has no folder, is an error."""
+    path = Path(root) / TRAIN_EVAL_FILES.get(split, "")
+    if split not in TRAIN_EVAL_FILES or not path.is_file():
+        return None
+    listed = _read_ids(path)
+    for part in ("train", "test"):
+        if (Path(root) / SPLIT_FILES[(split, part)]).is_file():
+            both = sorted(set(listed) & set(read_split_list(root, split, part)))
+            if both:
+                raise DronecastError(f"{len(both)} recording(s) listed for train-eval are also in the {part} list "
+                                     f"({', '.join(map(str, both[:5]))}): a recording belongs to one part", path)
+    folders = find_recordings(root)
+    missing = [rec for rec in listed if rec not in folders]
+    if missing:
+        raise DronecastError(f"{len(missing)} listed recording(s) have no folder under the root: "
+                             f"{', '.join(map(str, missing[:5]))}", path)
+    return {rec: folders[rec] for rec in listed}

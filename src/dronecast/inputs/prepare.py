@@ -24,7 +24,7 @@ import shutil
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -184,7 +184,7 @@ def _write_shard(folder: Path, windows: Windows, config: PrepareConfig, tmp: Pat
             notes.append(f"frame-name clock offset {offset} µs")
     with writing(tmp / "windows.npz"):
         np.savez(tmp / "windows.npz", has_events=has_events,
-                 **{f.name: getattr(windows, f.name) for f in fields(Windows)})
+                 **windows.arrays())
     for name, arr in outputs.items():
         with writing(tmp / f"{name}.npy"):
             arr.flush()

@@ -1,0 +1,188 @@
+"""Real box-track datasets → a root in FRED's layout that every dronecast command reads.
+
+An imported root holds ``<id>/coordinates.txt`` (FRED's line format, ``time: x1, y1, x2, y2, id``,
+at each label's true time, frame / rate), the split lists ``dataset_splits/canonical/`` —
+``train_split.txt``, ``test_split.txt`` and, where the source has a validation part,
+``train_eval_split.txt`` — and ``dronecast_root.json``, the root's description (read by
+:class:`~dronecast.datasets.root.Root`): the source, the sensor
+size in px, the label rate and which sequence each id is.
+
+- Anti-UAV410 (:func:`import_anti_uav`): ``SRC/{train,val,test}/<sequence>.txt``, one ``x,y,w,h`` line
+  per video frame (top-left corner and size, px); ``0,0,0,0`` (or any zero size) is a frame where the
+  drone is not visible. One drone per sequence. Thermal 640×512, 25 fps.
+- MOT-style ground truth (:func:`import_mot`): one folder per sequence holding ``gt/gt.txt`` or
+  ``gt.txt``, lines ``frame,id,x,y,w,h[,conf,...]`` (frame from 1; a row with conf 0 is MOT's
+  "ignore" and is skipped). Parts from ``SRC/{train,val,test}/`` when present, else every sequence
+  is train.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dronecast.datasets.root import ROOT_FILE, ROOT_FORMAT
+from dronecast.errors import DronecastError
+
+PARTS = {"train": "train_split.txt", "val": "train_eval_split.txt", "test": "test_split.txt"}
+OWNED = (ROOT_FILE, "dataset_splits", "[0-9]*")
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """One sequence's boxes: frame [M] (0-based video frame), track [M], corners [M,4] px (x1, y1, x2, y2)."""
+
+    name: str
+    part: str
+    frame: np.ndarray
+    track: np.ndarray
+    xyxy_px: np.ndarray
+
+
+def _numbers(path: Path, line_no: int, text: str, count: int, what: str) -> list[float]:
+    fields = text.split(",")
+    if len(fields) < count:
+        raise DronecastError(f"expected {what}, got {text.strip()[:80]!r}", path, line_no)
+    try:
+        values = [float(v) for v in fields]
+    except ValueError:
+        raise DronecastError(f"expected numbers ({what}), got {text.strip()[:80]!r}", path, line_no) from None
+    if not all(math.isfinite(v) for v in values):
+        raise DronecastError(f"NaN or infinite value in {text.strip()[:80]!r}", path, line_no)
+    return values
+
+
+def _lines(path: Path) -> Iterator[tuple[int, str]]:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DronecastError(f"not UTF-8 text (byte {exc.start})", path) from None
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        if line.strip():
+            yield line_no, line
+
+
+def read_anti_uav_sequence(path: Path, part: str) -> Sequence:
+    """One Anti-UAV410 annotation file: line k is video frame k − 1; invisible frames are left out."""
+    frame, xywh = [], []
+    for line_no, line in _lines(path):
+        x, y, w, h = _numbers(path, line_no, line, 4, "x,y,w,h")[:4]
+        if w < 0 or h < 0:
+            raise DronecastError(f"negative box size in {line.strip()!r}", path, line_no)
+        if w > 0 and h > 0:  # 0,0,0,0 (and any zero size): the drone is not visible in this frame
+            frame.append(line_no - 1)
+            xywh.append((x, y, w, h))
+    return _sequence(path.stem, part, np.array(frame, np.int64), np.zeros(len(frame), np.int64), xywh)
+
+
+def read_mot_sequence(path: Path, name: str, part: str) -> Sequence:
+    """One MOT ``gt.txt``: frames from 1 (stored 0-based), conf-0 rows skipped."""
+    frame, track, xywh = [], [], []
+    for line_no, line in _lines(path):
+        v = _numbers(path, line_no, line, 6, "frame,id,x,y,w,h[,conf,...]")
+        if len(v) >= 7 and v[6] == 0:
+            continue
+        if v[0] < 1 or v[0] != int(v[0]) or v[1] < 0 or v[1] != int(v[1]):
+            raise DronecastError(f"frame must be an integer >= 1 and id a non-negative integer, got "
+                                 f"{line.strip()[:80]!r}", path, line_no)
+        if v[4] <= 0 or v[5] <= 0:
+            raise DronecastError(f"box width and height must be positive, got {line.strip()[:80]!r}", path, line_no)
+        frame.append(int(v[0]) - 1)
+        track.append(int(v[1]))
+        xywh.append(v[2:6])
+    return _sequence(name, part, np.array(frame, np.int64), np.array(track, np.int64), xywh)
+
+
+def _sequence(name: str, part: str, frame: np.ndarray, track: np.ndarray, xywh: list) -> Sequence:
+    b = np.asarray(xywh, np.float64).reshape(-1, 4)
+    return Sequence(name, part, frame, track, np.stack([b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]], 1))
+
+
+def _source_parts(src: Path) -> list[tuple[str, Path]]:
+    if not src.is_dir():
+        raise DronecastError("source folder not found", src)
+    return [(part, src / part) for part in PARTS if (src / part).is_dir()]
+
+
+def anti_uav_sequences(src: Path) -> list[Sequence]:
+    parts = _source_parts(src)
+    if not parts:
+        raise DronecastError("expected Anti-UAV410's annos layout: train/, val/ and/or test/ folders of "
+                             "<sequence>.txt files", src)
+    out = [read_anti_uav_sequence(p, part) for part, folder in parts for p in sorted(folder.glob("*.txt"))]
+    if not out:
+        raise DronecastError("no <sequence>.txt annotation file in train/, val/ or test/", src)
+    return out
+
+
+def mot_sequences(src: Path) -> list[Sequence]:
+    parts = _source_parts(src) or [("train", src)]
+    out = []
+    for part, folder in parts:
+        for seq in sorted(p for p in folder.iterdir() if p.is_dir()):
+            gt = next((g for g in (seq / "gt" / "gt.txt", seq / "gt.txt") if g.is_file()), None)
+            if gt is not None:
+                out.append(read_mot_sequence(gt, seq.name, part))
+    if not out:
+        raise DronecastError("expected one folder per sequence holding gt/gt.txt or gt.txt", src)
+    return out
+
+
+def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, sensor_px: tuple[int, int],
+               force: bool = False) -> dict:
+    """Write the sequences as a root (see the module docstring) into ``out`` (new, empty, or an
+    earlier import: ``force`` replaces it); returns the root description."""
+    from dronecast.outputs import output_folder, write_json
+
+    if not (math.isfinite(fps) and fps > 0):
+        raise DronecastError(f"--fps must be a positive number of frames per second, got {fps}")
+    if not all(isinstance(v, int) and v > 0 for v in sensor_px):
+        raise DronecastError(f"the sensor size must be two positive integers (px), got {sensor_px}")
+    width, height = sensor_px
+    order = sorted(sequences, key=lambda s: (list(PARTS).index(s.part), s.name))
+    with output_folder(out, "import", OWNED, force, signature=ROOT_FILE):
+        names, lists = {}, {part: [] for part in PARTS}
+        for rec, seq in enumerate(order):
+            # boxes wholly outside the sensor cannot be labels of it: the source is not what --size says
+            outside = (seq.xyxy_px[:, 2] <= 0) | (seq.xyxy_px[:, 3] <= 0) | (seq.xyxy_px[:, 0] >= width) | \
+                      (seq.xyxy_px[:, 1] >= height)
+            if outside.any():
+                raise DronecastError(f"sequence {seq.name}: a box at frame {int(seq.frame[outside][0]) + 1} lies "
+                                     f"outside the {width}x{height} sensor; check the sensor size", out)
+            folder = out / str(rec)
+            folder.mkdir(exist_ok=True)
+            t_s = seq.frame / fps
+            rows = np.lexsort((seq.frame, seq.track))  # per track, in time order
+            text = "".join(f"{t_s[i]:.6f}: {b[0]:g}, {b[1]:g}, {b[2]:g}, {b[3]:g}, {seq.track[i]}\n"
+                           for i, b in zip(rows, seq.xyxy_px[rows], strict=True))
+            tmp = folder / "coordinates.txt.tmp"
+            tmp.write_text(text)
+            tmp.replace(folder / "coordinates.txt")
+            names[str(rec)] = f"{seq.part}/{seq.name}"
+            lists[seq.part].append(rec)
+        splits = out / "dataset_splits" / "canonical"
+        splits.mkdir(parents=True, exist_ok=True)
+        for part, file in PARTS.items():
+            if part != "val" or lists[part]:
+                (splits / file).write_text("".join(f"{r}/\n" for r in lists[part]))
+        description = {"format": ROOT_FORMAT, "source": source, "sensor_px": [width, height],
+                       "label_rate_hz": float(fps), "recordings": names,
+                       "parts": {part: len(ids) for part, ids in lists.items()}}
+        write_json(out / ROOT_FILE, description)  # last: a root with its description is complete
+    return description
+
+
+def import_anti_uav(src: str | Path, out: str | Path, fps: float = 25.0, force: bool = False) -> dict:
+    """Anti-UAV410's ``annos`` folders → a root (thermal 640×512 px, ``fps`` labels per second)."""
+    return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, (640, 512), force)
+
+
+def import_mot(src: str | Path, out: str | Path, fps: float, size_px: tuple[int, int], force: bool = False) -> dict:
+    """MOT-style ``gt.txt`` folders → a root (sensor ``size_px`` (width, height), ``fps`` labels per second)."""
+    return write_root(Path(out), mot_sequences(Path(src)), f"MOT-style ({Path(src).name})", fps,
+                      tuple(int(v) for v in size_px), force)
+

@@ -1,0 +1,147 @@
+"""Real box-track datasets imported as roots: the files written, the root's sensor and label rate,
+and windows and metrics at that rate and size against plain references on the raw files."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dronecast.cli import main
+from dronecast.datasets.imports import import_anti_uav, import_mot
+from dronecast.datasets.root import Root
+from dronecast.errors import DronecastError
+from dronecast.evaluation import evaluate
+from dronecast.filters.extrapolate import last_four_forecast
+from dronecast.windows import SplitConfig, split_windows
+from reference import anti_uav_windows, last_four_reference, metrics_reference
+
+ANTI_UAV = Path(__file__).resolve().parents[2] / "shared" / "anti-uav410"
+
+
+@pytest.fixture(scope="module")
+def anti_uav_src(tmp_path_factory):
+    """A few real Anti-UAV410 sequences in its annos layout: 4 train, 2 val."""
+    assert (ANTI_UAV / "train").is_dir(), f"Anti-UAV410 annotations not found at {ANTI_UAV}"
+    src = tmp_path_factory.mktemp("annos")
+    for part, count in (("train", 4), ("val", 2)):
+        (src / part).mkdir()
+        for f in sorted((ANTI_UAV / part).glob("*.txt"))[:count]:
+            shutil.copy(f, src / part / f.name)
+    return src
+
+
+@pytest.fixture(scope="module")
+def anti_uav_root(anti_uav_src, tmp_path_factory):
+    out = tmp_path_factory.mktemp("roots") / "anti-uav"
+    assert main(["import", "anti-uav", str(anti_uav_src), str(out)]) == 0
+    return out
+
+
+def test_the_imported_root_describes_itself(anti_uav_root, anti_uav_src):
+    root = Root.open(anti_uav_root)
+    assert root.name == "Anti-UAV410" and root.frame.sensor_px == (640, 512)
+    assert root.frame.label_rate_hz == pytest.approx(25.0) and root.frame.horizon_steps(0.8) == 20
+    names = root.description["recordings"]
+    assert sorted(names.values()) == sorted(f"{p.parent.name}/{p.stem}" for p in anti_uav_src.rglob("*.txt"))
+    lists = anti_uav_root / "dataset_splits" / "canonical"
+    assert (lists / "train_split.txt").read_text().split() == ["0/", "1/", "2/", "3/"]
+    assert (lists / "train_eval_split.txt").read_text().split() == ["4/", "5/"]
+    assert (lists / "test_split.txt").read_text() == ""
+
+
+def test_windows_equal_a_plain_reading_of_the_raw_files(anti_uav_root, anti_uav_src):
+    root = Root.open(anti_uav_root)
+    windows, _ = split_windows(root, "train-all")
+    expected = []
+    for rec in range(4):
+        name = root.description["recordings"][str(rec)]
+        expected += anti_uav_windows(anti_uav_src / f"{name}.txt")
+    assert len(windows) == len(expected) > 1000
+    assert windows.future_boxes.shape[1] == 20 and windows.frame.sensor_px == (640, 512)
+    picks = np.random.default_rng(0).choice(len(expected), 50, replace=False)
+    for i in picks:
+        hb, ht, fb, ft = expected[i]
+        np.testing.assert_allclose(windows.history_boxes[i], hb, atol=1e-12)
+        np.testing.assert_allclose(windows.future_boxes[i], fb, atol=1e-12)
+        np.testing.assert_allclose(windows.history_t_s[i], ht, atol=1e-9)
+        np.testing.assert_allclose(windows.future_t_s[i], ft, atol=1e-9)
+    # metrics in px of the 640×512 sensor, 0.8 s = 20 steps at 25 Hz
+    sub = windows.take(picks)
+    result = evaluate({"last_four": last_four_forecast}, sub, (0.4, 0.8))
+    ref = [last_four_reference(expected[i][0], expected[i][1], expected[i][3]) for i in picks]
+    want = metrics_reference(ref, [expected[i][2] for i in picks], 640.0, 512.0)
+    got = result["0.8"]["last_four"]
+    for key in ("ade_center_px", "fde_center_px", "ade_bb_px", "miou"):
+        assert got[key] == pytest.approx(want[key], rel=1e-9), key
+    assert len(result["0.4"]["last_four"]["curves"]["center_px"]) == 10
+
+
+def test_the_validation_part_is_train_eval(anti_uav_root):
+    config = SplitConfig()
+    train = split_windows(anti_uav_root, "train", config)[0]
+    held = split_windows(anti_uav_root, "train-eval", config)[0]
+    assert set(np.unique(train.recording)) == {0, 1, 2, 3}  # no folder holdout: the val list replaces it
+    assert set(np.unique(held.recording)) == {4, 5}
+
+
+def test_baselines_on_the_imported_root_score_in_its_own_pixels(anti_uav_root, tmp_path):
+    import json
+
+    out = tmp_path / "b.json"
+    assert main(["baselines", "--data", str(anti_uav_root), "--split", "train-eval", "--json", str(out)]) == 0
+    results = json.loads(out.read_text())
+    held = split_windows(anti_uav_root, "train-eval")[0]
+    assert results["0.8"]["last_four"]["windows"] == len(held)
+    hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (held.history_boxes, held.history_t_s,
+                                                                      held.future_t_s))
+    pred = last_four_forecast(hb, ht, ft).numpy()
+    want = metrics_reference(pred, held.future_boxes, 640.0, 512.0)
+    assert results["0.8"]["last_four"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-9)
+
+
+def _mot(src: Path, lines: str, name: str = "seq-a") -> Path:
+    (src / name / "gt").mkdir(parents=True)
+    (src / name / "gt" / "gt.txt").write_text(lines)
+    return src
+
+
+def test_mot_import_writes_each_id_as_a_track_at_its_frame_time(tmp_path):
+    lines = "1,7,10,20,30,40,1,1,1\n2,7,12,20,30,40,1,1,1\n1,3,100,200,10,10,1,1,1\n2,3,0,0,5,5,0,1,1\n"
+    src = _mot(tmp_path / "mot", lines)
+    d = import_mot(src, tmp_path / "root", fps=20, size_px=(320, 240))
+    assert d["sensor_px"] == [320, 240] and d["label_rate_hz"] == 20.0
+    text = (tmp_path / "root" / "0" / "coordinates.txt").read_text().splitlines()
+    assert text == ["0.000000: 100, 200, 110, 210, 3", "0.000000: 10, 20, 40, 60, 7", "0.050000: 12, 20, 42, 60, 7"]
+    assert Root.open(tmp_path / "root").frame.max_step_us == 75_000  # 1.5 periods at 20 Hz
+
+
+@pytest.mark.parametrize("lines, message", [
+    ("1,7,10,20,30\n", "expected frame,id,x,y,w,h"),
+    ("1,7,10,20,abc,40\n", "expected numbers"),
+    ("0,7,10,20,30,40\n", "frame must be an integer >= 1"),
+    ("1,7,10,20,0,40\n", "width and height must be positive"),
+    ("1,7,1000,20,30,40\n", "outside the 320x240 sensor"),
+])
+def test_bad_mot_lines_are_errors_naming_the_file_and_line(tmp_path, lines, message):
+    src = _mot(tmp_path / "mot", "1,1,1,1,5,5\n" + lines)
+    with pytest.raises(DronecastError, match=message) as exc:
+        import_mot(src, tmp_path / "root", fps=20, size_px=(320, 240))
+    if "outside" not in message:
+        assert str(exc.value).startswith(f"{src / 'seq-a' / 'gt' / 'gt.txt'}:2: ")
+
+
+def test_import_refuses_a_foreign_folder_and_bad_arguments(anti_uav_src, tmp_path, capsys):
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    assert main(["import", "anti-uav", str(anti_uav_src), str(foreign)]) == 2
+    assert (foreign / "notes.txt").read_text() == "keep me" and not (foreign / "0").exists()
+    assert main(["import", "mot", str(anti_uav_src), str(tmp_path / "x"), "--fps", "0", "--size", "64", "64"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--fps" in err[1]
+    with pytest.raises(DronecastError, match="source folder not found"):
+        import_anti_uav(tmp_path / "absent", tmp_path / "y")
