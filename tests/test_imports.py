@@ -145,3 +145,62 @@ def test_import_refuses_a_foreign_folder_and_bad_arguments(anti_uav_src, tmp_pat
     assert len(err) == 2 and "--fps" in err[1]
     with pytest.raises(DronecastError, match="source folder not found"):
         import_anti_uav(tmp_path / "absent", tmp_path / "y")
+
+
+def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, real_root, tmp_path, capsys):
+    import json
+
+    from dronecast import Forecaster
+    from dronecast.residual.scale import TrainedRow, predict_distribution
+    from dronecast.stages import DataSource
+
+    run = tmp_path / "linear"
+    assert main(["train", "--data", str(anti_uav_root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
+                 "--train-cap", "3000", "--out", str(run)]) == 0
+    assert "test list is empty" in capsys.readouterr().out
+    desc = json.loads((run / "run.json").read_text())
+    assert desc["frame"] == {"sensor_px": [640, 512], "label_period_s": 0.04} and desc["train"]["horizon_steps"] == 10
+    # scored on train-eval in the root's pixels, the same numbers as a plain reading of its forecasts
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(run), "--split", "train-eval", "--json", str(out)]) == 0
+    got = json.loads(out.read_text())["0.4"]
+    data = DataSource(anti_uav_root).load(TrainedRow.load(run).model.config, "train-eval", 0.4)
+    mean, _ = predict_distribution(run, data)
+    want = metrics_reference(mean.double().numpy(), data.windows.future_boxes, 640.0, 512.0)
+    assert got["linear"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-6)
+    # online, on the run's own 25 Hz grid and 640×512 sensor
+    f = Forecaster.from_run(run)
+    hb = data.windows.history_boxes[0]
+    for k in range(13):
+        cx, cy, w, h = hb[k] * [640, 512, 640, 512]
+        f.update("a", k / 25, (cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2))
+    p = f.predict("a", [0.2, 0.4])
+    np.testing.assert_allclose(p.t_s, 12 / 25 + np.array([0.2, 0.4]))
+    row_mean = mean[0, [4, 9]].double().numpy() * [640, 512, 640, 512]
+    centre = (p.boxes_xyxy_px[:, :2] + p.boxes_xyxy_px[:, 2:]) / 2
+    np.testing.assert_allclose(centre, row_mean[:, :2], atol=1e-2)
+    # scored on another root (real FRED, 1280×720 at 30 Hz): rolled out at its label times, in its pixels
+    out = tmp_path / "fred.json"
+    assert main(["evaluate", str(run), "--data", str(real_root), "--json", str(out)]) == 0
+    got = json.loads(out.read_text())["0.4"]
+    from dronecast.residual.train import load_model, predict
+
+    fred = DataSource(real_root).load(load_model(run)[0].config, "test", 0.4)
+    assert fred.windows.future_boxes.shape[1] == 12 and got["linear"]["windows"] == len(fred.windows)
+    want = metrics_reference(predict(load_model(run)[0], fred).double().numpy(), fred.windows.future_boxes)
+    assert got["linear"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-6)
+    assert "cv_kalman" in got and "nll_center" not in got["linear"]  # a point forecast there
+
+
+def test_short_runs_of_an_imported_dataset_are_skipped_and_counted(tmp_path):
+    """A target out of view ends its track: routine in a tracking dataset, an error in FRED's labels."""
+    long = "".join(f"{k + 1},1,{10 + k},20,30,40\n" for k in range(40))
+    short = "".join(f"{k + 1},2,{100 + k},50,10,10\n" for k in range(5))
+    src = _mot(tmp_path / "mot", long + short)
+    import_mot(src, tmp_path / "root", fps=30, size_px=(320, 240))
+    windows, report = split_windows(tmp_path / "root", "train-all")
+    assert len(windows) == 40 - 37 + 1 and set(windows.track.tolist()) == {1}
+    assert len(report.short_tracks) == 1
+    (tmp_path / "root" / "dronecast_root.json").unlink()  # the same files read as a FRED root
+    with pytest.raises(DronecastError, match="too short for any window"):
+        split_windows(tmp_path / "root", "train-all")

@@ -321,9 +321,11 @@ def cmd_train(args: argparse.Namespace) -> None:
     from dronecast.evaluation import horizon_steps
     from dronecast.stages import train_row
 
-    config = TrainConfig(epochs=args.epochs, horizon_steps=horizon_steps(args.horizon), seed=args.seed)
-    json_out = args.out / "test_metrics.json"
-    best, results = train_row(args.out, args.model, args.horizon, _train_source(args), args.kalman_params, config,
+    source = _train_source(args)
+    config = TrainConfig(epochs=args.epochs, horizon_steps=horizon_steps(args.horizon, source.frame), seed=args.seed)
+    # a root without a test part (an imported dataset whose test annotations are kept apart) trains all the same
+    json_out = args.out / "test_metrics.json" if _has_test_part(source) else None
+    best, results = train_row(args.out, args.model, args.horizon, source, args.kalman_params, config,
                               args.subset, device=args.device, resume=args.resume, force=args.force,
                               test_json=json_out)
     if int(os.environ.get("RANK", "0")) != 0:
@@ -331,8 +333,20 @@ def cmd_train(args: argparse.Namespace) -> None:
     if "ade_center_px" not in best:
         raise DronecastError("no epoch gave a finite train-eval loss, so no checkpoint was kept", args.out)
     print(f"best epoch {best['epoch']}: train-eval ADE_C {best['ade_center_px']:.2f} px")
+    if results is None:
+        print("the root's test list is empty: no test metrics (score another root with 'dronecast evaluate')")
+        return
     print(f"\ntest split ({next(iter(results.values()))['windows']} windows), beside the baselines:\n")
     _print_results({f"{args.horizon:g}": results}, json_out)
+
+
+def _has_test_part(source) -> bool:
+    """Whether the training data has test recordings to score a finished run on."""
+    if source.data is None:  # prepared parts: their test part was prepared with them
+        return True
+    from dronecast.fred.layout import read_split_list
+
+    return bool(read_split_list(source.data, source.split.split, "test"))
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
@@ -340,7 +354,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     from dronecast.stages import run_horizon_s, test_run
 
     horizon = run_horizon_s(load_model(args.run)[1])
-    results = test_run(args.run, args.split, args.subset, args.json, force=args.force)
+    results = test_run(args.run, args.split, args.subset, args.json, force=args.force, data_root=args.data)
     _print_results({f"{horizon:g}": results}, args.json)
 
 
@@ -598,6 +612,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", choices=PARTS,
                    help="part to evaluate on, with the run's own split configuration (default test)")
     p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
+    p.add_argument("--data", type=Path,
+                   help="score the run on another root's part instead (another dataset, sensor or label rate: "
+                        "the row's forecasts as points, the baselines calibrated on that root's train-eval)")
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     _add_file_force_arg(p)
     p.set_defaults(func=cmd_evaluate)

@@ -62,7 +62,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.online import filter_forecast_windows, filter_noise
 from dronecast.filters.params import KalmanParams, load_kalman_params
@@ -199,7 +199,7 @@ class Forecaster:
     @classmethod
     def from_row(cls, row, config: StreamConfig = StreamConfig()) -> Forecaster:
         """A forecaster over a loaded :class:`~dronecast.residual.scale.TrainedRow`."""
-        out = cls("cv", row.kalman, config)
+        out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
         return out
@@ -442,11 +442,12 @@ class Forecaster:
 
     def _trained(self, boxes, t_rel, lead, anchor_s):
         row = self.row
-        steps = np.rint(lead / LABEL_PERIOD_S).astype(np.int64)
+        period_s = row.frame.label_period_s
+        steps = np.rint(lead / period_s).astype(np.int64)
         if (steps < 1).any() or (steps > row.horizon_steps).any():
             raise DronecastError(f"{self.method} forecasts 1 to {row.horizon_steps} label periods after the last "
                                  f"box; asked for up to {lead.max():.3f} s")
-        grid = np.arange(1, row.horizon_steps + 1) * LABEL_PERIOD_S
+        grid = np.arange(1, row.horizon_steps + 1) * period_s
         f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
         future = np.broadcast_to(grid, (len(boxes), len(grid)))

@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from dronecast.configs import FitConfig, TrainConfig
-from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
+from dronecast.constants import FRAME_PERIOD_US
+from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.realism import compare_markdown, motion_statistics
@@ -59,7 +60,7 @@ from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.scale import UNCERTAINTY_FILE, fit_run_uncertainty, has_uncertainty, predict_distribution
-from dronecast.residual.train import load_model, rank_device, train_model
+from dronecast.residual.train import load_model, rank_device, run_frame, train_model
 from dronecast.uncertainty import fit_calibration
 from dronecast.windows import SplitConfig, Windows, recording_windows
 
@@ -74,9 +75,15 @@ class DataSource:
     prepared: Path | None = None
     split: SplitConfig = field(default_factory=SplitConfig)
 
+    @property
+    def frame(self) -> Frame:
+        """The sensor and label rate of the windows: the root's (prepared parts: FRED's)."""
+        return Root.open(self.data).frame if self.data else FRED_FRAME
+
     def load(self, model: ResidualConfig, part: str, horizon_s: float, subset: Path | None = None) -> ForecastData:
         """One part's windows (and the model's event inputs), within ``subset`` when given."""
-        return load_split(model, part, horizon_steps(horizon_s), self.data, self.prepared, self.split, subset)
+        return load_split(model, part, horizon_steps(horizon_s, self.frame), self.data, self.prepared, self.split,
+                          subset)
 
     def as_dict(self) -> dict:
         return {"data": str(self.data) if self.data else None,
@@ -172,7 +179,7 @@ def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizon
     Returns the metrics without the curves."""
     calibrations = {}
     if held_out is not None:
-        steps = max(horizon_steps(h) for h in horizons_s)
+        steps = max(horizon_steps(h, windows.frame) for h in horizons_s)
         forecasters, calibrations = calibrate_forecasters(forecasters, held_out, steps)
     results = evaluate(forecasters, windows, horizons_s)
     curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
@@ -228,26 +235,47 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
 
 def run_horizon_s(desc: dict) -> float:
     """The horizon (s) a run was trained for, from its ``run.json``."""
-    return round(desc["train"]["horizon_steps"] * LABEL_PERIOD_S, 1)
+    return round(desc["train"]["horizon_steps"] * run_frame(desc).label_period_s, 1)
 
 
 def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
-             device: str = "cpu", command: str = "evaluate", force: bool = False) -> dict[str, dict]:
+             device: str = "cpu", command: str = "evaluate", force: bool = False,
+             data_root: Path | None = None) -> dict[str, dict]:
     """A trained run's best checkpoint beside the baselines (with the run's filter parameters) on the
     same windows of ``part``; returns ``{method: metrics}`` at the run's horizon, written to
     ``json_out`` (as :func:`score` does) as ``command``'s output. The run's uncertainty is its own
     calibrated one; on the test part the baselines' is calibrated on the run's train-eval windows,
-    elsewhere it is the filters' raw spread."""
+    elsewhere it is the filters' raw spread.
+
+    ``data_root``: score the run on another root instead (its ``part``, at that root's sensor and
+    label rate, the horizon in seconds): the row rolls out at that root's label times and its
+    forecasts are scored as points (its learned spread belongs to its own label grid); the
+    baselines are calibrated on that root's train-eval part."""
     inputs = run_inputs(run) + ((subset,) if subset else ())
     if json_out is not None:  # refused before the scoring, not after (the calibration only on the test part)
         check_output_files(results_files(Path(json_out))[:3 if part == "test" else 2], command, force, inputs)
     model, desc = load_model(run)
     horizon = run_horizon_s(desc)
-    source = DataSource.from_dict(desc["source"])
+    source = DataSource.from_dict(desc["source"]) if data_root is None else DataSource(Path(data_root))
+    if data_root is not None and model.reconstructs_history and source.frame != run_frame(desc):
+        raise DronecastError(f"{model.config.name} forecasts a fixed number of label steps; it cannot be scored at "
+                             "another label rate", data_root)
     data = source.load(model.config, part, horizon, subset)
-    forecasters = {model.config.name: predict_distribution(run, data, device)}
+    if data_root is None:
+        forecasters = {model.config.name: predict_distribution(run, data, device)}
+    else:
+        from dronecast.residual.train import predict
+
+        forecasters = {model.config.name: predict(model, data, device)}
     forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
-    held_out = source.load(model.config, "train-eval", horizon).windows if part == "test" else None
+    held_out = None
+    if part == "test":
+        try:
+            held_out = source.load(model.config, "train-eval", horizon).windows
+        except DronecastError:
+            if data_root is None:
+                raise
+            # another root without a train-eval part (e.g. test recordings only): the filters' own spread
     return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs)[f"{horizon:g}"]
 
 

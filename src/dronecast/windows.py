@@ -220,14 +220,17 @@ def annotation_windows(
 
 
 def _window_sources(folders: dict[int, Path], config: WindowConfig, skip_bad_lines: bool,
-                    frame: Frame = FRED_FRAME) -> tuple[list[_WindowSource], WindowReport]:
-    """Each recording's window source; one annotation file parsed at a time."""
+                    frame: Frame = FRED_FRAME, skip_short_tracks: bool | None = None
+                    ) -> tuple[list[_WindowSource], WindowReport]:
+    """Each recording's window source; one annotation file parsed at a time. Short tracks are
+    skipped (and counted) with ``skip_short_tracks``, by default when bad lines are."""
+    skip_short_tracks = skip_bad_lines if skip_short_tracks is None else skip_short_tracks
     sources = []
     report = WindowReport()
     for rec, folder in folders.items():
         ann = read_coordinates(Path(folder) / "coordinates.txt", skip_bad_lines, frame.sensor_px)
         report.skipped_lines.update(ann.skipped)
-        source, short = _window_source(ann, rec, config, skip_bad_lines, frame)
+        source, short = _window_source(ann, rec, config, skip_short_tracks, frame)
         del ann  # only the source is kept
         report.short_tracks.extend(short)
         sources.append(source)
@@ -294,7 +297,10 @@ def split_windows(
         why = (" (a 20 % folder holdout of a one-recording train list is empty: train-eval needs at least two train "
                "recordings)" if part == "train-eval" else "")
         raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root.path)
-    sources, report = _window_sources(folders, windows, config.skip_bad_lines, root.frame)
+    # an imported dataset's tracks end wherever the target was not visible: its short runs are routine,
+    # skipped and counted; in FRED a track too short for any window is a labelling error
+    sources, report = _window_sources(folders, windows, config.skip_bad_lines, root.frame,
+                                      config.skip_bad_lines or root.description is not None)
     count = sum(len(s) for s in sources)
     if count == 0:
         raise DronecastError(f"the {part} part of the {config.split} split has no windows: its {len(folders)} "

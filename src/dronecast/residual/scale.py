@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
 from dronecast.filters.params import KalmanParams
 from dronecast.filters.predictive import kalman_forecast_std
@@ -144,7 +145,7 @@ def fit_scale_head(model: nn.Module, kalman: KalmanParams, train: ForecastData, 
     head.load_state_dict(best_state)
     with torch.no_grad():
         hb, ht, mean, base, true = ev.take(slice(None))
-        calibration = fit_calibration(mean, true, head(hb, ht, mean, base))
+        calibration = fit_calibration(mean, true, head(hb, ht, mean, base), frame=held.windows.frame)
     return head, calibration, {"config": asdict(config), "epochs": history, "best_epoch": best["epoch"]}
 
 
@@ -203,16 +204,17 @@ class TrainedRow:
     kalman: KalmanParams
     horizon_steps: int
     device: str = "cpu"
+    frame: Frame = FRED_FRAME  # the sensor and label rate it was trained at
 
     @classmethod
     def load(cls, run_dir: str | Path, device: str = "cpu") -> TrainedRow:
-        from dronecast.residual.train import load_model
+        from dronecast.residual.train import load_model, run_frame
 
         model, desc = load_model(run_dir)
         head, calibration = load_scale_head(run_dir)
         model.to(device).eval()
         return cls(model, head.to(device).eval(), calibration, KalmanParams(model="cv", **desc["kalman"]),
-                   int(desc["train"]["horizon_steps"]), device)
+                   int(desc["train"]["horizon_steps"]), device, run_frame(desc))
 
     @property
     def image(self) -> str | None:

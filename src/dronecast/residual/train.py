@@ -29,7 +29,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from dronecast.configs import TrainConfig
-from dronecast.constants import LABEL_PERIOD_S
+from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
 from dronecast.evaluation import summarize
 from dronecast.filters.params import KalmanParams
@@ -111,15 +111,26 @@ def predict(model: ResidualForecaster, data: ForecastData, device: str = "cpu", 
 
 
 def evaluate_model(model: ResidualForecaster, data: ForecastData, device: str = "cpu") -> dict[str, float]:
-    """Smooth-L1 loss and the forecast metrics of ``model`` on ``data``."""
+    """Smooth-L1 loss and the forecast metrics (px of the windows' sensor) of ``model`` on ``data``."""
     pred = predict(model, data, device)
     true = torch.from_numpy(data.windows.future_boxes).float()
-    return {"loss": float(torch.nn.functional.smooth_l1_loss(pred, true))} | summarize(pred.double(), true.double())
+    return {"loss": float(torch.nn.functional.smooth_l1_loss(pred, true))} | summarize(
+        pred.double(), true.double(), data.windows.frame.sensor_px)
 
 
-def run_description(model_config: ResidualConfig, kalman: KalmanParams, config: TrainConfig, source: dict) -> dict:
+def run_description(model_config: ResidualConfig, kalman: KalmanParams, config: TrainConfig, source: dict,
+                    frame: Frame = FRED_FRAME) -> dict:
+    """``run.json``: what a run is (model, its CV filter, training settings, data) and the sensor and
+    label rate of the windows it was trained on."""
     return {"version": RUN_VERSION, "model": model_config.as_dict(), "kalman": kalman.values(),
-            "train": asdict(config), "source": source}
+            "train": asdict(config), "source": source,
+            "frame": {"sensor_px": list(frame.sensor_px), "label_period_s": frame.label_period_s}}
+
+
+def run_frame(desc: dict) -> Frame:
+    """The sensor and label rate a run was trained at (runs from before the field: FRED's)."""
+    f = desc.get("frame")
+    return FRED_FRAME if f is None else Frame(tuple(int(v) for v in f["sensor_px"]), float(f["label_period_s"]))
 
 
 def read_run_description(run_dir: str | Path) -> dict:
@@ -137,6 +148,7 @@ def read_run_description(run_dir: str | Path) -> dict:
         ResidualConfig(**desc["model"])
         KalmanParams(model="cv", **desc["kalman"])
         TrainConfig(**desc["train"])
+        run_frame(desc)
         if not isinstance(desc["source"], dict):
             raise TypeError("source is not an object")
     except DronecastError as exc:
@@ -184,8 +196,10 @@ def train_model(
     if len(train_data) == 0 or len(eval_data) == 0:
         raise DronecastError(f"nothing to {'train on' if len(train_data) == 0 else 'choose a checkpoint on'}: "
                              f"{len(train_data)} train and {len(eval_data)} train-eval windows")
+    if train_data.windows.frame != eval_data.windows.frame:
+        raise DronecastError("train and train-eval windows come from roots with different sensors or label rates")
     rank, world, device = _distributed(device)
-    desc = run_description(model_config, kalman, config, source or {})
+    desc = run_description(model_config, kalman, config, source or {}, train_data.windows.frame)
     args = (run_dir, model_config, kalman, train_data, eval_data, config, resume, device, progress, rank, world)
     if rank != 0:  # rank 0 checks and sets up the folder; the others wait for its word
         status, detail = _from_rank0(world)
@@ -263,7 +277,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         if rank == 0:
             _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
     trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    label = f"{model_config.name} {config.horizon_steps * LABEL_PERIOD_S:.1f} s"
+    label = f"{model_config.name} {config.horizon_steps * train_data.windows.frame.label_period_s:.1f} s"
     if start_epoch == 0 and config.untrained_candidate and rank == 0:
         # the untrained model is the CV filter itself (zero-initialized head): a candidate like any epoch,
         # so that training that only hurts on the held-out recordings falls back to the filter
