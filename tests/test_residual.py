@@ -126,8 +126,9 @@ def test_training_improves_over_the_filter_and_resume_matches(root, tmp_path):
         assert not (tmp_path / d / "last.pt").exists()
         assert json.loads((tmp_path / d / "finished.json").read_text()) == full
     assert train_model(tmp_path / "b", cfg, FRED_PAPER_CV, train, held, config, resume=True, progress=False) == full
-    # the best checkpoint is the epoch (0 = untrained) with the lowest held-out loss
-    assert full["loss"] == min(x["eval_loss"] for x in lines)
+    # the best checkpoint is the epoch (0 = untrained) with the lowest held-out J = FDE_C + 0.25 ADE_C − 100 mIoU
+    j = [x["eval_fde_center_px"] + 0.25 * x["eval_ade_center_px"] - 100 * x["eval_miou"] for x in lines]
+    assert full["epoch"] == int(np.argmin(j)) and full["j"] == pytest.approx(min(j), rel=1e-12)
     from dronecast.residual.train import evaluate_model
     assert lines[0]["eval_loss"] == evaluate_model(ResidualForecaster(cfg, FRED_PAPER_CV), held)["loss"]
 
@@ -322,3 +323,13 @@ def test_mirror_batch_flips_the_chosen_windows_only():
     twice = mirror_batch(out, np.array([True, False]))
     assert all(torch.allclose(twice[k], batch[k]) for k in batch)
     assert torch.equal(batch["history_boxes"], boxes)  # the input batch is left as it was
+
+
+def test_box_loss_is_smooth_l1_in_the_sensors_pixels():
+    from dronecast.datasets.root import Frame
+    from dronecast.residual.train import box_loss
+
+    true = torch.zeros(1, 1, 4)
+    pred = torch.tensor([[[0.5 / 640, 3 / 512, -2 / 640, 0.0]]])  # 0.5, 3, 2 and 0 px off
+    expected = (0.5 * 0.5**2 + (3 - 0.5) + (2 - 0.5) + 0.0) / 4  # squared below 1 px, absolute above
+    assert float(box_loss(pred, true, Frame((640, 512), 0.04))) == pytest.approx(expected, rel=1e-6)

@@ -20,6 +20,7 @@ from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX, Frame
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
+from dronecast.filters.objective import ADE_WEIGHT, IOU_WEIGHT
 from dronecast.filters.params import KalmanParams
 from dronecast.uncertainty import LEVELS, SCORES, Calibration, fit_calibration, interval_scores, reliability_counts
 from dronecast.windows import Windows
@@ -88,8 +89,13 @@ def summarize(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int]
 def kalman_objective(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
                      ) -> torch.Tensor:
     """The paper's tuning objective J = FDE_C + 0.25·ADE_C − 100·mIoU (px)."""
-    m = forecast_metrics(pred, true, sensor_px)
-    return m["fde_center_px"] + 0.25 * m["ade_center_px"] - 100.0 * m["miou"]
+    return objective_j(forecast_metrics(pred, true, sensor_px))
+
+
+def objective_j(metrics: dict):
+    """J = FDE_C + 0.25·ADE_C − 100·mIoU of a metrics dict (floats or tensors): the filters' tuning
+    objective, and what a trained row's checkpoint is chosen on."""
+    return metrics["fde_center_px"] + ADE_WEIGHT * metrics["ade_center_px"] - IOU_WEIGHT * metrics["miou"]
 
 # history [N,S,4], history times [N,S], future times [N,T] → boxes [N,T,4], or (boxes, std [N,T,4])
 # for a probabilistic forecaster (dronecast.uncertainty: NaN std where a channel has none)

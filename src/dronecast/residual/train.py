@@ -1,6 +1,9 @@
 """Training a residual forecaster (paper's protocol): AdamW (lr 1e-3, weight decay 1e-4), batch 128,
 Smooth-L1 on the future boxes, gradient clipping at norm 10, seeded; evaluated on train-eval after
-every epoch, the best checkpoint kept. Beyond the paper, and off at ``--scale paper``: inputs
+every epoch, the best checkpoint kept: the one with the lowest train-eval J = FDE_C + 0.25 ADE_C −
+100 mIoU (px), the paper's own tuning objective, built from the quantities Table 1 reports (the
+loss, a robust error of all four box channels, kept epoch 0 on small train-evals where every
+trained epoch had the lower ADE_C and J). Beyond the paper, and off at ``--scale paper``: inputs
 standardized on the training windows, left-right mirroring, and the untrained model (the CV filter)
 as the "epoch 0" candidate.
 
@@ -31,14 +34,14 @@ from tqdm import tqdm
 from dronecast.configs import TrainConfig
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
-from dronecast.evaluation import summarize
+from dronecast.evaluation import objective_j, summarize
 from dronecast.filters.params import KalmanParams
 from dronecast.outputs import output_folder, read_json, write_json
 from dronecast.residual.data import ForecastData, batches
 from dronecast.residual.model import SEQUENCE_VARIANTS, ResidualConfig, ResidualForecaster
 from dronecast.residual.sequence import PAST_WEIGHT, SequenceForecaster
 
-RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints
+RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints (the frame in run.json is optional)
 OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json", "scale.pt*",
          "uncertainty.json*")
 FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
@@ -111,11 +114,23 @@ def predict(model: ResidualForecaster, data: ForecastData, device: str = "cpu", 
 
 
 def evaluate_model(model: ResidualForecaster, data: ForecastData, device: str = "cpu") -> dict[str, float]:
-    """Smooth-L1 loss and the forecast metrics (px of the windows' sensor) of ``model`` on ``data``."""
+    """Smooth-L1 loss, J and the forecast metrics (px of the windows' sensor) of ``model`` on ``data``."""
     pred = predict(model, data, device)
     true = torch.from_numpy(data.windows.future_boxes).float()
-    return {"loss": float(torch.nn.functional.smooth_l1_loss(pred, true))} | summarize(
-        pred.double(), true.double(), data.windows.frame.sensor_px)
+    metrics = summarize(pred.double(), true.double(), data.windows.frame.sensor_px)
+    return {"loss": float(box_loss(pred, true, data.windows.frame)), "j": objective_j(metrics)} | metrics
+
+
+def box_loss(pred: torch.Tensor, true: torch.Tensor, frame: Frame) -> torch.Tensor:
+    """The paper's Smooth-L1 on the future boxes [...,4], in pixels of ``frame``'s sensor. Its switch
+    from squared to absolute error sits at 1: on boxes normalized by the frame every error lies far
+    below that, and the loss was a plain squared error ruled by the few windows where the target or
+    the camera jumps (Anti-UAV410: the median centre error at 0.4 s went from 1.5 px under CV to
+    5.9 px, and mIoU from 0.59 to 0.46, while the mean fell). In pixels it is the robust loss it is
+    meant to be."""
+    w, h = frame.sensor_px
+    scale = pred.new_tensor([w, h, w, h])
+    return torch.nn.functional.smooth_l1_loss(pred * scale, true * scale)
 
 
 def run_description(model_config: ResidualConfig, kalman: KalmanParams, config: TrainConfig, source: dict,
@@ -262,7 +277,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         model.fit_input_scaling(*(torch.from_numpy(a).float() for a in (w.history_boxes, w.history_t_s,
                                                                          w.future_boxes)))
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    start_epoch, best = 0, {"loss": float("inf"), "epoch": -1}
+    start_epoch, best = 0, {"loss": float("inf"), "j": float("inf"), "epoch": -1}
     if resume and (run_dir / "last.pt").is_file():
         last = run_dir / "last.pt"
         state = load_checkpoint(last, device, keys=("model", "optimizer", "epoch", "best"))
@@ -286,7 +301,8 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         _atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
         with open(run_dir / "metrics.jsonl", "w") as f:  # a fresh start: lines of a run killed in epoch 1 go
             f.write(json.dumps({"epoch": 0} | {f"eval_{k}": v for k, v in metrics.items()}) + "\n")
-    loss_fn = torch.nn.SmoothL1Loss()
+    frame = train_data.windows.frame
+    loss_fn = lambda p, t: box_loss(p, t, frame)  # noqa: E731
     for epoch in range(start_epoch, config.epochs):
         model.train()
         t0, seen, total = time.perf_counter(), 0, 0.0
@@ -322,7 +338,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         record = {"epoch": epoch + 1, "train_loss": total / max(seen, 1),
                   "train_windows_per_s": seen * world / (time.perf_counter() - t0)} | \
                  {f"eval_{k}": v for k, v in metrics.items()}
-        if metrics["loss"] < best["loss"]:
+        if metrics["j"] < best.get("j", float("inf")):  # the checkpoint with the lowest train-eval J
             best = metrics | {"epoch": epoch + 1}
             _atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
         # the metrics line before the checkpoint: a kill in between redoes the epoch, and resuming
