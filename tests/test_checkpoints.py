@@ -129,3 +129,13 @@ def test_the_real_checkpoints_still_load(run_copy):
     ft = (torch.arange(1, 13)).float()[None].expand(3, -1) / 30
     mean, std = row.forecast(hb, ht, ft)
     assert mean.shape == std.shape == (3, 12, 4) and bool((std > 0).all())
+
+
+def test_a_run_from_before_runs_recorded_their_frame_still_resumes(run_copy):
+    """run.json without "frame" (FRED's 30 Hz and 1280×720, as every run then was) is the same run."""
+    root, run = run_copy
+    desc = json.loads((run / "run.json").read_text())
+    assert desc.pop("frame") == {"sensor_px": [1280, 720], "label_period_s": 0.033333}
+    (run / "run.json").write_text(json.dumps(desc))
+    assert main(["train", "--data", str(root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
+                 "--out", str(run), "--resume"]) == 0

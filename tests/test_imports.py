@@ -145,6 +145,8 @@ def test_import_refuses_a_foreign_folder_and_bad_arguments(anti_uav_src, tmp_pat
     assert len(err) == 2 and "--fps" in err[1]
     with pytest.raises(DronecastError, match="source folder not found"):
         import_anti_uav(tmp_path / "absent", tmp_path / "y")
+    with pytest.raises(DronecastError, match="not whole label periods"):  # 0.4 s is 9.6 frames at 24 fps
+        import_mot(_mot(tmp_path / "m24", "1,1,1,1,5,5\n"), tmp_path / "z", fps=24, size_px=(64, 64))
 
 
 def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, real_root, tmp_path, capsys):
@@ -190,6 +192,19 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     want = metrics_reference(predict(load_model(run)[0], fred).double().numpy(), fred.windows.future_boxes)
     assert got["linear"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-6)
     assert "cv_kalman" in got and "nll_center" not in got["linear"]  # a point forecast there
+    # exported on the run's own 25 Hz grid: the graph equals the row's forecasts there
+    assert main(["export", str(run), "--format", "torchscript", "--out", str(tmp_path / "x")]) == 0
+    described = json.loads((tmp_path / "x" / "linear-0.4.torchscript.pt.json").read_text())
+    assert "0.040000 s" in described["inputs"]["history_boxes"] and "640" in described["normalized"]
+    row = TrainedRow.load(run)
+    hb = torch.from_numpy(data.windows.history_boxes[:5]).float()
+    ht = torch.from_numpy(data.windows.history_t_s[:5]).float()
+    ft = torch.from_numpy(data.windows.future_t_s[:5]).float()
+    with torch.no_grad():
+        got = torch.jit.load(str(tmp_path / "x" / "linear-0.4.torchscript.pt"))(hb)
+    want = row.forecast(hb, ht, ft)
+    np.testing.assert_allclose(got[0].numpy() * 640, want[0].numpy() * 640, atol=1e-2)
+    np.testing.assert_allclose(got[1].numpy() * 640, want[1].numpy() * 640, atol=1e-2)
 
 
 def test_short_runs_of_an_imported_dataset_are_skipped_and_counted(tmp_path):
@@ -204,3 +219,15 @@ def test_short_runs_of_an_imported_dataset_are_skipped_and_counted(tmp_path):
     (tmp_path / "root" / "dronecast_root.json").unlink()  # the same files read as a FRED root
     with pytest.raises(DronecastError, match="too short for any window"):
         split_windows(tmp_path / "root", "train-all")
+
+
+
+def test_saved_windows_load_without_pickle_and_tables_name_the_sensor(anti_uav_root, tmp_path, capsys):
+    out = tmp_path / "w.npz"
+    assert main(["windows", "--data", str(anti_uav_root), "--split", "train-eval", "--out", str(out)]) == 0
+    saved = np.load(out)  # allow_pickle=False: plain arrays only
+    assert saved["future_boxes"].shape[1:] == (20, 4) and saved["sensor_px"].tolist() == [640, 512]
+    assert float(saved["label_period_s"]) == pytest.approx(0.04)
+    capsys.readouterr()
+    assert main(["baselines", "--data", str(anti_uav_root), "--split", "train-eval"]) == 0
+    assert "ADE/FDE in px at 640×512" in capsys.readouterr().out

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from dronecast.configs import FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
-from dronecast.datasets.root import Root
+from dronecast.datasets.root import FRED_SENSOR_PX, Root
 from dronecast.errors import DronecastError
 from dronecast.filters.params import PRESETS, load_kalman_params
 from dronecast.windows import SplitConfig
@@ -160,10 +160,10 @@ def _print_report(report) -> None:
         print(text, file=sys.stderr)
 
 
-def _print_results(results: dict, json_out: Path | None) -> None:
+def _print_results(results: dict, json_out: Path | None, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> None:
     from dronecast.report.tables import table1_markdown, uncertainty_markdown
 
-    print(table1_markdown(results))
+    print(table1_markdown(results, sensor_px))
     if any("nll_center" in m for by_method in results.values() for m in by_method.values()):
         print(uncertainty_markdown(results))
     if json_out:
@@ -200,7 +200,7 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     if args.rpm:
         forecasters["rpm_kalman"] = rpm_forecasts(args.data, windows, kalman["rpm"], held_out=held_out)
     results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs)
-    _print_results(results, args.json)
+    _print_results(results, args.json, windows.frame.sensor_px)
     if note:
         print(f"dronecast: {note}", file=sys.stderr)
     _print_report(report)
@@ -273,7 +273,8 @@ def cmd_windows(args: argparse.Namespace) -> None:
 
         def write_arrays(tmp: Path) -> None:
             with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
-                np.savez(f, **vars(windows))
+                np.savez(f, **windows.arrays(), sensor_px=np.array(windows.frame.sensor_px),
+                         label_period_s=np.array(windows.frame.label_period_s))
 
         write_output_files({args.out: write_arrays}, "windows", args.force)
         print(f"windows written to {args.out}")
@@ -337,7 +338,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         print("the root's test list is empty: no test metrics (score another root with 'dronecast evaluate')")
         return
     print(f"\ntest split ({next(iter(results.values()))['windows']} windows), beside the baselines:\n")
-    _print_results({f"{args.horizon:g}": results}, json_out)
+    _print_results({f"{args.horizon:g}": results}, json_out, source.frame.sensor_px)
 
 
 def _has_test_part(source) -> bool:
@@ -350,12 +351,14 @@ def _has_test_part(source) -> bool:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from dronecast.residual.train import load_model
+    from dronecast.residual.train import load_model, run_frame
     from dronecast.stages import run_horizon_s, test_run
 
-    horizon = run_horizon_s(load_model(args.run)[1])
+    desc = load_model(args.run)[1]
+    horizon = run_horizon_s(desc)
     results = test_run(args.run, args.split, args.subset, args.json, force=args.force, data_root=args.data)
-    _print_results({f"{horizon:g}": results}, args.json)
+    sensor = Root.open(args.data) if args.data else None
+    _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px)
 
 
 def cmd_export(args: argparse.Namespace) -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S
+from dronecast.constants import HISTORY_BOXES
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import channel_gains, channel_recursion
 from dronecast.filters.predictive import kalman_forecast_std
@@ -33,21 +33,23 @@ FORMATS = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
 
 
 class ExportableRow(nn.Module):
-    """:class:`TrainedRow` on FRED's label grid with the grid's constants folded in (float32)."""
+    """:class:`TrainedRow` on its own label grid (the run's frame: FRED's 30 Hz, or an imported root's
+    rate) with the grid's constants folded in (float32)."""
 
     def __init__(self, row: TrainedRow, history_boxes: int = HISTORY_BOXES):
         super().__init__()
         self.model, self.head, self.image = row.model.cpu().eval(), row.head.cpu().eval(), row.image
         steps = row.horizon_steps
-        history_t = (torch.arange(history_boxes, dtype=torch.float64) - (history_boxes - 1)) * LABEL_PERIOD_S
-        future_t = torch.arange(1, steps + 1, dtype=torch.float64) * LABEL_PERIOD_S
+        period_s = row.frame.label_period_s
+        history_t = (torch.arange(history_boxes, dtype=torch.float64) - (history_boxes - 1)) * period_s
+        future_t = torch.arange(1, steps + 1, dtype=torch.float64) * period_s
         self.register_buffer("history_t_s", history_t.float()[None])
         self.register_buffer("future_t_s", future_t.float()[None])
         self.register_buffer("step_s", history_t.diff().float()[None])
         self.register_buffer("gains", channel_gains(history_t.diff()[None], row.kalman.log_std(), "cv").float())
         self.register_buffer("cv_std", kalman_forecast_std(history_t[None], future_t[None], row.kalman).float())
         self.register_buffer("temperature", torch.from_numpy(row.calibration.temperature[:steps]).float()[None])
-        self.register_buffer("floor", std_floor(torch.zeros(1)).float())
+        self.register_buffer("floor", std_floor(torch.zeros(1), row.frame.sensor_px).float())
 
     def forward(self, history_boxes: torch.Tensor, image: torch.Tensor | None = None):
         b = history_boxes.shape[0]
@@ -80,7 +82,8 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     row = TrainedRow.load(run)
     module = ExportableRow(row).eval()
     out = Path(out)
-    name = f"{row.model.config.name}-{row.horizon_steps * LABEL_PERIOD_S:.1f}{FORMATS[fmt]}"
+    period_s, (width, height) = row.frame.label_period_s, row.frame.sensor_px
+    name = f"{row.model.config.name}-{row.horizon_steps * period_s:.1f}{FORMATS[fmt]}"
     path = out / name if out.is_dir() or not out.suffix else out
     described = path.with_name(path.name + ".json")
     check_output_files([path, described], "export", force, run_inputs(Path(run)))  # before the export's work
@@ -96,13 +99,14 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     write_output_files({path: lambda tmp: graph.save(str(tmp)), described: json_file({
         "row": row.model.config.name, "format": fmt, "inputs": {
             "history_boxes": f"[B,{HISTORY_BOXES},4] float32: normalized (cx, cy, w, h) of the last {HISTORY_BOXES} "
-                             f"boxes, one label period ({LABEL_PERIOD_S:.6f} s) apart, oldest first",
+                             f"boxes, one label period ({period_s:.6f} s) apart, oldest first",
             **({"image": f"[B,3,64,64] float32 in [0, 1]: the {row.image} cutout at the last box"}
                if row.image else {})},
         "outputs": {"boxes": f"[B,{row.horizon_steps},4] float32: normalized (cx, cy, w, h) 1..{row.horizon_steps} "
                              "label periods after the last box",
                     "std": "[B,T,4] float32: calibrated standard deviation of each channel (Gaussian)"},
-        "normalized": "x / 1280, y / 720 (FRED's sensor)"})}, "export", force, run_inputs(Path(run)))
+        "normalized": f"x / {width}, y / {height} (the sensor the row was trained on)"})}, "export", force,
+        run_inputs(Path(run)))
     return path
 
 

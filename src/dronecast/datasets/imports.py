@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.datasets.root import ROOT_FILE, ROOT_FORMAT
+from dronecast.constants import HORIZONS_S
+from dronecast.datasets.root import ROOT_FILE, ROOT_FORMAT, Frame
 from dronecast.errors import DronecastError
 
 PARTS = {"train": "train_split.txt", "val": "train_eval_split.txt", "test": "test_split.txt"}
@@ -143,6 +144,14 @@ def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, se
     if not all(isinstance(v, int) and v > 0 for v in sensor_px):
         raise DronecastError(f"the sensor size must be two positive integers (px), got {sensor_px}")
     width, height = sensor_px
+    frame = Frame((int(width), int(height)), 1.0 / fps)
+    for horizon_s in HORIZONS_S:  # every command builds 0.4 / 0.8 s windows: they must be whole label periods
+        try:
+            frame.horizon_steps(horizon_s)
+        except DronecastError:
+            raise DronecastError(f"at --fps {fps:g} the horizons {' and '.join(map(str, HORIZONS_S))} s are not whole "
+                                 "label periods, which every command's windows need (e.g. 20, 25, 30, 50 or 60 fps)"
+                                 ) from None
     order = sorted(sequences, key=lambda s: (list(PARTS).index(s.part), s.name))
     with output_folder(out, "import", OWNED, force, signature=ROOT_FILE):
         names, lists = {}, {part: [] for part in PARTS}

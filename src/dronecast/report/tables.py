@@ -49,8 +49,9 @@ def _metric_cells(m: dict) -> list[str]:
             f"{m['miou']:.3f}"]
 
 
-def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
-    """One row per method: (ADE/FDE)_BB, (ADE/FDE)_C and mIoU per horizon, in px."""
+def table1_markdown(results: dict[str, dict[str, dict]],
+                    sensor_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)) -> str:
+    """One row per method: (ADE/FDE)_BB, (ADE/FDE)_C and mIoU per horizon, in px of ``sensor_px``."""
     horizons = sorted(results, key=float)
     head = ["Method", "Inputs"]
     for h in horizons:
@@ -65,7 +66,7 @@ def table1_markdown(results: dict[str, dict[str, dict]]) -> str:
             cells += _metric_cells(results[h][method])
         lines.append("| " + " | ".join(cells) + " |")
     n = results[horizons[0]][methods[0]]["windows"]
-    return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at {SENSOR_WIDTH_PX}×{SENSOR_HEIGHT_PX}.\n"
+    return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at {sensor_px[0]}×{sensor_px[1]}.\n"
 
 
 UNCERTAINTY_COLUMNS = (("nll_center", "NLL_C", "{:.2f}"), ("cover50_center", "50 % C", "{:.1%}"),

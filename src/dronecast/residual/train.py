@@ -254,6 +254,8 @@ def _setup_run(run_dir: Path, desc: dict, resume: bool) -> dict | None:
     desc_path = run_dir / "run.json"
     if desc_path.is_file():
         old = read_json(desc_path)
+        if isinstance(old, dict) and "frame" not in old:  # written before runs recorded their frame: FRED's
+            old = old | {"frame": desc["frame"]} if run_frame(desc) == FRED_FRAME else old
         if old != desc:
             raise DronecastError("this run folder holds a run with another configuration; choose a new --out",
                                  desc_path)
@@ -289,6 +291,8 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         load_weights(model, state["model"], last)
         load_weights(optimizer, state["optimizer"], last)
         start_epoch, best = state["epoch"] + 1, state["best"]
+        if "j" not in best and "miou" in best:  # resume state from before checkpoints were chosen on J
+            best["j"] = objective_j(best)
         if rank == 0:
             _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
     trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
