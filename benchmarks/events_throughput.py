@@ -23,8 +23,8 @@ import h5py
 import numba
 import numpy as np
 
-from dronecast.fred.ecf import decode_chunks
-from dronecast.fred.evt3 import decode_evt3, encode_evt3
+from dronecast.datasets.fred.ecf import decode_chunks
+from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.inputs.cstr import cstr_cutouts
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.synth.write import SynthConfig, write_synthetic_fred

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from dronecast.online import Forecaster
+from dronecast.deploy.online import Forecaster
 
 TRACK_COUNTS = (1, 100, 10_000)
 TARGET_US = 20.0

@@ -13,6 +13,7 @@ The fit is timed on synthetic FRED windows with two threads.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,14 +23,16 @@ import numpy as np
 import torch
 
 from dronecast.configs import FitConfig
+from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.filters.fit import fit_kalman_noise
 from dronecast.filters.kalman import filter_history, forecast_states, kalman_forecast
-from dronecast.filters.oracle import filter_history_full, forecast_full
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.fred.annotations import read_coordinates
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import Windows, annotation_windows, split_windows
 from timing import median_time
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the 8×8 textbook filter, a test reference
+from kalman_oracle import filter_history_full, forecast_full
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
 CHUNK = 32_768

@@ -22,15 +22,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dronecast.datasets.fred.events import RecordingEvents
+from dronecast.datasets.fred.layout import find_recordings
+from dronecast.deploy.online import Forecaster
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.fred.events import RecordingEvents
-from dronecast.fred.layout import find_recordings
-from dronecast.online import Forecaster
+from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.scale import ScaleHead, TrainedRow
-from dronecast.residual.train import build_forecaster
+from dronecast.residual.run import TrainedRow, build_forecaster
+from dronecast.residual.scale import ScaleHead
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
-from dronecast.uncertainty import Calibration
 
 HORIZONS_S = (0.4, 0.8)
 STEPS_24 = 24

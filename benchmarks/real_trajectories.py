@@ -20,14 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.configs import TrainConfig
-from dronecast.evaluation import baseline_forecasters, calibrate_forecasters, evaluate
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.evaluation.protocol import baseline_forecasters, calibrate_forecasters, evaluate
 from dronecast.filters.params import PRESETS
-from dronecast.fred.annotations import read_coordinates
 from dronecast.report.tables import table1_markdown, uncertainty_markdown
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.scale import fit_run_uncertainty, predict_distribution
-from dronecast.residual.train import train_model
+from dronecast.residual.run import predict_distribution
+from dronecast.residual.train import fit_run_uncertainty, train_model
 from dronecast.windows import annotation_windows
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"

@@ -18,9 +18,9 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from dronecast.fred.annotations import read_coordinates
-from dronecast.fred.events import read_recording_events
-from dronecast.fred.layout import find_recordings
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.datasets.fred.events import read_recording_events
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.inputs.rpm import estimate_rpm, window_rpm
 from dronecast.synth.truth import read_rotor_rpm
 from dronecast.synth.write import SynthConfig, write_synthetic_fred

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.fred.annotations import read_coordinates
-from dronecast.fred.layout import find_recordings, split_recordings, validation_holdout
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.datasets.fred.layout import find_recordings, split_recordings, validation_holdout
 from dronecast.windows import SplitConfig, recording_windows, split_windows
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"

@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
 from dronecast.errors import DronecastError
-from dronecast.fred.annotations import read_coordinates, segment_tracks
 
 
 def test_reads_real_integer_style(sample):

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dronecast.datasets.fred.events import read_hdf5_events
+from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.errors import DronecastError
-from dronecast.fred.events import read_hdf5_events
-from dronecast.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 
 
@@ -101,7 +101,7 @@ def _cli(*args):
 
 
 def test_bom_is_accepted_and_off_frame_boxes_are_bad_lines(real_root):
-    from dronecast.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.annotations import read_coordinates
 
     path = real_root / "132" / "coordinates.txt"
     plain = read_coordinates(path)
@@ -124,7 +124,7 @@ def test_bom_is_accepted_and_off_frame_boxes_are_bad_lines(real_root):
 def test_annotation_parser_memory_stays_near_the_file_size(tmp_path):
     import tracemalloc
 
-    from dronecast.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.annotations import read_coordinates
 
     n = 200_000
     t = np.arange(n) * 0.033333
@@ -144,7 +144,7 @@ def test_annotation_parser_memory_stays_near_the_file_size(tmp_path):
 
 
 def test_subset_keys_hold_track_ids_of_any_size():
-    from dronecast.diagnostics.subsets import _row_ids
+    from dronecast.subsets import _row_ids
 
     here = np.array([[0, 256, 1_000_000], [1, 0, 1_000_000], [0, 0, 1_000_000], [3, 70_000, 5]])
     wanted = np.array([[0, 256, 1_000_000]])
@@ -259,7 +259,7 @@ def test_fuzz_prepare_on_mutated_headers_indexes_and_data(tiny_root, tmp_path_fa
 
 
 def test_tiny_empty_and_non_finite_event_arrays(tmp_path):
-    from dronecast.fred.events import read_npz_events
+    from dronecast.datasets.fred.events import read_npz_events
 
     path = tmp_path / "output_events.npz"
     np.savez(path, data=np.array([[700, 300, 1, 5_000], [12, 600, 0, 6_000]]))  # 2 rows: FRED's x, y, p, t

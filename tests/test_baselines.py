@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from dronecast.cli import main
-from dronecast.evaluation import baseline_forecasters, evaluate
+from dronecast.evaluation.protocol import baseline_forecasters, evaluate
 from dronecast.filters.params import PRESETS
-from dronecast.uncertainty import SCORES
+from dronecast.metrics.uncertainty import SCORES
 from dronecast.windows import split_windows
 from reference import kalman_forecast_reference, last_four_reference, metrics_reference, reference_windows
 

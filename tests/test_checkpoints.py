@@ -54,7 +54,7 @@ def _one_line_error(capsys, code: int, *names: str) -> str:
 
 @pytest.mark.parametrize("name", ["best.pt", "scale.pt"])
 def test_a_crafted_pickle_never_runs(run_copy, tmp_path, capsys, name):
-    from dronecast.residual.scale import TrainedRow
+    from dronecast.residual.run import TrainedRow
 
     _, run = run_copy
     planted = tmp_path / "planted"
@@ -120,7 +120,7 @@ def test_hand_edited_run_description(run_copy, capsys, edit):
 
 def test_the_real_checkpoints_still_load(run_copy):
     """The protection refuses nothing dronecast writes: the finished run forecasts."""
-    from dronecast.residual.scale import TrainedRow
+    from dronecast.residual.run import TrainedRow
 
     _, run = run_copy
     row = TrainedRow.load(run)

@@ -99,7 +99,7 @@ def test_windows_command_saves_arrays(real_root, tmp_path):
 
 def test_reproduce_writes_the_report(tmp_path):
     """Every stage of reproduce on tiny synthetic data, box-only rows (event rows: see test_residual)."""
-    from dronecast.report.reproduce import reproduce
+    from dronecast.pipeline.reproduce import reproduce
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
     root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=5, duration_s=20.0, seed=2), workers=2)

@@ -158,7 +158,7 @@ def test_other_bad_devices_are_one_line(real_root, tmp_path, capsys, monkeypatch
 def test_folders_with_non_ascii_digit_names(real_root, tmp_path, capsys):
     """'²'.isdigit() is True but int('²') fails; int('١٣٢') is 132, which aliased recording 132.
     Neither is a recording folder; in a split list, either is a one-line error naming the line."""
-    from dronecast.fred.layout import find_recordings
+    from dronecast.datasets.fred.layout import find_recordings
 
     before = find_recordings(real_root)
     (real_root / "²").mkdir()
@@ -241,8 +241,8 @@ def short_run(tmp_path_factory):
 
 def test_show_a_run_trained_for_0_4_s(short_run, tmp_path, capsys):
     """It forecasts its own 12 steps (it said "asked for up to 0.800 s"); the CV filter still 24."""
-    from dronecast.fred.annotations import read_coordinates
-    from dronecast.fred.layout import find_recordings
+    from dronecast.datasets.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.layout import find_recordings
 
     root, run = short_run
     rec = min(find_recordings(root))

@@ -8,10 +8,10 @@ import h5py
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.events import parse_clock, read_recording_events
+from dronecast.datasets.fred.evt3 import INDEX_RECORD, encode_evt3, read_tmp_index
+from dronecast.datasets.fred.frames import frame_at, frames_on_label_clock, write_event_frame
 from dronecast.errors import DronecastError
-from dronecast.fred.events import parse_clock, read_recording_events
-from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3, read_tmp_index
-from dronecast.fred.frames import frame_at, frames_on_label_clock, write_event_frame
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.inputs.store import open_prepared
 from dronecast.synth.write import SynthConfig, write_synthetic_fred

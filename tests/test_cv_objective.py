@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from dronecast.evaluation import kalman_objective
 from dronecast.filters.kalman import forecast_states
 from dronecast.filters.objective import cv_forecast_objective
+from dronecast.metrics.accuracy import kalman_objective
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dronecast.errors import DronecastError
-from dronecast.fred.events import (
+from dronecast.datasets.fred.events import (
     RecordingEvents,
     read_evt3_events,
     read_npz_events,
     read_recording_events,
 )
-from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
+from dronecast.datasets.fred.evt3 import INDEX_RECORD, encode_evt3
+from dronecast.errors import DronecastError
 
 
 def _recording(tmp_path, shift=1_163_264, n=5000, seed=0):

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3, read_tmp_index
 from dronecast.errors import DronecastError
-from dronecast.fred.evt3 import decode_evt3, encode_evt3, read_tmp_index
 
 
 def reference_decode(path):
@@ -165,7 +165,7 @@ def test_ranges_from_any_resume_point_equal_the_whole_decode(sample, name):
     """A range read starts at an index record inside the stream, where the row, vector base and
     clock are unknown; on real sensor data, from arbitrary word positions, it must still return
     exactly the whole decode's events of the range (the whole decode equals the reference above)."""
-    from dronecast.fred.evt3 import INDEX_RECORD, _decode_words, _open_body, decode_evt3_range
+    from dronecast.datasets.fred.evt3 import INDEX_RECORD, _decode_words, _open_body, decode_evt3_range
 
     path = sample / "evt3" / name
     whole = decode_evt3(path)

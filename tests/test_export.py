@@ -13,12 +13,12 @@ import pytest
 import torch
 
 from dronecast.cli import main
-from dronecast.export import ExportableRow, _onnx
+from dronecast.deploy.export import ExportableRow, _onnx
 from dronecast.filters.params import FRED_PAPER_CV
+from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.scale import ScaleHead, TrainedRow
-from dronecast.residual.train import build_forecaster
-from dronecast.uncertainty import Calibration
+from dronecast.residual.run import TrainedRow, build_forecaster
+from dronecast.residual.scale import ScaleHead
 
 TOLERANCE_PX = 0.01  # float32 graph with the grid's constants folded in, against the float64-gain PyTorch path
 REPO = Path(__file__).resolve().parents[1]

@@ -36,7 +36,7 @@ def test_fit_lowers_validation_objective_from_a_poor_start(synth_windows, start)
 
 
 def test_fit_needs_two_tracks(sample):
-    from dronecast.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.annotations import read_coordinates
     from dronecast.windows import annotation_windows
 
     win, _ = annotation_windows(read_coordinates(sample / "recordings/0/coordinates.txt"), 0)

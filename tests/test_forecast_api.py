@@ -5,13 +5,13 @@ import doctest
 import numpy as np
 import pytest
 
-import dronecast.forecast
+import dronecast.deploy.forecast
+from dronecast.deploy.forecast import forecast_boxes
 from dronecast.errors import DronecastError
-from dronecast.forecast import forecast_boxes
 
 
 def test_docstring_example():
-    assert doctest.testmod(dronecast.forecast).failed == 0
+    assert doctest.testmod(dronecast.deploy.forecast).failed == 0
 
 
 def test_linear_motion_is_extrapolated():
@@ -48,7 +48,7 @@ def test_return_std_is_the_filters_spread_in_corner_pixels():
 
 
 def test_return_std_with_a_calibration(tmp_path):
-    from dronecast.uncertainty import Calibration
+    from dronecast.metrics.uncertainty import Calibration
 
     t = np.arange(13) / 30
     boxes = np.stack([600 + 90 * t, 350 + 0 * t, 640 + 90 * t, 380 + 0 * t], 1)

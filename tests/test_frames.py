@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from dronecast.datasets.fred.frames import frame_at, frame_clock_offset, read_event_frame, write_event_frame
 from dronecast.errors import DronecastError
-from dronecast.fred.frames import frame_at, frame_clock_offset, read_event_frame, write_event_frame
 from dronecast.inputs.cstr import CutoutConfig
 from dronecast.inputs.event_frames import event_frame_cutouts
 

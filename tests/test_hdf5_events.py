@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dronecast.datasets.fred.events import read_hdf5_events
 from dronecast.errors import DronecastError
-from dronecast.fred.events import read_hdf5_events
 
 FIXTURES = ["ecf_n1", "ecf_n16384", "ecf_n16385", "ecf_runs_edges", "ecf_xs_ps_packed", "ecf_big_t0"]
 

@@ -14,7 +14,7 @@ from dronecast.cli import main
 from dronecast.datasets.imports import import_anti_uav, import_mot
 from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
-from dronecast.evaluation import evaluate
+from dronecast.evaluation.protocol import evaluate
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.windows import SplitConfig, split_windows
 from reference import anti_uav_windows, last_four_reference, metrics_reference
@@ -153,8 +153,8 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     import json
 
     from dronecast import Forecaster
-    from dronecast.residual.scale import TrainedRow, predict_distribution
-    from dronecast.stages import DataSource
+    from dronecast.pipeline.stages import DataSource
+    from dronecast.residual.run import TrainedRow, predict_distribution
 
     run = tmp_path / "linear"
     assert main(["train", "--data", str(anti_uav_root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
@@ -185,7 +185,8 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     out = tmp_path / "fred.json"
     assert main(["evaluate", str(run), "--data", str(real_root), "--json", str(out)]) == 0
     got = json.loads(out.read_text())["0.4"]
-    from dronecast.residual.train import load_model, predict
+    from dronecast.residual.data import predict
+    from dronecast.residual.run import load_model
 
     fred = DataSource(real_root).load(load_model(run)[0].config, "test", 0.4)
     assert fred.windows.future_boxes.shape[1] == 12 and got["linear"]["windows"] == len(fred.windows)

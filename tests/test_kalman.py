@@ -5,11 +5,11 @@ import pytest
 import torch
 from filterpy.kalman import KalmanFilter
 
+from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.filters.kalman import filter_history, kalman_forecast
-from dronecast.filters.oracle import filter_history_full, forecast_full
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
-from dronecast.fred.annotations import read_coordinates
 from dronecast.windows import annotation_windows
+from kalman_oracle import filter_history_full, forecast_full
 from reference import kalman_forecast_reference
 
 PRESETS = [FRED_PAPER_CV, FRED_SAMPLE_CA]

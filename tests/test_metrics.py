@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from dronecast.evaluation import box_iou, forecast_metrics, kalman_objective, metric_curves, summarize
 from dronecast.filters.extrapolate import last_four_forecast
+from dronecast.metrics.accuracy import box_iou, forecast_metrics, kalman_objective, metric_curves, summarize
 from reference import last_four_reference, metrics_reference
 
 

@@ -3,13 +3,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.diagnostics.motion_prior import (
     fit_constant_acceleration,
     predictability,
     prior_features,
     window_predictability,
 )
-from dronecast.fred.annotations import read_coordinates
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import Windows, annotation_windows, split_windows
 

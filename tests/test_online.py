@@ -8,20 +8,20 @@ import numpy as np
 import pytest
 import torch
 
-import dronecast.online
+import dronecast.deploy.online
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA
 from dronecast.filters.predictive import kalman_forecast_std
-from dronecast.fred.annotations import read_coordinates
-from dronecast.online import Forecaster, StreamConfig
 from dronecast.windows import annotation_windows
 
 SCALE = np.array([1280, 720, 1280, 720], dtype=np.float64)
 
 
 def test_docstring_example():
-    assert doctest.testmod(dronecast.online).failed == 0
+    assert doctest.testmod(dronecast.deploy.online).failed == 0
 
 
 def _stream(f, ann, windows, horizons_of, events=None, frames=None):
@@ -118,9 +118,9 @@ def event_root(tmp_path_factory):
 
 def _test_stream(root, forecaster, windows, horizon_steps, with_events=False, with_frames=False):
     """Stream each test recording (boxes, and its events or event frames) through a new forecaster."""
-    from dronecast.fred.events import RecordingEvents
-    from dronecast.fred.frames import frames_on_label_clock
-    from dronecast.fred.layout import find_recordings
+    from dronecast.datasets.fred.events import RecordingEvents
+    from dronecast.datasets.fred.frames import frames_on_label_clock
+    from dronecast.datasets.fred.layout import find_recordings
 
     folders = find_recordings(root)
     got = {}
@@ -139,7 +139,7 @@ def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
     from dronecast.cli import main
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
-    from dronecast.residual.scale import predict_distribution
+    from dronecast.residual.run import predict_distribution
 
     run = tmp_path / "run"
     assert main(["train", "--data", str(event_root), "--model", "mlp", "--horizon", "0.4", "--epochs", "1",
@@ -160,10 +160,11 @@ def test_online_cutouts_equal_the_prepared_ones(event_root, tmp_path, image):
     """A CNN row whose head reads the image (random weights): online from the event stream (CSTR) or
     the event frames (EF) equals offline from ``dronecast prepare``'s stored cutouts."""
     from dronecast.cli import main
+    from dronecast.metrics.uncertainty import Calibration
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig, ResidualForecaster
-    from dronecast.residual.scale import ScaleHead, TrainedRow
-    from dronecast.uncertainty import Calibration
+    from dronecast.residual.run import TrainedRow
+    from dronecast.residual.scale import ScaleHead
 
     prepared = tmp_path / "prepared"
     assert main(["prepare", "--data", str(event_root), "--split", "test", "--out", str(prepared / "test"),

@@ -13,10 +13,10 @@ import pytest
 import torch
 
 from dronecast import forecast_boxes
+from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
+from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.errors import DronecastError
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.fred.annotations import read_coordinates, segment_tracks
-from dronecast.online import Forecaster, StreamConfig
 
 HORIZONS_S = [0.2, 0.4]
 STEP_S = 1 / 30
@@ -152,9 +152,10 @@ def test_a_far_future_box_leaves_other_tracks_and_the_drop_rule_alone():
 
 def _cnn_row(image: str):
     """A CNN row whose head reads the image (random weights, the last layer scaled up)."""
+    from dronecast.metrics.uncertainty import Calibration
     from dronecast.residual.model import ResidualConfig, ResidualForecaster
-    from dronecast.residual.scale import ScaleHead, TrainedRow
-    from dronecast.uncertainty import Calibration
+    from dronecast.residual.run import TrainedRow
+    from dronecast.residual.scale import ScaleHead
 
     torch.manual_seed(0)
     model = ResidualForecaster(ResidualConfig.from_name(f"cnn-{image}"), FRED_PAPER_CV)

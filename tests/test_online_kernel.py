@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.filters.incremental import filter_forecast_windows
 from dronecast.filters.kalman import kalman_forecast
-from dronecast.filters.online import filter_forecast_windows
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA
 from dronecast.filters.predictive import kalman_forecast_std
 from test_kalman import _random_windows, _real

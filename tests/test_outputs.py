@@ -134,7 +134,7 @@ def test_a_second_prepare_into_the_same_folder_is_refused(synth_root, tmp_path):
 def test_truncated_run_and_store_files_are_one_line_errors(synth_root, tmp_path):
     from dronecast.inputs.prepare import PrepareConfig, prepare
     from dronecast.inputs.store import open_prepared
-    from dronecast.residual.train import load_model
+    from dronecast.residual.run import load_model
 
     prepare(synth_root, tmp_path / "p", PrepareConfig(part="test", inputs=("cstr",)), workers=1, progress=False)
     manifest = tmp_path / "p" / "manifest.json"
@@ -166,7 +166,7 @@ def test_force_removes_nothing_while_another_writer_holds_the_lock(tmp_path):
 
 
 def test_a_failed_reproduce_leaves_its_folder_usable(synth_root, tmp_path):
-    from dronecast.report.reproduce import reproduce
+    from dronecast.pipeline.reproduce import reproduce
 
     with pytest.raises(DronecastError, match="not found"):
         reproduce(tmp_path / "typo", tmp_path / "r", "demo", progress=False)
@@ -174,7 +174,7 @@ def test_a_failed_reproduce_leaves_its_folder_usable(synth_root, tmp_path):
 
 
 def test_utf8_error_names_its_own_line(tmp_path):
-    from dronecast.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.annotations import read_coordinates
 
     lines = [f"{k * 0.033333:.6f}: 10.0, 20.0, 30.0, 40.0\n".encode() for k in range(3000)]
     lines[1500] = b"50.000000: 10.0, 20.0, 30.0, \xff40.0\n"

@@ -59,7 +59,7 @@ def trained_run(root, tmp_path_factory):
 
 
 def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written(root, tmp_path, monkeypatch):
-    import dronecast.stages as stages
+    import dronecast.pipeline.stages as stages
 
     run = tmp_path / "run"
     seen = {}
@@ -93,13 +93,9 @@ def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written
 def test_a_failed_scale_head_write_keeps_the_previous_one(trained_run, root, monkeypatch):
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
-    from dronecast.residual.scale import (
-        SCALE_FILE,
-        UNCERTAINTY_FILE,
-        ScaleConfig,
-        fit_run_uncertainty,
-        load_scale_head,
-    )
+    from dronecast.residual.run import SCALE_FILE, UNCERTAINTY_FILE, load_scale_head
+    from dronecast.residual.scale import ScaleConfig
+    from dronecast.residual.train import fit_run_uncertainty
     from dronecast.windows import SplitConfig
 
     before = {name: (trained_run / name).read_bytes() for name in (SCALE_FILE, UNCERTAINTY_FILE)}
@@ -121,8 +117,8 @@ def test_a_failed_scale_head_write_keeps_the_previous_one(trained_run, root, mon
 
 def test_baselines_results_are_one_set_a_kill_leaves_old_or_refused(root, tmp_path, monkeypatch, capsys):
     import dronecast.outputs as outputs
-    from dronecast.forecast import forecast_boxes
-    from dronecast.uncertainty import load_calibration
+    from dronecast.deploy.forecast import forecast_boxes
+    from dronecast.metrics.uncertainty import load_calibration
 
     out = tmp_path / "b.json"
     names = ("b.json", "b_curves.json", "b_calibration.json")
@@ -266,9 +262,9 @@ def test_a_recording_in_both_parts_is_one_line_naming_the_split_file(sample, tmp
 
 def _validation_j(windows, params, steps=24):
     """J of ``params`` on the fit's held-out tracks, computed here from the windows."""
-    from dronecast.evaluation import kalman_objective
     from dronecast.filters.fit import track_holdout
     from dronecast.filters.kalman import kalman_forecast
+    from dronecast.metrics.accuracy import kalman_objective
 
     _, val = track_holdout(windows, 0.2, 0)
     w = windows.take(val).horizon(steps)

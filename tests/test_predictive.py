@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from dronecast.filters.oracle import filter_full, forecast_covariance_full
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA
 from dronecast.filters.predictive import kalman_forecast_std
+from kalman_oracle import filter_full, forecast_covariance_full
 from test_kalman import _random_windows, _real
 
 

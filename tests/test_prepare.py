@@ -6,9 +6,9 @@ import shutil
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.events import read_recording_events
+from dronecast.datasets.fred.layout import read_split_list
 from dronecast.errors import DronecastError
-from dronecast.fred.events import read_recording_events
-from dronecast.fred.layout import read_split_list
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.inputs.store import open_prepared
@@ -87,7 +87,7 @@ def test_recording_without_events_is_reported(root, tmp_path, capsys):
     np.testing.assert_array_equal(batch["image"].numpy(), data.inputs["cstr"][kept] / np.float32(255))
     assert f"skipping {int((~kept).sum())} of {len(kept)} windows" in capsys.readouterr().err
     # a subset drawn from the annotations (it names windows of that recording too) selects the rest
-    from dronecast.diagnostics.subsets import save_subset
+    from dronecast.subsets import save_subset
     from dronecast.windows import split_windows
 
     every, _ = split_windows(copy, "train-all")
@@ -120,7 +120,7 @@ def test_stale_store_is_refused(root, tmp_path):
 def test_prepare_memory_does_not_grow_with_the_recording(tmp_path):
     """One recording's shard is computed a block of anchors at a time and written as it goes: the
     peak memory of a 160 s recording is that of a 20 s one, and far below its decoded events."""
-    from dronecast.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.annotations import read_coordinates
     from dronecast.inputs.prepare import _prepare_recording
     from dronecast.windows import annotation_windows
 

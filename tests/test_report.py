@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from dronecast.fred.layout import dataset_label
+from dronecast.datasets.fred.layout import dataset_label
+from dronecast.pipeline.reproduce import distinct_examples
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
-from dronecast.report.reproduce import distinct_examples
 from dronecast.report.tables import relative_change, relative_markdown
 from dronecast.windows import Windows
 
@@ -107,7 +107,7 @@ def test_dataset_label(tmp_path):
 
 
 def test_progress_estimates_training_left_per_row():
-    from dronecast.report.reproduce import _Progress
+    from dronecast.pipeline.reproduce import _Progress
 
     bar = _Progress(False, [("linear", "l1"), ("linear", "l2"), ("cnn-ef", "c1"), ("cnn-ef", "c2"), ("mlp", "m1")])
     bar.trained("linear", "l1", 2.0)

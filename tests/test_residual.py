@@ -20,7 +20,8 @@ from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.train import load_model, train_model
+from dronecast.residual.run import load_model
+from dronecast.residual.train import train_model
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig
 
@@ -285,7 +286,7 @@ def test_rank_device_follows_local_rank():
 
 
 def test_table1_runner_writes_tables_and_caches(root, tmp_path):
-    from dronecast.report.table1 import run_table1, scaled
+    from dronecast.pipeline.table1 import run_table1, scaled
 
     config = scaled("small", rows=("linear", "mlp"), epochs=1)
     results = run_table1(root, tmp_path / "t1", config, workers=1, progress=False)

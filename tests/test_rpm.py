@@ -78,8 +78,8 @@ def test_estimate_against_synthetic_ground_truth(tmp_path):
     """On synthetic FRED, which knows every rotor's RPM: the box's estimate is within 0.1 ms bins
     of a rotor's blade-pass period. With 5 ms periods a bin is 2 %: the median error to the nearest
     rotor is below that, and to the mean of the four within 5 %."""
-    from dronecast.fred.annotations import read_coordinates
-    from dronecast.fred.events import read_recording_events
+    from dronecast.datasets.fred.annotations import read_coordinates
+    from dronecast.datasets.fred.events import read_recording_events
     from dronecast.synth.truth import read_rotor_rpm
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 

@@ -10,10 +10,11 @@ import torch
 
 from dronecast.configs import TrainConfig
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.residual.data import ForecastData
+from dronecast.residual.data import ForecastData, predict
 from dronecast.residual.model import ResidualConfig
+from dronecast.residual.run import build_forecaster, load_model
 from dronecast.residual.sequence import SequenceForecaster
-from dronecast.residual.train import build_forecaster, load_model, predict, train_model
+from dronecast.residual.train import train_model
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig, split_windows
 
@@ -59,7 +60,7 @@ def test_names_and_inputs():
 def test_short_training_beats_last_four_and_reloads(parts, name, tmp_path):
     """Twelve epochs on 2,425 synthetic windows: better than the last-four extrapolator on unseen test
     recordings (0.8 s), with the future + ½ history loss; the saved run reloads to the same forecasts."""
-    from dronecast.evaluation import baseline_forecasters, evaluate
+    from dronecast.evaluation.protocol import baseline_forecasters, evaluate
 
     run = tmp_path / "run"
     best = train_model(run, ResidualConfig.from_name(name), FRED_PAPER_CV, ForecastData(parts["train"]),

@@ -8,8 +8,8 @@ import pytest
 from PIL import Image
 
 from dronecast.cli import main
-from dronecast.fred.annotations import read_coordinates
-from dronecast.fred.layout import find_recordings
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.datasets.fred.layout import find_recordings
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import pytest
 from dronecast import forecast_boxes
 from dronecast.cli import main
 from dronecast.errors import DronecastError
-from dronecast.uncertainty import Calibration, load_calibration
+from dronecast.metrics.uncertainty import Calibration, load_calibration
 
 REPO_README = __import__("pathlib").Path(__file__).resolve().parents[1] / "README.md"
 

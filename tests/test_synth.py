@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dronecast.fred.annotations import read_coordinates
-from dronecast.fred.layout import read_split_list
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.datasets.fred.layout import read_split_list
 from dronecast.synth.flight import FlightConfig, simulate_flights
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import WindowConfig

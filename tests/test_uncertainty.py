@@ -11,8 +11,8 @@ import torch
 
 from dronecast.cli import main
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
-from dronecast.evaluation import evaluate
-from dronecast.uncertainty import Calibration, fit_calibration, gaussian_crps, interval_scores
+from dronecast.evaluation.protocol import evaluate
+from dronecast.metrics.uncertainty import Calibration, fit_calibration, gaussian_crps, interval_scores
 from dronecast.windows import split_windows
 
 PX = torch.tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=torch.float64)
@@ -145,8 +145,7 @@ def test_scale_head_starts_at_the_cv_spread_and_learns(synth_root):
 
 
 def test_trained_run_has_a_calibrated_uncertainty(synth_root, tmp_path, capsys):
-    from dronecast.residual.scale import UNCERTAINTY_FILE, predict_distribution
-    from dronecast.residual.train import run_finished
+    from dronecast.residual.run import UNCERTAINTY_FILE, predict_distribution, run_finished
 
     run = tmp_path / "run"
     assert main(["train", "--data", str(synth_root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",

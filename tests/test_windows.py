@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.errors import DronecastError
-from dronecast.fred.annotations import read_coordinates
 from dronecast.windows import SplitConfig, annotation_windows, cap_windows, split_windows
 from reference import reference_windows
 
@@ -81,7 +81,7 @@ def test_capped_split_builds_only_the_drawn_windows(tmp_path):
     within 8× the annotation files: it used to build every window (1.5 kB each) before drawing."""
     import tracemalloc
 
-    from dronecast.fred.layout import find_recordings
+    from dronecast.datasets.fred.layout import find_recordings
     from dronecast.windows import recording_windows
 
     root = _long_annotations(tmp_path / "fred")

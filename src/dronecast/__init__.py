@@ -14,21 +14,21 @@ from __future__ import annotations
 import importlib
 
 _SOURCES = {
-    "dronecast.evaluation": ("baseline_forecasters", "evaluate", "forecast_metrics", "horizon_steps", "metric_curves",
-                             "summarize"),
+    "dronecast.evaluation.protocol": ("baseline_forecasters", "evaluate"),
+    "dronecast.metrics.accuracy": ("forecast_metrics", "metric_curves", "summarize"),
     "dronecast.configs": ("FitConfig", "SensorConfig", "TrainConfig"),
     "dronecast.constants": ("HORIZONS_S", "LABEL_PERIOD_S", "SENSOR_HEIGHT_PX", "SENSOR_WIDTH_PX"),
     "dronecast.errors": ("DronecastError",),
     "dronecast.filters.extrapolate": ("last_four_forecast",),
     "dronecast.filters.fit": ("fit_kalman_noise",),
-    "dronecast.forecast": ("forecast_boxes",),
-    "dronecast.fred.annotations": ("Annotations", "read_coordinates", "segment_tracks"),
+    "dronecast.deploy.forecast": ("forecast_boxes",),
+    "dronecast.datasets.fred.annotations": ("Annotations", "read_coordinates", "segment_tracks"),
     "dronecast.inputs.rpm": ("RPMConfig", "estimate_rpm"),
-    "dronecast.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
+    "dronecast.datasets.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
     "dronecast.filters.kalman": ("filter_history", "forecast_states", "kalman_forecast"),
     "dronecast.filters.predictive": ("kalman_forecast_std",),
-    "dronecast.uncertainty": ("Calibration", "fit_calibration", "interval_scores"),
-    "dronecast.online": ("Forecaster", "StreamConfig"),
+    "dronecast.metrics.uncertainty": ("Calibration", "fit_calibration", "interval_scores"),
+    "dronecast.deploy.online": ("Forecaster", "StreamConfig"),
     "dronecast.filters.params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
     "dronecast.windows": ("SplitConfig", "WindowConfig", "Windows", "annotation_windows", "split_windows"),
 }

@@ -123,7 +123,7 @@ def _split_config(args: argparse.Namespace) -> SplitConfig:
 
 
 def _clock(args: argparse.Namespace):
-    from dronecast.fred.events import parse_clock
+    from dronecast.datasets.fred.events import parse_clock
 
     return parse_clock(args.clock)
 
@@ -176,13 +176,13 @@ def _file_inputs(kalman_params: str) -> tuple[Path, ...]:
 
 
 def cmd_baselines(args: argparse.Namespace) -> None:
-    from dronecast.evaluation import baseline_forecasters, horizon_steps
+    from dronecast.evaluation.protocol import baseline_forecasters
     from dronecast.outputs import check_output_files
-    from dronecast.stages import results_files, score
+    from dronecast.pipeline.stages import results_files, score
 
     frame = Root.open(args.data).frame  # horizons become steps at the root's label rate
     for h in args.horizons:
-        horizon_steps(h, frame)
+        frame.horizon_steps(h)
     inputs = _file_inputs(args.kalman_params)
     if args.json:  # refused now, not after the scoring (the calibration is written for the test part only)
         check_output_files(results_files(args.json)[:3 if args.split == "test" else 2], "baselines", args.force,
@@ -191,7 +191,7 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     kalman = load_kalman_params(args.kalman_params)
     forecasters = baseline_forecasters(kalman)
     if args.rpm:
-        from dronecast.stages import rpm_forecasts
+        from dronecast.pipeline.stages import rpm_forecasts
 
         if "rpm" not in kalman:
             raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
@@ -219,10 +219,9 @@ def _calibration_windows(args: argparse.Namespace):
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
-    from dronecast.evaluation import horizon_steps
-    from dronecast.stages import fit_filters
+    from dronecast.pipeline.stages import fit_filters
 
-    config = FitConfig(horizon_steps=horizon_steps(args.horizon, Root.open(args.data).frame), max_steps=args.steps,
+    config = FitConfig(horizon_steps=Root.open(args.data).frame.horizon_steps(args.horizon), max_steps=args.steps,
                        learning_rate=args.lr, seed=args.seed)
     windows, report = _windows(args, "train")
     meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
@@ -302,7 +301,7 @@ def _train_source(args: argparse.Namespace):
     from dataclasses import replace
 
     from dronecast.inputs.store import open_prepared
-    from dronecast.stages import DataSource
+    from dronecast.pipeline.stages import DataSource
 
     if args.prepared is None:
         split = replace(_split_config(args), train_cap=SPLIT_DEFAULTS.train_cap if args.train_cap is None
@@ -319,11 +318,10 @@ def _train_source(args: argparse.Namespace):
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    from dronecast.evaluation import horizon_steps
-    from dronecast.stages import train_row
+    from dronecast.pipeline.stages import train_row
 
     source = _train_source(args)
-    config = TrainConfig(epochs=args.epochs, horizon_steps=horizon_steps(args.horizon, source.frame), seed=args.seed)
+    config = TrainConfig(epochs=args.epochs, horizon_steps=source.frame.horizon_steps(args.horizon), seed=args.seed)
     # a root without a test part (an imported dataset whose test annotations are kept apart) trains all the same
     json_out = args.out / "test_metrics.json" if _has_test_part(source) else None
     best, results = train_row(args.out, args.model, args.horizon, source, args.kalman_params, config,
@@ -345,14 +343,14 @@ def _has_test_part(source) -> bool:
     """Whether the training data has test recordings to score a finished run on."""
     if source.data is None:  # prepared parts: their test part was prepared with them
         return True
-    from dronecast.fred.layout import read_split_list
+    from dronecast.datasets.fred.layout import read_split_list
 
     return bool(read_split_list(source.data, source.split.split, "test"))
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from dronecast.residual.train import load_model, run_frame
-    from dronecast.stages import run_horizon_s, test_run
+    from dronecast.pipeline.stages import run_horizon_s, test_run
+    from dronecast.residual.run import load_model, run_frame
 
     desc = load_model(args.run)[1]
     horizon = run_horizon_s(desc)
@@ -362,16 +360,16 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> None:
-    from dronecast.export import export_run
+    from dronecast.deploy.export import export_run
 
     path = export_run(args.run, args.out or args.run, args.format, force=args.force)
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
 
 def cmd_show(args: argparse.Namespace) -> None:
-    from dronecast.fred.layout import find_recordings
-    from dronecast.online import Forecaster
-    from dronecast.show import replay, replay_summary_line, show
+    from dronecast.datasets.fred.layout import find_recordings
+    from dronecast.deploy.online import Forecaster
+    from dronecast.deploy.show import replay, replay_summary_line, show
 
     folders = find_recordings(args.data)
     if args.recording not in folders:
@@ -394,7 +392,7 @@ def cmd_show(args: argparse.Namespace) -> None:
 def cmd_table1(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
-    from dronecast.report.table1 import run_table1, scaled
+    from dronecast.pipeline.table1 import run_table1, scaled
     from dronecast.report.tables import table1_markdown
 
     scale = scaled(args.scale)  # its caps, rows and epochs unless given
@@ -411,7 +409,7 @@ def cmd_table1(args: argparse.Namespace) -> None:
 def cmd_decorrelate(args: argparse.Namespace) -> None:
     from dronecast.diagnostics.decorrelate import DecorrelationConfig
     from dronecast.outputs import output_folder
-    from dronecast.stages import decorrelate
+    from dronecast.pipeline.stages import decorrelate
 
     config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     windows, report = _windows(args)
@@ -427,11 +425,11 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
 
 
 def cmd_analyze(args: argparse.Namespace) -> None:
-    from dronecast.diagnostics.subsets import subset_mask
-    from dronecast.fred.layout import dataset_label
+    from dronecast.datasets.fred.layout import dataset_label
     from dronecast.outputs import output_folder
+    from dronecast.pipeline.stages import analyze
     from dronecast.report.tables import table2_markdown
-    from dronecast.stages import analyze
+    from dronecast.subsets import subset_mask
 
     subsets = {}
     if args.subsets is not None:
@@ -451,10 +449,10 @@ def cmd_analyze(args: argparse.Namespace) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> None:
+    from dronecast.datasets.fred.layout import find_recordings
     from dronecast.diagnostics.realism import compare_markdown
-    from dronecast.fred.layout import find_recordings
     from dronecast.outputs import output_folder
-    from dronecast.stages import compare
+    from dronecast.pipeline.stages import compare
 
     roots = {}
     for text in args.roots:
@@ -473,7 +471,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> None:
-    from dronecast.report.reproduce import reproduce
+    from dronecast.pipeline.reproduce import reproduce
 
     report = reproduce(args.data, args.out, args.scale, args.device, args.workers, clock=_clock(args), force=args.force)
     print(f"report written to {report}")
@@ -482,7 +480,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 def cmd_demo(args: argparse.Namespace) -> None:
     from dronecast.datasets.root import SYNTHETIC_MARKER
     from dronecast.outputs import output_folder
-    from dronecast.report.reproduce import reproduce
+    from dronecast.pipeline.reproduce import reproduce
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
     with output_folder(args.out, "demo", ("synthetic-fred", "reproduction"), args.force,

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.constants import HISTORY_BOXES
+from dronecast.datasets.fred.annotations import Annotations, read_coordinates, segment_tracks
+from dronecast.datasets.fred.layout import split_recordings, train_eval_recordings, validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.errors import DronecastError
-from dronecast.fred.annotations import Annotations, read_coordinates, segment_tracks
-from dronecast.fred.layout import split_recordings, train_eval_recordings, validation_holdout
 
 
 @dataclass(frozen=True)

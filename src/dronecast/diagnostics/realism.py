@@ -18,7 +18,7 @@ import numpy as np
 
 from dronecast.constants import FRAME_PERIOD_US, HORIZONS_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features, quadratic_fit
-from dronecast.evaluation import baseline_forecasters, evaluate
+from dronecast.evaluation.protocol import baseline_forecasters, evaluate
 from dronecast.filters.params import KalmanParams
 from dronecast.windows import Windows
 

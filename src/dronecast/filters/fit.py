@@ -18,10 +18,10 @@ from tqdm import tqdm
 
 from dronecast.configs import FitConfig
 from dronecast.errors import DronecastError
-from dronecast.evaluation import kalman_objective
 from dronecast.filters.kalman import filter_history, kalman_forecast
 from dronecast.filters.objective import cv_forecast_objective
 from dronecast.filters.params import KalmanParams
+from dronecast.metrics.accuracy import kalman_objective
 from dronecast.windows import Windows
 
 # Adam's first steps from a poor start can raise the validation J for a while before it falls (from

@@ -11,7 +11,7 @@ and gains depend only on the Δt sequence, not on the boxes. This module therefo
   might bind are re-run through the exact channel recursion;
 - :func:`kalman_forecast`: filter and roll forward; without gradients, CV windows on one time grid
   take a fused numba kernel doing the same per window in one pass;
-- :mod:`dronecast.filters.oracle`: the textbook 8×8 / 12×12 batched filter, kept as the test oracle.
+- :mod:`kalman_oracle`: the textbook 8×8 / 12×12 batched filter, kept as the test oracle.
 
 The torch functions are batched and differentiable in the noise parameters.
 """

@@ -4,7 +4,7 @@ J = FDE_C + 0.25·ADE_C − 100·mIoU of the CV forecast b_k = clamp(p + v·t_k,
 window and step, a centre error and an IoU. In torch that is dozens of passes over [N,T,4]
 tensors (forward and backward); here it is one numba loop that returns J and dJ/d(state), so
 that fitting on 160k windows takes seconds per hundred steps. The torch expression in
-:mod:`dronecast.evaluation` is the reference it is tested against. IoU is scale-invariant per
+:mod:`dronecast.metrics.accuracy` is the reference it is tested against. IoU is scale-invariant per
 axis, so it is computed in normalized units.
 """
 
@@ -17,9 +17,7 @@ import numpy as np
 import torch
 
 from dronecast.datasets.root import FRED_SENSOR_PX
-
-ADE_WEIGHT = 0.25
-IOU_WEIGHT = 100.0
+from dronecast.metrics.accuracy import ADE_WEIGHT, IOU_WEIGHT
 
 
 @numba.njit(cache=True, fastmath=False)

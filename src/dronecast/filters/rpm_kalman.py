@@ -124,8 +124,8 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
     Adam on J over the windows, early stopping on held-out tracks). ``rpm`` [N,S]: history RPM of
     the windows for the modulated filter, None for the plain one. Returns (params, fit metadata)."""
     from dronecast.configs import FitConfig
-    from dronecast.evaluation import kalman_objective
     from dronecast.filters.fit import minimize_objective, track_holdout
+    from dronecast.metrics.accuracy import kalman_objective
 
     config = config or FitConfig()
     if len(windows) == 0:

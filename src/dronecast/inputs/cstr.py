@@ -22,8 +22,8 @@ import numba
 import numpy as np
 
 from dronecast.constants import CSTR_WINDOW_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.fred.evt3 import check_sensor_geometry
 from dronecast.errors import DronecastError
-from dronecast.fred.evt3 import check_sensor_geometry
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Event-frame cutouts (SPEC §5): the FRED event frame at the anchor (the latest one whose events
 all lie at or before t0, whichever end of its accumulation its name marks: see
-:func:`dronecast.fred.frames.frame_at`), as three channels [negative, either, positive] (binary),
+:func:`dronecast.datasets.fred.frames.frame_at`), as three channels [negative, either, positive] (binary),
 halved to 640×360 by 2×2 means and cut to 64×64 around the final history box, zero outside the frame."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.fred.frames import frame_at, read_event_frame
+from dronecast.datasets.fred.frames import frame_at, read_event_frame
 from dronecast.inputs.cstr import CutoutConfig, cutout_origin
 
 

@@ -31,10 +31,10 @@ import numpy as np
 from tqdm import tqdm
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.fred.events import RecordingEvents, find_event_file, fingerprint
+from dronecast.datasets.fred.frames import frames_on_label_clock
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.errors import DronecastError
-from dronecast.fred.events import RecordingEvents, find_event_file, fingerprint
-from dronecast.fred.frames import frames_on_label_clock
-from dronecast.fred.layout import find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.outputs import output_folder, read_json, worker_pool, write_json
@@ -54,7 +54,7 @@ class PrepareConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     inputs: tuple[str, ...] = INPUTS
     cutout: CutoutConfig = field(default_factory=CutoutConfig)
-    clock: str | int = "auto"  # event and frame clocks: see dronecast.fred.events.parse_clock
+    clock: str | int = "auto"  # event and frame clocks: see dronecast.datasets.fred.events.parse_clock
 
     def as_dict(self) -> dict:
         out = asdict(self)

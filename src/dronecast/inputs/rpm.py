@@ -141,7 +141,7 @@ def label_rpm(folder: str | Path, anchor_t_us: np.ndarray, boxes: np.ndarray, co
               clock: str | int = "auto") -> np.ndarray:
     """[K] RPM of labels of one recording folder: their times [K] (µs, label clock) and normalized
     boxes [K,4] (cx, cy, w, h); the events are read in one-second blocks (memory bounded by a block)."""
-    from dronecast.fred.events import RecordingEvents  # the readers load only when events are read
+    from dronecast.datasets.fred.events import RecordingEvents  # the readers load only when events are read
     from dronecast.inputs.prepare import EVENT_BLOCK_US, anchor_blocks
 
     events = RecordingEvents(folder, clock)
@@ -164,8 +164,8 @@ def window_rpm(folders: dict[int, Path], windows, config: RPMConfig = RPMConfig(
                workers: int | None = None, progress: bool = False) -> np.ndarray:
     """[N,S] RPM at the S history labels of each window (NaN where no interval was seen). Windows
     share labels, so each distinct (recording, track, time) is estimated once; ``folders`` maps a
-    recording id to its folder (:func:`dronecast.fred.layout.find_recordings`)."""
-    from dronecast.fred.events import find_event_file
+    recording id to its folder (:func:`dronecast.datasets.fred.layout.find_recordings`)."""
+    from dronecast.datasets.fred.events import find_event_file
     from dronecast.outputs import worker_pool
 
     recordings = sorted(set(windows.recording.tolist()))

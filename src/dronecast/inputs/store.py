@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.errors import DronecastError
-from dronecast.fred.layout import find_recordings
 from dronecast.inputs.prepare import FORMAT_VERSION, _fingerprint, _sources
 from dronecast.outputs import read_json
 from dronecast.windows import Windows

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
 from dronecast.inputs.store import open_prepared
 from dronecast.residual.model import ResidualConfig
+from dronecast.subsets import subset_mask
 from dronecast.windows import SplitConfig, Windows, split_windows
 
 
@@ -101,3 +101,14 @@ def _load_prepared(config: ResidualConfig, part: str, horizon_steps: int, folder
         return ForecastData(windows, images)
     rows = np.flatnonzero(keep)
     return ForecastData(windows.take(rows), images, rows)
+
+
+def predict(model: torch.nn.Module, data: ForecastData, device: str = "cpu", batch_size: int = 1024) -> torch.Tensor:
+    """Forecast boxes [N,T,4] (float32, CPU) for all windows of ``data``, in order."""
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(data), batch_size):
+            b = data.batch(torch.arange(start, min(start + batch_size, len(data))).numpy(), device)
+            out.append(model(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image")).cpu())
+    return torch.cat(out) if out else torch.zeros(0, data.windows.future_boxes.shape[1], 4)

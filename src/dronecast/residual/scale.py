@@ -8,7 +8,7 @@ the row's own forecast offsets m − b_last. Its last layer starts at zero, so t
 the CV filter's spread; the bound keeps it within a factor 4 of it.
 It is trained on the row's training windows with the Gaussian negative log-likelihood, the epoch
 with the lowest train-eval NLL kept (epoch 0, the CV spread, competes), and then calibrated on
-train-eval (:func:`dronecast.uncertainty.fit_calibration`).
+train-eval (:func:`dronecast.metrics.uncertainty.fit_calibration`).
 
 Why a second stage rather than the NLL added to the paper's loss: the means, and so every Table 1
 error figure, stay those of the paper's training; the head fits in seconds for any row, FRED's
@@ -22,25 +22,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
 from dronecast.filters.params import KalmanParams
 from dronecast.filters.predictive import kalman_forecast_std
-from dronecast.outputs import json_file, read_json, write_output_files
-from dronecast.residual.data import ForecastData, batches
+from dronecast.metrics.uncertainty import Calibration, fit_calibration
+from dronecast.residual.data import ForecastData, batches, predict
 from dronecast.residual.model import SCALE_FLOOR, history_features
-from dronecast.uncertainty import Calibration, fit_calibration
 
 LOG_FACTOR_BOUND = math.log(4.0)  # the head scales the CV spread by 1/4 to 4 (tanh-squashed): unbounded, it
 # made a few test windows 1/3000 as wide as their error, and those few dominated the mean NLL
-SCALE_FILE = "scale.pt"
-UNCERTAINTY_FILE = "uncertainty.json"  # written last: a run with it has its uncertainty
 
 
 @dataclass(frozen=True)
@@ -104,8 +99,6 @@ class _Inputs:
 
 
 def _inputs(model: nn.Module, data: ForecastData, kalman: KalmanParams, device: str) -> _Inputs:
-    from dronecast.residual.train import predict
-
     w = data.windows
     hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)) for a in
                       (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
@@ -149,108 +142,3 @@ def fit_scale_head(model: nn.Module, kalman: KalmanParams, train: ForecastData, 
     return head, calibration, {"config": asdict(config), "epochs": history, "best_epoch": best["epoch"]}
 
 
-def fit_run_uncertainty(run_dir: str | Path, train: ForecastData, held: ForecastData, device: str = "cpu",
-                        config: ScaleConfig = ScaleConfig()) -> dict:
-    """Fit a finished run's scale head and calibration (rank 0 only) and write them into the run
-    folder; returns the record written to ``uncertainty.json``."""
-    from dronecast.residual.train import load_model
-
-    run_dir = Path(run_dir)
-    model, desc = load_model(run_dir)
-    kalman = KalmanParams(model="cv", **desc["kalman"])
-    head, calibration, record = fit_scale_head(model, kalman, train, held, config, device)
-    state = {"model": head.state_dict(), "config": asdict(config), "horizon_steps": desc["train"]["horizon_steps"]}
-    record["calibration"] = calibration.as_dict()
-    # one set, each file renamed into place (uncertainty.json last, its presence marking the set complete):
-    # a kill never leaves a half-written head, nor a head read with another fit's calibration
-    write_output_files({run_dir / SCALE_FILE: lambda tmp: torch.save(state, tmp),
-                        run_dir / UNCERTAINTY_FILE: json_file(record)}, "train")
-    return record
-
-
-def has_uncertainty(run_dir: str | Path) -> bool:
-    return (Path(run_dir) / UNCERTAINTY_FILE).is_file() and (Path(run_dir) / SCALE_FILE).is_file()
-
-
-def load_scale_head(run_dir: str | Path) -> tuple[ScaleHead, Calibration]:
-    run_dir = Path(run_dir)
-    if not has_uncertainty(run_dir):
-        raise DronecastError("this run has no uncertainty yet (no scale.pt / uncertainty.json): rerun "
-                             "'dronecast train' with --resume to fit it", run_dir)
-    from dronecast.residual.train import load_checkpoint, load_weights
-
-    path = run_dir / SCALE_FILE
-    state = load_checkpoint(path, keys=("model", "config", "horizon_steps"))
-    try:
-        head = ScaleHead(int(state["horizon_steps"]), ScaleConfig(**state["config"]))
-    except (TypeError, ValueError) as exc:
-        raise DronecastError(f"unreadable scale head ({str(exc).splitlines()[0][:120]})", path) from None
-    load_weights(head, state["model"], path)
-    record_path = run_dir / UNCERTAINTY_FILE
-    record = read_json(record_path)
-    if not isinstance(record, dict) or not isinstance(record.get("calibration"), dict):
-        raise DronecastError("no calibration in it: not written by dronecast", record_path)
-    return head, Calibration.from_dict(record["calibration"], record_path, steps=head.net[-1].out_features // 4)
-
-
-@dataclass
-class TrainedRow:
-    """A finished run ready to forecast: the row's model, its scale head and calibration, and the CV
-    filter the head scales (the run's)."""
-
-    model: nn.Module
-    head: ScaleHead
-    calibration: Calibration
-    kalman: KalmanParams
-    horizon_steps: int
-    device: str = "cpu"
-    frame: Frame = FRED_FRAME  # the sensor and label rate it was trained at
-
-    @classmethod
-    def load(cls, run_dir: str | Path, device: str = "cpu") -> TrainedRow:
-        from dronecast.residual.train import load_model, run_frame
-
-        model, desc = load_model(run_dir)
-        head, calibration = load_scale_head(run_dir)
-        model.to(device).eval()
-        return cls(model, head.to(device).eval(), calibration, KalmanParams(model="cv", **desc["kalman"]),
-                   int(desc["train"]["horizon_steps"]), device, run_frame(desc))
-
-    @property
-    def image(self) -> str | None:
-        """The event input the row reads (cstr | ef), or None."""
-        return self.model.config.image
-
-    def forecast(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
-                 image: torch.Tensor | None = None, cv_std: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(boxes, calibrated std) [B,T,4], float32 on the CPU, for float32 history [B,S,4], [B,S], future
-        times [B,T] (s after the last box) and, for CNN rows, cutouts [B,3,64,64] in [0, 1].
-        ``cv_std``: the CV filter's std at those times when the caller has it (the head's base)."""
-        with torch.no_grad():
-            d = self.device
-            mean = self.model(history_boxes.to(d), history_t_s.to(d), future_t_s.to(d),
-                              None if image is None else image.to(d))
-            base = cv_std if cv_std is not None else kalman_forecast_std(history_t_s.double(), future_t_s.double(),
-                                                                         self.kalman)
-            base = base.float()
-            std = self.head(history_boxes.to(d), history_t_s.to(d), mean, base.to(d))
-            mean, std = mean.cpu(), std.cpu()
-        return mean, self.calibration.apply(std, mean)
-
-
-def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = "cpu", batch_size: int = 1024
-                         ) -> tuple[torch.Tensor, torch.Tensor]:
-    """A run's forecasts for all windows of ``data``, in order: (boxes [N,T,4], calibrated std
-    [N,T,4]), float32 on the CPU, normalized units."""
-    row = TrainedRow.load(run_dir, device)
-    means, stds = [], []
-    for start in range(0, len(data), batch_size):
-        b = data.batch(np.arange(start, min(start + batch_size, len(data))))
-        mean, std = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image"))
-        means.append(mean)
-        stds.append(std)
-    if not means:
-        empty = torch.zeros(0, data.windows.future_boxes.shape[1], 4)
-        return empty, empty.clone()
-    return torch.cat(means), torch.cat(stds)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -34,52 +33,26 @@ from tqdm import tqdm
 from dronecast.configs import TrainConfig
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
-from dronecast.evaluation import objective_j, summarize
 from dronecast.filters.params import KalmanParams
-from dronecast.outputs import output_folder, read_json, write_json
-from dronecast.residual.data import ForecastData, batches
-from dronecast.residual.model import SEQUENCE_VARIANTS, ResidualConfig, ResidualForecaster
-from dronecast.residual.sequence import PAST_WEIGHT, SequenceForecaster
-
-RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints (the frame in run.json is optional)
-OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json", "scale.pt*",
-         "uncertainty.json*")
-FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
-
-
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        torch.save(obj, tmp)
-    except (OSError, RuntimeError) as exc:  # torch reports a full disk as a RuntimeError
-        tmp.unlink(missing_ok=True)
-        raise DronecastError(f"could not write {path.name} ({str(exc).splitlines()[0][:120]}; disk full?): the run "
-                             "keeps its last complete checkpoint, rerun with --resume", path.parent) from None
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: Path, device: str = "cpu", keys: tuple[str, ...] = ("model",)) -> dict:
-    """A checkpoint's content, loaded with ``weights_only=True``: tensors and plain values only, so a
-    crafted file can never run code here. Anything else (a pickle of other objects, a truncated or
-    foreign file, a dict without ``keys``) is a one-line error naming the file."""
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        if "weights only" in str(exc).lower() or "unsupported global" in str(exc).lower():
-            raise DronecastError("refused: it holds Python objects besides tensors and plain values, which could "
-                                 "run code when loaded; dronecast never writes such files (a crafted or foreign "
-                                 "file: retrain, or ask its author for a plain state dict)", path) from None
-        raise DronecastError("not a PyTorch checkpoint (unreadable pickle)", path) from None
-    except (OSError, RuntimeError, EOFError, ValueError, KeyError, AttributeError) as exc:
-        reason = str(exc).splitlines()[0][:120] if str(exc).strip() else ("empty file" if isinstance(exc, EOFError)
-                                                                           else type(exc).__name__)
-        raise DronecastError(f"unreadable checkpoint ({reason}): truncated or not written by dronecast", path) from None
-    missing = [k for k in keys if not isinstance(state, dict) or k not in state]
-    if missing:
-        raise DronecastError(f"not a dronecast checkpoint (no {', '.join(missing)})", path)
-    if not isinstance(state["model"], dict) or not all(isinstance(v, torch.Tensor) for v in state["model"].values()):
-        raise DronecastError("not a dronecast checkpoint (its model entry is not a dict of tensors)", path)
-    return state
+from dronecast.metrics.accuracy import objective_j, summarize
+from dronecast.outputs import json_file, output_folder, read_json, write_json, write_output_files
+from dronecast.residual.data import ForecastData, batches, predict
+from dronecast.residual.model import ResidualConfig, ResidualForecaster
+from dronecast.residual.run import (
+    FINISHED,
+    OWNED,
+    SCALE_FILE,
+    UNCERTAINTY_FILE,
+    atomic_save,
+    build_forecaster,
+    load_checkpoint,
+    load_model,
+    load_weights,
+    run_description,
+    run_frame,
+)
+from dronecast.residual.scale import ScaleConfig, fit_scale_head
+from dronecast.residual.sequence import PAST_WEIGHT
 
 
 def rank_device(device: str, env: dict[str, str] | None = None) -> str:
@@ -102,17 +75,6 @@ def _distributed(device: str) -> tuple[int, int, str]:
     return (dist.get_rank(), world, device) if world > 1 else (0, 1, device)
 
 
-def predict(model: ResidualForecaster, data: ForecastData, device: str = "cpu", batch_size: int = 1024) -> torch.Tensor:
-    """Forecast boxes [N,T,4] (float32, CPU) for all windows of ``data``, in order."""
-    model.eval()
-    out = []
-    with torch.no_grad():
-        for start in range(0, len(data), batch_size):
-            b = data.batch(torch.arange(start, min(start + batch_size, len(data))).numpy(), device)
-            out.append(model(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image")).cpu())
-    return torch.cat(out) if out else torch.zeros(0, data.windows.future_boxes.shape[1], 4)
-
-
 def evaluate_model(model: ResidualForecaster, data: ForecastData, device: str = "cpu") -> dict[str, float]:
     """Smooth-L1 loss, J and the forecast metrics (px of the windows' sensor) of ``model`` on ``data``."""
     pred = predict(model, data, device)
@@ -131,71 +93,6 @@ def box_loss(pred: torch.Tensor, true: torch.Tensor, frame: Frame) -> torch.Tens
     w, h = frame.sensor_px
     scale = pred.new_tensor([w, h, w, h])
     return torch.nn.functional.smooth_l1_loss(pred * scale, true * scale)
-
-
-def run_description(model_config: ResidualConfig, kalman: KalmanParams, config: TrainConfig, source: dict,
-                    frame: Frame = FRED_FRAME) -> dict:
-    """``run.json``: what a run is (model, its CV filter, training settings, data) and the sensor and
-    label rate of the windows it was trained on."""
-    return {"version": RUN_VERSION, "model": model_config.as_dict(), "kalman": kalman.values(),
-            "train": asdict(config), "source": source,
-            "frame": {"sensor_px": list(frame.sensor_px), "label_period_s": frame.label_period_s}}
-
-
-def run_frame(desc: dict) -> Frame:
-    """The sensor and label rate a run was trained at (runs from before the field: FRED's)."""
-    f = desc.get("frame")
-    return FRED_FRAME if f is None else Frame(tuple(int(v) for v in f["sensor_px"]), float(f["label_period_s"]))
-
-
-def read_run_description(run_dir: str | Path) -> dict:
-    """A run folder's ``run.json``, checked: every field this dronecast reads is there and valid (a
-    hand-edited or foreign file is a one-line error naming it)."""
-    desc_path = Path(run_dir) / "run.json"
-    if not desc_path.is_file():
-        raise DronecastError("not a training run folder (no run.json); run 'dronecast train' first", run_dir)
-    desc = read_json(desc_path)
-    if not isinstance(desc, dict) or desc.get("version") != RUN_VERSION:
-        found = desc.get("version") if isinstance(desc, dict) else None
-        raise DronecastError(f"run written by format version {found}, this dronecast reads {RUN_VERSION}; "
-                             "train again", desc_path)
-    try:
-        ResidualConfig(**desc["model"])
-        KalmanParams(model="cv", **desc["kalman"])
-        TrainConfig(**desc["train"])
-        run_frame(desc)
-        if not isinstance(desc["source"], dict):
-            raise TypeError("source is not an object")
-    except DronecastError as exc:
-        raise DronecastError(f"invalid run description: {exc.reason}", desc_path) from None
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        what = f"no field {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0][:120]
-        raise DronecastError(f"invalid run description ({what}): hand-edited or not written by dronecast",
-                             desc_path) from None
-    return desc
-
-
-def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[ResidualForecaster, dict]:
-    """The model of a run folder, with the weights of ``checkpoint``; errors say what is wrong."""
-    run_dir = Path(run_dir)
-    desc = read_run_description(run_dir)
-    model = build_forecaster(ResidualConfig(**desc["model"]), KalmanParams(model="cv", **desc["kalman"]),
-                             desc["train"]["horizon_steps"])
-    path = run_dir / checkpoint
-    if not path.is_file():
-        raise DronecastError(f"no {checkpoint}: the run has not finished an epoch", run_dir)
-    load_weights(model, load_checkpoint(path)["model"], path)
-    return model, desc
-
-
-def load_weights(module: torch.nn.Module, weights: dict, path: Path) -> None:
-    """``module.load_state_dict(weights)``; weights of another model are a one-line error naming ``path``."""
-    try:
-        module.load_state_dict(weights)
-    except (RuntimeError, ValueError, KeyError, TypeError) as exc:
-        name = getattr(getattr(module, "config", None), "name", type(module).__name__)
-        raise DronecastError(f"checkpoint does not fit model {name}: {str(exc).splitlines()[0][:160]}",
-                             path) from None
 
 
 def train_model(
@@ -302,7 +199,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         # so that training that only hurts on the held-out recordings falls back to the filter
         metrics = evaluate_model(model, eval_data, device)
         best = metrics | {"epoch": 0}
-        _atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
+        atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
         with open(run_dir / "metrics.jsonl", "w") as f:  # a fresh start: lines of a run killed in epoch 1 go
             f.write(json.dumps({"epoch": 0} | {f"eval_{k}": v for k, v in metrics.items()}) + "\n")
     frame = train_data.windows.frame
@@ -344,12 +241,12 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
                  {f"eval_{k}": v for k, v in metrics.items()}
         if metrics["j"] < best.get("j", float("inf")):  # the checkpoint with the lowest train-eval J
             best = metrics | {"epoch": epoch + 1}
-            _atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
+            atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
         # the metrics line before the checkpoint: a kill in between redoes the epoch, and resuming
         # drops the line the redone epoch writes again
         with open(run_dir / "metrics.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
-        _atomic_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
+        atomic_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
                       "best": best}, run_dir / "last.pt")
         if world > 1:
             dist.barrier()
@@ -361,14 +258,6 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         write_json(run_dir / FINISHED, best)
         (run_dir / "last.pt").unlink(missing_ok=True)
     return best
-
-
-def build_forecaster(config: ResidualConfig, kalman: KalmanParams, horizon_steps: int) -> torch.nn.Module:
-    """The model of a row: a residual forecaster on the CV filter ``kalman``, or one of FRED's
-    sequence baselines (no filter) with heads for ``horizon_steps`` future boxes."""
-    if config.variant in SEQUENCE_VARIANTS:
-        return SequenceForecaster(config, horizon_steps)
-    return ResidualForecaster(config, kalman)
 
 
 def mirror_batch(batch: dict[str, torch.Tensor], flip: np.ndarray) -> dict[str, torch.Tensor]:
@@ -386,14 +275,6 @@ def mirror_batch(batch: dict[str, torch.Tensor], flip: np.ndarray) -> dict[str, 
     return out
 
 
-def run_finished(run_dir: str | Path) -> bool:
-    """Whether a run folder holds a finished run (its best checkpoint chosen and its uncertainty
-    fitted, :mod:`dronecast.residual.scale`: nothing to resume)."""
-    from dronecast.residual.scale import has_uncertainty
-
-    return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file() and has_uncertainty(run_dir)
-
-
 def _truncate_metrics(path: Path, last_epoch: int) -> None:
     """Drop metric lines of epochs after the checkpoint's (0-based ``last_epoch``), written before a kill."""
     if not path.is_file():
@@ -407,3 +288,20 @@ def _truncate_metrics(path: Path, last_epoch: int) -> None:
         if isinstance(record, dict) and record.get("epoch", last_epoch + 2) <= last_epoch + 1:
             keep.append(line)
     path.write_text("".join(line + "\n" for line in keep))
+
+
+def fit_run_uncertainty(run_dir: str | Path, train: ForecastData, held: ForecastData, device: str = "cpu",
+                        config: ScaleConfig = ScaleConfig()) -> dict:
+    """Fit a finished run's scale head and calibration (rank 0 only) and write them into the run
+    folder; returns the record written to ``uncertainty.json``."""
+    run_dir = Path(run_dir)
+    model, desc = load_model(run_dir)
+    kalman = KalmanParams(model="cv", **desc["kalman"])
+    head, calibration, record = fit_scale_head(model, kalman, train, held, config, device)
+    state = {"model": head.state_dict(), "config": asdict(config), "horizon_steps": desc["train"]["horizon_steps"]}
+    record["calibration"] = calibration.as_dict()
+    # one set, each file renamed into place (uncertainty.json last, its presence marking the set complete):
+    # a kill never leaves a half-written head, nor a head read with another fit's calibration
+    write_output_files({run_dir / SCALE_FILE: lambda tmp: torch.save(state, tmp),
+                        run_dir / UNCERTAINTY_FILE: json_file(record)}, "train")
+    return record

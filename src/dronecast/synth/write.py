@@ -24,10 +24,10 @@ from tqdm import tqdm
 
 from dronecast.configs import SensorConfig
 from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
+from dronecast.datasets.fred.evt3 import INDEX_RECORD, encode_evt3
+from dronecast.datasets.fred.frames import write_event_frame
 from dronecast.datasets.root import SYNTHETIC_MARKER
 from dronecast.errors import DronecastError
-from dronecast.fred.evt3 import INDEX_RECORD, encode_evt3
-from dronecast.fred.frames import write_event_frame
 from dronecast.outputs import output_folder, worker_pool
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
 from dronecast.synth.sensor import recording_events, rotor_rpm

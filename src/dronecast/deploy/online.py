@@ -64,9 +64,9 @@ import torch
 
 from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.filters.online import filter_forecast_windows, filter_noise
+from dronecast.filters.incremental import filter_forecast_windows, filter_noise
 from dronecast.filters.params import KalmanParams, load_kalman_params
-from dronecast.uncertainty import Calibration, load_calibration
+from dronecast.metrics.uncertainty import Calibration, load_calibration
 
 FILTERS = ("cv", "ca", "last_four")
 _INT64 = np.iinfo(np.int64)
@@ -192,13 +192,13 @@ class Forecaster:
     @classmethod
     def from_run(cls, run: str | Path, config: StreamConfig = StreamConfig(), device: str = "cpu") -> Forecaster:
         """A forecaster over a finished training run (its row, calibrated spread, and CV filter)."""
-        from dronecast.residual.scale import TrainedRow
+        from dronecast.residual.run import TrainedRow
 
         return cls.from_row(TrainedRow.load(run, device), config)
 
     @classmethod
     def from_row(cls, row, config: StreamConfig = StreamConfig()) -> Forecaster:
-        """A forecaster over a loaded :class:`~dronecast.residual.scale.TrainedRow`."""
+        """A forecaster over a loaded :class:`~dronecast.residual.run.TrainedRow`."""
         out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
@@ -268,7 +268,7 @@ class Forecaster:
     def add_frame(self, t_us: int, frame: np.ndarray | str | Path) -> None:
         """Add a FRED event frame (a PNG path or its [2,H,W] negative/positive masks) whose label
         time is ``t_us`` (µs: the end of its accumulation), for EF rows."""
-        from dronecast.fred.frames import read_event_frame
+        from dronecast.datasets.fred.frames import read_event_frame
 
         try:
             t_us = operator.index(t_us)

@@ -1,9 +1,6 @@
-"""Scoring forecasts under one protocol (SPEC §3–4): horizons, metrics in pixels of the sensor (FRED:
-1280×720; an imported root: its own, carried by the windows), and :func:`evaluate`, which scores any
-forecasters (the baselines, trained models' forecasts) on the same windows.
-
-Metrics take normalized center-size boxes [N,T,4] and return torch values, so the same code serves
-evaluation and the differentiable fitting objective. Forecasts are computed once for the longest
+"""Scoring forecasts under one protocol (SPEC §3–4): :func:`evaluate` scores any forecasters (the
+baselines, trained models' forecasts) on the same windows with the metrics of
+:mod:`dronecast.metrics`, in pixels of the windows' sensor. Forecasts are computed once for the longest
 horizon and cut for shorter ones, so every horizon is scored on exactly the same windows; work is
 chunked so memory stays bounded on all of FRED.
 """
@@ -16,108 +13,37 @@ import numpy as np
 import torch
 
 from dronecast.constants import HORIZONS_S
-from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX, Frame
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
-from dronecast.filters.objective import ADE_WEIGHT, IOU_WEIGHT
 from dronecast.filters.params import KalmanParams
-from dronecast.uncertainty import LEVELS, SCORES, Calibration, fit_calibration, interval_scores, reliability_counts
+from dronecast.metrics.accuracy import step_errors
+from dronecast.metrics.uncertainty import (
+    LEVELS,
+    SCORES,
+    Calibration,
+    fit_calibration,
+    interval_scores,
+    reliability_counts,
+)
 from dronecast.windows import Windows
 
-
-def to_pixels(boxes: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
-    """Normalized (cx, cy, w, h) [...,4] → pixels of a ``sensor_px`` (width, height) frame."""
-    w, h = sensor_px
-    return boxes * torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)
-
-
-def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
-    """IoU of center-size boxes [...,4] (any consistent unit); 0 where the union is 0.
-
-    A negative width or height (possible for an unclamped extrapolation) counts as 0.
-    """
-    def corners(b):
-        half = b[..., 2:].clamp(min=0) / 2
-        return b[..., :2] - half, b[..., :2] + half
-
-    p_lo, p_hi = corners(pred)
-    t_lo, t_hi = corners(true)
-    overlap = (torch.minimum(p_hi, t_hi) - torch.maximum(p_lo, t_lo)).clamp(min=0).prod(-1)
-    union = (p_hi - p_lo).prod(-1) + (t_hi - t_lo).prod(-1) - overlap
-    return torch.where(union > 0, overlap / union.clamp(min=torch.finfo(union.dtype).tiny), torch.zeros_like(union))
-
-
-def step_errors(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
-                ) -> dict[str, torch.Tensor]:
-    """Per window and step [N,T]: center error, box (4-vector) error in px, and IoU."""
-    p, t = to_pixels(pred, sensor_px), to_pixels(true, sensor_px)
-    return {
-        "center_px": torch.linalg.vector_norm(p[..., :2] - t[..., :2], dim=-1),
-        "bb_px": torch.linalg.vector_norm(p - t, dim=-1),
-        "iou": box_iou(p, t),
-    }
-
-
-def forecast_metrics(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
-                     ) -> dict[str, torch.Tensor]:
-    """ADE/FDE (box and center, px) and mIoU over windows and future steps; tensors of shape []."""
-    e = step_errors(pred, true, sensor_px)
-    return {
-        "ade_bb_px": e["bb_px"].mean(),
-        "fde_bb_px": e["bb_px"][:, -1].mean(),
-        "ade_center_px": e["center_px"].mean(),
-        "fde_center_px": e["center_px"][:, -1].mean(),
-        "miou": e["iou"].mean(),
-    }
-
-
-def metric_curves(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
-                  ) -> dict[str, torch.Tensor]:
-    """Per-horizon-step curves [T]: mean center error, box error (px) and IoU at each future step."""
-    return {name: v.mean(0) for name, v in step_errors(pred, true, sensor_px).items()}
-
-
-def summarize(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> dict[str, float]:
-    """:func:`forecast_metrics` as plain floats plus the window count (the results-JSON entry)."""
-    with torch.no_grad():
-        out = {k: float(v) for k, v in forecast_metrics(pred, true, sensor_px).items()}
-    out["windows"] = int(pred.shape[0])
-    return out
-
-
-def kalman_objective(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
-                     ) -> torch.Tensor:
-    """The paper's tuning objective J = FDE_C + 0.25·ADE_C − 100·mIoU (px)."""
-    return objective_j(forecast_metrics(pred, true, sensor_px))
-
-
-def objective_j(metrics: dict):
-    """J = FDE_C + 0.25·ADE_C − 100·mIoU of a metrics dict (floats or tensors): the filters' tuning
-    objective, and what a trained row's checkpoint is chosen on."""
-    return metrics["fde_center_px"] + ADE_WEIGHT * metrics["ade_center_px"] - IOU_WEIGHT * metrics["miou"]
-
 # history [N,S,4], history times [N,S], future times [N,T] → boxes [N,T,4], or (boxes, std [N,T,4])
-# for a probabilistic forecaster (dronecast.uncertainty: NaN std where a channel has none)
-Forecaster = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor | tuple[torch.Tensor, torch.Tensor]]
+# for a probabilistic forecaster (dronecast.metrics.uncertainty: NaN std where a channel has none)
+ForecastFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor | tuple[torch.Tensor, torch.Tensor]]
 CHUNK_WINDOWS = 32_768
 
 
-def horizon_steps(horizon_s: float, frame: Frame = FRED_FRAME) -> int:
-    """Future boxes in a horizon at ``frame``'s label rate: 0.4 s → 12, 0.8 s → 24 at FRED's 30 Hz."""
-    return frame.horizon_steps(horizon_s)
-
-
-def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, Forecaster]:
+def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, ForecastFn]:
     """The box-only baselines by result key, each giving (boxes, std): ``cv_kalman``, ``ca_kalman``,
     ``centre_kalman`` (the plain centre filter of the RPM paper; each when ``kalman`` has its set;
     std from the filter's own covariance, NaN for the centre filter's held size) and ``last_four``
     (std all NaN: calibration gives it an empirical one). The RPM-modulated filter reads events:
-    :func:`dronecast.stages.rpm_forecasts`."""
+    :func:`dronecast.pipeline.stages.rpm_forecasts`."""
     from dronecast.filters.predictive import kalman_forecast_std
     from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std
 
-    out: dict[str, Forecaster] = {}
+    out: dict[str, ForecastFn] = {}
     for model in ("cv", "ca"):
         if model in kalman:
             out[f"{model}_kalman"] = lambda hb, ht, ft, p=kalman[model]: (kalman_forecast(hb, ht, ft, p),
@@ -130,7 +56,7 @@ def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, Forecaste
     return out
 
 
-def forecast_windows(forecast: Forecaster, windows: Windows, steps: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+def forecast_windows(forecast: ForecastFn, windows: Windows, steps: int) -> tuple[torch.Tensor, torch.Tensor | None]:
     """All forecasts of ``forecast`` for ``windows`` at their first ``steps`` future times, chunked:
     (boxes [N,T,4], std [N,T,4] or None for a point forecaster)."""
     means, stds = [], []
@@ -147,8 +73,8 @@ def forecast_windows(forecast: Forecaster, windows: Windows, steps: int) -> tupl
     return torch.cat(means), None if stds[0] is None else torch.cat(stds)
 
 
-def calibrate_forecasters(forecasters: dict[str, Forecaster | object], held_out: Windows, steps: int
-                          ) -> tuple[dict[str, Forecaster | object], dict[str, Calibration]]:
+def calibrate_forecasters(forecasters: dict[str, ForecastFn | object], held_out: Windows, steps: int
+                          ) -> tuple[dict[str, ForecastFn | object], dict[str, Calibration]]:
     """Each forecaster function wrapped to give calibrated (boxes, std), the calibration fitted on
     its forecasts for the ``held_out`` windows (train-eval, never test) over ``steps`` future steps.
     Forecasts given as tensors are passed through unchanged (a trained run calibrates its own)."""
@@ -170,7 +96,7 @@ def calibrate_forecasters(forecasters: dict[str, Forecaster | object], held_out:
 
 
 def evaluate(
-    forecasters: dict[str, Forecaster | torch.Tensor | tuple[torch.Tensor, torch.Tensor]], windows: Windows,
+    forecasters: dict[str, ForecastFn | torch.Tensor | tuple[torch.Tensor, torch.Tensor]], windows: Windows,
     horizons_s: Iterable[float] = HORIZONS_S
 ) -> dict[str, dict[str, dict]]:
     """Metrics per horizon ("0.4", "0.8") and method, with per-step curves. A method may also be
@@ -178,10 +104,10 @@ def evaluate(
 
     Returns ``{horizon: {method: {ade_bb_px, fde_bb_px, ade_center_px, fde_center_px, miou,
     windows, curves: {center_px, bb_px, iou}}}}``; a method whose std is complete (no NaN) also has
-    the scores of :data:`dronecast.uncertainty.SCORES` (means over steps, and their curves) and
+    the scores of :data:`dronecast.metrics.uncertainty.SCORES` (means over steps, and their curves) and
     ``reliability``: ``{levels, center}``, the share of true centres inside each level's ellipse.
     """
-    horizons = {f"{h:g}": horizon_steps(h, windows.frame) for h in horizons_s}
+    horizons = {f"{h:g}": windows.frame.horizon_steps(h) for h in horizons_s}
     sensor = windows.frame.sensor_px
     if len(windows) == 0:
         raise DronecastError("no windows to evaluate")

@@ -1,6 +1,6 @@
 """The CV and CA box filters for a few windows at a time, each on its own clock: a numba kernel.
 
-The streaming forecaster (:mod:`dronecast.online`) forecasts a handful of tracks per call, each with
+The streaming forecaster (:mod:`dronecast.deploy.online`) forecasts a handful of tracks per call, each with
 its own box times and history length. The batched torch path (:mod:`dronecast.filters.kalman`)
 pays for that with one gain computation per distinct Δt sequence; here every window runs the exact
 channel recursion of SPEC §4 on scalars (covariance, gain, Joseph-form update, clamp of positions to

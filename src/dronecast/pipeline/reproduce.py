@@ -22,22 +22,22 @@ from PIL import Image
 
 from dronecast.configs import FitConfig
 from dronecast.constants import horizon_label
+from dronecast.datasets.fred.events import RecordingEvents, find_event_file
+from dronecast.datasets.fred.frames import frame_at, frames_on_label_clock
+from dronecast.datasets.fred.layout import dataset_label, find_recordings
 from dronecast.diagnostics.decorrelate import DecorrelationConfig
-from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
-from dronecast.evaluation import to_pixels
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import load_kalman_params
-from dronecast.fred.events import RecordingEvents, find_event_file
-from dronecast.fred.frames import frame_at, frames_on_label_clock
-from dronecast.fred.layout import dataset_label, find_recordings
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
+from dronecast.metrics.accuracy import to_pixels
 from dronecast.outputs import output_folder, read_json, write_json, write_text
+from dronecast.pipeline.experiments import BASELINES, PEER_BASELINES, ROWS, Experiment, ExperimentConfig
+from dronecast.pipeline.stages import analyze, decorrelate, fit_filters
+from dronecast.pipeline.table1 import SCALES, diagrams_markdown, write_table1
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
-from dronecast.report.experiments import BASELINES, PEER_BASELINES, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import forecast_examples, model_inputs
-from dronecast.report.table1 import SCALES, diagrams_markdown, write_table1
 from dronecast.report.tables import (
     METHOD_ROWS,
     quoted_markdown,
@@ -48,8 +48,8 @@ from dronecast.report.tables import (
     uncertainty_markdown,
 )
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.train import run_finished
-from dronecast.stages import analyze, decorrelate, fit_filters
+from dronecast.residual.run import run_finished
+from dronecast.subsets import subset_mask
 from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
@@ -109,7 +109,7 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
               workers: int | None = None, progress: bool = True, rows: tuple[str, ...] | None = None,
               clock: str | int = "auto", force: bool = False) -> Path:
     """Run (or resume) every stage at a scale (demo | small | paper); returns the path of ``report.md``.
-    ``clock`` maps event and frame times to the label clock (:func:`dronecast.fred.events.parse_clock`)."""
+    ``clock`` maps event and frame times to the label clock (:func:`dronecast.datasets.fred.events.parse_clock`)."""
     root, out = Path(root).resolve(), Path(out)
     for part in ("train", "test"):  # a wrong root fails here, before the folder records it
         split_windows(root, part, SCALES[scale].split)

@@ -1,6 +1,6 @@
 """Table 1 of the paper on any FRED root: every row trained for both horizons, one protocol.
 
-Stages are cached in the output folder (see :mod:`dronecast.report.experiments`): prepared inputs,
+Stages are cached in the output folder (see :mod:`dronecast.pipeline.experiments`): prepared inputs,
 one resumable training run per row and horizon, then the evaluation of all rows beside the
 baselines on the same test windows (``results.json``, ``table1.md``, ``table1.tex``).
 """
@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from dronecast.outputs import output_folder, write_json, write_text
-from dronecast.report.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
+from dronecast.pipeline.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import reliability_diagram
 from dronecast.report.tables import METHOD_ROWS, quoted_markdown, table1_latex, table1_markdown, uncertainty_markdown
 from dronecast.windows import SplitConfig, split_windows

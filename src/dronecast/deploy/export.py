@@ -6,7 +6,7 @@ cy, w, h, the last box the anchor, one label period apart) and, for CNN rows, ``
 the anchor. On that grid everything that depends only on the times is a constant of the graph: the
 CV filter's gains (the filter then runs as the exact channel recursion, clamps included), its
 predictive std (the scale head's base) and the calibration. Histories on another clock need the
-Python model (:class:`dronecast.online.Forecaster` or :func:`dronecast.residual.scale.predict_distribution`).
+Python model (:class:`dronecast.deploy.online.Forecaster` or :func:`dronecast.residual.run.predict_distribution`).
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ from dronecast.constants import HISTORY_BOXES
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import channel_gains, channel_recursion
 from dronecast.filters.predictive import kalman_forecast_std
+from dronecast.metrics.uncertainty import std_floor
 from dronecast.outputs import check_output_files, json_file, write_output_files
 from dronecast.residual.model import ResidualForecaster
-from dronecast.residual.scale import TrainedRow
-from dronecast.uncertainty import std_floor
+from dronecast.residual.run import TrainedRow
 
 FORMATS = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
 
@@ -69,7 +69,7 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     outputs are: one set of ``export``'s output files (:func:`dronecast.outputs.write_output_files`;
     a file export did not write, a link or one of the run's own files is replaced only with
     ``force``). Returns the model file."""
-    from dronecast.stages import run_inputs
+    from dronecast.pipeline.stages import run_inputs
 
     if fmt not in FORMATS:
         raise DronecastError(f"unknown export format {fmt!r}; expected {' or '.join(FORMATS)}")

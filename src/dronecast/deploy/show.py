@@ -1,4 +1,4 @@
-"""Watch forecasts: a recording streamed through :class:`~dronecast.online.Forecaster`, as a video or live.
+"""Watch forecasts: a recording streamed through :class:`~dronecast.deploy.online.Forecaster`, as a video or live.
 
 :func:`stream_recording` plays a recording's labels (and, for CNN rows, its events or event frames)
 through one forecaster per method, in time order, as a tracker and a camera would deliver them.
@@ -20,11 +20,11 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
+from dronecast.datasets.fred.events import RecordingEvents, find_event_file
+from dronecast.datasets.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
+from dronecast.deploy.online import Forecaster, Prediction
 from dronecast.errors import DronecastError
-from dronecast.fred.annotations import read_coordinates, segment_tracks
-from dronecast.fred.events import RecordingEvents, find_event_file
-from dronecast.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
-from dronecast.online import Forecaster, Prediction
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given

@@ -26,7 +26,7 @@ from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import KalmanParams, load_kalman_params
 from dronecast.filters.predictive import kalman_forecast_std
-from dronecast.uncertainty import Calibration, load_calibration
+from dronecast.metrics.uncertainty import Calibration, load_calibration
 
 METHODS = ("cv", "ca", "last_four")
 
@@ -50,7 +50,7 @@ def forecast_boxes(
 
     ``return_std``: also return the standard deviation of each corner coordinate, same shape, in
     px: the filter's own predictive spread (Gaussian; the 90 % interval is ±1.645 σ), multiplied by
-    ``calibration`` when given (a :class:`~dronecast.uncertainty.Calibration`, or the
+    ``calibration`` when given (a :class:`~dronecast.metrics.uncertainty.Calibration`, or the
     ``<stem>_calibration.json`` that ``dronecast baselines --json`` writes, its entry for this
     method). Its per-step factors apply to the nearest future step of the 30 Hz label grid, so
     leads beyond the calibrated horizon take the last step's. last_four has no spread of its own

@@ -16,16 +16,15 @@ import torch
 
 from dronecast.configs import TrainConfig
 from dronecast.constants import HORIZONS_S
-from dronecast.diagnostics.subsets import subset_mask
 from dronecast.errors import DronecastError
-from dronecast.evaluation import baseline_forecasters, horizon_steps
+from dronecast.evaluation.protocol import baseline_forecasters
 from dronecast.filters.params import load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
+from dronecast.pipeline.stages import DataSource, rpm_forecasts, score, train_row
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
-from dronecast.residual.scale import predict_distribution
-from dronecast.residual.train import load_model, run_finished
-from dronecast.stages import DataSource, rpm_forecasts, score, train_row
+from dronecast.residual.run import load_model, predict_distribution, run_finished
+from dronecast.subsets import subset_mask
 from dronecast.windows import SplitConfig, Windows
 
 ROWS = ("linear", "mlp", "cnn-ef", "cnn-cstr")  # the paper's learned rows (Tables 1, 3 and 4)
@@ -45,7 +44,7 @@ class ExperimentConfig:
     kalman_params: str = "fred-paper"
     device: str = "cpu"
     seed: int = 0
-    clock: str | int = "auto"  # event and frame clocks for prepared inputs (dronecast.fred.events.parse_clock)
+    clock: str | int = "auto"  # event and frame clocks for prepared inputs (dronecast.datasets.fred.events.parse_clock)
     untrained_candidate: bool = True  # the untrained model (= CV filter) competes as epoch 0; the paper's scale: no
     mirror: bool = True  # left-right mirror augmentation of training windows; the paper's scale: no
     standardize_inputs: bool = True  # inputs standardized on the training windows; the paper's scale: no
@@ -95,7 +94,7 @@ class Experiment:
         """The trained model of a row (trained now unless its run has finished)."""
         run = self.run_dir(row, horizon, training)
         if not run_finished(run):
-            steps = horizon_steps(horizon, self.source(row).frame)
+            steps = self.source(row).frame.horizon_steps(horizon)
             config = TrainConfig(epochs=self.config.epochs, horizon_steps=steps, seed=self.config.seed,
                                  untrained_candidate=self.config.untrained_candidate, mirror=self.config.mirror,
                                  standardize_inputs=self.config.standardize_inputs)

@@ -19,9 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
-from dronecast.errors import DronecastError
-from dronecast.fred.ecf import ERR_OVERRUN, decode_chunks
-from dronecast.fred.evt3 import (
+from dronecast.datasets.fred.ecf import ERR_OVERRUN, decode_chunks
+from dronecast.datasets.fred.evt3 import (
     MAX_SHIFT_US,
     check_sensor_geometry,
     check_sorted,
@@ -30,6 +29,7 @@ from dronecast.fred.evt3 import (
     read_header,
     read_tmp_index,
 )
+from dronecast.errors import DronecastError
 
 ECF_FILTER_ID = 36559
 CD_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])

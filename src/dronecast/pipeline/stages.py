@@ -27,13 +27,13 @@ import torch
 
 from dronecast.configs import FitConfig, TrainConfig
 from dronecast.constants import FRAME_PERIOD_US
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.realism import compare_markdown, motion_statistics
-from dronecast.diagnostics.subsets import save_subset
 from dronecast.errors import DronecastError
-from dronecast.evaluation import Forecaster, baseline_forecasters, calibrate_forecasters, evaluate, horizon_steps
+from dronecast.evaluation.protocol import ForecastFn, baseline_forecasters, calibrate_forecasters, evaluate
 from dronecast.filters.fit import fit_kalman_noise, kept_start_note
 from dronecast.filters.params import (
     CENTRE_MODELS,
@@ -45,8 +45,8 @@ from dronecast.filters.params import (
     save_kalman_params,
 )
 from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, fit_centre_kalman, rpm_modulation
-from dronecast.fred.layout import find_recordings
 from dronecast.inputs.rpm import window_rpm
+from dronecast.metrics.uncertainty import fit_calibration
 from dronecast.outputs import (
     check_output_files,
     json_file,
@@ -59,9 +59,9 @@ from dronecast.report.figures import acceleration_fields, realism_figure
 from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.scale import UNCERTAINTY_FILE, fit_run_uncertainty, has_uncertainty, predict_distribution
-from dronecast.residual.train import load_model, rank_device, run_frame, train_model
-from dronecast.uncertainty import fit_calibration
+from dronecast.residual.run import UNCERTAINTY_FILE, has_uncertainty, load_model, predict_distribution, run_frame
+from dronecast.residual.train import fit_run_uncertainty, rank_device, train_model
+from dronecast.subsets import save_subset
 from dronecast.windows import SplitConfig, Windows, recording_windows
 
 
@@ -82,7 +82,7 @@ class DataSource:
 
     def load(self, model: ResidualConfig, part: str, horizon_s: float, subset: Path | None = None) -> ForecastData:
         """One part's windows (and the model's event inputs), within ``subset`` when given."""
-        return load_split(model, part, horizon_steps(horizon_s, self.frame), self.data, self.prepared, self.split,
+        return load_split(model, part, self.frame.horizon_steps(horizon_s), self.data, self.prepared, self.split,
                           subset)
 
     def as_dict(self) -> dict:
@@ -166,12 +166,12 @@ def results_files(json_out: Path) -> tuple[Path, Path, Path]:
         json_out.with_name(json_out.stem + "_calibration.json")
 
 
-def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizons_s: tuple[float, ...],
+def score(forecasters: dict[str, ForecastFn | object], windows: Windows, horizons_s: tuple[float, ...],
           json_out: Path | None = None, held_out: Windows | None = None, command: str = "baselines",
           force: bool = False, inputs: tuple[Path, ...] = ()) -> dict[str, dict[str, dict]]:
     """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
     windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
-    uncertainty is calibrated on them first (:func:`dronecast.evaluation.calibrate_forecasters`).
+    uncertainty is calibrated on them first (:func:`dronecast.evaluation.protocol.calibrate_forecasters`).
     With ``json_out``, the metrics are written there, the per-step curves beside it
     (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``), as one set of
     ``command``'s output files (:func:`dronecast.outputs.write_output_files`: a stale calibration of
@@ -179,7 +179,7 @@ def score(forecasters: dict[str, Forecaster | object], windows: Windows, horizon
     Returns the metrics without the curves."""
     calibrations = {}
     if held_out is not None:
-        steps = max(horizon_steps(h, windows.frame) for h in horizons_s)
+        steps = max(windows.frame.horizon_steps(h) for h in horizons_s)
         forecasters, calibrations = calibrate_forecasters(forecasters, held_out, steps)
     results = evaluate(forecasters, windows, horizons_s)
     curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
@@ -264,7 +264,7 @@ def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out
     if data_root is None:
         forecasters = {model.config.name: predict_distribution(run, data, device)}
     else:
-        from dronecast.residual.train import predict
+        from dronecast.residual.data import predict
 
         forecasters = {model.config.name: predict(model, data, device)}
     forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
@@ -281,7 +281,7 @@ def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out
 
 def run_inputs(run: Path) -> tuple[Path, ...]:
     """The files of a run folder that evaluating or exporting it reads (never to be written over)."""
-    from dronecast.residual.scale import SCALE_FILE
+    from dronecast.residual.run import SCALE_FILE
 
     return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
 

@@ -1,0 +1,89 @@
+"""How close a box forecast is (SPEC §3–4): ADE/FDE of the box and of its centre, mIoU, per-step
+curves, and the paper's tuning objective J, in pixels of the sensor (FRED: 1280×720; an imported root:
+its own, carried by its windows' frame).
+
+Metrics take normalized centre-size boxes [N,T,4] and return torch values, so the same code scores a
+forecast and is the differentiable objective the filters are fitted on and a trained row's checkpoint
+is chosen by. Nothing here knows a filter or a model: it sits below both.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dronecast.datasets.root import FRED_SENSOR_PX
+
+ADE_WEIGHT = 0.25  # J = FDE_C + 0.25·ADE_C − 100·mIoU (the paper's weights)
+IOU_WEIGHT = 100.0
+
+
+def to_pixels(boxes: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
+    """Normalized (cx, cy, w, h) [...,4] → pixels of a ``sensor_px`` (width, height) frame."""
+    w, h = sensor_px
+    return boxes * torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)
+
+
+def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """IoU of center-size boxes [...,4] (any consistent unit); 0 where the union is 0.
+
+    A negative width or height (possible for an unclamped extrapolation) counts as 0.
+    """
+    def corners(b):
+        half = b[..., 2:].clamp(min=0) / 2
+        return b[..., :2] - half, b[..., :2] + half
+
+    p_lo, p_hi = corners(pred)
+    t_lo, t_hi = corners(true)
+    overlap = (torch.minimum(p_hi, t_hi) - torch.maximum(p_lo, t_lo)).clamp(min=0).prod(-1)
+    union = (p_hi - p_lo).prod(-1) + (t_hi - t_lo).prod(-1) - overlap
+    return torch.where(union > 0, overlap / union.clamp(min=torch.finfo(union.dtype).tiny), torch.zeros_like(union))
+
+
+def step_errors(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                ) -> dict[str, torch.Tensor]:
+    """Per window and step [N,T]: center error, box (4-vector) error in px, and IoU."""
+    p, t = to_pixels(pred, sensor_px), to_pixels(true, sensor_px)
+    return {
+        "center_px": torch.linalg.vector_norm(p[..., :2] - t[..., :2], dim=-1),
+        "bb_px": torch.linalg.vector_norm(p - t, dim=-1),
+        "iou": box_iou(p, t),
+    }
+
+
+def forecast_metrics(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                     ) -> dict[str, torch.Tensor]:
+    """ADE/FDE (box and center, px) and mIoU over windows and future steps; tensors of shape []."""
+    e = step_errors(pred, true, sensor_px)
+    return {
+        "ade_bb_px": e["bb_px"].mean(),
+        "fde_bb_px": e["bb_px"][:, -1].mean(),
+        "ade_center_px": e["center_px"].mean(),
+        "fde_center_px": e["center_px"][:, -1].mean(),
+        "miou": e["iou"].mean(),
+    }
+
+
+def metric_curves(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                  ) -> dict[str, torch.Tensor]:
+    """Per-horizon-step curves [T]: mean center error, box error (px) and IoU at each future step."""
+    return {name: v.mean(0) for name, v in step_errors(pred, true, sensor_px).items()}
+
+
+def summarize(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> dict[str, float]:
+    """:func:`forecast_metrics` as plain floats plus the window count (the results-JSON entry)."""
+    with torch.no_grad():
+        out = {k: float(v) for k, v in forecast_metrics(pred, true, sensor_px).items()}
+    out["windows"] = int(pred.shape[0])
+    return out
+
+
+def kalman_objective(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                     ) -> torch.Tensor:
+    """The paper's tuning objective J = FDE_C + 0.25·ADE_C − 100·mIoU (px)."""
+    return objective_j(forecast_metrics(pred, true, sensor_px))
+
+
+def objective_j(metrics: dict):
+    """J = FDE_C + 0.25·ADE_C − 100·mIoU of a metrics dict (floats or tensors): the filters' tuning
+    objective, and what a trained row's checkpoint is chosen on."""
+    return metrics["fde_center_px"] + ADE_WEIGHT * metrics["ade_center_px"] - IOU_WEIGHT * metrics["miou"]
