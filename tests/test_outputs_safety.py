@@ -63,7 +63,7 @@ def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written
 
     run = tmp_path / "run"
     seen = {}
-    fit, test_run = stages.fit_run_uncertainty, stages.test_run
+    fit, test_run = stages.fit_run_uncertainty, stages.score_run
 
     def fit_watched(run_dir, *args, **kwargs):
         seen["lock during the fit"] = _lock_taken_elsewhere(run_dir)
@@ -78,7 +78,7 @@ def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written
         return test_run(run_dir, *args, **kwargs)
 
     monkeypatch.setattr(stages, "fit_run_uncertainty", fit_watched)
-    monkeypatch.setattr(stages, "test_run", test_run_watched)
+    monkeypatch.setattr(stages, "score_run", test_run_watched)
     assert main(["train", "--model", "linear", "--data", str(root), "--out", str(run), "--epochs", "1",
                  "--horizon", "0.4", *SMALL]) == 0
     assert "is writing here" in seen["lock during the fit"]

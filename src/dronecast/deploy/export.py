@@ -69,7 +69,7 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     outputs are: one set of ``export``'s output files (:func:`dronecast.outputs.write_output_files`;
     a file export did not write, a link or one of the run's own files is replaced only with
     ``force``). Returns the model file."""
-    from dronecast.pipeline.stages import run_inputs
+    from dronecast.residual.run import run_inputs
 
     if fmt not in FORMATS:
         raise DronecastError(f"unknown export format {fmt!r}; expected {' or '.join(FORMATS)}")

@@ -1,13 +1,18 @@
-"""Scoring forecasts under one protocol (SPEC §3–4): :func:`evaluate` scores any forecasters (the
-baselines, trained models' forecasts) on the same windows with the metrics of
-:mod:`dronecast.metrics`, in pixels of the windows' sensor. Forecasts are computed once for the longest
-horizon and cut for shorter ones, so every horizon is scored on exactly the same windows; work is
-chunked so memory stays bounded on all of FRED.
+"""Scoring forecasts under one protocol (SPEC §3–4), the one place a results number is computed:
+a method set (:func:`baseline_forecasters`, trained rows' forecasts, :class:`WindowsMethod`), its
+uncertainty calibrated on train-eval when test is scored (:func:`calibration_part`,
+:func:`calibrate_forecasters`), the metrics of :mod:`dronecast.metrics` on the same windows
+(:func:`evaluate`) and the results JSON (:func:`score`).
+
+Forecasts are computed once for the longest horizon and cut for shorter ones, so every horizon is
+scored on exactly the same windows; work is chunked so memory stays bounded on all of FRED.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,20 +31,37 @@ from dronecast.metrics.uncertainty import (
     interval_scores,
     reliability_counts,
 )
+from dronecast.outputs import json_file, write_output_files
 from dronecast.windows import Windows
 
 # history [N,S,4], history times [N,S], future times [N,T] → boxes [N,T,4], or (boxes, std [N,T,4])
 # for a probabilistic forecaster (dronecast.metrics.uncertainty: NaN std where a channel has none)
 ForecastFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor | tuple[torch.Tensor, torch.Tensor]]
 CHUNK_WINDOWS = 32_768
+CALIBRATION_PART = "train-eval"  # the part every method's uncertainty is calibrated on, for test only
+
+
+@dataclass(frozen=True)
+class WindowsMethod:
+    """A method that forecasts whole windows at once, because it reads more than their boxes (the
+    RPM-modulated filter reads the events in each history box): ``forecast(windows)`` gives
+    (boxes [N,T,4], std [N,T,4]) at all of their future times."""
+
+    forecast: Callable[[Windows], tuple[torch.Tensor, torch.Tensor]]
+
+
+def calibration_part(part: str) -> str | None:
+    """The part whose windows calibrate the uncertainty when ``part`` is scored: train-eval for the
+    test part, none for the others (train-eval is the calibration's own part; train trained the rows)."""
+    return CALIBRATION_PART if part == "test" else None
 
 
 def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, ForecastFn]:
     """The box-only baselines by result key, each giving (boxes, std): ``cv_kalman``, ``ca_kalman``,
     ``centre_kalman`` (the plain centre filter of the RPM paper; each when ``kalman`` has its set;
     std from the filter's own covariance, NaN for the centre filter's held size) and ``last_four``
-    (std all NaN: calibration gives it an empirical one). The RPM-modulated filter reads events:
-    :func:`dronecast.pipeline.stages.rpm_forecasts`."""
+    (std all NaN: calibration gives it an empirical one). The RPM-modulated filter reads events: a
+    :class:`WindowsMethod` (:func:`dronecast.pipeline.stages.rpm_method`)."""
     from dronecast.filters.predictive import kalman_forecast_std
     from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std
 
@@ -59,6 +81,9 @@ def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, ForecastF
 def forecast_windows(forecast: ForecastFn, windows: Windows, steps: int) -> tuple[torch.Tensor, torch.Tensor | None]:
     """All forecasts of ``forecast`` for ``windows`` at their first ``steps`` future times, chunked:
     (boxes [N,T,4], std [N,T,4] or None for a point forecaster)."""
+    if isinstance(forecast, WindowsMethod):  # it reads more than boxes, once for all windows
+        with torch.no_grad():
+            return forecast.forecast(windows.horizon(steps))
     means, stds = [], []
     with torch.no_grad():
         for start in range(0, len(windows), CHUNK_WINDOWS):
@@ -85,6 +110,14 @@ def calibrate_forecasters(forecasters: dict[str, ForecastFn | object], held_out:
         mean, std = forecast_windows(forecast, held_out, steps)
         true = torch.from_numpy(np.ascontiguousarray(held_out.horizon(steps).future_boxes))
         calibration = calibrations[name] = fit_calibration(mean, true, std, frame=held_out.frame)
+
+        if isinstance(forecast, WindowsMethod):
+            def calibrated_windows(w, f=forecast.forecast, c=calibration):
+                mean, std = f(w)
+                return mean, c.apply(std, mean)
+
+            out[name] = WindowsMethod(calibrated_windows)
+            continue
 
         def calibrated(hb, ht, ft, f=forecast, c=calibration):
             result = f(hb, ht, ft)
@@ -114,6 +147,9 @@ def evaluate(
     longest = max(horizons.values())
     if longest > windows.future_boxes.shape[1]:
         raise DronecastError(f"windows hold {windows.future_boxes.shape[1]} future boxes, {longest} needed")
+    with torch.no_grad():  # methods that read more than boxes forecast all windows once
+        forecasters = {name: f.forecast(windows.horizon(longest)) if isinstance(f, WindowsMethod) else f
+                       for name, f in forecasters.items()}
     sums = {name: {k: np.zeros(longest) for k in ("center_px", "bb_px", "iou")} for name in forecasters}
     spread = dict.fromkeys(forecasters, True)  # methods whose std is complete in every chunk so far
     with torch.no_grad():
@@ -157,4 +193,39 @@ def evaluate(
                 results[label][name]["reliability"] = {
                     "levels": list(LEVELS), "center": (inside[name][:steps].mean(0) / n).tolist()}
             results[label][name]["curves"] = curves
+    return results
+
+
+def results_files(json_out: Path) -> tuple[Path, Path, Path]:
+    """The files of one results set: the metrics, their per-step curves and the calibrations."""
+    return json_out, json_out.with_name(json_out.stem + "_curves.json"), \
+        json_out.with_name(json_out.stem + "_calibration.json")
+
+
+def score(forecasters: dict[str, ForecastFn | WindowsMethod | object], windows: Windows,
+          horizons_s: tuple[float, ...], json_out: Path | None = None, held_out: Windows | None = None,
+          command: str = "baselines", force: bool = False, inputs: tuple[Path, ...] = ()
+          ) -> dict[str, dict[str, dict]]:
+    """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
+    windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
+    uncertainty is calibrated on them first (:func:`calibrate_forecasters`).
+    With ``json_out``, the metrics are written there, the per-step curves beside it
+    (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``), as one set of
+    ``command``'s output files (:func:`dronecast.outputs.write_output_files`: a stale calibration of
+    an earlier set goes; files it did not write, and ``inputs``, are replaced only with ``force``).
+    Returns the metrics without the curves."""
+    calibrations = {}
+    if held_out is not None:
+        steps = max(windows.frame.horizon_steps(h) for h in horizons_s)
+        forecasters, calibrations = calibrate_forecasters(forecasters, held_out, steps)
+    results = evaluate(forecasters, windows, horizons_s)
+    curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
+    if json_out is not None:
+        metrics_path, curves_path, calibration_path = results_files(Path(json_out))
+        files = {curves_path: json_file(curves)}
+        if calibrations:
+            used = {"recordings": sorted({int(r) for r in held_out.recording})}
+            files[calibration_path] = json_file({name: c.as_dict() | used for name, c in calibrations.items()})
+        files[metrics_path] = json_file(results)  # last: the set's name is in place once the rest is
+        write_output_files(files, command, force, inputs)
     return results

@@ -17,10 +17,10 @@ import torch
 from dronecast.configs import TrainConfig
 from dronecast.constants import HORIZONS_S
 from dronecast.errors import DronecastError
-from dronecast.evaluation.protocol import baseline_forecasters
+from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, score
 from dronecast.filters.params import load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
-from dronecast.pipeline.stages import DataSource, rpm_forecasts, score, train_row
+from dronecast.pipeline.stages import DataSource, rpm_method, train_row
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.run import load_model, predict_distribution, run_finished
@@ -128,10 +128,10 @@ class Experiment:
         with ``kalman``'s parameters, by default the experiment's) on the test windows, or a subset;
         every row's uncertainty calibrated on the scored train-eval windows."""
         windows = self.data("mlp", "test", horizon, test_subset, scored=True).windows
-        held_out = self.data("mlp", "train-eval", horizon, scored=True).windows
+        held_out = self.data("mlp", calibration_part("test"), horizon, scored=True).windows
         predictions = {row: self.predictions(row, horizon, training, test_subset) for row, training in runs.items()}
         kalman = kalman or self.kalman
         chosen = {k: f for k, f in baseline_forecasters(kalman).items() if k in baselines}
         if "rpm_kalman" in baselines and "rpm" in kalman and self.prepared is not None:  # it reads the events
-            chosen["rpm_kalman"] = rpm_forecasts(self.root, windows, kalman["rpm"], self.progress, held_out)
+            chosen["rpm_kalman"] = rpm_method(self.root, kalman["rpm"], self.progress)
         return score({**chosen, **predictions}, windows, (horizon,), held_out=held_out)[f"{horizon:g}"]

@@ -3,11 +3,11 @@
 
     windows      :func:`dronecast.windows.split_windows`
     fit          :func:`fit_filters`           CV/CA/centre/RPM noise on the train part → kalman_params.json
-    baselines    :func:`score`                 any forecasters on the same windows → results JSON
-                 :func:`rpm_forecasts`         the RPM-modulated centre filter's forecasts (reads events)
+    baselines    :func:`dronecast.evaluation.protocol.score`   any methods on the same windows → results JSON
+                 :func:`rpm_method`            the RPM-modulated centre filter as a method (reads events)
     prepare      :func:`dronecast.inputs.prepare.prepare`
     train        :func:`train_row`             one residual row → run folder
-    evaluate     :func:`test_run`              a run beside the baselines → results JSON
+    evaluate     :func:`score_run`             a run beside the baselines → results JSON
     decorrelate  :func:`decorrelate`           decorrelated + random subsets, stats.json
     analyze      :func:`analyze`               motion-prior statistics, Table 2, acceleration fields
     compare      :func:`compare`               two or more roots' motion statistics side by side
@@ -33,7 +33,7 @@ from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorr
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.errors import DronecastError
-from dronecast.evaluation.protocol import ForecastFn, baseline_forecasters, calibrate_forecasters, evaluate
+from dronecast.evaluation.protocol import WindowsMethod, baseline_forecasters, calibration_part, results_files, score
 from dronecast.filters.fit import fit_kalman_noise, kept_start_note
 from dronecast.filters.params import (
     CENTRE_MODELS,
@@ -46,10 +46,8 @@ from dronecast.filters.params import (
 )
 from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, fit_centre_kalman, rpm_modulation
 from dronecast.inputs.rpm import window_rpm
-from dronecast.metrics.uncertainty import fit_calibration
 from dronecast.outputs import (
     check_output_files,
-    json_file,
     output_set_intact,
     write_json,
     write_output_files,
@@ -57,9 +55,16 @@ from dronecast.outputs import (
 )
 from dronecast.report.figures import acceleration_fields, realism_figure
 from dronecast.report.tables import table2_latex, table2_markdown
-from dronecast.residual.data import ForecastData, load_split
+from dronecast.residual.data import ForecastData, load_split, predict
 from dronecast.residual.model import ResidualConfig
-from dronecast.residual.run import UNCERTAINTY_FILE, has_uncertainty, load_model, predict_distribution, run_frame
+from dronecast.residual.run import (
+    UNCERTAINTY_FILE,
+    has_uncertainty,
+    load_model,
+    predict_distribution,
+    run_frame,
+    run_inputs,
+)
 from dronecast.residual.train import fit_run_uncertainty, rank_device, train_model
 from dronecast.subsets import save_subset
 from dronecast.windows import SplitConfig, Windows, recording_windows
@@ -138,60 +143,17 @@ def _history_rpm(root: Path | None, windows: Windows, progress: bool) -> np.ndar
     return window_rpm(find_recordings(root), windows, progress=progress)
 
 
-def rpm_forecasts(root: Path, windows: Windows, params: CentreKalmanParams, progress: bool = True,
-                  held_out: Windows | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Forecasts of the RPM-modulated centre filter for ``windows`` (all their future steps), the
-    RPM estimated from the events in each history box of ``root``'s recordings: (boxes [N,T,4],
-    std [N,T,4]). The std is the filter's own for the centre, NaN for the held size; with
-    ``held_out`` windows (train-eval) it is calibrated on them, and complete."""
+def rpm_method(root: Path, params: CentreKalmanParams, progress: bool = True) -> WindowsMethod:
+    """The RPM-modulated centre filter as a method of the scoring protocol: it forecasts whole
+    windows, the RPM estimated from the events in each history box of ``root``'s recordings (boxes
+    [N,T,4], std [N,T,4]: the filter's own for the centre, NaN for the held size until calibrated)."""
     def forecast(w: Windows) -> tuple[torch.Tensor, torch.Tensor]:
         alpha = rpm_modulation(_history_rpm(root, w, progress), w.history_t_s)
         hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (w.history_boxes, w.history_t_s, w.future_t_s))
         with torch.no_grad():
             return centre_forecast(hb, ht, ft, params, alpha), centre_forecast_std(hb, ht, ft, params, alpha)
 
-    mean, std = forecast(windows)
-    if held_out is None:
-        return mean, std
-    held = held_out.horizon(windows.future_boxes.shape[1])
-    held_mean, held_std = forecast(held)
-    calibration = fit_calibration(held_mean, torch.from_numpy(np.ascontiguousarray(held.future_boxes)), held_std,
-                                  frame=held.frame)
-    return mean, calibration.apply(std, mean)
-
-
-def results_files(json_out: Path) -> tuple[Path, Path, Path]:
-    """The files of one results set: the metrics, their per-step curves and the calibrations."""
-    return json_out, json_out.with_name(json_out.stem + "_curves.json"), \
-        json_out.with_name(json_out.stem + "_calibration.json")
-
-
-def score(forecasters: dict[str, ForecastFn | object], windows: Windows, horizons_s: tuple[float, ...],
-          json_out: Path | None = None, held_out: Windows | None = None, command: str = "baselines",
-          force: bool = False, inputs: tuple[Path, ...] = ()) -> dict[str, dict[str, dict]]:
-    """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
-    windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
-    uncertainty is calibrated on them first (:func:`dronecast.evaluation.protocol.calibrate_forecasters`).
-    With ``json_out``, the metrics are written there, the per-step curves beside it
-    (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``), as one set of
-    ``command``'s output files (:func:`dronecast.outputs.write_output_files`: a stale calibration of
-    an earlier set goes; files it did not write, and ``inputs``, are replaced only with ``force``).
-    Returns the metrics without the curves."""
-    calibrations = {}
-    if held_out is not None:
-        steps = max(windows.frame.horizon_steps(h) for h in horizons_s)
-        forecasters, calibrations = calibrate_forecasters(forecasters, held_out, steps)
-    results = evaluate(forecasters, windows, horizons_s)
-    curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
-    if json_out is not None:
-        metrics_path, curves_path, calibration_path = results_files(Path(json_out))
-        files = {curves_path: json_file(curves)}
-        if calibrations:
-            used = {"recordings": sorted({int(r) for r in held_out.recording})}
-            files[calibration_path] = json_file({name: c.as_dict() | used for name, c in calibrations.items()})
-        files[metrics_path] = json_file(results)  # last: the set's name is in place once the rest is
-        write_output_files(files, command, force, inputs)
-    return results
+    return WindowsMethod(forecast)
 
 
 def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_params: str,
@@ -201,7 +163,7 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
     """Train (or resume) one residual row on the train part (within ``subset``), choosing the best
     checkpoint on train-eval; the filter it corrects is ``kalman_params``' CV set. Then its
     uncertainty is fitted and, with ``test_json``, its test metrics beside the baselines written
-    there (:func:`test_run`), all under the run folder's lock. Returns (the best epoch's train-eval
+    there (:func:`score_run`), all under the run folder's lock. Returns (the best epoch's train-eval
     metrics, the test metrics or None)."""
     kalman = load_kalman_params(kalman_params)
     if "cv" not in kalman:
@@ -226,7 +188,7 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
                       "train-eval", flush=True)
             fit_run_uncertainty(run, train, held, rank_device(device))
         if test_json is not None:
-            tested["results"] = test_run(run, json_out=test_json, command="train")
+            tested["results"] = score_run(run, json_out=test_json, command="train")
 
     best = train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
                        progress=progress, force=force, then=finish)
@@ -238,9 +200,9 @@ def run_horizon_s(desc: dict) -> float:
     return round(desc["train"]["horizon_steps"] * run_frame(desc).label_period_s, 1)
 
 
-def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
-             device: str = "cpu", command: str = "evaluate", force: bool = False,
-             data_root: Path | None = None) -> dict[str, dict]:
+def score_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
+              device: str = "cpu", command: str = "evaluate", force: bool = False,
+              data_root: Path | None = None) -> dict[str, dict]:
     """A trained run's best checkpoint beside the baselines (with the run's filter parameters) on the
     same windows of ``part``; returns ``{method: metrics}`` at the run's horizon, written to
     ``json_out`` (as :func:`score` does) as ``command``'s output. The run's uncertainty is its own
@@ -253,7 +215,7 @@ def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out
     baselines are calibrated on that root's train-eval part."""
     inputs = run_inputs(run) + ((subset,) if subset else ())
     if json_out is not None:  # refused before the scoring, not after (the calibration only on the test part)
-        check_output_files(results_files(Path(json_out))[:3 if part == "test" else 2], command, force, inputs)
+        check_output_files(results_files(Path(json_out))[:3 if calibration_part(part) else 2], command, force, inputs)
     model, desc = load_model(run)
     horizon = run_horizon_s(desc)
     source = DataSource.from_dict(desc["source"]) if data_root is None else DataSource(Path(data_root))
@@ -264,26 +226,17 @@ def test_run(run: Path, part: str = "test", subset: Path | None = None, json_out
     if data_root is None:
         forecasters = {model.config.name: predict_distribution(run, data, device)}
     else:
-        from dronecast.residual.data import predict
-
         forecasters = {model.config.name: predict(model, data, device)}
     forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
     held_out = None
-    if part == "test":
+    if calibration_part(part):
         try:
-            held_out = source.load(model.config, "train-eval", horizon).windows
+            held_out = source.load(model.config, calibration_part(part), horizon).windows
         except DronecastError:
             if data_root is None:
                 raise
             # another root without a train-eval part (e.g. test recordings only): the filters' own spread
     return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs)[f"{horizon:g}"]
-
-
-def run_inputs(run: Path) -> tuple[Path, ...]:
-    """The files of a run folder that evaluating or exporting it reads (never to be written over)."""
-    from dronecast.residual.run import SCALE_FILE
-
-    return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
 
 
 def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),

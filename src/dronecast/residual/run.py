@@ -235,3 +235,8 @@ def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = 
         empty = torch.zeros(0, data.windows.future_boxes.shape[1], 4)
         return empty, empty.clone()
     return torch.cat(means), torch.cat(stds)
+
+
+def run_inputs(run: Path) -> tuple[Path, ...]:
+    """The files of a run folder that evaluating or exporting it reads (never to be written over)."""
+    return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
