@@ -176,29 +176,27 @@ def _file_inputs(kalman_params: str) -> tuple[Path, ...]:
 
 
 def cmd_baselines(args: argparse.Namespace) -> None:
-    from dronecast.evaluation.protocol import baseline_forecasters
+    from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, results_files, score
     from dronecast.outputs import check_output_files
-    from dronecast.pipeline.stages import results_files, score
 
     frame = Root.open(args.data).frame  # horizons become steps at the root's label rate
     for h in args.horizons:
         frame.horizon_steps(h)
     inputs = _file_inputs(args.kalman_params)
     if args.json:  # refused now, not after the scoring (the calibration is written for the test part only)
-        check_output_files(results_files(args.json)[:3 if args.split == "test" else 2], "baselines", args.force,
-                           inputs)
+        check_output_files(results_files(args.json)[:3 if calibration_part(args.split) else 2], "baselines",
+                           args.force, inputs)
     windows, report = _windows(args)
     kalman = load_kalman_params(args.kalman_params)
     forecasters = baseline_forecasters(kalman)
     if args.rpm:
-        from dronecast.pipeline.stages import rpm_forecasts
+        from dronecast.pipeline.stages import rpm_method
 
         if "rpm" not in kalman:
             raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
                                  "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
+        forecasters["rpm_kalman"] = rpm_method(args.data, kalman["rpm"])
     held_out, note = _calibration_windows(args)
-    if args.rpm:
-        forecasters["rpm_kalman"] = rpm_forecasts(args.data, windows, kalman["rpm"], held_out=held_out)
     results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs)
     _print_results(results, args.json, windows.frame.sensor_px)
     if note:
@@ -207,13 +205,16 @@ def cmd_baselines(args: argparse.Namespace) -> None:
 
 
 def _calibration_windows(args: argparse.Namespace):
-    """(train-eval windows to calibrate the uncertainty on when scoring the test part, else None; a
-    note saying why there are none)."""
-    if args.split != "test":
+    """(the windows that calibrate the uncertainty when scoring ``args.split``, or None; a note saying
+    why there are none)."""
+    from dronecast.evaluation.protocol import calibration_part
+
+    part = calibration_part(args.split)
+    if part is None:
         return None, (f"scoring {args.split}: the uncertainty is the filters' own, not calibrated (calibration uses "
                       "train-eval and applies to test)")
     try:
-        return _windows(args, "train-eval")[0], None
+        return _windows(args, part)[0], None
     except DronecastError as exc:
         return None, f"the uncertainty is the filters' own, not calibrated: {exc}"
 
@@ -349,12 +350,12 @@ def _has_test_part(source) -> bool:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from dronecast.pipeline.stages import run_horizon_s, test_run
+    from dronecast.pipeline.stages import run_horizon_s, score_run
     from dronecast.residual.run import load_model, run_frame
 
     desc = load_model(args.run)[1]
     horizon = run_horizon_s(desc)
-    results = test_run(args.run, args.split, args.subset, args.json, force=args.force, data_root=args.data)
+    results = score_run(args.run, args.split, args.subset, args.json, force=args.force, data_root=args.data)
     sensor = Root.open(args.data) if args.data else None
     _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px)
 
