@@ -1,6 +1,7 @@
 """Time and memory of building windows; prints two Markdown tables.
 
     python benchmarks/windows_build.py [--recordings 231] [--memory-mb 100] [--memory-recordings 4]
+                                       [--memory-repeats 3]
 
 Time: a FRED root made of the real annotations of shared/fred-sample (recordings 0 and 132, in
 turn) copied to 231 recording folders, the size of FRED (about 510k annotation lines).
@@ -8,10 +9,17 @@ turn) copied to 231 recording folders, the size of FRED (about 510k annotation l
 Memory: ``--memory-mb`` of synthetic annotations in FRED's format (5 columns, time-sorted, two
 drones a recording with gaps; half the recordings with short corners like FRED's recording 0, half
 with long float32 decimals like its recording 132), written to a temporary FRED root with split
-lists. Each case runs in a fresh process and reports its peak resident memory (VmHWM, Linux) above
-that of the process once the imports are done, over the bytes of the annotation files it reads:
-parsing the largest file (read_coordinates; files are parsed one at a time), the full uncapped
-build (train-all) and the capped build (train, the default 80k cap).
+lists. Each case runs in a fresh process (``--memory-repeats`` times; the table gives the medians)
+and reports its peak resident memory (VmHWM, Linux) above that of the process once the imports are
+done, over the bytes of the annotation files it reads:
+
+- parse: parsing the largest file (read_coordinates; files are parsed one at a time);
+- full: the uncapped build (train-all), as split_windows returns it;
+- full, read in 32k chunks: the same, then every window's dense arrays read 32,768 windows at a time
+  (``take(slice).horizon(24)``, as ``evaluation.protocol`` scores them);
+- full, materialized: the same, then all dense float64 arrays of all windows at once (``arrays()``);
+- capped: the capped build (train, the default 80k cap), as returned;
+- capped, materialized: the same, then its dense arrays (what training reads).
 """
 
 from __future__ import annotations
@@ -34,7 +42,9 @@ from dronecast.windows import SplitConfig, recording_windows, split_windows
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
 LABEL_PERIOD_S = 0.033333
-MEMORY_CASES = ("parse", "full", "capped")
+MEMORY_CASES = {"parse": "parse", "full": "full", "full-chunks": "full, read in 32k chunks",
+                "full-dense": "full, materialized", "capped": "capped", "capped-dense": "capped, materialized"}
+CHUNK_WINDOWS = 32_768  # as evaluation.protocol
 
 
 def time_table(recordings: int, repeats: int) -> None:
@@ -119,7 +129,7 @@ def _files_read(root: Path, case: str) -> list[Path]:
     if case == "parse":
         return [max((f / "coordinates.txt" for f in find_recordings(root).values()), key=lambda p: p.stat().st_size)]
     folders = split_recordings(root, "canonical", "train")
-    if case == "capped":
+    if case.startswith("capped"):
         train, _ = validation_holdout(list(folders), SplitConfig().holdout_fraction, SplitConfig().seed)
         folders = {rec: folders[rec] for rec in train}
     return [f / "coordinates.txt" for f in folders.values()]
@@ -140,8 +150,17 @@ def run_case(case: str, root: Path) -> dict:
     if case == "parse":
         count = sum(len(read_coordinates(path)) for path in _files_read(root, case))
     else:
-        windows, _ = split_windows(root, "train-all" if case == "full" else "train")
+        windows, _ = split_windows(root, "train-all" if case.startswith("full") else "train")
         count = len(windows)
+        if case.endswith("-dense"):
+            dense = windows.arrays()  # every array of every window at once, float64
+            assert len(dense["history_boxes"]) == count
+        elif case.endswith("-chunks"):
+            steps = 24  # 0.8 s at 30 Hz: every future box
+            for start in range(0, count, CHUNK_WINDOWS):
+                part = windows.take(slice(start, start + CHUNK_WINDOWS)).horizon(steps)
+                for a in (part.history_boxes, part.history_t_s, part.future_t_s, part.future_boxes):
+                    np.ascontiguousarray(a)
     seconds = time.perf_counter() - t0
     peak = _resident_bytes("VmHWM")
     return {"case": case, "count": count, "seconds": seconds, "base_bytes": base,
@@ -149,24 +168,31 @@ def run_case(case: str, root: Path) -> dict:
             "file_bytes": sum(p.stat().st_size for p in _files_read(root, case))}
 
 
-def memory_table(total_mb: float, recordings: int) -> None:
+def memory_table(total_mb: float, recordings: int, repeats: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
         written = write_annotations(root, int(total_mb * 1e6), recordings)
         print(f"\n{written / 1e6:.1f} MB of annotations in {recordings} recordings, written in "
               f"{time.perf_counter() - t0:.1f} s\n")
-        print("| case | annotations read, MB | boxes or windows | seconds | peak above the imports, MB "
-              "| × the annotations |")
+        print(f"| case | annotations read, MB | boxes or windows | seconds | peak above the imports, MB "
+              f"| × the annotations (median of {repeats}; range) |")
         print("|---|---|---|---|---|---|")
-        for case in MEMORY_CASES:
-            out = subprocess.run([sys.executable, __file__, "--child", case, str(root)], capture_output=True,
-                                 text=True, check=True)
-            r = json.loads(out.stdout)
+        for case, label in MEMORY_CASES.items():
+            runs = []
+            for _ in range(repeats):
+                out = subprocess.run([sys.executable, __file__, "--child", case, str(root)], capture_output=True,
+                                     text=True, check=True)
+                runs.append(json.loads(out.stdout))
+            r = runs[0]
             what = "boxes" if case == "parse" else "windows"
-            peak = r["peak_above_imports_bytes"]
-            print(f"| {case} | {r['file_bytes'] / 1e6:.1f} | {r['count']:,} {what} | {r['seconds']:.1f} | "
-                  f"{peak / 1e6:.0f} | {peak / r['file_bytes']:.1f} |")
+            peaks = [x["peak_above_imports_bytes"] for x in runs]
+            peak, sec = statistics.median(peaks), statistics.median(x["seconds"] for x in runs)
+            ratio = f"{peak / r['file_bytes']:.1f}"
+            if repeats > 1:
+                ratio += f" ({min(peaks) / r['file_bytes']:.1f}–{max(peaks) / r['file_bytes']:.1f})"
+            print(f"| {label} | {r['file_bytes'] / 1e6:.1f} | {r['count']:,} {what} | {sec:.1f} | "
+                  f"{peak / 1e6:.0f} | {ratio} |", flush=True)
 
 
 def main() -> None:
@@ -175,6 +201,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--memory-mb", type=float, default=100.0, help="annotations of the memory table (0: none)")
     parser.add_argument("--memory-recordings", type=int, default=4)
+    parser.add_argument("--memory-repeats", type=int, default=3, help="runs of each memory case (median)")
     parser.add_argument("--child", nargs=2, metavar=("CASE", "ROOT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -183,7 +210,7 @@ def main() -> None:
     if args.recordings > 0:
         time_table(args.recordings, args.repeats)
     if args.memory_mb > 0:
-        memory_table(args.memory_mb, args.memory_recordings)
+        memory_table(args.memory_mb, args.memory_recordings, args.memory_repeats)
 
 
 if __name__ == "__main__":
