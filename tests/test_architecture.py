@@ -1,0 +1,114 @@
+"""The package's layers (docs/architecture.md): every module imports only its own layer or those
+below it, and no import circle exists, counting imports inside functions too."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "dronecast"
+
+# bottom to top; a module's layer is its first component below dronecast
+LAYERS = (
+    ("constants", "errors", "outputs", "configs"),
+    ("datasets",),
+    ("windows", "subsets"),
+    ("metrics",),
+    ("inputs", "filters"),
+    ("residual",),
+    ("evaluation",),
+    ("diagnostics",),
+    ("synth",),
+    ("report",),
+    ("pipeline",),
+    ("deploy",),
+    ("cli",),
+)
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(SRC.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_modules(path: Path, modules: set[str]) -> set[str]:
+    """The dronecast modules ``path`` imports anywhere in its body (a ``from m import name`` of a
+    submodule counts as that submodule)."""
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(up + ([node.module] if node.module else []))
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+        else:
+            continue
+        out |= {t for t in targets if t in modules and t != name}
+    return out
+
+
+def import_graph() -> dict[str, set[str]]:
+    paths = sorted(SRC.rglob("*.py"))
+    modules = {module_name(p) for p in paths}
+    return {module_name(p): imported_modules(p, modules) for p in paths}
+
+
+def layer(module: str) -> int:
+    parts = module.split(".")
+    if len(parts) == 1:
+        return len(LAYERS)  # the package itself re-exports from every layer, lazily
+    for index, names in enumerate(LAYERS):
+        if parts[1] in names:
+            return index
+    raise AssertionError(f"{module} is in no layer: add it to LAYERS and docs/architecture.md")
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    return [f"{m} → {t}" for m, targets in graph.items() for t in sorted(targets) if layer(t) > layer(m)]
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[str]:
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    circles = []
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for t in sorted(graph[m]):
+            if state.get(t) == 1:
+                circles.append(" → ".join(path[path.index(t):] + [t]))
+            elif t not in state:
+                visit(t, path + [t])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    return circles
+
+
+def test_every_module_imports_only_downward():
+    assert upward_imports(import_graph()) == []
+
+
+def test_no_import_circle():
+    assert import_circles(import_graph()) == []
+
+
+def test_the_checks_see_an_upward_import_and_a_circle(tmp_path, monkeypatch):
+    """The checks above on a package made to fail: a filter importing the pipeline inside a
+    function, and the pipeline importing it back."""
+    pkg = tmp_path / "dronecast"
+    for rel, text in {"__init__.py": "", "filters/__init__.py": "", "pipeline/__init__.py": "",
+                      "filters/a.py": "def f():\n    from dronecast.pipeline import b\n",
+                      "pipeline/b.py": "from dronecast.filters.a import f\n"}.items():
+        (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+        (pkg / rel).write_text(text)
+    monkeypatch.setattr(__import__(__name__), "SRC", pkg)
+    graph = import_graph()
+    assert upward_imports(graph) == ["dronecast.filters.a → dronecast.pipeline.b"]
+    assert import_circles(graph) == ["dronecast.filters.a → dronecast.pipeline.b → dronecast.filters.a"]
