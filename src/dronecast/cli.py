@@ -19,7 +19,9 @@ from dronecast.windows import SplitConfig
 # the trainable rows (dronecast.residual.model; named here so that --help needs no torch)
 MODEL_ROWS = ("linear", "mlp", "cnn-cstr", "cnn-ef", "lstm", "transformer", "cnn-transformer")
 
-# torch and numba load inside the commands that need them, so --help and argument errors answer at once
+# torch and numba load inside the commands that need them, so --help and argument errors answer at once; for
+# the same reason the defaults of SynthConfig, PrepareConfig and DecorrelationConfig (whose modules load numba)
+# are repeated in their commands' options, where other options take theirs from the config dataclass fields
 
 PARTS = ("train", "train-eval", "test", "train-all")
 SPLIT_DEFAULTS = SplitConfig()
@@ -107,12 +109,13 @@ def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_re
         p.add_argument("--split", default=default_part, choices=PARTS,
                        help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
                             f"test or train-all (whole train list); default {default_part}")
-    p.add_argument("--split-list", default="canonical", choices=("canonical", "challenging"),
-                   help="split lists under dataset_splits/ (default canonical)")
+    p.add_argument("--split-list", default=SPLIT_DEFAULTS.split, choices=("canonical", "challenging"),
+                   help=f"split lists under dataset_splits/ (default {SPLIT_DEFAULTS.split})")
     shown = [f"default {c}" if c is not None else caps_default for c in caps]
     _ranged(p, COUNT, "--train-cap", type=int, default=caps[0], help=f"max train windows, seeded draw ({shown[0]})")
     _ranged(p, COUNT, "--train-eval-cap", type=int, default=caps[1], help=f"max train-eval windows ({shown[1]})")
-    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the holdout and the caps (default 0)")
+    _ranged(p, SEED, "--seed", type=int, default=SPLIT_DEFAULTS.seed,
+            help=f"seed of the holdout and the caps (default {SPLIT_DEFAULTS.seed})")
     p.add_argument("--skip-bad-lines", action="store_true",
                    help="skip malformed annotation lines and too-short tracks, and count them, instead of stopping")
 
@@ -175,6 +178,24 @@ def _file_inputs(kalman_params: str) -> tuple[Path, ...]:
     return () if kalman_params in PRESETS else (Path(kalman_params),)
 
 
+def _add_baselines_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast baselines`` and its options."""
+    p = sub.add_parser("baselines", help="evaluate last-four, CV, CA and centre Kalman on a split (Table 1 rows)",
+                       description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
+                                   "writes metrics per horizon and method, and per-step curves to <stem>_curves.json.")
+    _add_data_args(p, "test")
+    _ranged(p, SECONDS, "--horizons", type=float, nargs="+", default=list(HORIZONS_S),
+                   help=f"seconds (default {' '.join(map(str, HORIZONS_S))})")
+    p.add_argument("--kalman-params", default="fred-paper",
+                   help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
+    p.add_argument("--rpm", action="store_true",
+                   help="also the RPM-modulated centre Kalman filter (Hari Prasanth et al. 2026): reads the events "
+                        "in every history box to estimate propeller RPM")
+    p.add_argument("--json", type=Path, help="write the results as JSON here")
+    _add_file_force_arg(p)
+    p.set_defaults(func=cmd_baselines)
+
+
 def cmd_baselines(args: argparse.Namespace) -> None:
     from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, results_files, score
     from dronecast.outputs import check_output_files
@@ -219,6 +240,25 @@ def _calibration_windows(args: argparse.Namespace):
         return None, f"the uncertainty is the filters' own, not calibrated: {exc}"
 
 
+def _add_fit_kalman_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast fit-kalman`` and its options."""
+    p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
+                       description="Optimize the log standard deviations of the CV, CA and/or centre filters (plain "
+                                   "and RPM-modulated) with Adam on the train part, early-stopping on held-out "
+                                   "(recording, track) pairs; writes JSON. 'rpm' reads the events of the root.")
+    _add_data_args(p, None)  # always the train part: never the train-eval recordings, which choose checkpoints
+    p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca", "centre", "rpm"),
+                   help="filters to fit (default cv)")
+    p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
+    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
+    _ranged(p, COUNT, "--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")
+    _ranged(p, NumberRange(0, low_open=True), "--lr", type=float, default=FitConfig.learning_rate,
+            help="Adam learning rate (log space)")
+    p.add_argument("--out", type=Path, default=Path("kalman_params.json"), help="output JSON")
+    _add_file_force_arg(p)
+    p.set_defaults(func=cmd_fit_kalman)
+
+
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
     from dronecast.pipeline.stages import fit_filters
 
@@ -240,6 +280,23 @@ def cmd_fit_kalman(args: argparse.Namespace) -> None:
     _print_report(report)
 
 
+def _add_synth_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast synth`` and its options."""
+    p = sub.add_parser("synth", help="write a synthetic FRED root (annotations, events, frames, splits)",
+                       description="Simulate multirotor flights and their events and write them in FRED's layout: "
+                                   "<id>/coordinates.txt, Event/events.raw (+ .tmp_index), Event/Frames/*.png, "
+                                   "Event_YOLO/*.txt and dataset_splits/. See docs/synthetic.md.")
+    p.add_argument("out", type=Path, help="folder to write the FRED root into")
+    _ranged(p, COUNT, "--recordings", type=int, default=16, help="number of recordings (default 16)")
+    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    _ranged(p, NumberRange(0, what="a finite rate"), "--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
+                   help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
+    p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
+    _add_force_arg(p)
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the flights and events (default 0)")
+    p.set_defaults(func=cmd_synth)
+
+
 def cmd_synth(args: argparse.Namespace) -> None:
     from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
@@ -248,6 +305,31 @@ def cmd_synth(args: argparse.Namespace) -> None:
                       events=not args.annotations_only)
     write_synthetic_fred(args.out, cfg, progress=True, force=args.force)
     print(f"synthetic FRED ({args.recordings} recordings × {args.seconds:g} s) written to {args.out}")
+
+
+def _add_import_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast import`` and its options."""
+    p = sub.add_parser("import", help="a real box-track dataset (Anti-UAV410, MOT-style gt.txt) as a root",
+                       description="Write a dataset of box tracks as a root every command reads: <id>/coordinates.txt "
+                                   "at the labels' true times, dataset_splits/canonical/ (train, test, and the "
+                                   "validation part as train-eval) and dronecast_root.json (sensor size, label rate, "
+                                   "which sequence each id is). See docs/data.md.")
+    formats = p.add_subparsers(dest="format", required=True, metavar="FORMAT", help="anti-uav or mot")
+    for name, text in (("anti-uav", "Anti-UAV410 annos: SRC/{train,val,test}/<sequence>.txt, x,y,w,h per frame "
+                                    "(0,0,0,0: not visible); thermal 640x512"),
+                       ("mot", "MOT-style ground truth: one folder per sequence with gt/gt.txt or gt.txt "
+                               "(frame,id,x,y,w,h[,conf,...]), in SRC/{train,val,test}/ or SRC/")):
+        q = formats.add_parser(name, help=text, description=text)
+        q.add_argument("src", type=Path, help="the dataset's annotation folder")
+        q.add_argument("out", type=Path, help="root folder to write (new, empty, or an earlier import of it)")
+        _ranged(q, NumberRange(0, low_open=True, high=10_000, what="a frame rate (Hz)"), "--fps", type=float,
+                default=25.0 if name == "anti-uav" else None, required=name == "mot",
+                help="label (video frame) rate" + (" (default 25, the Anti-UAV rig's)" if name == "anti-uav" else ""))
+        if name == "mot":
+            _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2, required=True,
+                    metavar=("W", "H"), help="sensor width and height, px")
+        _add_force_arg(q)
+        q.set_defaults(func=cmd_import)
 
 
 def cmd_import(args: argparse.Namespace) -> None:
@@ -260,6 +342,16 @@ def cmd_import(args: argparse.Namespace) -> None:
     parts = ", ".join(f"{n} {part}" for part, n in d["parts"].items() if n)
     print(f"{d['source']}: {len(d['recordings'])} sequences ({parts}), {d['sensor_px'][0]}×{d['sensor_px'][1]} px at "
           f"{d['label_rate_hz']:g} Hz, written to {args.out}")
+
+
+def _add_windows_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast windows`` and its options."""
+    p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
+                       description="Build the 13+24-box windows of a split and report their number.")
+    _add_data_args(p, "train")
+    p.add_argument("--out", type=Path, help="save the window arrays as .npz")
+    _add_file_force_arg(p)
+    p.set_defaults(func=cmd_windows)
 
 
 def cmd_windows(args: argparse.Namespace) -> None:
@@ -279,6 +371,28 @@ def cmd_windows(args: argparse.Namespace) -> None:
         write_output_files({args.out: write_arrays}, "windows", args.force)
         print(f"windows written to {args.out}")
     _print_report(report)
+
+
+def _add_prepare_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast prepare`` and its options."""
+    p = sub.add_parser("prepare", help="compute windows and their CSTR / event-frame cutouts for a split",
+                       description="Compute the windows of a split and their event inputs (64x64 cutouts of CSTR "
+                                   "and event frames), stored as memory-mapped uint8 arrays with a manifest. "
+                                   "Parallel over recordings; rerunning resumes; a changed configuration is refused.")
+    _add_data_args(p, "train")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
+                   help="CSTR and/or event-frame cutouts (default both)")
+    # the kernel packs event times into 38 bits: a minute (dronecast.inputs.cstr.CutoutConfig)
+    _ranged(p, NumberRange(0, low_open=True, high=60, what="a finite number of seconds"), "--window-s", type=float,
+            default=CSTR_WINDOW_S, help=f"CSTR trailing window, s (default {CSTR_WINDOW_S:g})")
+    _add_clock_arg(p)
+    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes (default: up to 4)")
+    p.add_argument("--shard", metavar="K/N",
+                   help="prepare only every N-th recording from the K-th (1 <= K <= N) into OUT/shard-K-of-N, e.g. "
+                        "one job of a cluster job array; once all N have run, OUT is read as one store")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_prepare)
 
 
 def cmd_prepare(args: argparse.Namespace) -> None:
@@ -318,6 +432,32 @@ def _train_source(args: argparse.Namespace):
     return DataSource(args.data, args.prepared, SplitConfig(**manifest["config"]["split"]))
 
 
+def _add_train_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast train`` and its options."""
+    p = sub.add_parser("train", help="train a residual forecaster (linear, mlp, cnn-cstr, cnn-ef)",
+                       description="Train a residual Kalman forecaster: AdamW, batch 128, Smooth-L1, clipping at 10; "
+                                   "best checkpoint on train-eval; test metrics at the end. Box-only models read "
+                                   "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
+                                   "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
+    _add_data_args(p, None, data_required=False, caps=(None, None),
+                   caps_default=f"default {SPLIT_DEFAULTS.train_cap} / {SPLIT_DEFAULTS.train_eval_cap} with --data; "
+                                "with --prepared, prepare's")
+    p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
+    p.add_argument("--model", required=True, choices=MODEL_ROWS,
+                   help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too); "
+                        "FRED's baselines, no Kalman prior: lstm, transformer (boxes), cnn-transformer (EF+boxes)")
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
+    _ranged(p, COUNT, "--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
+    p.add_argument("--kalman-params", default="fred-paper",
+                   help="CV filter the residual starts from: preset or fit-kalman JSON (default fred-paper)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--subset", type=Path, help="train only on the windows of this subset file (dronecast decorrelate)")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_train)
+
+
 def cmd_train(args: argparse.Namespace) -> None:
     from dronecast.pipeline.stages import train_row
 
@@ -349,6 +489,22 @@ def _has_test_part(source) -> bool:
     return bool(read_split_list(source.data, source.split.split, "test"))
 
 
+def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast evaluate`` and its options."""
+    p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
+                       description="Evaluate a run's best checkpoint and the baselines on the same windows.")
+    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
+    p.add_argument("--split", default="test", choices=PARTS,
+                   help="part to evaluate on, with the run's own split configuration (default test)")
+    p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
+    p.add_argument("--data", type=Path,
+                   help="score the run on another root's part instead (another dataset, sensor or label rate: "
+                        "the row's forecasts as points, the baselines calibrated on that root's train-eval)")
+    p.add_argument("--json", type=Path, help="write the results as JSON here")
+    _add_file_force_arg(p)
+    p.set_defaults(func=cmd_evaluate)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from dronecast.pipeline.stages import run_horizon_s, score_run
     from dronecast.residual.run import load_model, run_frame
@@ -360,11 +516,49 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px)
 
 
+def _add_export_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast export`` and its options."""
+    p = sub.add_parser("export", help="a trained run as one ONNX or TorchScript graph, to run without dronecast",
+                       description="Export a run's row, its calibrated spread included, for FRED's 30 Hz grid: "
+                                   "history_boxes [B,13,4] (and image [B,3,64,64] for CNN rows) -> boxes, std "
+                                   "[B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
+                                   "examples/run_onnx.py for running it with ONNX Runtime alone.")
+    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
+    p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"), help="default onnx")
+    p.add_argument("--out", type=Path, help="file or folder to write (default: the run folder)")
+    _add_file_force_arg(p)
+    p.set_defaults(func=cmd_export)
+
+
 def cmd_export(args: argparse.Namespace) -> None:
     from dronecast.deploy.export import export_run
 
     path = export_run(args.run, args.out or args.run, args.format, force=args.force)
     print(f"{path} (inputs and outputs: {path.name}.json)")
+
+
+def _add_show_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast show`` and its options."""
+    p = sub.add_parser("show", help="watch forecasts over a recording: a video (MP4/GIF), or a real-time replay",
+                       description="Stream a recording's labels (and the events or event frames a CNN row reads) "
+                                   "through the CV filter and each --run, and draw every label time over the event "
+                                   "frame: history blue, ground truth green, CV cyan, trained rows yellow (then "
+                                   "orange, pink). --replay instead streams at the recording's pace and prints the "
+                                   "latency and running ADE.")
+    p.add_argument("--data", required=True, type=Path, help="FRED root (real or synthetic)")
+    p.add_argument("--recording", required=True, type=int, help="recording id")
+    _ranged(p, NumberRange(0, what="a finite number of seconds"), "--start", type=float, default=0.0,
+            help="first label time shown, s (default 0)")
+    _ranged(p, SECONDS, "--seconds", type=float, default=10.0, help="how long, s (default 10)")
+    p.add_argument("--run", type=Path, action="append", default=[], help="a trained run to show (repeatable)")
+    p.add_argument("--kalman-params", default="fred-paper", help="the CV filter's parameters (default fred-paper)")
+    p.add_argument("--out", type=Path, help="video to write: .mp4 (H.264) or .gif")
+    p.add_argument("--replay", action="store_true", help="stream in real time and print latency and ADE instead")
+    _ranged(p, NumberRange(0), "--speed", type=float, default=1.0,
+            help="replay pace, × real time (0: as fast as possible)")
+    p.add_argument("--device", default="cpu", help="device of the trained rows (default cpu)")
+    _add_clock_arg(p)
+    p.set_defaults(func=cmd_show)
 
 
 def cmd_show(args: argparse.Namespace) -> None:
@@ -390,6 +584,28 @@ def cmd_show(args: argparse.Namespace) -> None:
     print(f"{args.out}: {count} frames at 30 fps")
 
 
+def _add_table1_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast table1`` and its options."""
+    p = sub.add_parser("table1", help="train every Table 1 row for both horizons and write the table",
+                       description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
+                                   "evaluate them beside the baselines on the test split; every stage is cached in "
+                                   "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
+    _add_data_args(p, None, caps=(None, None), caps_default="default: the scale's")
+    p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
+    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
+                   help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
+    p.add_argument("--rows", nargs="+", choices=MODEL_ROWS,
+                   help="learned rows to train (default: every one; the Kalman rows are always scored)")
+    _ranged(p, COUNT, "--epochs", type=int, help="override the scale's epochs")
+    p.add_argument("--kalman-params", default="fred-paper",
+                   help="filter parameters: preset or fit-kalman JSON (default fred-paper)")
+    p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
+    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
+    _add_clock_arg(p)
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_table1)
+
+
 def cmd_table1(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
@@ -405,6 +621,21 @@ def cmd_table1(args: argparse.Namespace) -> None:
     results = run_table1(args.data, args.out, config, workers=args.workers, force=args.force)
     print(table1_markdown(results))
     print(f"tables written to {args.out}/table1.md and table1.tex")
+
+
+def _add_decorrelate_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast decorrelate`` and its options."""
+    p = sub.add_parser("decorrelate", help="greedy decorrelation of a split's windows (and a random reference)",
+                       description="Remove windows greedily until the motion-prior score (mean |rho| + mean R2 of "
+                                   "the prior features for the fitted accelerations) is lowest at the keep fraction; "
+                                   "writes OUT/decorrelated.json, OUT/random.json (same size) and OUT/stats.json.")
+    _add_data_args(p, "train")
+    p.add_argument("--out", type=Path, required=True, help="folder for decorrelated.json, random.json, stats.json")
+    _ranged(p, NumberRange(0, low_open=True, high=1, what="a fraction"), "--keep", type=float, default=0.5,
+            help="fraction of the windows kept (default 0.5)")
+    _ranged(p, COUNT, "--candidates", type=int, default=64, help="candidates per step (default 64)")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_decorrelate)
 
 
 def cmd_decorrelate(args: argparse.Namespace) -> None:
@@ -423,6 +654,21 @@ def cmd_decorrelate(args: argparse.Namespace) -> None:
             print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
         print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
         _print_report(report)
+
+
+def _add_analyze_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast analyze`` and its options."""
+    p = sub.add_parser("analyze", help="motion-prior analysis: mean |rho|, R2, acceleration fields, Table 2",
+                       description="Fit constant accelerations per window, report mean |rho| and ridge R2 of the "
+                                   "prior features, draw the acceleration fields (PNG) and Table 2; with --subsets "
+                                   "DIR (holding DIR/<part>/decorrelated.json) also after decorrelation.")
+    _add_data_args(p, None)
+    p.add_argument("--parts", nargs="+", default=["train", "test"], choices=PARTS,
+                   help="split parts to analyze (default train test)")
+    p.add_argument("--subsets", type=Path, help="folder of 'dronecast decorrelate' outputs, one per part")
+    p.add_argument("--out", type=Path, required=True, help="folder for the figures, table2.md/.tex, motion_prior.json")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_analyze)
 
 
 def cmd_analyze(args: argparse.Namespace) -> None:
@@ -449,6 +695,25 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         print(f"figures and tables written to {args.out}")
 
 
+def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast compare`` and its options."""
+    p = sub.add_parser("compare", help="motion statistics of FRED roots side by side (is a synthetic FRED realistic?)",
+                       description="Speed, acceleration, jerk, turn rate and box-size distributions, acceleration "
+                                   "autocorrelation, the CA/CV and last-four/CV ratios at 0.4 and 0.8 s and the "
+                                   "motion-prior R² and |rho| of every root's windows, in one table "
+                                   "(OUT/compare.md, .json) and one figure (OUT/compare.png). For example your FRED "
+                                   "copy against 'dronecast synth' output.")
+    p.add_argument("roots", nargs="+", metavar="NAME=ROOT", help="roots to compare, each NAME=PATH or a PATH")
+    p.add_argument("--out", type=Path, required=True, help="folder for compare.md, compare.json, compare.png")
+    _ranged(p, COUNT, "--cap", type=int, default=50_000,
+                   help="windows per root: whole recordings in a seeded order until this many (default 50000)")
+    p.add_argument("--kalman-params", default="fred-paper", help="filters of the ratios: preset or JSON")
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the recording order (default 0)")
+    p.add_argument("--skip-bad-lines", action="store_true", help="skip malformed annotation lines, counted")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_compare)
+
+
 def cmd_compare(args: argparse.Namespace) -> None:
     from dronecast.datasets.fred.layout import find_recordings
     from dronecast.diagnostics.realism import compare_markdown
@@ -471,11 +736,50 @@ def cmd_compare(args: argparse.Namespace) -> None:
     print(f"table and figure written to {args.out} (compare.md, compare.json, compare.png)")
 
 
+def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast reproduce`` and its options."""
+    p = sub.add_parser("reproduce", help="the whole paper on a FRED root: Tables 1-4, Figures 1-3, report.md",
+                       description="Fit the Kalman baselines, prepare inputs, train every row for both horizons, "
+                                   "run the motion-prior diagnostics, decorrelation and the decorrelated experiments, "
+                                   "and write OUT/report.md with the tables (Markdown and LaTeX) and figures. Every "
+                                   "stage is cached: rerunning redoes only unfinished stages. --scale paper uses the "
+                                   "paper's protocol (80k/20k caps, 20 epochs; meant for a GPU), small and demo less.")
+    p.add_argument("--data", required=True, type=Path, help="FRED root (flat <id>/ or train/<id>, test/<id>)")
+    p.add_argument("--out", required=True, type=Path,
+                   help="output folder; rerunning with the same one resumes, another configuration is refused")
+    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
+                   help="demo: 2k/500 windows, 3 epochs; small: 4k/1k, 4 epochs; paper: 80k/20k, 20 epochs "
+                        "(default small)")
+    p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
+    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
+    _add_clock_arg(p)
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_reproduce)
+
+
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from dronecast.pipeline.reproduce import reproduce
 
     report = reproduce(args.data, args.out, args.scale, args.device, args.workers, clock=_clock(args), force=args.force)
     print(f"report written to {report}")
+
+
+def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast demo`` and its options."""
+    p = sub.add_parser("demo", help="reproduce the paper on a freshly generated small synthetic FRED",
+                       description="Run the main job on the embedded default: write a small synthetic FRED in "
+                                   "FRED's layout and run 'dronecast reproduce --scale demo' on it (Tables 1-4, "
+                                   "Figures 1-3, report.md).")
+    p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
+    # three: a test recording and two train ones, one of them held out as train-eval
+    _ranged(p, NumberRange(3, what="a whole number"), "--recordings", type=int, default=8,
+            help="synthetic recordings, at least 3 (default 8)")
+    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    _ranged(p, COUNT, "--workers", type=int, default=None,
+            help="processes for writing the data and preparing inputs (default: up to 4)")
+    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")
+    _add_force_arg(p)
+    p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
@@ -495,265 +799,21 @@ def cmd_demo(args: argparse.Namespace) -> None:
     print(f"\nthe whole paper on synthetic FRED: open {report}")
 
 
+# in the order --help lists them
+SUBCOMMAND_PARSERS = (_add_demo_parser, _add_reproduce_parser, _add_baselines_parser, _add_fit_kalman_parser,
+                      _add_prepare_parser, _add_train_parser, _add_evaluate_parser, _add_export_parser,
+                      _add_show_parser, _add_table1_parser, _add_decorrelate_parser, _add_analyze_parser,
+                      _add_compare_parser, _add_windows_parser, _add_import_parser, _add_synth_parser)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dronecast",
         description="Forecast drone bounding boxes on FRED: optimized Kalman baselines, residual models, diagnostics.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser("demo", help="reproduce the paper on a freshly generated small synthetic FRED",
-                       description="Run the main job on the embedded default: write a small synthetic FRED in "
-                                   "FRED's layout and run 'dronecast reproduce --scale demo' on it (Tables 1-4, "
-                                   "Figures 1-3, report.md).")
-    p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
-    # three: a test recording and two train ones, one of them held out as train-eval
-    _ranged(p, NumberRange(3, what="a whole number"), "--recordings", type=int, default=8,
-            help="synthetic recordings, at least 3 (default 8)")
-    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
-    _ranged(p, COUNT, "--workers", type=int, default=None,
-            help="processes for writing the data and preparing inputs (default: up to 4)")
-    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_demo)
-
-    p = sub.add_parser("reproduce", help="the whole paper on a FRED root: Tables 1-4, Figures 1-3, report.md",
-                       description="Fit the Kalman baselines, prepare inputs, train every row for both horizons, "
-                                   "run the motion-prior diagnostics, decorrelation and the decorrelated experiments, "
-                                   "and write OUT/report.md with the tables (Markdown and LaTeX) and figures. Every "
-                                   "stage is cached: rerunning redoes only unfinished stages. --scale paper uses the "
-                                   "paper's protocol (80k/20k caps, 20 epochs; meant for a GPU), small and demo less.")
-    p.add_argument("--data", required=True, type=Path, help="FRED root (flat <id>/ or train/<id>, test/<id>)")
-    p.add_argument("--out", required=True, type=Path,
-                   help="output folder; rerunning with the same one resumes, another configuration is refused")
-    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
-                   help="demo: 2k/500 windows, 3 epochs; small: 4k/1k, 4 epochs; paper: 80k/20k, 20 epochs "
-                        "(default small)")
-    p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
-    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
-    _add_clock_arg(p)
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_reproduce)
-
-    p = sub.add_parser("baselines", help="evaluate last-four, CV, CA and centre Kalman on a split (Table 1 rows)",
-                       description="Evaluate the baselines on one split; prints the Table 1 rows. With --json, "
-                                   "writes metrics per horizon and method, and per-step curves to <stem>_curves.json.")
-    _add_data_args(p, "test")
-    _ranged(p, SECONDS, "--horizons", type=float, nargs="+", default=list(HORIZONS_S),
-                   help=f"seconds (default {' '.join(map(str, HORIZONS_S))})")
-    p.add_argument("--kalman-params", default="fred-paper",
-                   help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
-    p.add_argument("--rpm", action="store_true",
-                   help="also the RPM-modulated centre Kalman filter (Hari Prasanth et al. 2026): reads the events "
-                        "in every history box to estimate propeller RPM")
-    p.add_argument("--json", type=Path, help="write the results as JSON here")
-    _add_file_force_arg(p)
-    p.set_defaults(func=cmd_baselines)
-
-    p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
-                       description="Optimize the log standard deviations of the CV, CA and/or centre filters (plain "
-                                   "and RPM-modulated) with Adam on the train part, early-stopping on held-out "
-                                   "(recording, track) pairs; writes JSON. 'rpm' reads the events of the root.")
-    _add_data_args(p, None)  # always the train part: never the train-eval recordings, which choose checkpoints
-    p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca", "centre", "rpm"),
-                   help="filters to fit (default cv)")
-    p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
-    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
-    _ranged(p, COUNT, "--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")
-    _ranged(p, NumberRange(0, low_open=True), "--lr", type=float, default=FitConfig.learning_rate,
-            help="Adam learning rate (log space)")
-    p.add_argument("--out", type=Path, default=Path("kalman_params.json"), help="output JSON")
-    _add_file_force_arg(p)
-    p.set_defaults(func=cmd_fit_kalman)
-
-    p = sub.add_parser("prepare", help="compute windows and their CSTR / event-frame cutouts for a split",
-                       description="Compute the windows of a split and their event inputs (64x64 cutouts of CSTR "
-                                   "and event frames), stored as memory-mapped uint8 arrays with a manifest. "
-                                   "Parallel over recordings; rerunning resumes; a changed configuration is refused.")
-    _add_data_args(p, "train")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
-                   help="CSTR and/or event-frame cutouts (default both)")
-    # the kernel packs event times into 38 bits: a minute (dronecast.inputs.cstr.CutoutConfig)
-    _ranged(p, NumberRange(0, low_open=True, high=60, what="a finite number of seconds"), "--window-s", type=float,
-            default=CSTR_WINDOW_S, help=f"CSTR trailing window, s (default {CSTR_WINDOW_S:g})")
-    _add_clock_arg(p)
-    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes (default: up to 4)")
-    p.add_argument("--shard", metavar="K/N",
-                   help="prepare only every N-th recording from the K-th (1 <= K <= N) into OUT/shard-K-of-N, e.g. "
-                        "one job of a cluster job array; once all N have run, OUT is read as one store")
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_prepare)
-
-    p = sub.add_parser("train", help="train a residual forecaster (linear, mlp, cnn-cstr, cnn-ef)",
-                       description="Train a residual Kalman forecaster: AdamW, batch 128, Smooth-L1, clipping at 10; "
-                                   "best checkpoint on train-eval; test metrics at the end. Box-only models read "
-                                   "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
-                                   "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
-    _add_data_args(p, None, data_required=False, caps=(None, None),
-                   caps_default=f"default {SPLIT_DEFAULTS.train_cap} / {SPLIT_DEFAULTS.train_eval_cap} with --data; "
-                                "with --prepared, prepare's")
-    p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
-    p.add_argument("--model", required=True, choices=MODEL_ROWS,
-                   help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too); "
-                        "FRED's baselines, no Kalman prior: lstm, transformer (boxes), cnn-transformer (EF+boxes)")
-    p.add_argument("--out", type=Path, required=True, help="run folder")
-    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
-    _ranged(p, COUNT, "--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
-    p.add_argument("--kalman-params", default="fred-paper",
-                   help="CV filter the residual starts from: preset or fit-kalman JSON (default fred-paper)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--subset", type=Path, help="train only on the windows of this subset file (dronecast decorrelate)")
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_train)
-
-    p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
-                       description="Evaluate a run's best checkpoint and the baselines on the same windows.")
-    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
-    p.add_argument("--split", default="test", choices=PARTS,
-                   help="part to evaluate on, with the run's own split configuration (default test)")
-    p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
-    p.add_argument("--data", type=Path,
-                   help="score the run on another root's part instead (another dataset, sensor or label rate: "
-                        "the row's forecasts as points, the baselines calibrated on that root's train-eval)")
-    p.add_argument("--json", type=Path, help="write the results as JSON here")
-    _add_file_force_arg(p)
-    p.set_defaults(func=cmd_evaluate)
-
-    p = sub.add_parser("export", help="a trained run as one ONNX or TorchScript graph, to run without dronecast",
-                       description="Export a run's row, its calibrated spread included, for FRED's 30 Hz grid: "
-                                   "history_boxes [B,13,4] (and image [B,3,64,64] for CNN rows) -> boxes, std "
-                                   "[B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
-                                   "examples/run_onnx.py for running it with ONNX Runtime alone.")
-    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
-    p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"), help="default onnx")
-    p.add_argument("--out", type=Path, help="file or folder to write (default: the run folder)")
-    _add_file_force_arg(p)
-    p.set_defaults(func=cmd_export)
-
-    p = sub.add_parser("show", help="watch forecasts over a recording: a video (MP4/GIF), or a real-time replay",
-                       description="Stream a recording's labels (and the events or event frames a CNN row reads) "
-                                   "through the CV filter and each --run, and draw every label time over the event "
-                                   "frame: history blue, ground truth green, CV cyan, trained rows yellow (then "
-                                   "orange, pink). --replay instead streams at the recording's pace and prints the "
-                                   "latency and running ADE.")
-    p.add_argument("--data", required=True, type=Path, help="FRED root (real or synthetic)")
-    p.add_argument("--recording", required=True, type=int, help="recording id")
-    _ranged(p, NumberRange(0, what="a finite number of seconds"), "--start", type=float, default=0.0,
-            help="first label time shown, s (default 0)")
-    _ranged(p, SECONDS, "--seconds", type=float, default=10.0, help="how long, s (default 10)")
-    p.add_argument("--run", type=Path, action="append", default=[], help="a trained run to show (repeatable)")
-    p.add_argument("--kalman-params", default="fred-paper", help="the CV filter's parameters (default fred-paper)")
-    p.add_argument("--out", type=Path, help="video to write: .mp4 (H.264) or .gif")
-    p.add_argument("--replay", action="store_true", help="stream in real time and print latency and ADE instead")
-    _ranged(p, NumberRange(0), "--speed", type=float, default=1.0,
-            help="replay pace, × real time (0: as fast as possible)")
-    p.add_argument("--device", default="cpu", help="device of the trained rows (default cpu)")
-    _add_clock_arg(p)
-    p.set_defaults(func=cmd_show)
-
-    p = sub.add_parser("table1", help="train every Table 1 row for both horizons and write the table",
-                       description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
-                                   "evaluate them beside the baselines on the test split; every stage is cached in "
-                                   "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
-    _add_data_args(p, None, caps=(None, None), caps_default="default: the scale's")
-    p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
-    p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
-                   help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
-    p.add_argument("--rows", nargs="+", choices=MODEL_ROWS,
-                   help="learned rows to train (default: every one; the Kalman rows are always scored)")
-    _ranged(p, COUNT, "--epochs", type=int, help="override the scale's epochs")
-    p.add_argument("--kalman-params", default="fred-paper",
-                   help="filter parameters: preset or fit-kalman JSON (default fred-paper)")
-    p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
-    _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
-    _add_clock_arg(p)
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_table1)
-
-    p = sub.add_parser("decorrelate", help="greedy decorrelation of a split's windows (and a random reference)",
-                       description="Remove windows greedily until the motion-prior score (mean |rho| + mean R2 of "
-                                   "the prior features for the fitted accelerations) is lowest at the keep fraction; "
-                                   "writes OUT/decorrelated.json, OUT/random.json (same size) and OUT/stats.json.")
-    _add_data_args(p, "train")
-    p.add_argument("--out", type=Path, required=True, help="folder for decorrelated.json, random.json, stats.json")
-    _ranged(p, NumberRange(0, low_open=True, high=1, what="a fraction"), "--keep", type=float, default=0.5,
-            help="fraction of the windows kept (default 0.5)")
-    _ranged(p, COUNT, "--candidates", type=int, default=64, help="candidates per step (default 64)")
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_decorrelate)
-
-    p = sub.add_parser("analyze", help="motion-prior analysis: mean |rho|, R2, acceleration fields, Table 2",
-                       description="Fit constant accelerations per window, report mean |rho| and ridge R2 of the "
-                                   "prior features, draw the acceleration fields (PNG) and Table 2; with --subsets "
-                                   "DIR (holding DIR/<part>/decorrelated.json) also after decorrelation.")
-    _add_data_args(p, None)
-    p.add_argument("--parts", nargs="+", default=["train", "test"], choices=PARTS,
-                   help="split parts to analyze (default train test)")
-    p.add_argument("--subsets", type=Path, help="folder of 'dronecast decorrelate' outputs, one per part")
-    p.add_argument("--out", type=Path, required=True, help="folder for the figures, table2.md/.tex, motion_prior.json")
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_analyze)
-
-    p = sub.add_parser("compare", help="motion statistics of FRED roots side by side (is a synthetic FRED realistic?)",
-                       description="Speed, acceleration, jerk, turn rate and box-size distributions, acceleration "
-                                   "autocorrelation, the CA/CV and last-four/CV ratios at 0.4 and 0.8 s and the "
-                                   "motion-prior R² and |rho| of every root's windows, in one table "
-                                   "(OUT/compare.md, .json) and one figure (OUT/compare.png). For example your FRED "
-                                   "copy against 'dronecast synth' output.")
-    p.add_argument("roots", nargs="+", metavar="NAME=ROOT", help="roots to compare, each NAME=PATH or a PATH")
-    p.add_argument("--out", type=Path, required=True, help="folder for compare.md, compare.json, compare.png")
-    _ranged(p, COUNT, "--cap", type=int, default=50_000,
-                   help="windows per root: whole recordings in a seeded order until this many (default 50000)")
-    p.add_argument("--kalman-params", default="fred-paper", help="filters of the ratios: preset or JSON")
-    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the recording order (default 0)")
-    p.add_argument("--skip-bad-lines", action="store_true", help="skip malformed annotation lines, counted")
-    _add_force_arg(p)
-    p.set_defaults(func=cmd_compare)
-
-    p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
-                       description="Build the 13+24-box windows of a split and report their number.")
-    _add_data_args(p, "train")
-    p.add_argument("--out", type=Path, help="save the window arrays as .npz")
-    _add_file_force_arg(p)
-    p.set_defaults(func=cmd_windows)
-
-    p = sub.add_parser("import", help="a real box-track dataset (Anti-UAV410, MOT-style gt.txt) as a root",
-                       description="Write a dataset of box tracks as a root every command reads: <id>/coordinates.txt "
-                                   "at the labels' true times, dataset_splits/canonical/ (train, test, and the "
-                                   "validation part as train-eval) and dronecast_root.json (sensor size, label rate, "
-                                   "which sequence each id is). See docs/data.md.")
-    formats = p.add_subparsers(dest="format", required=True, metavar="FORMAT", help="anti-uav or mot")
-    for name, text in (("anti-uav", "Anti-UAV410 annos: SRC/{train,val,test}/<sequence>.txt, x,y,w,h per frame "
-                                    "(0,0,0,0: not visible); thermal 640x512"),
-                       ("mot", "MOT-style ground truth: one folder per sequence with gt/gt.txt or gt.txt "
-                               "(frame,id,x,y,w,h[,conf,...]), in SRC/{train,val,test}/ or SRC/")):
-        q = formats.add_parser(name, help=text, description=text)
-        q.add_argument("src", type=Path, help="the dataset's annotation folder")
-        q.add_argument("out", type=Path, help="root folder to write (new, empty, or an earlier import of it)")
-        _ranged(q, NumberRange(0, low_open=True, high=10_000, what="a frame rate (Hz)"), "--fps", type=float,
-                default=25.0 if name == "anti-uav" else None, required=name == "mot",
-                help="label (video frame) rate" + (" (default 25, the Anti-UAV rig's)" if name == "anti-uav" else ""))
-        if name == "mot":
-            _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2, required=True,
-                    metavar=("W", "H"), help="sensor width and height, px")
-        _add_force_arg(q)
-        q.set_defaults(func=cmd_import)
-
-    p = sub.add_parser("synth", help="write a synthetic FRED root (annotations, events, frames, splits)",
-                       description="Simulate multirotor flights and their events and write them in FRED's layout: "
-                                   "<id>/coordinates.txt, Event/events.raw (+ .tmp_index), Event/Frames/*.png, "
-                                   "Event_YOLO/*.txt and dataset_splits/. See docs/synthetic.md.")
-    p.add_argument("out", type=Path, help="folder to write the FRED root into")
-    _ranged(p, COUNT, "--recordings", type=int, default=16, help="number of recordings (default 16)")
-    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
-    _ranged(p, NumberRange(0, what="a finite rate"), "--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
-                   help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
-    p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
-    _add_force_arg(p)
-    _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the flights and events (default 0)")
-    p.set_defaults(func=cmd_synth)
+    for add_parser in SUBCOMMAND_PARSERS:
+        add_parser(sub)
     return parser
 
 
