@@ -19,7 +19,14 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import (
+    FRAME_PERIOD_US,
+    HISTORY_BOXES,
+    HORIZONS_S,
+    LABEL_PERIOD_S,
+    SENSOR_HEIGHT_PX,
+    SENSOR_WIDTH_PX,
+)
 from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
@@ -28,7 +35,7 @@ from dronecast.errors import DronecastError
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
-FUTURE_STEPS = 24  # 0.8 s drawn ahead (a trained row: its own horizon, at most this)
+FUTURE_STEPS = round(max(HORIZONS_S) / LABEL_PERIOD_S)  # 24: 0.8 s drawn ahead (a row: its own horizon, at most)
 
 
 @dataclass
@@ -157,7 +164,7 @@ def _centre(xyxy: np.ndarray) -> np.ndarray:
 
 def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,
            scale: float = 0.5) -> Image.Image:
-    """One video frame: backdrop, per track history (13 boxes), truth (next 24) and each method's
+    """One video frame: backdrop, per track history (13 boxes), truth (the next 0.8 s) and each method's
     forecast over 0.8 s or its trained horizon (centre paths, and the last box of each as a rectangle),
     legend and time."""
     image = backdrop.at(moment.t_us)
@@ -174,7 +181,7 @@ def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[s
         draw.rectangle(tuple(points_xyxy[-1] * scale), outline=colour, width=width)
 
     for track in moment.boxes:
-        past, future = labels.around(track, moment.t_us, 13, FUTURE_STEPS)
+        past, future = labels.around(track, moment.t_us, HISTORY_BOXES, FUTURE_STEPS)
         path(past, HISTORY)
         path(future, TRUTH)
         for name, forecasts in moment.forecasts.items():

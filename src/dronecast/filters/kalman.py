@@ -90,9 +90,9 @@ def channel_filter(dt_s: torch.Tensor, log_std: torch.Tensor, model: str) -> tup
     return torch.stack(gains, 2), P
 
 
-def _history_steps(history_t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def history_step_rows(history_t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Distinct Δt rows [G,S-1] of the windows and each window's row index [N]."""
-    if _rows_shared(history_t_s):
+    if rows_shared(history_t_s):
         dt = history_t_s[:1].diff(dim=1)
         return dt, torch.zeros(len(history_t_s), dtype=torch.long, device=dt.device)
     return torch.unique(history_t_s.diff(dim=1), dim=0, return_inverse=True)
@@ -107,7 +107,7 @@ def _rows_equal(a: np.ndarray) -> bool:
     return True
 
 
-def _rows_shared(x: torch.Tensor) -> bool:
+def rows_shared(x: torch.Tensor) -> bool:
     """Whether every row of x [N,K] equals the first (windows on one time grid)."""
     if len(x) == 0:
         return True
@@ -236,7 +236,7 @@ def filter_history(
     """
     if log_std is None:
         log_std = params.log_std(history_boxes.dtype)
-    dt_rows, group = _history_steps(history_t_s)
+    dt_rows, group = history_step_rows(history_t_s)
     if len(dt_rows) != 1:
         gains = channel_gains(dt_rows, log_std, params.model)  # [G,4,S,n]
         return channel_recursion(history_boxes, history_t_s.diff(dim=1), gains[group])
@@ -260,7 +260,7 @@ def forecast_states(state: torch.Tensor, future_t_s: torch.Tensor) -> torch.Tens
     """
     order = state.shape[-1]
     n_win, n_future = future_t_s.shape
-    if order == 2 and _rows_shared(future_t_s):
+    if order == 2 and rows_shared(future_t_s):
         # boxes[n, k, c] = p[n, c] + v[n, c]·t_k for all windows at once: one GEMM [N, 8] @ [8, 4T]
         weights = torch.zeros(4, 2, n_future, 4, dtype=state.dtype, device=state.device)
         channel = torch.arange(4, device=state.device)
@@ -293,7 +293,7 @@ def kalman_forecast(
     """
     needs_grad = torch.is_grad_enabled() and (history_boxes.requires_grad or log_std is not None)
     if (params.model == "cv" and not needs_grad and history_boxes.device.type == "cpu" and len(history_boxes)
-            and _rows_shared(history_t_s) and _rows_shared(future_t_s)):
+            and rows_shared(history_t_s) and rows_shared(future_t_s)):
         return _fused_cv_forecast(history_boxes, history_t_s, future_t_s, params, log_std)
     state = filter_history(history_boxes, history_t_s, params, log_std)
     anchored = bool((history_t_s[:, -1] == 0).all())  # windows: times already relative to the last box

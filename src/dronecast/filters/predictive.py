@@ -20,11 +20,11 @@ import torch
 
 from dronecast.constants import LABEL_PERIOD_S
 from dronecast.filters.kalman import (
-    _history_steps,
-    _rows_shared,
     channel_filter,
     channel_noise,
+    history_step_rows,
     process_covariance,
+    rows_shared,
     transition,
 )
 from dronecast.filters.params import KalmanParams
@@ -58,9 +58,9 @@ def kalman_forecast_std(history_t_s: torch.Tensor, future_t_s: torch.Tensor, par
     dtype = history_t_s.dtype
     log_std = (params.log_std(dtype) if log_std is None else log_std).to(history_t_s)
     _, proc, meas = channel_noise(log_std, params.model)
-    shared = _rows_shared(history_t_s) and _rows_shared(future_t_s)
+    shared = rows_shared(history_t_s) and rows_shared(future_t_s)
     ht, ft = (history_t_s[:1], future_t_s[:1]) if shared else (history_t_s, future_t_s)
-    dt_rows, group = _history_steps(ht)  # the filtered covariance per distinct history clock
+    dt_rows, group = history_step_rows(ht)  # the filtered covariance per distinct history clock
     P = channel_filter(dt_rows, log_std, params.model)[1]  # [G,4,n,n]
     period = history_period_s(ht, default_period_s)  # [M]
     group_period = torch.zeros(len(P), dtype=dtype, device=P.device).index_put_((group,), period)

@@ -73,6 +73,12 @@ def _sources(folder: Path) -> list[Path]:
     return [folder / "coordinates.txt"] + ([event_file] if event_file else []) + ([index] if index.is_file() else [])
 
 
+def recording_fingerprint(folder: Path) -> str:
+    """The fingerprint of a recording's source files (labels, events, index): a prepared store
+    whose recording's fingerprint changed is stale."""
+    return _fingerprint(_sources(folder))
+
+
 def quantize_cutouts(x: np.ndarray) -> np.ndarray:
     """Cutouts in [0, 1] as the uint8 values stored (training reads them back as value / 255)."""
     return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
@@ -223,7 +229,7 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     if shard is not None:
         recordings = recordings[shard[0] - 1 :: shard[1]]
         windows = windows.take(np.isin(windows.recording, recordings))
-    sources = {rec: _fingerprint(_sources(folders[rec])) for rec in recordings}
+    sources = {rec: recording_fingerprint(folders[rec]) for rec in recordings}
     with output_folder(out, "prepare", OWNED, force, signature="manifest.json"):
         return _prepare_into(root, out, config, windows, report, folders, recordings, sources, workers, progress)
 

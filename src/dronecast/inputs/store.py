@@ -15,7 +15,7 @@ import numpy as np
 
 from dronecast.datasets.fred.layout import find_recordings
 from dronecast.errors import DronecastError
-from dronecast.inputs.prepare import FORMAT_VERSION, _fingerprint, _sources
+from dronecast.inputs.prepare import FORMAT_VERSION, recording_fingerprint
 from dronecast.outputs import read_json
 from dronecast.windows import Windows
 
@@ -109,7 +109,7 @@ def _open_one(out: Path) -> PreparedSplit:
     if root.is_dir():  # the dataset may have moved; then the store is used as it is
         folders = find_recordings(root)
         stale = [rec for rec, fp in manifest["sources"].items()
-                 if int(rec) not in folders or _fingerprint(_sources(folders[int(rec)])) != fp]
+                 if int(rec) not in folders or recording_fingerprint(folders[int(rec)]) != fp]
         if stale:
             raise DronecastError(f"stale: the source files of recording(s) {', '.join(stale)} changed since they were "
                                  "prepared; delete this folder and run 'dronecast prepare' again", out)

@@ -94,8 +94,7 @@ class Experiment:
         """The trained model of a row (trained now unless its run has finished)."""
         run = self.run_dir(row, horizon, training)
         if not run_finished(run):
-            steps = self.source(row).frame.horizon_steps(horizon)
-            config = TrainConfig(epochs=self.config.epochs, horizon_steps=steps, seed=self.config.seed,
+            config = TrainConfig(epochs=self.config.epochs, seed=self.config.seed,
                                  untrained_candidate=self.config.untrained_candidate, mirror=self.config.mirror,
                                  standardize_inputs=self.config.standardize_inputs)
             train_row(run, row, horizon, self.source(row), self.config.kalman_params, config, train_subset,

@@ -19,7 +19,7 @@ Each takes its configuration and returns what it wrote or computed; none prints 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -168,6 +168,8 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
     kalman = load_kalman_params(kalman_params)
     if "cv" not in kalman:
         raise DronecastError(f"{kalman_params} has no CV parameters for the residual model's filter")
+    # the horizon is given once, in seconds: its steps are the source's label periods
+    config = replace(config, horizon_steps=source.frame.horizon_steps(horizon_s))
     model = ResidualConfig.from_name(row)
     train, held = source.load(model, "train", horizon_s, subset), source.load(model, "train-eval", horizon_s)
     if progress:
