@@ -209,14 +209,10 @@ def cmd_baselines(args: argparse.Namespace) -> None:
                            args.force, inputs)
     windows, report = _windows(args)
     kalman = load_kalman_params(args.kalman_params)
-    forecasters = baseline_forecasters(kalman)
-    if args.rpm:
-        from dronecast.pipeline.stages import rpm_method
-
-        if "rpm" not in kalman:
-            raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
-                                 "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
-        forecasters["rpm_kalman"] = rpm_method(args.data, kalman["rpm"])
+    if args.rpm and "rpm" not in kalman:
+        raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
+                             "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
+    forecasters = baseline_forecasters(kalman, args.data if args.rpm else None, progress=True)
     held_out, note = _calibration_windows(args)
     results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs)
     _print_results(results, args.json, windows.frame.sensor_px)
@@ -676,7 +672,7 @@ def cmd_analyze(args: argparse.Namespace) -> None:
     from dronecast.outputs import output_folder
     from dronecast.pipeline.stages import analyze
     from dronecast.report.tables import table2_markdown
-    from dronecast.subsets import subset_mask
+    from dronecast.subsets import part_masks
 
     subsets = {}
     if args.subsets is not None:
@@ -686,8 +682,7 @@ def cmd_analyze(args: argparse.Namespace) -> None:
             raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
                                  f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
     by_part = {part: _windows(args, part)[0] for part in args.parts}  # bad input fails before the folder is made
-    masks = {part: subset_mask(path, by_part[part], args.data.resolve(), args.split_list, part)
-             for part, path in subsets.items()}
+    masks = part_masks(subsets, by_part, args.data.resolve(), args.split_list)
     owned = ("motion_prior.json*", "table2.*", "acceleration_by_*.png")
     with output_folder(args.out, "analyze", owned, args.force, signature="motion_prior.json"):
         stats = analyze(by_part, masks, args.out, args.out, dataset_label(args.data))

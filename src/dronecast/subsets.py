@@ -73,3 +73,10 @@ def _row_ids(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     _, inverse = np.unique(np.concatenate([a, b]), axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     return inverse[: len(a)], inverse[len(a) :]
+
+
+def part_masks(files: dict[str, Path], by_part: dict[str, Windows], root: str | Path, split: str
+               ) -> dict[str, np.ndarray]:
+    """``{part: mask}`` of each part's windows in its subset file (``files``: ``{part: path}``), checked
+    as :func:`subset_mask` checks one."""
+    return {part: subset_mask(path, by_part[part], root, split, part) for part, path in files.items()}

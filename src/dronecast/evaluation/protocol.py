@@ -18,10 +18,14 @@ import numpy as np
 import torch
 
 from dronecast.constants import HORIZONS_S
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
-from dronecast.filters.params import KalmanParams
+from dronecast.filters.params import CentreKalmanParams, KalmanParams
+from dronecast.filters.predictive import kalman_forecast_std
+from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, rpm_modulation
+from dronecast.inputs.rpm import window_rpm
 from dronecast.metrics.accuracy import step_errors
 from dronecast.metrics.uncertainty import (
     LEVELS,
@@ -56,15 +60,13 @@ def calibration_part(part: str) -> str | None:
     return CALIBRATION_PART if part == "test" else None
 
 
-def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, ForecastFn]:
+def baseline_forecasters(kalman: dict[str, KalmanParams], events_root: Path | None = None,
+                         progress: bool = False) -> dict[str, ForecastFn | WindowsMethod]:
     """The box-only baselines by result key, each giving (boxes, std): ``cv_kalman``, ``ca_kalman``,
     ``centre_kalman`` (the plain centre filter of the RPM paper; each when ``kalman`` has its set;
     std from the filter's own covariance, NaN for the centre filter's held size) and ``last_four``
-    (std all NaN: calibration gives it an empirical one). The RPM-modulated filter reads events: a
-    :class:`WindowsMethod` (:func:`dronecast.pipeline.stages.rpm_method`)."""
-    from dronecast.filters.predictive import kalman_forecast_std
-    from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std
-
+    (std all NaN: calibration gives it an empirical one). With ``events_root`` and an "rpm" set, also
+    ``rpm_kalman``, the RPM-modulated filter, which reads that root's events (:func:`rpm_method`)."""
     out: dict[str, ForecastFn] = {}
     for model in ("cv", "ca"):
         if model in kalman:
@@ -75,7 +77,22 @@ def baseline_forecasters(kalman: dict[str, KalmanParams]) -> dict[str, ForecastF
                                                                        centre_forecast_std(hb, ht, ft, p))
     out["last_four"] = lambda hb, ht, ft: (last_four_forecast(hb, ht, ft), torch.full(
         (*ft.shape, 4), float("nan"), dtype=hb.dtype))
+    if events_root is not None and "rpm" in kalman:
+        out["rpm_kalman"] = rpm_method(events_root, kalman["rpm"], progress)
     return out
+
+
+def rpm_method(root: Path, params: CentreKalmanParams, progress: bool = True) -> WindowsMethod:
+    """The RPM-modulated centre filter as a method of the scoring protocol: it forecasts whole
+    windows, the RPM estimated from the events in each history box of ``root``'s recordings (boxes
+    [N,T,4], std [N,T,4]: the filter's own for the centre, NaN for the held size until calibrated)."""
+    def forecast(w: Windows) -> tuple[torch.Tensor, torch.Tensor]:
+        alpha = rpm_modulation(window_rpm(find_recordings(root), w, progress=progress), w.history_t_s)
+        hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (w.history_boxes, w.history_t_s, w.future_t_s))
+        with torch.no_grad():
+            return centre_forecast(hb, ht, ft, params, alpha), centre_forecast_std(hb, ht, ft, params, alpha)
+
+    return WindowsMethod(forecast)
 
 
 def forecast_windows(forecast: ForecastFn, windows: Windows, steps: int) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -20,7 +20,7 @@ from dronecast.errors import DronecastError
 from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, score
 from dronecast.filters.params import load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
-from dronecast.pipeline.stages import DataSource, rpm_method, train_row
+from dronecast.pipeline.stages import DataSource, train_row
 from dronecast.residual.data import ForecastData
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.run import load_model, predict_distribution, run_finished
@@ -130,7 +130,6 @@ class Experiment:
         held_out = self.data("mlp", calibration_part("test"), horizon, scored=True).windows
         predictions = {row: self.predictions(row, horizon, training, test_subset) for row, training in runs.items()}
         kalman = kalman or self.kalman
-        chosen = {k: f for k, f in baseline_forecasters(kalman).items() if k in baselines}
-        if "rpm_kalman" in baselines and "rpm" in kalman and self.prepared is not None:  # it reads the events
-            chosen["rpm_kalman"] = rpm_method(self.root, kalman["rpm"], self.progress)
+        events = self.root if self.prepared is not None else None  # the RPM-modulated filter reads them
+        chosen = {k: f for k, f in baseline_forecasters(kalman, events, self.progress).items() if k in baselines}
         return score({**chosen, **predictions}, windows, (horizon,), held_out=held_out)[f"{horizon:g}"]

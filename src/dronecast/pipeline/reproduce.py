@@ -33,9 +33,9 @@ from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.metrics.accuracy import to_pixels
 from dronecast.outputs import output_folder, read_json, write_json, write_text
-from dronecast.pipeline.experiments import BASELINES, PEER_BASELINES, ROWS, Experiment, ExperimentConfig
+from dronecast.pipeline.experiments import ROWS, Experiment, ExperimentConfig
 from dronecast.pipeline.stages import analyze, decorrelate, fit_filters
-from dronecast.pipeline.table1 import SCALES, diagrams_markdown, write_table1
+from dronecast.pipeline.table1 import SCALES, diagrams_markdown, table1_results, write_table1
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.figures import forecast_examples, model_inputs
 from dronecast.report.tables import (
@@ -49,7 +49,7 @@ from dronecast.report.tables import (
 )
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import run_finished
-from dronecast.subsets import subset_mask
+from dronecast.subsets import part_masks, subset_mask
 from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
@@ -140,8 +140,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
         return training
 
     bar.begin(2, "Table 1")
-    table1 = {f"{h:g}": exp.score({r: train(r, h) for r in config.rows}, h, baselines=BASELINES + PEER_BASELINES)
-              for h in config.horizons}
+    table1 = table1_results(exp, train)
     diagrams = write_table1(out, table1)
     bar.begin(3, "decorrelation")
     subsets = {part: _subsets(root, out, config, part) for part in ("train", "test")}
@@ -239,8 +238,7 @@ def _subsets(root: Path, out: Path, config: ExperimentConfig, part: str) -> dict
 
 def _analysis(root: Path, out: Path, config: ExperimentConfig, subsets: dict, dataset: str) -> dict:
     by_part = {part: split_windows(root, part, config.split)[0] for part in ("train", "test")}
-    masks = {part: subset_mask(subsets[part]["decorrelated"], w, root, config.split.split, part)
-             for part, w in by_part.items()}
+    masks = part_masks({part: subsets[part]["decorrelated"] for part in by_part}, by_part, root, config.split.split)
     return analyze(by_part, masks, out, out / "figures", dataset)
 
 

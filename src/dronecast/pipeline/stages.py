@@ -23,7 +23,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from dronecast.configs import FitConfig, TrainConfig
 from dronecast.constants import FRAME_PERIOD_US
@@ -33,18 +32,17 @@ from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorr
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.errors import DronecastError
-from dronecast.evaluation.protocol import WindowsMethod, baseline_forecasters, calibration_part, results_files, score
+from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, results_files, score
 from dronecast.filters.fit import fit_kalman_noise, kept_start_note
 from dronecast.filters.params import (
     CENTRE_MODELS,
     CENTRE_START,
     PRESETS,
-    CentreKalmanParams,
     KalmanParams,
     load_kalman_params,
     save_kalman_params,
 )
-from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, fit_centre_kalman, rpm_modulation
+from dronecast.filters.rpm_kalman import fit_centre_kalman
 from dronecast.inputs.rpm import window_rpm
 from dronecast.outputs import (
     check_output_files,
@@ -141,19 +139,6 @@ def _history_rpm(root: Path | None, windows: Windows, progress: bool) -> np.ndar
     if root is None:
         raise DronecastError("the RPM-modulated filter reads events: give the FRED root")
     return window_rpm(find_recordings(root), windows, progress=progress)
-
-
-def rpm_method(root: Path, params: CentreKalmanParams, progress: bool = True) -> WindowsMethod:
-    """The RPM-modulated centre filter as a method of the scoring protocol: it forecasts whole
-    windows, the RPM estimated from the events in each history box of ``root``'s recordings (boxes
-    [N,T,4], std [N,T,4]: the filter's own for the centre, NaN for the held size until calibrated)."""
-    def forecast(w: Windows) -> tuple[torch.Tensor, torch.Tensor]:
-        alpha = rpm_modulation(_history_rpm(root, w, progress), w.history_t_s)
-        hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (w.history_boxes, w.history_t_s, w.future_t_s))
-        with torch.no_grad():
-            return centre_forecast(hb, ht, ft, params, alpha), centre_forecast_std(hb, ht, ft, params, alpha)
-
-    return WindowsMethod(forecast)
 
 
 def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_params: str,

@@ -7,6 +7,7 @@ baselines on the same test windows (``results.json``, ``table1.md``, ``table1.te
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -41,13 +42,22 @@ def run_table1(root: str | Path, out: str | Path, config: ExperimentConfig = Exp
 def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | None, progress: bool) -> dict:
     exp = Experiment(root, out, config, workers, progress)
     exp.prepare_inputs()
-    for h in config.horizons:
-        for row in config.rows:
-            exp.model(row, h)  # trained now unless finished
-    results = {f"{h:g}": exp.score(dict.fromkeys(config.rows, "canonical"), h, baselines=BASELINES + PEER_BASELINES)
-               for h in config.horizons}
+    results = table1_results(exp)
     write_table1(exp.out, results)
     return results
+
+
+def table1_results(exp: Experiment, train: Callable[[str, float], str] | None = None) -> dict:
+    """Table 1's numbers: every row of the experiment trained (``train(row, horizon)`` → the training
+    it had; by default the canonical run, trained now unless finished) and scored beside every
+    baseline on the same test windows, per horizon: ``{horizon: {method: metrics}}``."""
+    def canonical(row: str, h: float) -> str:
+        exp.model(row, h)
+        return "canonical"
+
+    train = train or canonical
+    runs = {f"{h:g}": {row: train(row, h) for row in exp.config.rows} for h in exp.config.horizons}
+    return {f"{h:g}": exp.score(runs[f"{h:g}"], h, baselines=BASELINES + PEER_BASELINES) for h in exp.config.horizons}
 
 
 def write_table1(out: Path, results: dict) -> dict[str, Path]:
