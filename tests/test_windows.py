@@ -6,6 +6,7 @@ import pytest
 from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.errors import DronecastError
 from dronecast.windows import SplitConfig, annotation_windows, cap_windows, split_windows
+from helpers import write_split_lists
 from reference import reference_windows
 
 
@@ -69,10 +70,7 @@ def _long_annotations(root, recordings=2, labels=20_000):
                  for i in k for d in (0, 1) if (i + 250 * d) % 500]
         (root / str(rec)).mkdir(parents=True)
         (root / str(rec) / "coordinates.txt").write_text("".join(lines))
-    splits = root / "dataset_splits" / "canonical"
-    splits.mkdir(parents=True)
-    (splits / "train_split.txt").write_text("".join(f"{r}/\n" for r in range(recordings)))
-    (splits / "test_split.txt").write_text(f"{recordings}/\n")  # not read: the tests use the train list
+    write_split_lists(root, range(recordings), [recordings])  # the test list is not read: the tests use the train list
     return root
 
 
@@ -97,3 +95,135 @@ def test_capped_split_builds_only_the_drawn_windows(tmp_path):
         assert values.tobytes() == drawn.arrays()[name].tobytes(), name
     file_bytes = sum((root / str(r) / "coordinates.txt").stat().st_size for r in (0, 1))
     assert peak_bytes < 8 * file_bytes, peak_bytes / file_bytes
+
+
+def _dense_reference(ann, recording, history=13, future=24):
+    """Windows the plain way: every window's boxes and times stacked one by one from the parsed
+    boxes, segment after segment (the arithmetic of the dense arrays built before the pool)."""
+    from dronecast.datasets.fred.annotations import segment_tracks
+    from dronecast.datasets.root import FRED_FRAME
+
+    seg = segment_tracks(ann, FRED_FRAME.max_step_us)
+    boxes, t_us = ann.normalized_boxes()[seg.order], ann.t_us[seg.order]
+    out = {k: [] for k in ("history_boxes", "history_t_s", "future_boxes", "future_t_s", "recording", "track",
+                           "anchor_t_us")}
+    for first, length, track in zip(seg.start, seg.length, seg.track, strict=True):
+        for k in range(length - history - future + 1):
+            h = np.arange(first + k, first + k + history)
+            f = np.arange(first + k + history, first + k + history + future)
+            anchor = t_us[h[-1]]
+            for name, value in (("history_boxes", boxes[h]), ("history_t_s", (t_us[h] - anchor) / 1e6),
+                                ("future_boxes", boxes[f]), ("future_t_s", (t_us[f] - anchor) / 1e6),
+                                ("recording", recording), ("track", track), ("anchor_t_us", anchor)):
+                out[name].append(value)
+    shapes = {"history_boxes": (0, history, 4), "history_t_s": (0, history), "future_boxes": (0, future, 4),
+              "future_t_s": (0, future)}
+    return {k: np.array(v, dtype=np.float64 if k in shapes else np.int64) if v else np.zeros(shapes.get(k, 0))
+            for k, v in out.items()}
+
+
+def _assert_same(windows, reference, what=""):
+    assert len(windows) == len(reference["recording"]), what
+    for name, want in reference.items():
+        got = getattr(windows, name)
+        assert got.dtype == want.dtype and got.shape == want.shape, (what, name)
+        assert got.tobytes() == want.tobytes(), (what, name)  # bit for bit
+
+
+def _synthetic_annotations(path):
+    """Three interleaved tracks: gaps of 2 and 3 label periods, a repeated time, a track too short
+    for any window, boxes past the frame's edge."""
+    lines = []
+    for k in range(400):
+        t = f"{k * 0.033333:.6f}"
+        if k % 97 not in (0, 1):  # gaps of two labels: a new segment each time
+            lines.append(f"{t}: {100 + k * 0.7:.3f}, {50 + (k % 13)}, {140 + k * 0.7:.3f}, {80 + (k % 13)}, 1.0\n")
+        if 30 <= k < 300 and k != 150:
+            lines.append(f"{t}: {-5 + k % 40}, 600.5, {30 + k % 40}, 725.25, 2.0\n")
+        if k == 200:  # the same time twice cuts track 2
+            lines.append(f"{t}: 0, 600, 30, 720, 2.0\n")
+        if 10 <= k < 40:
+            lines.append(f"{t}: 900, 300, 950, 340, 3.0\n")
+    path.write_text("".join(lines))
+    return path
+
+
+@pytest.mark.parametrize("case", ["0", "132", "synthetic"])
+def test_pooled_windows_equal_a_dense_reference(sample, tmp_path, case):
+    """Windows built from the pool equal the dense construction bit for bit: whole, taken (indices,
+    mask, slice), cut to a horizon, read in chunks as the scoring protocol reads them, and joined."""
+    from dronecast.windows import Windows, recording_windows
+
+    if case == "synthetic":
+        path = _synthetic_annotations(tmp_path / "coordinates.txt")
+        rec = 7
+    else:
+        path, rec = sample / f"recordings/{case}/coordinates.txt", int(case)
+    ann = read_coordinates(path)
+    ref = _dense_reference(ann, rec)
+    win, short = annotation_windows(ann, rec, skip_short_tracks=True)
+    assert len(short) == (case == "synthetic") and len(win) > 300
+    assert win.materialized == () and (win.history_steps, win.future_steps) == (13, 24)
+    pick = np.random.default_rng(0).permutation(len(win))[:200]
+    mask = np.arange(len(win)) % 3 == 1
+    for name, got, want in [
+        ("take", win.take(pick), {k: v[pick] for k, v in ref.items()}),
+        ("mask", win.take(mask), {k: v[mask] for k, v in ref.items()}),
+        ("horizon", win.take(pick).horizon(12),
+         {k: v[pick][:, :12] if k.startswith("future") else v[pick] for k, v in ref.items()}),
+    ]:
+        _assert_same(got, want, name)
+    for start in range(0, len(win), 128):  # chunks, as evaluation.protocol reads 32k windows at a time
+        part = win.take(slice(start, start + 128)).horizon(12)
+        _assert_same(part, {k: v[start : start + 128, :12] if k.startswith("future") else v[start : start + 128]
+                            for k, v in ref.items()}, f"chunk {start}")
+    assert win.materialized == ()  # reading chunks built only the chunks' arrays
+    dense = Windows(**ref)
+    joined = {k: np.concatenate([v[pick], v, v[:5]]) for k, v in ref.items()}
+    _assert_same(Windows.concat([win.take(pick), win, win.take(slice(0, 5))]), joined, "concat pooled")
+    _assert_same(Windows.concat([win.take(pick), dense, win.take(slice(0, 5))]), joined, "concat mixed")
+    _assert_same(win, ref, "whole")
+    assert win.materialized == ("history_boxes", "history_t_s", "future_boxes", "future_t_s")
+    if case != "synthetic":  # as a one-recording root's build
+        folder = tmp_path / "root" / str(rec)
+        folder.mkdir(parents=True)
+        (folder / "coordinates.txt").write_bytes(path.read_bytes())
+        _assert_same(recording_windows({rec: folder})[0], ref, "recording_windows")
+
+
+def test_pooled_windows_keep_what_is_written(sample):
+    """A dense array, once read, is the windows' own: writes into it (or one set in its place) stay,
+    and what is taken from the windows afterwards carries them."""
+    win, _ = annotation_windows(read_coordinates(sample / "recordings/0/coordinates.txt"), 0)
+    assert win.future_boxes is win.future_boxes
+    win.future_boxes[:, 0] = np.nan
+    win.history_t_s = np.zeros_like(win.history_t_s)
+    part = win.take(np.arange(3, 50)).horizon(5)
+    assert np.isnan(part.future_boxes[:, 0]).all() and not np.isnan(part.future_boxes[:, 1:]).any()
+    assert (part.history_t_s == 0).all() and part.future_t_s.shape == (47, 5)
+    with pytest.raises(DronecastError, match="outside 1..24"):
+        win.horizon(25)
+    assert "1078 windows, 13 history + 24 future boxes" in repr(win)
+
+
+def test_uncapped_build_within_8x_the_annotations(tmp_path):
+    """The whole train list's windows, built and then read in chunks (as they are scored), stay
+    within 8× the annotation files in memory; all of them dense in float64 would be about 26×. A
+    chunk takes 1.5 kB a window whatever the files' size: 4k windows here (the protocol's 32k windows,
+    48 MB, on files of 4.5 MB rather than 100)."""
+    import tracemalloc
+
+    root = _long_annotations(tmp_path / "fred")
+    file_bytes = sum((root / str(r) / "coordinates.txt").stat().st_size for r in (0, 1))
+    tracemalloc.start()
+    every, _ = split_windows(root, "train-all")
+    built_bytes = tracemalloc.get_traced_memory()[1]
+    for start in range(0, len(every), 4096):
+        part = every.take(slice(start, start + 4096)).horizon(24)
+        assert part.future_boxes.shape[1:] == (24, 4) and part.history_boxes.shape[1:] == (13, 4)
+        del part
+    read_bytes = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert len(every) > 70_000 and every.materialized == ()
+    assert built_bytes < 8 * file_bytes, built_bytes / file_bytes
+    assert read_bytes < 8 * file_bytes, read_bytes / file_bytes

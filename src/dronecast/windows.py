@@ -4,12 +4,16 @@ A window anchored at label time t0 holds 13 history boxes (t0−12τ … t0) and
 (t0+τ … t0+24τ); the 400 ms experiments use the first 12 future boxes of the same windows.
 Times are relative to the anchor, in seconds, computed from integer µs so that windows with
 the same time steps have bit-identical time rows (the Kalman fast path relies on it).
+
+Built windows hold each recording's boxes once and a start row a window; their dense arrays are
+built when first read (see :class:`Windows`), so that building stays within about 2× the
+annotation files in memory, and reading them in chunks adds only a chunk's arrays.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,43 +43,155 @@ class WindowConfig:
         return self.history + self.future
 
 
-@dataclass
+DENSE_FIELDS = ("history_boxes", "history_t_s", "future_boxes", "future_t_s")
+ID_FIELDS = ("recording", "track", "anchor_t_us")
+GATHER_CHUNK = 16_384  # windows whose box indices are held at once (5 MB)
+
+
+@dataclass(frozen=True)
+class _BoxPool:
+    """Boxes of one or more recordings in track-segment order, 40 bytes a box: a window is
+    consecutive rows of it, so one start row stands for its 37 boxes and times."""
+
+    boxes: np.ndarray  # [M,4] normalized (cx, cy, w, h)
+    t_us: np.ndarray  # [M] label clock, µs
+
+
+@dataclass(frozen=True)
+class _PooledBoxes:
+    """Where windows lie in a pool: window i is rows ``start[i]`` … ``start[i] + history + future - 1``,
+    the anchor at ``start[i] + history - 1``."""
+
+    pool: _BoxPool
+    start: np.ndarray  # [N] int64
+    history: int
+    future: int
+
+    def gather(self, name: str) -> np.ndarray:
+        """One dense field of every window (float64), gathered a chunk of windows at a time."""
+        h, n = self.history, len(self.start)
+        offset, width = (0, h) if name.startswith("history") else (h, self.future)
+        boxes = name.endswith("boxes")
+        out = np.empty((n, width, 4) if boxes else (n, width))
+        steps = np.arange(offset, offset + width)
+        for a in range(0, n, GATHER_CHUNK):
+            start = self.start[a : a + GATHER_CHUNK]
+            rows = start[:, None] + steps
+            if boxes:  # mode "clip": the indices are in range, and "raise" would go through a temporary copy
+                np.take(self.pool.boxes, rows, axis=0, out=out[a : a + GATHER_CHUNK], mode="clip")
+            else:  # from integer µs: equal time steps give bit-identical rows
+                anchor_us = self.pool.t_us[start + (h - 1)]
+                np.divide(self.pool.t_us[rows] - anchor_us[:, None], 1e6, out=out[a : a + GATHER_CHUNK])
+        return out
+
+
+def _dense_field(name: str, doc: str) -> property:
+    def get(self: Windows) -> np.ndarray:
+        value = self._dense.get(name)
+        if value is None:  # built on first use and kept (so that writes into it stay)
+            value = self._dense[name] = self._pooled.gather(name)
+            if len(self._dense) == len(DENSE_FIELDS):
+                self._pooled = None  # every field held: the pool is no longer needed here
+        return value
+
+    def set(self: Windows, value: np.ndarray) -> None:
+        self._dense[name] = value
+
+    return property(get, set, doc=doc)
+
+
 class Windows:
     """N forecast windows as arrays; boxes normalized (cx, cy, w, h), times relative to the anchor.
 
     history_boxes [N,H,4], history_t_s [N,H] (last is 0), future_boxes [N,T,4], future_t_s [N,T],
     recording [N], track [N], anchor_t_us [N] (label clock, µs); ``frame``: the sensor the boxes
     are normalized by and the label period of the root they come from.
+
+    Windows built from annotations (:func:`annotation_windows`, :func:`recording_windows`,
+    :func:`split_windows`) hold their recordings' boxes once, in track order (40 bytes a box), and
+    one start row a window (with recording, track and anchor: 32 bytes a window), not the dense
+    float64 arrays (1,504 bytes a window, about 26× the annotation files): each dense array is built
+    on first use and then kept. :meth:`take`, :meth:`horizon` and :meth:`concat` of such windows
+    give such windows, so chunks read as ``take(slice(a, b)).horizon(steps)`` (as the scoring
+    protocol reads them) build only their own arrays. Windows given arrays hold those arrays.
     """
 
-    history_boxes: np.ndarray
-    history_t_s: np.ndarray
-    future_boxes: np.ndarray
-    future_t_s: np.ndarray
-    recording: np.ndarray
-    track: np.ndarray
-    anchor_t_us: np.ndarray
-    frame: Frame = FRED_FRAME
+    history_boxes = _dense_field("history_boxes", "[N,H,4] normalized boxes up to and including the anchor")
+    history_t_s = _dense_field("history_t_s", "[N,H] seconds relative to the anchor (last is 0)")
+    future_boxes = _dense_field("future_boxes", "[N,T,4] normalized boxes after the anchor")
+    future_t_s = _dense_field("future_t_s", "[N,T] seconds after the anchor")
+
+    def __init__(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_boxes: np.ndarray,
+                 future_t_s: np.ndarray, recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray,
+                 frame: Frame = FRED_FRAME):
+        self._init(dict(zip(DENSE_FIELDS, (history_boxes, history_t_s, future_boxes, future_t_s), strict=True)),
+                   None, recording, track, anchor_t_us, frame)
+
+    def _init(self, dense: dict[str, np.ndarray], pooled: _PooledBoxes | None, recording: np.ndarray,
+              track: np.ndarray, anchor_t_us: np.ndarray, frame: Frame) -> None:
+        self._dense = dense
+        self._pooled = pooled
+        self.recording, self.track, self.anchor_t_us, self.frame = recording, track, anchor_t_us, frame
+
+    @classmethod
+    def _pooled_windows(cls, pooled: _PooledBoxes, recording: np.ndarray, track: np.ndarray,
+                        anchor_t_us: np.ndarray, frame: Frame, dense: dict[str, np.ndarray] | None = None) -> Windows:
+        out = cls.__new__(cls)
+        out._init(dict(dense or {}), pooled, recording, track, anchor_t_us, frame)
+        return out
 
     def __len__(self) -> int:
         return len(self.recording)
 
+    def __repr__(self) -> str:
+        held = f"; dense: {', '.join(self.materialized) or 'none yet'}" if self._pooled is not None else ""
+        return (f"Windows({len(self)} windows, {self.history_steps} history + {self.future_steps} future boxes, "
+                f"{self.frame}{held})")
+
+    @property
+    def history_steps(self) -> int:
+        """H, without building any array."""
+        if "history_boxes" in self._dense:
+            return self._dense["history_boxes"].shape[1]
+        return self._pooled.history
+
+    @property
+    def future_steps(self) -> int:
+        """T, without building any array."""
+        if "future_boxes" in self._dense:
+            return self._dense["future_boxes"].shape[1]
+        return self._pooled.future
+
+    @property
+    def materialized(self) -> tuple[str, ...]:
+        """The dense fields held in memory (all four for windows given arrays)."""
+        return tuple(k for k in DENSE_FIELDS if k in self._dense)
+
+    def _field(self, name: str) -> np.ndarray:
+        """A dense field, held or built (then not kept)."""
+        value = self._dense.get(name)
+        return self._pooled.gather(name) if value is None else value
+
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-window arrays by field name."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "frame"}
+        """The per-window arrays by field name (every dense one built, and kept)."""
+        return {k: getattr(self, k) for k in DENSE_FIELDS + ID_FIELDS}
 
     def take(self, index: np.ndarray) -> Windows:
-        """The windows at ``index`` (integer indices or a boolean mask)."""
-        return Windows(**{k: v[index] for k, v in self.arrays().items()}, frame=self.frame)
+        """The windows at ``index`` (integer indices, a slice or a boolean mask)."""
+        ids = [getattr(self, k)[index] for k in ID_FIELDS]
+        dense = {k: v[index] for k, v in self._dense.items()}
+        if self._pooled is None:
+            return Windows(**dense, **dict(zip(ID_FIELDS, ids, strict=True)), frame=self.frame)
+        pooled = replace(self._pooled, start=self._pooled.start[index])
+        return Windows._pooled_windows(pooled, *ids, self.frame, dense)
 
     def horizon(self, steps: int) -> Windows:
         """The same windows with only the first ``steps`` future boxes (12 for 400 ms)."""
-        if not 1 <= steps <= self.future_boxes.shape[1]:
-            raise DronecastError(f"horizon of {steps} steps outside 1..{self.future_boxes.shape[1]}")
-        out = self.take(slice(None))
-        out.future_boxes = self.future_boxes[:, :steps]
-        out.future_t_s = self.future_t_s[:, :steps]
-        return out
+        if not 1 <= steps <= self.future_steps:
+            raise DronecastError(f"horizon of {steps} steps outside 1..{self.future_steps}")
+        dense = {k: v[:, :steps] if k.startswith("future") else v[:] for k, v in self._dense.items()}
+        pooled = None if self._pooled is None else replace(self._pooled, future=steps)
+        return Windows._pooled_windows(pooled, *(getattr(self, k)[:] for k in ID_FIELDS), self.frame, dense)
 
     @staticmethod
     def concat(parts: list[Windows], config: WindowConfig = WindowConfig()) -> Windows:
@@ -84,8 +200,27 @@ class Windows:
         if len({p.frame for p in parts}) > 1:
             raise DronecastError("windows of roots with different sensors or label rates cannot be joined: "
                                  f"{', '.join(sorted({str(p.frame) for p in parts}))}")
-        keys = parts[0].arrays()
-        return Windows(**{k: np.concatenate([p.arrays()[k] for p in parts]) for k in keys}, frame=parts[0].frame)
+        ids = [np.concatenate([getattr(p, k) for p in parts]) for k in ID_FIELDS]
+        shapes = {None if p._pooled is None else (p._pooled.history, p._pooled.future) for p in parts}
+        if None in shapes or len(shapes) > 1:
+            dense = {k: np.concatenate([p._field(k) for p in parts]) for k in DENSE_FIELDS}
+            return Windows(**dense, **dict(zip(ID_FIELDS, ids, strict=True)), frame=parts[0].frame)
+        # pooled parts stay pooled: each distinct pool once, the start rows moved to where it lands
+        pools, row = {}, 0
+        for p in parts:
+            if id(p._pooled.pool) not in pools:
+                pools[id(p._pooled.pool)] = (p._pooled.pool, row)
+                row += len(p._pooled.pool.t_us)
+        if len(pools) == 1:
+            pool = parts[0]._pooled.pool
+        else:
+            pool = _BoxPool(np.concatenate([q.boxes for q, _ in pools.values()]),
+                            np.concatenate([q.t_us for q, _ in pools.values()]))
+        start = np.concatenate([p._pooled.start + pools[id(p._pooled.pool)][1] for p in parts])
+        (h, t), = shapes
+        held = {k for p in parts for k in p._dense}  # kept dense where any part holds it (it may have been written)
+        dense = {k: np.concatenate([p._field(k) for p in parts]) for k in DENSE_FIELDS if k in held}
+        return Windows._pooled_windows(_PooledBoxes(pool, start, h, t), *ids, parts[0].frame, dense)
 
 
 def empty_windows(config: WindowConfig = WindowConfig(), frame: Frame = FRED_FRAME) -> Windows:
@@ -118,8 +253,8 @@ class WindowReport:
 class _WindowSource:
     """One recording's boxes in track-segment order and where its windows lie in them: window k of
     segment s starts at box ``seg_start[s] + k``. About 40 bytes a box, against 1.5 kB a window
-    built: a split holds every recording's source while it draws the windows to keep, and builds
-    only those."""
+    in dense arrays: a split holds every recording's source while it draws the windows to keep;
+    the boxes then move into the windows' pool."""
 
     recording: int
     boxes: np.ndarray  # [M,4] normalized (cx, cy, w, h), in segment order
@@ -167,24 +302,27 @@ def _window_source(ann: Annotations, recording: int, config: WindowConfig, skip_
     return source, short
 
 
-GATHER_CHUNK = 16_384  # windows whose box indices are held at once (5 MB)
-
-
 def _build_windows(sources: list[_WindowSource], keep: np.ndarray | None, config: WindowConfig,
                    frame: Frame = FRED_FRAME) -> Windows:
-    """The windows at the sorted indices ``keep`` (None: all) of the sources' concatenation, written
-    straight into the output arrays: no per-recording parts concatenated afterwards."""
+    """The windows at the sorted indices ``keep`` (None: all) of the sources' concatenation, as one
+    pool of the sources' boxes and a start row a window (no dense array is built here). Each
+    source's boxes are moved into the pool and released from the source."""
     total = sum(len(s) for s in sources)
     keep = np.arange(total) if keep is None else np.asarray(keep, dtype=np.int64)
-    n, h, need = len(keep), config.history, config.length
+    n, h = len(keep), config.history
     if n == 0:
         return empty_windows(config, frame)
-    out = Windows(
-        history_boxes=np.empty((n, h, 4)), history_t_s=np.empty((n, h)),
-        future_boxes=np.empty((n, config.future, 4)), future_t_s=np.empty((n, config.future)),
-        recording=np.empty(n, np.int64), track=np.empty(n, np.int64), anchor_t_us=np.empty(n, np.int64),
-        frame=frame,
-    )
+    sizes = [len(s.t_us) for s in sources]
+    pool_row = np.concatenate([[0], np.cumsum(sizes)])
+    if len(sources) == 1:
+        pool = _BoxPool(sources[0].boxes, sources[0].t_us)
+    else:  # copied in one source at a time: never every source's boxes twice
+        pool = _BoxPool(np.empty((pool_row[-1], 4)), np.empty(pool_row[-1], np.int64))
+        for src, row in zip(sources, pool_row, strict=False):
+            pool.boxes[row : row + len(src.t_us)] = src.boxes
+            pool.t_us[row : row + len(src.t_us)] = src.t_us
+            src.boxes = src.t_us = None
+    start, recording, track = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
     source_end = np.cumsum([len(s) for s in sources])
     bounds = np.searchsorted(keep, np.concatenate([[0], source_end]))  # keep[bounds[r]:bounds[r+1]]: source r's
     for r, src in enumerate(sources):
@@ -192,17 +330,11 @@ def _build_windows(sources: list[_WindowSource], keep: np.ndarray | None, config
             b = min(a + GATHER_CHUNK, bounds[r + 1])
             local = keep[a:b] - (source_end[r] - len(src))
             seg = np.searchsorted(src.seg_first_window, local, side="right") - 1
-            rows = (src.seg_start[seg] + local - src.seg_first_window[seg])[:, None] + np.arange(need)
-            # mode "clip": the indices are in range, and "raise" would go through a temporary copy
-            np.take(src.boxes, rows[:, :h], axis=0, out=out.history_boxes[a:b], mode="clip")
-            np.take(src.boxes, rows[:, h:], axis=0, out=out.future_boxes[a:b], mode="clip")
-            anchor_us = src.t_us[rows[:, h - 1]]
-            np.divide(src.t_us[rows[:, :h]] - anchor_us[:, None], 1e6, out=out.history_t_s[a:b])
-            np.divide(src.t_us[rows[:, h:]] - anchor_us[:, None], 1e6, out=out.future_t_s[a:b])
-            out.recording[a:b] = src.recording
-            out.track[a:b] = src.seg_track[seg]
-            out.anchor_t_us[a:b] = anchor_us
-    return out
+            start[a:b] = pool_row[r] + src.seg_start[seg] + local - src.seg_first_window[seg]
+            recording[a:b] = src.recording
+            track[a:b] = src.seg_track[seg]
+    anchor_t_us = pool.t_us[start + (h - 1)]
+    return Windows._pooled_windows(_PooledBoxes(pool, start, h, config.future), recording, track, anchor_t_us, frame)
 
 
 def annotation_windows(
