@@ -14,7 +14,7 @@ from dronecast.datasets.fred.frames import frame_at, frames_on_label_clock, writ
 from dronecast.errors import DronecastError
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.inputs.store import open_prepared
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
+from helpers import synthetic_fred, write_tmp_index
 
 SHIFT = 1_163_264  # recording 7's ts_shift_us (SPEC §1)
 
@@ -29,8 +29,7 @@ def _evt3_recording(folder, with_index=True, n=3000, seed=0):
     if with_index:
         records = np.zeros(1, dtype=INDEX_RECORD)
         records["t_us"], records["offset"] = SHIFT, 44
-        (event_dir / "events.raw.tmp_index").write_bytes(f"% ts_shift_us {SHIFT}\n% end\n".encode()
-                                                         + records.tobytes())
+        write_tmp_index(event_dir, SHIFT, records)
     return t
 
 
@@ -113,7 +112,7 @@ def test_a_positive_frame_offset_is_used_and_said(tmp_path):
 
 
 def test_prepare_refuses_evt3_without_index_and_accepts_a_named_clock(tmp_path):
-    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=3, duration_s=4.0, seed=5))
+    root = synthetic_fred(tmp_path / "fred", recordings=3, duration_s=4.0, seed=5)
     config = PrepareConfig(part="test", inputs=("cstr",))  # one recording
     reference = prepare(root, tmp_path / "with-index", config, workers=1, progress=False)
     (rec,) = reference["windows"]

@@ -11,8 +11,9 @@ from dronecast.datasets.fred.events import (
     read_npz_events,
     read_recording_events,
 )
-from dronecast.datasets.fred.evt3 import INDEX_RECORD, encode_evt3
+from dronecast.datasets.fred.evt3 import INDEX_RECORD
 from dronecast.errors import DronecastError
+from helpers import traced_peak, write_raw
 
 
 def _recording(tmp_path, shift=1_163_264, n=5000, seed=0):
@@ -21,32 +22,8 @@ def _recording(tmp_path, shift=1_163_264, n=5000, seed=0):
     x, y, p = rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n)
     event_dir = tmp_path / "7" / "Event"
     event_dir.mkdir(parents=True)
-    _write_raw(event_dir, x, y, p, t + shift, shift)
+    write_raw(event_dir, x, y, p, t + shift, shift)
     return tmp_path / "7", (x, y, p, t), shift
-
-
-def _write_raw(event_dir, x, y, p, t_sensor, shift, period_us=10_000):
-    """events.raw and an index as OpenEB's: a record every ``period_us`` with the byte offset of the
-    first event at or after its time."""
-    raw, first_word, header = encode_evt3(x, y, p, t_sensor, with_offsets=True)
-    (event_dir / "events.raw").write_bytes(raw)
-    marks = np.arange(t_sensor[0], t_sensor[-1], period_us)
-    first = np.searchsorted(t_sensor, marks)
-    records = np.zeros(len(marks), dtype=INDEX_RECORD)
-    records["t_us"], records["offset"], records["count"] = marks, header + 2 * first_word[first], first
-    (event_dir / "events.raw.tmp_index").write_bytes(f"% ts_shift_us {shift}\n% end\n".encode() + records.tobytes())
-
-
-def traced_peak(fn) -> int:
-    """Peak bytes allocated (numpy arrays included) while ``fn`` runs."""
-    import tracemalloc
-
-    tracemalloc.start()
-    try:
-        fn()
-        return tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
 
 
 def test_evt3_with_index_is_on_label_clock(tmp_path):
@@ -106,7 +83,7 @@ def test_time_ranges_equal_the_whole_decode_across_a_clock_wrap(tmp_path):
     x, y, p = rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n)
     event_dir = tmp_path / "7" / "Event"
     event_dir.mkdir(parents=True)
-    _write_raw(event_dir, x, y, p, t + shift, shift)
+    write_raw(event_dir, x, y, p, t + shift, shift)
     events = RecordingEvents(tmp_path / "7")
     for a, b in [(0, 10_000), (1_400_000, 1_600_000), (1_500_000, 1_500_001), (2_990_000, 4_000_000), (-10, 5)]:
         got = events.window(a, b)
@@ -126,7 +103,7 @@ def test_range_reads_do_not_grow_with_the_recording(tmp_path):
         t = np.sort(rng.integers(0, seconds * 1_000_000, n))
         event_dir = tmp_path / str(seconds) / "Event"
         event_dir.mkdir(parents=True)
-        _write_raw(event_dir, rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n), t + 4096, 4096)
+        write_raw(event_dir, rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n), t + 4096, 4096)
         events = RecordingEvents(tmp_path / str(seconds))
         events.window(0, 1000)  # numba compiled before measuring
         peaks[seconds] = traced_peak(lambda ev=events: ev.window(10_000_000, 10_500_000))

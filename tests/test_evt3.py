@@ -9,36 +9,7 @@ from hypothesis import strategies as st
 
 from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3, read_tmp_index
 from dronecast.errors import DronecastError
-
-
-def reference_decode(path):
-    """Word by word in plain Python, from the EVT 3.0 format description."""
-    data = open(path, "rb").read()
-    pos = 0
-    while data[pos : pos + 1] == b"%":
-        pos = data.index(b"\n", pos) + 1
-    words = [int.from_bytes(data[i : i + 2], "little") for i in range(pos, len(data) - 1, 2)]
-    out, y, base, vpol, high, wraps, t, seen = [], 0, 0, 0, 0, 0, 0, False
-    for w in words:
-        kind, v = w >> 12, w & 0xFFF
-        if kind == 0:
-            y = w & 0x7FF
-        elif kind == 2 and seen:
-            out.append((w & 0x7FF, y, (w >> 11) & 1, t))
-        elif kind == 3:
-            base, vpol = w & 0x7FF, (w >> 11) & 1
-        elif kind in (4, 5):
-            bits = 12 if kind == 4 else 8
-            out += [(base + b, y, vpol, t) for b in range(bits) if seen and v >> b & 1]
-            base += bits
-        elif kind == 6:
-            t = wraps * 2**24 + high * 4096 + v
-        elif kind == 8:
-            if seen and v < high and high - v > 2048:
-                wraps += 1
-            high, seen = v, True
-            t = wraps * 2**24 + high * 4096
-    return out
+from helpers import reference_decode
 
 
 def test_evk3_sample_counts(sample):

@@ -5,43 +5,13 @@ import pytest
 import torch
 from filterpy.kalman import KalmanFilter
 
-from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.filters.kalman import filter_history, kalman_forecast
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
-from dronecast.windows import annotation_windows
+from helpers import random_windows, sample_window_tensors
 from kalman_oracle import filter_history_full, forecast_full
 from reference import kalman_forecast_reference
 
 PRESETS = [FRED_PAPER_CV, FRED_SAMPLE_CA]
-
-
-def _tensors(win):
-    return [torch.from_numpy(np.ascontiguousarray(a)) for a in
-            (win.history_boxes, win.history_t_s, win.future_t_s, win.future_boxes)]
-
-
-def _real(sample, rec):
-    return _tensors(annotation_windows(read_coordinates(sample / f"recordings/{rec}/coordinates.txt"), rec)[0])
-
-
-def _random_windows(n, seed, shared_steps=True, near_border=True):
-    """Random trajectories, some crossing the frame border so the [0, 1] clamp binds."""
-    g = torch.Generator().manual_seed(seed)
-    steps = 13
-    if shared_steps:
-        dt = torch.full((n, steps - 1), 0.033333, dtype=torch.float64)
-    else:
-        dt = 0.02 + 0.03 * torch.rand(n, steps - 1, generator=g, dtype=torch.float64)
-    ht = torch.cat([torch.zeros(n, 1, dtype=torch.float64), dt.cumsum(1)], 1)
-    ht = ht - ht[:, -1:]
-    lo, hi = (-0.05, 1.05) if near_border else (0.3, 0.7)
-    start = lo + (hi - lo) * torch.rand(n, 1, 4, generator=g, dtype=torch.float64)
-    vel = 0.6 * torch.randn(n, 1, 4, generator=g, dtype=torch.float64)
-    boxes = start + vel * (ht[..., None] - ht[:, :1, None]) + 0.01 * torch.randn(n, steps, 4, generator=g,
-                                                                                   dtype=torch.float64)
-    boxes[..., 2:] = boxes[..., 2:].abs()
-    ft = 0.033333 * torch.arange(1, 25, dtype=torch.float64).expand(n, 24)
-    return boxes, ht, ft
 
 
 def _oracle(hb, ht, ft, params):
@@ -51,14 +21,14 @@ def _oracle(hb, ht, ft, params):
 @pytest.mark.parametrize("params", PRESETS, ids=lambda p: p.model)
 @pytest.mark.parametrize("rec", [0, 132])
 def test_fast_equals_full_filter_on_real_windows(sample, params, rec):
-    hb, ht, ft, _ = _real(sample, rec)
+    hb, ht, ft, _ = sample_window_tensors(sample, rec)
     np.testing.assert_allclose(kalman_forecast(hb, ht, ft, params), _oracle(hb, ht, ft, params), rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("params", PRESETS, ids=lambda p: p.model)
 @pytest.mark.parametrize("shared_steps", [True, False], ids=["shared-dt", "per-window-dt"])
 def test_fast_equals_full_filter_with_clamping(params, shared_steps):
-    hb, ht, ft = _random_windows(400, seed=1, shared_steps=shared_steps)
+    hb, ht, ft = random_windows(400, seed=1, shared_steps=shared_steps)
     fast = kalman_forecast(hb, ht, ft, params)
     np.testing.assert_allclose(fast, _oracle(hb, ht, ft, params), rtol=0, atol=1e-9)
     state = filter_history(hb, ht, params)
@@ -70,7 +40,7 @@ def test_fast_equals_full_filter_with_clamping(params, shared_steps):
 
 @pytest.mark.parametrize("params", PRESETS, ids=lambda p: p.model)
 def test_gradients_equal_full_filter(params):
-    hb, ht, ft = _random_windows(200, seed=2)
+    hb, ht, ft = random_windows(200, seed=2)
     target = torch.rand(200, 24, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     grads = []
     for fast in (True, False):
@@ -130,8 +100,8 @@ def _filterpy_forecast(boxes, t_s, future_t_s, p: KalmanParams):
 
 @pytest.mark.parametrize("params", PRESETS, ids=lambda p: p.model)
 def test_matches_filterpy(sample, params):
-    hb, ht, ft, _ = _real(sample, 0)
-    rb, rt, rf = _random_windows(30, seed=3)
+    hb, ht, ft, _ = sample_window_tensors(sample, 0)
+    rb, rt, rf = random_windows(30, seed=3)
     hb, ht, ft = torch.cat([hb[::40], rb]), torch.cat([ht[::40], rt]), torch.cat([ft[::40], rf])
     fast = kalman_forecast(hb, ht, ft, params).numpy()
     for i in range(len(hb)):
@@ -171,8 +141,8 @@ def test_constant_boxes_stay_put():
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_fused_kernel_equals_torch_path(sample, dtype):
     """Without gradients CV windows on one grid take the numba kernel; with log_std given, the torch path."""
-    hb, ht, ft, _ = _real(sample, 0)
-    rb, rt, rf = _random_windows(300, seed=4)
+    hb, ht, ft, _ = sample_window_tensors(sample, 0)
+    rb, rt, rf = random_windows(300, seed=4)
     hb, ht, ft = (torch.cat(p).to(dtype) for p in ((hb, rb), (ht, rt), (ft, rf)))
     fused = kalman_forecast(hb, ht, ft, FRED_PAPER_CV)
     torch_path = kalman_forecast(hb, ht, ft, FRED_PAPER_CV, FRED_PAPER_CV.log_std(dtype))
@@ -185,7 +155,7 @@ def test_fused_kernel_equals_torch_path(sample, dtype):
 def test_explicit_noise_is_honoured_without_gradients(sample, params):
     """An explicit log_std wins over params on every path, also under no_grad (the fused kernel once
     ignored it there and forecast with the default parameters)."""
-    hb, ht, ft, _ = _real(sample, 132)
+    hb, ht, ft, _ = sample_window_tensors(sample, 132)
     other_log_std = params.log_std() + torch.linspace(-1.0, 1.0, len(params.names), dtype=torch.float64)
     other = KalmanParams.from_log_std(params.model, other_log_std)
     expected = _oracle(hb, ht, ft, other)

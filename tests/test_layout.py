@@ -4,9 +4,9 @@ import shutil
 
 import pytest
 
-from conftest import make_root
 from dronecast.datasets.fred.layout import find_recordings, read_split_list, split_recordings, validation_holdout
 from dronecast.errors import DronecastError
+from helpers import make_root
 
 
 def test_official_split_lists(sample, tmp_path):

@@ -9,13 +9,13 @@ from dronecast.filters.incremental import filter_forecast_windows
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA
 from dronecast.filters.predictive import kalman_forecast_std
-from test_kalman import _random_windows, _real
+from helpers import random_windows, sample_window_tensors
 
 
 @pytest.mark.parametrize("params", [FRED_PAPER_CV, FRED_SAMPLE_CA], ids=lambda p: p.model)
 @pytest.mark.parametrize("shared_steps", [True, False], ids=["shared-dt", "per-window-dt"])
 def test_kernel_equals_the_batched_filter(params, shared_steps):
-    hb, ht, ft = _random_windows(300, seed=5, shared_steps=shared_steps)  # some cross the border: clamps bind
+    hb, ht, ft = random_windows(300, seed=5, shared_steps=shared_steps)  # some cross the border: clamps bind
     mean, std = filter_forecast_windows(hb.numpy(), np.full(len(hb), hb.shape[1]), ht.numpy(),
                                         (ft - ht[:, -1:]).numpy(), params)
     np.testing.assert_allclose(mean, kalman_forecast(hb, ht, ft, params), rtol=0, atol=1e-9)
@@ -23,7 +23,7 @@ def test_kernel_equals_the_batched_filter(params, shared_steps):
 
 
 def test_shorter_histories_are_the_last_boxes_alone(sample):
-    hb, ht, ft, _ = _real(sample, 0)
+    hb, ht, ft, _ = sample_window_tensors(sample, 0)
     hb, ht, ft = hb[:50], ht[:50], ft[:50]
     count = np.random.default_rng(0).integers(1, hb.shape[1] + 1, len(hb))
     padded = hb.numpy().copy()
@@ -41,7 +41,7 @@ def test_shorter_histories_are_the_last_boxes_alone(sample):
 def test_kernel_spread_off_the_grid_and_whatever_else_is_asked(params):
     import torch
 
-    hb, ht, ft = _random_windows(80, seed=7, shared_steps=False)
+    hb, ht, ft = random_windows(80, seed=7, shared_steps=False)
     ft = ft * (1 + 0.3 * torch.rand(ft.shape[0], 1, dtype=torch.float64, generator=torch.Generator().manual_seed(2)))
     lead = (ft - ht[:, -1:]).numpy()
     full = np.full(len(hb), hb.shape[1])

@@ -14,14 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import lock_held_elsewhere
 from dronecast.errors import DronecastError
 from dronecast.outputs import LOCK, MARKER, claim_output_folder, output_lock
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-
-def _run(*args):
-    return subprocess.run([sys.executable, "-m", "dronecast.cli", *map(str, args)], capture_output=True, text=True)
+from helpers import CLI, lock_held_elsewhere, run_cli, synthetic_fred
 
 
 def test_claim_new_empty_own_and_foreign_folders(tmp_path):
@@ -58,31 +53,30 @@ def test_lock_refuses_a_second_writer_and_takes_over_a_stale_one(tmp_path):
 
 def test_synth_refuses_an_existing_fred_root(real_root):
     before = (real_root / "0" / "coordinates.txt").read_text()
-    out = _run("synth", real_root, "--recordings", "2", "--seconds", "3", "--annotations-only")
+    out = run_cli("synth", real_root, "--recordings", "2", "--seconds", "3", "--annotations-only")
     assert out.returncode == 2 and "is not empty" in out.stderr and len(out.stderr.strip().splitlines()) == 1
     assert (real_root / "0" / "coordinates.txt").read_text() == before
 
 
 def test_decorrelate_and_train_refuse_foreign_folders(sample, tmp_path):
-    from conftest import make_root
+    from helpers import make_root
 
     real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[1132], copies={1132: 132})
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "stats.json").write_text("{}")
-    out = _run("decorrelate", "--data", real_root, "--split", "train-all", "--out", foreign)
+    out = run_cli("decorrelate", "--data", real_root, "--split", "train-all", "--out", foreign)
     assert out.returncode == 2 and "is not empty (stats.json)" in out.stderr
     assert (foreign / "stats.json").read_text() == "{}"
     (foreign / "metrics.jsonl").write_text('{"epoch": 1}\n')
-    out = _run("train", "--model", "linear", "--data", real_root, "--out", foreign, "--epochs", "1")
+    out = run_cli("train", "--model", "linear", "--data", real_root, "--out", foreign, "--epochs", "1")
     assert out.returncode == 2 and "not written by 'dronecast train'" in out.stderr
     assert (foreign / "metrics.jsonl").read_text() == '{"epoch": 1}\n'
 
 
 @pytest.fixture(scope="module")
 def synth_root(tmp_path_factory):
-    return write_synthetic_fred(tmp_path_factory.mktemp("synth") / "fred",
-                                SynthConfig(recordings=4, duration_s=30.0, seed=4), workers=2)
+    return synthetic_fred(tmp_path_factory.mktemp("synth") / "fred", workers=2, recordings=4, duration_s=30.0, seed=4)
 
 
 def _children(pid: int) -> list[int]:
@@ -99,8 +93,8 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's")
 def test_prepare_workers_die_with_a_killed_parent(synth_root, tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "dronecast.cli", "prepare", "--data", str(synth_root), "--split",
-                             "train-all", "--out", str(tmp_path / "p"), "--workers", "2"],
+    proc = subprocess.Popen([*CLI, "prepare", "--data", str(synth_root), "--split", "train-all", "--out",
+                             str(tmp_path / "p"), "--workers", "2"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     workers: list[int] = []
@@ -119,7 +113,7 @@ def test_prepare_workers_die_with_a_killed_parent(synth_root, tmp_path):
              and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
     assert alive == []
     # the killed run left a stale lock: an immediate rerun takes it over and finishes
-    out = _run("prepare", "--data", synth_root, "--split", "train-all", "--out", tmp_path / "p", "--workers", "2")
+    out = run_cli("prepare", "--data", synth_root, "--split", "train-all", "--out", tmp_path / "p", "--workers", "2")
     assert out.returncode == 0, out.stderr
     assert "windows of 3 recordings prepared" in out.stdout or "prepared in" in out.stdout
 
@@ -127,7 +121,7 @@ def test_prepare_workers_die_with_a_killed_parent(synth_root, tmp_path):
 def test_a_second_prepare_into_the_same_folder_is_refused(synth_root, tmp_path):
     claim_output_folder(tmp_path / "p", "prepare")
     with lock_held_elsewhere(tmp_path / "p"):  # a first writer is running
-        out = _run("prepare", "--data", synth_root, "--split", "test", "--out", tmp_path / "p")
+        out = run_cli("prepare", "--data", synth_root, "--split", "test", "--out", tmp_path / "p")
     assert out.returncode == 2 and "is writing here" in out.stderr
 
 
@@ -142,13 +136,13 @@ def test_truncated_run_and_store_files_are_one_line_errors(synth_root, tmp_path)
     with pytest.raises(DronecastError, match="invalid JSON.*truncated"):
         open_prepared(tmp_path / "p")
     run = tmp_path / "run"
-    assert _run("train", "--model", "linear", "--data", synth_root, "--out", run, "--epochs", "1").returncode == 0
+    assert run_cli("train", "--model", "linear", "--data", synth_root, "--out", run, "--epochs", "1").returncode == 0
     best = run / "best.pt"
     best.write_bytes(best.read_bytes()[:100])
     with pytest.raises(DronecastError, match="unreadable checkpoint"):
         load_model(run)
     (run / "run.json").write_text('{"version": 1, "mod')
-    out = _run("evaluate", run)
+    out = run_cli("evaluate", run)
     assert out.returncode == 2 and "run.json:1: invalid JSON" in out.stderr and "Traceback" not in out.stderr
     np.testing.assert_equal(len(out.stderr.strip().splitlines()), 1)
 

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import lock_held_elsewhere, make_root
 from dronecast.cli import main
 from dronecast.errors import DronecastError
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.outputs import LOCK, output_lock, read_json
+from helpers import lock_held_elsewhere, make_root, run_cli, train_args, train_run, window_tensors
 
 COLD_STD = 0.01
 SMALL = ("--train-cap", "300", "--train-eval-cap", "200")  # windows enough for a run, quickly
@@ -52,10 +52,7 @@ def root(tmp_path_factory, sample):
 
 @pytest.fixture(scope="module")
 def trained_run(root, tmp_path_factory):
-    run = tmp_path_factory.mktemp("runs") / "run"
-    assert main(["train", "--model", "linear", "--data", str(root), "--out", str(run), "--epochs", "1",
-                 "--horizon", "0.4", *SMALL]) == 0
-    return run
+    return train_run(root, tmp_path_factory.mktemp("runs") / "run", "linear", *SMALL)
 
 
 def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written(root, tmp_path, monkeypatch):
@@ -67,9 +64,7 @@ def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written
 
     def fit_watched(run_dir, *args, **kwargs):
         seen["lock during the fit"] = _lock_taken_elsewhere(run_dir)
-        second = subprocess.run([sys.executable, "-m", "dronecast.cli", "train", "--model", "linear", "--data",
-                                 str(root), "--out", str(run_dir), "--epochs", "1", "--horizon", "0.4", *SMALL, "--force"],
-                                capture_output=True, text=True)
+        second = run_cli(*train_args(root, run_dir, "linear", *SMALL, "--force"))
         seen["second train --force"] = (second.returncode, second.stderr)
         return fit(run_dir, *args, **kwargs)
 
@@ -79,8 +74,7 @@ def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written
 
     monkeypatch.setattr(stages, "fit_run_uncertainty", fit_watched)
     monkeypatch.setattr(stages, "score_run", test_run_watched)
-    assert main(["train", "--model", "linear", "--data", str(root), "--out", str(run), "--epochs", "1",
-                 "--horizon", "0.4", *SMALL]) == 0
+    train_run(root, run, "linear", *SMALL)
     assert "is writing here" in seen["lock during the fit"]
     assert "is writing here" in seen["lock during the test metrics"]
     code, err = seen["second train --force"]
@@ -222,9 +216,7 @@ def test_symbolic_links_in_outputs_are_not_followed(root, trained_run, tmp_path,
     assert target.read_text() == '{"mine": true}\n'
 
     # a run's metrics.jsonl linked elsewhere: --resume would append through it
-    run = tmp_path / "run"
-    assert main(["train", "--model", "linear", "--data", str(root), "--out", str(run), "--epochs", "1",
-                 "--horizon", "0.4", *SMALL]) == 0
+    run = train_run(root, tmp_path / "run", "linear", *SMALL)
     elsewhere = tmp_path / "metrics-elsewhere.jsonl"
     elsewhere.write_text('{"epoch": 7}\n')
     (run / "metrics.jsonl").unlink()
@@ -268,8 +260,7 @@ def _validation_j(windows, params, steps=24):
 
     _, val = track_holdout(windows, 0.2, 0)
     w = windows.take(val).horizon(steps)
-    hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a)) for a in
-                      (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
+    hb, ht, ft, fb = window_tensors(w)
     return float(kalman_objective(kalman_forecast(hb, ht, ft, params), fb))
 
 

@@ -8,8 +8,8 @@ import torch
 
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA
 from dronecast.filters.predictive import kalman_forecast_std
+from helpers import random_windows, sample_window_tensors
 from kalman_oracle import filter_full, forecast_covariance_full
-from test_kalman import _random_windows, _real
 
 
 def _oracle_cov(hb, ht, ft, params):
@@ -32,7 +32,7 @@ def _oracle_cov(hb, ht, ft, params):
 @pytest.mark.parametrize("params", [FRED_PAPER_CV, FRED_SAMPLE_CA], ids=lambda p: p.model)
 @pytest.mark.parametrize("shared_steps", [True, False], ids=["shared-dt", "per-window-dt"])
 def test_std_equals_oracle_covariance(params, shared_steps):
-    hb, ht, ft = _random_windows(60, seed=3, shared_steps=shared_steps)
+    hb, ht, ft = random_windows(60, seed=3, shared_steps=shared_steps)
     if not shared_steps:  # uneven future steps too
         ft = ft * (1 + 0.3 * torch.rand(ft.shape[0], 1, dtype=torch.float64, generator=torch.Generator().manual_seed(1)))
     cov = _oracle_cov(hb, ht, ft, params)
@@ -45,7 +45,7 @@ def test_std_equals_oracle_covariance(params, shared_steps):
 
 @pytest.mark.parametrize("rec", [0, 132])
 def test_std_on_real_windows(sample, rec):
-    hb, ht, ft, _ = _real(sample, rec)
+    hb, ht, ft, _ = sample_window_tensors(sample, rec)
     std = kalman_forecast_std(ht, ft, FRED_PAPER_CV)
     cov = _oracle_cov(hb, ht, ft, FRED_PAPER_CV)
     np.testing.assert_allclose(std, torch.diagonal(cov, dim1=-2, dim2=-1).sqrt(), rtol=1e-10, atol=0)
@@ -77,7 +77,7 @@ def test_std_hand_case():
 def test_std_does_not_depend_on_the_other_leads_asked(sample, params):
     """A lead's spread is the same asked alone, with another lead, or on the whole label grid
     (it used to be 358.9 / 273.9 / 210.5 px for x1 at 0.4 s)."""
-    _, ht, ft, _ = _real(sample, 0)
+    _, ht, ft, _ = sample_window_tensors(sample, 0)
     ht, grid = ht[:50], ft[:50]
     lead = grid - ht[:, -1:]
     at = {k: kalman_forecast_std(ht, ht[:, -1:] + lead[:, [k]], params)[:, 0] for k in (5, 11, 23)}

@@ -12,13 +12,12 @@ from dronecast.errors import DronecastError
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.inputs.store import open_prepared
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
-from test_events_io import _write_raw, traced_peak
+from helpers import synthetic_fred, traced_peak, write_raw
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=4, duration_s=6.0, seed=2))
+    return synthetic_fred(tmp_path_factory.mktemp("synth"), recordings=4, duration_s=6.0, seed=2)
 
 
 def test_prepare_matches_direct_computation(root, tmp_path):
@@ -134,7 +133,7 @@ def test_prepare_memory_does_not_grow_with_the_recording(tmp_path):
             f"{k * 0.033333:.6f}: {300 + k * 0.1:.2f}, 300.00, {340 + k * 0.1:.2f}, 330.00\n" for k in frames))
         n = 20_000 * seconds
         t = np.sort(rng.integers(0, seconds * 1_000_000, n))
-        _write_raw(folder / "Event", rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n),
+        write_raw(folder / "Event", rng.integers(0, 1280, n), rng.integers(0, 720, n), rng.integers(0, 2, n),
                    t + 8192, 8192)
         windows, _ = annotation_windows(read_coordinates(folder / "coordinates.txt"), seconds)
         windows = windows.take(np.arange(0, len(windows), 25))  # every 25th: a few hundred cutouts

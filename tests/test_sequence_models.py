@@ -15,16 +15,15 @@ from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import build_forecaster, load_model
 from dronecast.residual.sequence import SequenceForecaster
 from dronecast.residual.train import train_model
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig, split_windows
+from helpers import synthetic_fred
 
 EPOCHS = 12
 
 
 @pytest.fixture(scope="module")
 def parts(tmp_path_factory):
-    root = write_synthetic_fred(tmp_path_factory.mktemp("s"), SynthConfig(recordings=16, duration_s=40.0, seed=4,
-                                                                          events=False))
+    root = synthetic_fred(tmp_path_factory.mktemp("s"), recordings=16, duration_s=40.0, seed=4, events=False)
     split = SplitConfig(train_cap=4000, train_eval_cap=1000)
     return {p: split_windows(root, p, split)[0] for p in ("train", "train-eval", "test")}
 
@@ -82,12 +81,11 @@ def test_trains_on_real_annotations_and_rpm_needs_events(sample, tmp_path, capsy
     recordings listed for training, so that train-eval holds one, and a copy of one as the test
     recording: a recording may be in one part only); the RPM row asks for events,
     which that root does not have, and says so in one line."""
-    from conftest import make_root
     from dronecast.cli import main
+    from helpers import make_root, train_run
 
     real_root = make_root(tmp_path / "fred", sample, train=[0, 132], test=[1132], copies={1132: 132})
-    assert main(["train", "--model", "transformer", "--data", str(real_root), "--out", str(tmp_path / "run"),
-                 "--epochs", "1", "--horizon", "0.4"]) == 0
+    train_run(real_root, tmp_path / "run", "transformer")
     assert "Transformer (FRED's)" in capsys.readouterr().out
     assert main(["baselines", "--data", str(real_root), "--rpm"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -10,7 +10,7 @@ from dronecast.datasets.fred.events import read_recording_events
 from dronecast.datasets.fred.evt3 import decode_evt3, read_tmp_index
 from dronecast.datasets.fred.frames import frame_clock_offset, list_event_frames, read_event_frame
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
-from test_evt3 import reference_decode
+from helpers import reference_decode
 
 
 @pytest.fixture(scope="module")
