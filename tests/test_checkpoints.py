@@ -12,6 +12,7 @@ import torch
 
 from dronecast.cli import main
 from dronecast.errors import DronecastError
+from helpers import tiny_trained_run, train_args, train_run
 
 
 class _Planted:
@@ -26,14 +27,7 @@ class _Planted:
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    root = write_synthetic_fred(tmp_path_factory.mktemp("synth"),
-                                SynthConfig(recordings=5, duration_s=10.0, seed=4, events=False), workers=1)
-    run = tmp_path_factory.mktemp("runs") / "linear"
-    assert main(["train", "--data", str(root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run)]) == 0
-    return root, run
+    return tiny_trained_run(tmp_path_factory, "linear", "linear", workers=1, recordings=5, duration_s=10.0, seed=4)
 
 
 @pytest.fixture()
@@ -72,8 +66,7 @@ def test_a_crafted_last_checkpoint_never_runs_on_resume(run_copy, tmp_path, caps
     (run / "finished.json").unlink()  # an unfinished run, as a kill leaves it
     torch.save({"model": {}, "optimizer": _Planted(planted), "epoch": 0, "best": {"loss": 1.0, "epoch": 0}},
                run / "last.pt")
-    code = main(["train", "--data", str(root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run), "--resume"])
+    code = main(train_args(root, run, "linear", "--resume"))
     _one_line_error(capsys, code, "last.pt", "refused")
     assert not planted.exists()
 
@@ -98,8 +91,7 @@ def test_foreign_or_incomplete_resume_state(run_copy, capsys, state):
     root, run = run_copy
     (run / "finished.json").unlink()
     torch.save(state, run / "last.pt")
-    code = main(["train", "--data", str(root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run), "--resume"])
+    code = main(train_args(root, run, "linear", "--resume"))
     _one_line_error(capsys, code, "last.pt")
 
 
@@ -137,5 +129,4 @@ def test_a_run_from_before_runs_recorded_their_frame_still_resumes(run_copy):
     desc = json.loads((run / "run.json").read_text())
     assert desc.pop("frame") == {"sensor_px": [1280, 720], "label_period_s": 0.033333}
     (run / "run.json").write_text(json.dumps(desc))
-    assert main(["train", "--data", str(root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run), "--resume"]) == 0
+    train_run(root, run, "linear", "--resume")

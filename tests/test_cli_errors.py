@@ -16,6 +16,7 @@ import pytest
 
 from dronecast.cli import build_parser, main
 from dronecast.errors import DronecastError
+from helpers import tiny_trained_run
 
 
 def _one_line_error(capsys, argv: list[str]) -> str:
@@ -229,14 +230,7 @@ def test_prepare_full_disk_names_the_file_and_the_free_space(real_root, tmp_path
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     """A run trained for 0.4 s (12 label periods) on a small synthetic root."""
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    root = write_synthetic_fred(tmp_path_factory.mktemp("synth"),
-                                SynthConfig(recordings=4, duration_s=8.0, seed=3, events=False), workers=1)
-    run = tmp_path_factory.mktemp("runs") / "linear-0.4"
-    assert main(["train", "--data", str(root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run)]) == 0
-    return root, run
+    return tiny_trained_run(tmp_path_factory, "linear", "linear-0.4", workers=1, recordings=4, duration_s=8.0, seed=3)
 
 
 def test_show_a_run_trained_for_0_4_s(short_run, tmp_path, capsys):

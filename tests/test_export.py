@@ -19,6 +19,7 @@ from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
+from helpers import tiny_trained_run
 
 TOLERANCE_PX = 0.01  # float32 graph with the grid's constants folded in, against the float64-gain PyTorch path
 REPO = Path(__file__).resolve().parents[1]
@@ -40,14 +41,7 @@ def _compare(got, row, hb, ht, ft, image=None):
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    root = write_synthetic_fred(tmp_path_factory.mktemp("synth"),
-                                SynthConfig(recordings=5, duration_s=12.0, seed=2, events=False), workers=2)
-    run = tmp_path_factory.mktemp("runs") / "mlp"
-    assert main(["train", "--data", str(root), "--model", "mlp", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run)]) == 0
-    return run
+    return tiny_trained_run(tmp_path_factory, "mlp", "mlp", workers=2, recordings=5, duration_s=12.0, seed=2)[1]
 
 
 def test_onnx_and_torchscript_equal_pytorch(trained_run, tmp_path, capsys):

@@ -17,6 +17,7 @@ from dronecast.errors import DronecastError
 from dronecast.evaluation.protocol import evaluate
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.windows import SplitConfig, split_windows
+from helpers import train_run, window_tensors
 from reference import anti_uav_windows, last_four_reference, metrics_reference
 
 ANTI_UAV = Path(__file__).resolve().parents[2] / "shared" / "anti-uav410"
@@ -96,8 +97,7 @@ def test_baselines_on_the_imported_root_score_in_its_own_pixels(anti_uav_root, t
     results = json.loads(out.read_text())
     held = split_windows(anti_uav_root, "train-eval")[0]
     assert results["0.8"]["last_four"]["windows"] == len(held)
-    hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (held.history_boxes, held.history_t_s,
-                                                                      held.future_t_s))
+    hb, ht, ft = window_tensors(held, future_boxes=False)
     pred = last_four_forecast(hb, ht, ft).numpy()
     want = metrics_reference(pred, held.future_boxes, 640.0, 512.0)
     assert results["0.8"]["last_four"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-9)
@@ -156,9 +156,7 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     from dronecast.pipeline.stages import DataSource
     from dronecast.residual.run import TrainedRow, predict_distribution
 
-    run = tmp_path / "linear"
-    assert main(["train", "--data", str(anti_uav_root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--train-cap", "3000", "--out", str(run)]) == 0
+    run = train_run(anti_uav_root, tmp_path / "linear", "linear", "--train-cap", "3000")
     assert "test list is empty" in capsys.readouterr().out
     desc = json.loads((run / "run.json").read_text())
     assert desc["frame"] == {"sensor_px": [640, 512], "label_period_s": 0.04} and desc["train"]["horizon_steps"] == 10

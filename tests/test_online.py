@@ -16,6 +16,7 @@ from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA
 from dronecast.filters.predictive import kalman_forecast_std
 from dronecast.windows import annotation_windows
+from helpers import synthetic_fred, train_run, window_tensors
 
 SCALE = np.array([1280, 720, 1280, 720], dtype=np.float64)
 
@@ -58,8 +59,7 @@ def test_online_equals_offline_filters_on_real_annotations(sample, rec, params):
     windows, _ = annotation_windows(ann, rec)
     got = _stream(Forecaster(params.model, params), ann, windows, lambda i: windows.future_t_s[i])
     assert len(got) == len(windows)  # every offline window is forecast online, at its anchor
-    hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in
-                  (windows.history_boxes, windows.history_t_s, windows.future_t_s))
+    hb, ht, ft = window_tensors(windows, future_boxes=False)
     ref, ref_std = _xyxy(kalman_forecast(hb, ht, ft, params).numpy()), kalman_forecast_std(ht, ft, params).numpy()
     order = sorted(got)
     np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), ref[order], atol=1e-6)
@@ -110,10 +110,7 @@ def test_predict_all_batches_every_live_track():
 
 @pytest.fixture(scope="module")
 def event_root(tmp_path_factory):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=4, duration_s=6.0, seed=5),
-                                workers=2)
+    return synthetic_fred(tmp_path_factory.mktemp("synth"), workers=2, recordings=4, duration_s=6.0, seed=5)
 
 
 def _test_stream(root, forecaster, windows, horizon_steps, with_events=False, with_frames=False):
@@ -136,14 +133,11 @@ def _test_stream(root, forecaster, windows, horizon_steps, with_events=False, wi
 
 
 def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
-    from dronecast.cli import main
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.run import predict_distribution
 
-    run = tmp_path / "run"
-    assert main(["train", "--data", str(event_root), "--model", "mlp", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run)]) == 0
+    run = train_run(event_root, tmp_path / "run", "mlp")
     test = load_split(ResidualConfig.from_name("mlp"), "test", 12, data=event_root)
     mean, std = predict_distribution(run, test)
     got = _test_stream(event_root, lambda: Forecaster.from_run(run), test.windows, 12)

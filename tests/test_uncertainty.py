@@ -14,6 +14,7 @@ from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.evaluation.protocol import evaluate
 from dronecast.metrics.uncertainty import Calibration, fit_calibration, gaussian_crps, interval_scores
 from dronecast.windows import split_windows
+from helpers import synthetic_fred, train_run
 
 PX = torch.tensor([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=torch.float64)
 
@@ -100,10 +101,8 @@ def test_evaluate_reports_uncertainty_only_for_complete_spreads(real_root):
 
 @pytest.fixture(scope="module")
 def synth_root(tmp_path_factory):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    return write_synthetic_fred(tmp_path_factory.mktemp("synth"),
-                                SynthConfig(recordings=6, duration_s=12.0, seed=3, events=False), workers=2)
+    return synthetic_fred(tmp_path_factory.mktemp("synth"), workers=2, recordings=6, duration_s=12.0, seed=3,
+                          events=False)
 
 
 def test_baselines_calibrate_on_train_eval_never_test(tmp_path, synth_root):
@@ -148,8 +147,7 @@ def test_trained_run_has_a_calibrated_uncertainty(synth_root, tmp_path, capsys):
     from dronecast.residual.run import UNCERTAINTY_FILE, predict_distribution, run_finished
 
     run = tmp_path / "run"
-    assert main(["train", "--data", str(synth_root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run)]) == 0
+    train_run(synth_root, run, "linear")
     printed = capsys.readouterr().out
     assert "NLL_C" in printed and run_finished(run)
     record = json.loads((run / UNCERTAINTY_FILE).read_text())
@@ -161,8 +159,7 @@ def test_trained_run_has_a_calibrated_uncertainty(synth_root, tmp_path, capsys):
     (run / UNCERTAINTY_FILE).unlink()
     assert not run_finished(run)
     stamp = (run / "best.pt").stat().st_mtime_ns
-    assert main(["train", "--data", str(synth_root), "--model", "linear", "--horizon", "0.4", "--epochs", "1",
-                 "--out", str(run), "--resume"]) == 0
+    train_run(synth_root, run, "linear", "--resume")
     assert run_finished(run) and (run / "best.pt").stat().st_mtime_ns == stamp
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
