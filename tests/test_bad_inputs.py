@@ -4,9 +4,6 @@ error and exit status 2 from the command."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import h5py
 import numpy as np
 import pytest
@@ -17,6 +14,7 @@ from dronecast.datasets.fred.events import read_hdf5_events
 from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.errors import DronecastError
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
+from helpers import run_cli, synthetic_fred
 
 
 def _events(n=200, seed=0):
@@ -90,14 +88,9 @@ def test_impossible_cstr_window(window_s):
 
 
 def test_prepare_with_zero_window_is_a_one_line_error(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "dronecast.cli", "prepare", "--data", str(tmp_path), "--out",
-                          str(tmp_path / "p"), "--window-s", "0"], capture_output=True, text=True)
+    out = run_cli("prepare", "--data", tmp_path, "--out", tmp_path / "p", "--window-s", "0")
     assert out.returncode == 2 and "--window-s must be a finite number of seconds > 0 and ≤ 60, got 0.0" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "dronecast.cli", *map(str, args)], capture_output=True, text=True)
 
 
 def test_bom_is_accepted_and_off_frame_boxes_are_bad_lines(real_root):
@@ -154,11 +147,11 @@ def test_subset_keys_hold_track_ids_of_any_size():
 
 
 def test_empty_parts_and_a_one_recording_train_list_are_errors(real_root):
-    out = _cli("train", "--model", "linear", "--data", real_root, "--out", real_root.parent / "run", "--epochs", "1")
+    out = run_cli("train", "--model", "linear", "--data", real_root, "--out", real_root.parent / "run", "--epochs", "1")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "train-eval part of the canonical split has no recordings" in out.stderr and "two" in out.stderr
     (real_root / "dataset_splits" / "canonical" / "test_split.txt").write_text("")
-    out = _cli("baselines", "--data", real_root)
+    out = run_cli("baselines", "--data", real_root)
     assert out.returncode == 2 and "the test part of the canonical split has no recordings" in out.stderr
 
 
@@ -195,10 +188,9 @@ def test_full_disk_while_training_is_a_one_line_error(tmp_path, monkeypatch):
     from dronecast.residual.data import ForecastData
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.train import train_model
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
     from dronecast.windows import split_windows
 
-    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=5, duration_s=4.0, events=False))
+    root = synthetic_fred(tmp_path / "fred", recordings=5, duration_s=4.0, events=False)
     train, held = (ForecastData(split_windows(root, part)[0].horizon(12)) for part in ("train", "train-eval"))
 
     def full(*args, **kwargs):
@@ -214,10 +206,8 @@ def test_full_disk_while_training_is_a_one_line_error(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def tiny_root(tmp_path_factory):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    return write_synthetic_fred(tmp_path_factory.mktemp("fuzz") / "fred", SynthConfig(recordings=2, duration_s=5.0,
-                                                                                     seed=2, test_fraction=0.5))
+    return synthetic_fred(tmp_path_factory.mktemp("fuzz") / "fred", recordings=2, duration_s=5.0, seed=2,
+                          test_fraction=0.5)
 
 
 _MUTATED = st.sampled_from(["header", "index header", "index records", "data"])

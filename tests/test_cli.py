@@ -8,17 +8,14 @@ import pytest
 
 from dronecast.cli import main
 from dronecast.errors import DronecastError
+from helpers import run_cli, synthetic_fred
 
 
 def test_help_lists_subcommands():
-    out = subprocess.run([sys.executable, "-m", "dronecast.cli", "--help"], capture_output=True, text=True)
+    out = run_cli("--help")
     assert out.returncode == 0
     for cmd in ("demo", "baselines", "fit-kalman", "windows", "synth"):
         assert cmd in out.stdout
-
-
-def _run(args):
-    return subprocess.run([sys.executable, "-m", "dronecast.cli", *args], capture_output=True, text=True)
 
 
 def test_bad_line_is_one_line_error_or_counted_skip(real_root):
@@ -26,11 +23,11 @@ def test_bad_line_is_one_line_error_or_counted_skip(real_root):
     lines = path.read_text().splitlines(keepends=True)
     lines[4] = "10.099899: 93.9, NaN, 265.5, 247.1\n"
     path.write_text("".join(lines))
-    out = _run(["baselines", "--data", str(real_root)])
+    out = run_cli("baselines", "--data", str(real_root))
     assert out.returncode == 2
     assert out.stderr.strip() == f"dronecast: error: {path}:5: NaN or infinite value: '10.099899: 93.9, NaN, 265.5, 247.1'"
     assert "Traceback" not in out.stderr
-    out = _run(["baselines", "--data", str(real_root), "--skip-bad-lines"])
+    out = run_cli("baselines", "--data", str(real_root), "--skip-bad-lines")
     assert out.returncode == 0, out.stderr
     assert "skipped 1 bad annotation line(s): 1 not finite" in out.stderr
 
@@ -45,24 +42,24 @@ def test_bad_line_is_one_line_error_or_counted_skip(real_root):
     ],
 )
 def test_errors_are_one_line(real_root, args, message):
-    out = _run([str(real_root) if a == "ROOT" else a for a in args])
+    out = run_cli(*[str(real_root) if a == "ROOT" else a for a in args])
     assert out.returncode == 2 and message in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
 
 
 def test_missing_coordinates(real_root):
     (real_root / "132" / "coordinates.txt").unlink()
-    out = _run(["baselines", "--data", str(real_root)])
+    out = run_cli("baselines", "--data", str(real_root))
     assert out.returncode == 2 and "132/coordinates.txt: coordinates.txt not found" in out.stderr
 
 
 def test_bad_params_file(real_root, tmp_path):
     bad = tmp_path / "k.json"
     bad.write_text('{"cv": {"initial_pos_std": -1}}')
-    out = _run(["baselines", "--data", str(real_root), "--kalman-params", str(bad)])
+    out = run_cli("baselines", "--data", str(real_root), "--kalman-params", str(bad))
     assert out.returncode == 2 and "missing" in out.stderr
     bad.write_text("{not json")
-    out = _run(["baselines", "--data", str(real_root), "--kalman-params", str(bad)])
+    out = run_cli("baselines", "--data", str(real_root), "--kalman-params", str(bad))
     assert out.returncode == 2 and f"{bad}:1: invalid JSON" in out.stderr
 
 
@@ -100,9 +97,8 @@ def test_windows_command_saves_arrays(real_root, tmp_path):
 def test_reproduce_writes_the_report(tmp_path):
     """Every stage of reproduce on tiny synthetic data, box-only rows (event rows: see test_residual)."""
     from dronecast.pipeline.reproduce import reproduce
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
-    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=5, duration_s=20.0, seed=2), workers=2)
+    root = synthetic_fred(tmp_path / "fred", workers=2, recordings=5, duration_s=20.0, seed=2)
     report = reproduce(root, tmp_path / "out", "demo", rows=("linear", "mlp"), progress=False)
     text = report.read_text()
     assert text.startswith("# Residual Kalman Dynamics on synthetic FRED")
@@ -160,8 +156,8 @@ def test_every_option_has_a_help_text():
 
 
 def test_analyze_refuses_a_missing_subset_folder(real_root, tmp_path):
-    out = _run(["analyze", "--data", str(real_root), "--parts", "train", "--subsets", str(tmp_path / "nosuch"),
-                "--out", str(tmp_path / "a")])
+    out = run_cli("analyze", "--data", str(real_root), "--parts", "train", "--subsets", str(tmp_path / "nosuch"),
+                  "--out", str(tmp_path / "a"))
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "nosuch/train/decorrelated.json" in out.stderr and "dronecast decorrelate" in out.stderr
     assert not (tmp_path / "a").exists()

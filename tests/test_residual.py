@@ -22,14 +22,13 @@ from dronecast.residual.data import ForecastData, load_split
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.run import load_model
 from dronecast.residual.train import train_model
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig
+from helpers import CLI, synthetic_fred
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=6, duration_s=12.0, seed=8),
-                                workers=2)
+    return synthetic_fred(tmp_path_factory.mktemp("synth"), workers=2, recordings=6, duration_s=12.0, seed=8)
 
 
 def _data(root, part, name="mlp", steps=12):
@@ -138,7 +137,7 @@ def test_training_beats_the_filter_on_held_out_recordings(tmp_path):
     """On a default synthetic FRED, a few epochs of the MLP row (the paper's recipe: inputs unscaled, no mirroring)
     lower the held-out loss below the CV filter it starts from (epoch 0), and the chosen checkpoint
     is a trained one."""
-    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=8, duration_s=60.0, events=False))
+    root = synthetic_fred(tmp_path / "s", recordings=8, duration_s=60.0, events=False)
     split = SplitConfig(train_cap=4000, train_eval_cap=1000)
     train, held = (load_split(ResidualConfig.from_name("mlp"), p, 12, data=root, split=split)
                    for p in ("train", "train-eval"))
@@ -155,8 +154,7 @@ def test_killed_run_resumes_to_the_same_result(root, tmp_path):
     ref = ["train", "--model", "linear", "--data", str(root), "--out", str(tmp_path / "ref"), "--epochs", "6",
            "--horizon", "0.4"]
     assert main(ref) == 0
-    proc = subprocess.Popen([sys.executable, "-m", "dronecast.cli", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while not (tmp_path / "run" / "last.pt").exists() and time.time() < deadline:
         time.sleep(0.05)
