@@ -82,9 +82,9 @@ def test_decorrelate_analyze_and_train_on_a_subset(tmp_path):
     import json
 
     from dronecast.cli import main
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from helpers import synthetic_fred
 
-    root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=6, duration_s=15.0, seed=9, events=False))
+    root = synthetic_fred(tmp_path / "fred", recordings=6, duration_s=15.0, seed=9, events=False)
     subsets = tmp_path / "subsets"
     for part in ("train", "test"):
         assert main(["decorrelate", "--data", str(root), "--split", part, "--out", str(subsets / part),

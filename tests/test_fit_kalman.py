@@ -7,13 +7,13 @@ from dronecast.configs import FitConfig
 from dronecast.errors import DronecastError
 from dronecast.filters.fit import fit_kalman_noise, track_holdout
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import split_windows
+from helpers import synthetic_fred
 
 
 @pytest.fixture(scope="module")
 def synth_windows(tmp_path_factory):
-    root = write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=6, duration_s=30.0, seed=5, events=False))
+    root = synthetic_fred(tmp_path_factory.mktemp("synth"), recordings=6, duration_s=30.0, seed=5, events=False)
     return split_windows(root, "train-all")[0]
 
 

@@ -10,8 +10,8 @@ from dronecast.diagnostics.motion_prior import (
     prior_features,
     window_predictability,
 )
-from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import Windows, annotation_windows, split_windows
+from helpers import synthetic_fred
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def test_features(real_windows):
 
 
 def test_synthetic_motion_priors_are_fred_like(tmp_path, real_windows):
-    root = write_synthetic_fred(tmp_path, SynthConfig(recordings=12, duration_s=40.0, seed=4, events=False))
+    root = synthetic_fred(tmp_path, recordings=12, duration_s=40.0, seed=4, events=False)
     train, _ = split_windows(root, "train-all")
     synthetic = window_predictability(train)
     real = window_predictability(real_windows)

@@ -99,10 +99,10 @@ def test_figure_examples_on_one_track_do_not_overlap():
 
 
 def test_dataset_label(tmp_path):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from helpers import synthetic_fred
 
     assert dataset_label(tmp_path) == "FRED"
-    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=2, duration_s=3.0, events=False))
+    root = synthetic_fred(tmp_path / "s", recordings=2, duration_s=3.0, events=False)
     assert dataset_label(root) == "synthetic FRED"
 
 

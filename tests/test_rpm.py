@@ -81,9 +81,9 @@ def test_estimate_against_synthetic_ground_truth(tmp_path):
     from dronecast.datasets.fred.annotations import read_coordinates
     from dronecast.datasets.fred.events import read_recording_events
     from dronecast.synth.truth import read_rotor_rpm
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from helpers import synthetic_fred
 
-    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=1, duration_s=6.0, seed=5), workers=1)
+    root = synthetic_fred(tmp_path / "s", workers=1, recordings=1, duration_s=6.0, seed=5)
     events = read_recording_events(root / "0")
     labels = read_coordinates(root / "0" / "coordinates.txt")
     truth = read_rotor_rpm(root / "0")

@@ -122,10 +122,10 @@ def test_fit_lowers_the_objective_on_held_out_tracks(tmp_path):
     the shared real pair is one fast and one hovering recording, too unlike for a holdout)."""
     from dronecast.configs import FitConfig
     from dronecast.filters.rpm_kalman import fit_centre_kalman
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
     from dronecast.windows import split_windows
+    from helpers import synthetic_fred
 
-    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=8, duration_s=30.0, events=False))
+    root = synthetic_fred(tmp_path / "s", recordings=8, duration_s=30.0, events=False)
     windows, _ = split_windows(root, "train")
     params, meta = fit_centre_kalman(windows, None, config=FitConfig(max_steps=60), progress=False)
     assert meta["best_validation_j"] < meta["initial_validation_j"] - 0.1
@@ -151,9 +151,9 @@ def test_fit_and_baselines_commands_on_synthetic_events(tmp_path, capsys):
     import json
 
     from dronecast.cli import main
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from helpers import synthetic_fred
 
-    root = write_synthetic_fred(tmp_path / "s", SynthConfig(recordings=4, duration_s=8.0, seed=2), workers=2)
+    root = synthetic_fred(tmp_path / "s", workers=2, recordings=4, duration_s=8.0, seed=2)
     params = tmp_path / "k.json"
     assert main(["fit-kalman", "--data", str(root), "--model", "centre", "rpm", "--steps", "5",
                  "--out", str(params)]) == 0

@@ -10,14 +10,12 @@ from PIL import Image
 from dronecast.cli import main
 from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.datasets.fred.layout import find_recordings
+from helpers import synthetic_fred
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
-    return write_synthetic_fred(tmp_path_factory.mktemp("synth"), SynthConfig(recordings=2, duration_s=6.0, seed=4),
-                                workers=2)
+    return synthetic_fred(tmp_path_factory.mktemp("synth"), workers=2, recordings=2, duration_s=6.0, seed=4)
 
 
 def _label_times(root, rec, start_s, seconds):

@@ -13,6 +13,7 @@ from dronecast import forecast_boxes
 from dronecast.cli import main
 from dronecast.errors import DronecastError
 from dronecast.metrics.uncertainty import Calibration, load_calibration
+from helpers import synthetic_fred
 
 REPO_README = __import__("pathlib").Path(__file__).resolve().parents[1] / "README.md"
 
@@ -20,11 +21,8 @@ REPO_README = __import__("pathlib").Path(__file__).resolve().parents[1] / "READM
 @pytest.fixture(scope="module")
 def baselines_run(tmp_path_factory):
     """A tiny synthetic FRED and the files 'dronecast baselines --json results/b.json' writes there."""
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
-
     base = tmp_path_factory.mktemp("spreads")
-    root = write_synthetic_fred(base / "fred", SynthConfig(recordings=6, duration_s=12.0, seed=5, events=False),
-                                workers=1)
+    root = synthetic_fred(base / "fred", workers=1, recordings=6, duration_s=12.0, seed=5, events=False)
     out = base / "results" / "b.json"
     assert main(["baselines", "--data", str(root), "--json", str(out)]) == 0
     return root, out
