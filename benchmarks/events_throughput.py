@@ -24,6 +24,7 @@ import numba
 import numpy as np
 
 from dronecast.datasets.fred.ecf import decode_chunks
+from dronecast.datasets.fred.events import Events
 from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.inputs.cstr import cstr_cutouts
 from dronecast.inputs.prepare import PrepareConfig, prepare
@@ -116,7 +117,7 @@ def main() -> None:
         ep = rng.integers(0, 2, m).astype(np.uint8)
         anchors = np.arange(400_000, duration_us, 33_333)
         centers = np.stack([np.linspace(100, 1100, len(anchors)), np.full(len(anchors), 360.0)], 1)
-        sec = median_time(lambda: cstr_cutouts(ex, ey, ep, et, anchors, centers), args.repeats)
+        sec = median_time(lambda: cstr_cutouts(Events(ex, ey, ep, et), anchors, centers), args.repeats)
         print(f"\nCSTR cutouts, one thread, 2.7 M events/s, 400 ms windows: {len(anchors)} cutouts in {sec:.3f} s "
               f"= {len(anchors) / sec:,.0f} cutouts/s")
 

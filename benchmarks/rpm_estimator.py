@@ -53,12 +53,12 @@ def main() -> None:
             keep = labels.t_us >= 100_000
             events = read_recording_events(folder)
             boxes, t_us = labels.boxes_px[keep], labels.t_us[keep]
-            est = estimate_rpm(events.x, events.y, events.p, events.t_us, boxes, t_us)
+            est = estimate_rpm(events, boxes, t_us)
             true = label_truth(folder, t_us, labels.track_id[keep])
             found.append(np.isfinite(est))
             nearest.append(np.min(np.abs(est[:, None] / true - 1), 1))
             to_mean.append(np.abs(est / true.mean(1) - 1))
-            seconds = median_time(lambda e=events, b=boxes, t=t_us: estimate_rpm(e.x, e.y, e.p, e.t_us, b, t),
+            seconds = median_time(lambda e=events, b=boxes, t=t_us: estimate_rpm(e, b, t),
                                   args.repeats)
             speeds.append((len(t_us), seconds))
         nearest, to_mean, found = (np.concatenate(x) for x in (nearest, to_mean, found))

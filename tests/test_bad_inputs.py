@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dronecast.datasets.fred.events import read_hdf5_events
+from dronecast.datasets.fred.events import Events, read_hdf5_events
 from dronecast.datasets.fred.evt3 import decode_evt3, encode_evt3
 from dronecast.errors import DronecastError
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
@@ -55,18 +55,18 @@ def test_hdf5_geometry_attribute_is_checked(tmp_path, geometry, message):
 def test_cstr_kernel_inputs_beyond_the_frame_are_refused():
     x, y, p, t = _events()
     anchors, centres = np.array([400_000]), np.array([[640.0, 360.0]])
-    reference = cstr_cutouts(x, y, p, t, anchors, centres)
+    reference = cstr_cutouts(Events(x, y, p, t), anchors, centres)
     assert reference.shape == (1, 3, 64, 64)
     x_far = x.copy()
     x_far[5] = 5000  # beyond the frame: the kernel would write out of bounds (it segfaulted)
     with pytest.raises(DronecastError, match="outside the 1280x720 sensor"):
-        cstr_cutouts(x_far, y, p, t, anchors, centres)
+        cstr_cutouts(Events(x_far, y, p, t), anchors, centres)
     with pytest.raises(DronecastError, match="not plausible"):
-        cstr_cutouts(x, y, p, t, anchors, centres, width=100_000)
+        cstr_cutouts(Events(x, y, p, t, width=100_000), anchors, centres)
     with pytest.raises(DronecastError, match="polarities must be 0 or 1"):
-        cstr_cutouts(x, y, p + 1, t, anchors, centres)
+        cstr_cutouts(Events(x, y, p + 1, t), anchors, centres)
     with pytest.raises(DronecastError, match="finite"):
-        cstr_cutouts(x, y, p, t, anchors, np.array([[np.nan, 360.0]]))
+        cstr_cutouts(Events(x, y, p, t), anchors, np.array([[np.nan, 360.0]]))
 
 
 def test_cstr_at_a_large_sensor_matches_the_same_events_at_fred_size():
@@ -74,10 +74,10 @@ def test_cstr_at_a_large_sensor_matches_the_same_events_at_fred_size():
     give the same cutout as on FRED's."""
     x, y, p, t = _events(2000, seed=3)
     anchors, centres = np.array([450_000]), np.array([[600.0, 300.0]])
-    small = cstr_cutouts(x, y, p, t, anchors, centres)
-    large = cstr_cutouts(x, y, p, t, anchors, centres, width=4096, height=4096)
+    small = cstr_cutouts(Events(x, y, p, t), anchors, centres)
+    large = cstr_cutouts(Events(x, y, p, t, 4096, 4096), anchors, centres)
     np.testing.assert_array_equal(small, large)
-    shifted = cstr_cutouts(x + 2800, y + 3000, p, t, anchors, centres + [2800, 3000], width=4096, height=4096)
+    shifted = cstr_cutouts(Events(x + 2800, y + 3000, p, t, 4096, 4096), anchors, centres + [2800, 3000])
     np.testing.assert_array_equal(small, shifted)
 
 

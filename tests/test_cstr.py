@@ -3,6 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.events import Events
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 
 
@@ -52,7 +53,7 @@ def test_matches_per_event_reference():
     x, y, p, t = _events(20_000, 300_000, seed=0)
     anchors = np.array([250_000, 60_000, 120_000, 120_000, 299_999, 10_000])  # unsorted, repeated
     centers = np.array([[500, 100], [40, 700], [650, 110], [1279, 0], [300.4, 99.6], [640, 360]])
-    ours = cstr_cutouts(x, y, p, t, anchors, centers, cfg)
+    ours = cstr_cutouts(Events(x, y, p, t), anchors, centers, cfg)
     for k in range(len(anchors)):
         ref = reference_cstr(x, y, p, t, anchors[k], centers[k], cfg)
         np.testing.assert_allclose(ours[k], ref, rtol=1e-6, atol=1e-7)
@@ -64,11 +65,11 @@ def test_never_sees_events_after_the_anchor():
     x, y, p, t = _events(20_000, 300_000, seed=1)
     anchors = np.array([100_000, 200_000])
     centers = np.array([[460, 100], [600, 100]])
-    before = cstr_cutouts(x, y, p, t, anchors, centers, cfg)
+    before = cstr_cutouts(Events(x, y, p, t), anchors, centers, cfg)
     later = t > 200_000
     x2, y2, p2 = x.copy(), y.copy(), p.copy()
     x2[later], y2[later], p2[later] = 600, 100, 1 - p2[later]  # every later event moved onto the cutout
-    after = cstr_cutouts(x2, y2, p2, t, anchors, centers, cfg)
+    after = cstr_cutouts(Events(x2, y2, p2, t), anchors, centers, cfg)
     assert np.array_equal(before, after)
 
 
@@ -76,4 +77,4 @@ def test_unsorted_events_rejected():
     from dronecast.errors import DronecastError
 
     with pytest.raises(DronecastError, match="sorted"):
-        cstr_cutouts(np.zeros(2), np.zeros(2), np.zeros(2), np.array([5, 1]), np.array([3]), np.array([[0, 0]]))
+        cstr_cutouts(Events(np.zeros(2), np.zeros(2), np.zeros(2), np.array([5, 1])), np.array([3]), np.array([[0, 0]]))

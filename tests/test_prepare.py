@@ -30,8 +30,8 @@ def test_prepare_matches_direct_computation(root, tmp_path):
     mine = data.windows.recording == rec
     ev = read_recording_events(root / str(rec))
     last = data.windows.history_boxes[mine, -1]
-    direct = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, data.windows.anchor_t_us[mine],
-                          np.stack([last[:, 0] * 1280, last[:, 1] * 720], 1), CutoutConfig())
+    direct = cstr_cutouts(ev, data.windows.anchor_t_us[mine], np.stack([last[:, 0] * 1280, last[:, 1] * 720], 1),
+                          CutoutConfig())
     assert np.array_equal(np.asarray(data.inputs["cstr"][mine]), np.clip(np.rint(direct * 255), 0, 255))
     assert np.asarray(data.inputs["ef"]).any()
 

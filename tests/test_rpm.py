@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.datasets.fred.events import Events
 from dronecast.errors import DronecastError
 from dronecast.inputs.rpm import RPMConfig, dominant_period_us, estimate_rpm, interval_histograms, rpm_from_period
 
@@ -19,7 +20,7 @@ def _periodic_pixel(period_us: int, n: int, start_us: int = 1_000):
 
 def test_a_periodic_pixel_by_hand():
     x, y, p, t = _periodic_pixel(5_000, 19)  # 5 ms blade passes = 6,000 RPM with two blades
-    hist = interval_histograms(x, y, p, t, np.array([[0, 0, 40, 40]]), np.array([100_000]))
+    hist = interval_histograms(Events(x, y, p, t), np.array([[0, 0, 40, 40]]), np.array([100_000]))
     # per polarity 18 intervals of exactly 5,000 µs: bin [5.0, 5.1) ms; the other polarity's are the same
     expected = np.zeros(256, np.int64)
     expected[50] = 36
@@ -28,7 +29,7 @@ def test_a_periodic_pixel_by_hand():
     period = dominant_period_us(hist)
     assert period[0] == pytest.approx(5_050.0)
     assert rpm_from_period(period, 2)[0] == pytest.approx(60 / (5.05e-3 * 2))
-    assert estimate_rpm(x, y, p, t, np.array([[0, 0, 40, 40]]), np.array([100_000]), RPMConfig(blades=3))[0] == \
+    assert estimate_rpm(Events(x, y, p, t), np.array([[0, 0, 40, 40]]), np.array([100_000]), RPMConfig(blades=3))[0] == \
         pytest.approx(60 / (5.05e-3 * 3))
 
 
@@ -42,16 +43,16 @@ def test_window_box_and_active_pixels():
     order = np.argsort(t, kind="stable")
     x, y, p, t = x[order], y[order], p[order], t[order]
     box = np.array([[0, 0, 40, 40]])
-    hist = interval_histograms(x, y, p, t, box, np.array([100_000]))
+    hist = interval_histograms(Events(x, y, p, t), box, np.array([100_000]))
     assert hist[0, 30] == 0 and hist[0, 40] == 2 * 23
     # only the 100 ms before the anchor: from 50 ms on, events 50_000..95_000 (12 per polarity)
-    hist = interval_histograms(x, y, p, t, box, np.array([150_000]))
+    hist = interval_histograms(Events(x, y, p, t), box, np.array([150_000]))
     assert hist[0, 40] == sum(np.diff(t[(t >= 50_000) & (p == q) & (x == 10)]).size for q in (0, 1))
     # a box with only the quiet pixel: it is then the most active one, with its 3 ms interval
-    hist = interval_histograms(x, y, p, t, np.array([[11, 0, 40, 40]]), np.array([100_000]))
+    hist = interval_histograms(Events(x, y, p, t), np.array([[11, 0, 40, 40]]), np.array([100_000]))
     assert hist[0, 40] == 0 and hist[0, 30] == 2
     # a box that misses both pixels sees nothing: no period
-    hist = interval_histograms(x, y, p, t, np.array([[11, 0, 25, 25]]), np.array([100_000]))
+    hist = interval_histograms(Events(x, y, p, t), np.array([[11, 0, 25, 25]]), np.array([100_000]))
     assert hist.sum() == 0 and np.isnan(dominant_period_us(hist)[0])
 
 
@@ -67,9 +68,9 @@ def test_parabolic_refinement_by_hand():
 
 def test_bad_inputs_say_what_is_wrong():
     with pytest.raises(DronecastError, match="sorted"):
-        interval_histograms(np.zeros(2), np.zeros(2), np.zeros(2), np.array([5, 3]), np.zeros((1, 4)), [10])
+        interval_histograms(Events(np.zeros(2), np.zeros(2), np.zeros(2), np.array([5, 3])), np.zeros((1, 4)), [10])
     with pytest.raises(DronecastError, match="2 boxes but 1"):
-        interval_histograms(np.zeros(1), np.zeros(1), np.zeros(1), np.array([5]), np.zeros((2, 4)), [10])
+        interval_histograms(Events(np.zeros(1), np.zeros(1), np.zeros(1), np.array([5])), np.zeros((2, 4)), [10])
     with pytest.raises(DronecastError, match="min_period_us"):
         RPMConfig(min_period_us=30_000)
 
@@ -88,7 +89,7 @@ def test_estimate_against_synthetic_ground_truth(tmp_path):
     labels = read_coordinates(root / "0" / "coordinates.txt")
     truth = read_rotor_rpm(root / "0")
     keep = labels.t_us >= 100_000
-    est = estimate_rpm(events.x, events.y, events.p, events.t_us, labels.boxes_px[keep], labels.t_us[keep])
+    est = estimate_rpm(events, labels.boxes_px[keep], labels.t_us[keep])
     true = np.concatenate([truth[d][1] for d in sorted(truth)])
     t_true = np.concatenate([truth[d][0] for d in sorted(truth)])
     ids = np.concatenate([np.full(len(truth[d][0]), d) for d in sorted(truth)])

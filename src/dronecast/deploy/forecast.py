@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dronecast.boxes import corner_std, to_corners
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
@@ -89,13 +90,10 @@ def forecast_boxes(
                 raise DronecastError(f"no {method} Kalman parameters in {params}")
             pred = kalman_forecast(*args, chosen)
         std = _box_std(method, chosen, calibration, args[1], args[2]) if return_std else None
-    c = pred.numpy() * scale
-    half = c[..., 2:] / 2
-    out = np.concatenate([c[..., :2] - half, c[..., :2] + half], -1)
+    out = to_corners(pred.numpy() * scale)
     if not return_std:
         return out[0] if single else out
-    corner = np.sqrt(std[..., :2] ** 2 + std[..., 2:] ** 2 / 4) * scale[:2]  # x1 = cx − w/2: σ² = σ_cx² + σ_w²/4
-    corner = np.concatenate([corner, corner], -1)
+    corner = corner_std(std) * scale
     return (out[0], corner[0]) if single else (out, corner)
 
 

@@ -62,6 +62,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dronecast.boxes import corner_std, to_corners
 from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.incremental import filter_forecast_windows, filter_noise
@@ -460,6 +461,7 @@ class Forecaster:
 
     def _cutouts(self, boxes: np.ndarray, anchor_s: np.ndarray) -> np.ndarray:
         """[B,3,64,64] cutouts in [0, 1] at each anchor, quantized to 8 bits as prepared inputs are."""
+        from dronecast.datasets.fred.events import Events
         from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
         from dronecast.inputs.event_frames import event_frame_cutouts
         from dronecast.inputs.prepare import quantize_cutouts
@@ -471,8 +473,8 @@ class Forecaster:
             ev = self.events
             a, b = np.searchsorted(ev.t_us, [anchors.min() - cut.window_us, anchors.max()], side="left")
             b = int(np.searchsorted(ev.t_us, anchors.max(), side="right"))
-            out = cstr_cutouts(ev.x[a:b], ev.y[a:b], ev.p[a:b], ev.t_us[a:b], anchors, centre, cut, SENSOR_WIDTH_PX,
-                               SENSOR_HEIGHT_PX)
+            recent = Events(ev.x[a:b], ev.y[a:b], ev.p[a:b], ev.t_us[a:b], SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)
+            out = cstr_cutouts(recent, anchors, centre, cut)
         else:
             if not self.frames:
                 raise DronecastError(f"{self.method} reads event frames: add them with add_frame")
@@ -483,13 +485,10 @@ class Forecaster:
         return quantize_cutouts(out).astype(np.float32) / 255.0
 
     def _prediction(self, t_s, mean, std, method) -> Prediction:
-        c = mean * self.scale
-        half = c[:, 2:] / 2
-        xyxy = np.concatenate([c[:, :2] - half, c[:, :2] + half], -1)
+        xyxy = to_corners(mean * self.scale)
         if std is None or np.isnan(std).any():
             return Prediction(t_s, xyxy, None, method)
-        corner = np.sqrt(std[:, :2] ** 2 + std[:, 2:] ** 2 / 4) * self.scale[:2]
-        return Prediction(t_s, xyxy, np.concatenate([corner, corner], -1), method)
+        return Prediction(t_s, xyxy, corner_std(std) * self.scale, method)
 
     @staticmethod
     def _checked_horizons(horizons_s) -> np.ndarray:

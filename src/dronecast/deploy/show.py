@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from dronecast.boxes import to_centre_size
 from dronecast.constants import (
     FRAME_PERIOD_US,
     HISTORY_BOXES,
@@ -159,7 +160,7 @@ class _Backdrop:
 
 
 def _centre(xyxy: np.ndarray) -> np.ndarray:
-    return (xyxy[..., :2] + xyxy[..., 2:]) / 2
+    return to_centre_size(xyxy)[..., :2]
 
 
 def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from dronecast.constants import CSTR_WINDOW_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import CSTR_WINDOW_S
+from dronecast.datasets.fred.events import Events
 from dronecast.datasets.fred.evt3 import check_sensor_geometry
 from dronecast.errors import DronecastError
 
@@ -209,13 +210,12 @@ def _check_kernel_inputs(x, y, p, t_us, center_px, n_anchors, width, height) -> 
         raise DronecastError(f"box centres must be finite, shape ({n_anchors}, 2); got shape {centre.shape}")
 
 
-def cstr_cutouts(
-    x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, anchor_t_us: np.ndarray,
-    center_px: np.ndarray, config: CutoutConfig = CutoutConfig(), width: int = SENSOR_WIDTH_PX,
-    height: int = SENSOR_HEIGHT_PX,
-) -> np.ndarray:
+def cstr_cutouts(events: Events, anchor_t_us: np.ndarray, center_px: np.ndarray,
+                 config: CutoutConfig = CutoutConfig()) -> np.ndarray:
     """CSTR cutouts [N,3,size,size] float32 for anchors [N] (µs, label clock) and final-box centres
-    [N,2] (px). Events (x, y, p ∈ {0, 1}, t_us sorted) are one recording's, on the label clock."""
+    [N,2] (px). ``events`` (x, y, p ∈ {0, 1}, t_us sorted) are one recording's, on the label clock,
+    on a sensor of ``events.width`` × ``events.height`` px."""
+    x, y, p, t_us, width, height = events.x, events.y, events.p, events.t_us, events.width, events.height
     anchors = np.asarray(anchor_t_us, dtype=np.int64)
     out = np.zeros((len(anchors), 3, config.size, config.size), dtype=np.float32)
     if len(anchors) == 0:

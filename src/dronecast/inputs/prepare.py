@@ -173,7 +173,7 @@ def _write_shard(folder: Path, windows: Windows, config: PrepareConfig, tmp: Pat
             for rows in anchor_blocks(windows.anchor_t_us, EVENT_BLOCK_US):
                 t0 = windows.anchor_t_us[rows]
                 ev = events.window(int(t0.min()) - cut.window_us, int(t0.max()) + 1)
-                cutouts = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, t0, center_px[rows], cut, ev.width, ev.height)
+                cutouts = cstr_cutouts(ev, t0, center_px[rows], cut)
                 outputs["cstr"][rows] = quantize_cutouts(cutouts)
     if "ef" in config.inputs:
         frame_t, paths, offset, warning = frames_on_label_clock(folder, windows.anchor_t_us, config.clock)

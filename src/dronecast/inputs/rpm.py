@@ -28,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.fred.events import Events
 from dronecast.errors import DronecastError
 
 
@@ -82,14 +83,14 @@ def _histograms(x, y, p, t, first, last, x0, y0, x1, y1, bin_us, bins, percentil
             previous[slot] = t[i]
 
 
-def interval_histograms(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, boxes_px: np.ndarray,
-                        anchor_t_us: np.ndarray, config: RPMConfig = RPMConfig()) -> np.ndarray:
+def interval_histograms(events: Events, boxes_px: np.ndarray, anchor_t_us: np.ndarray,
+                        config: RPMConfig = RPMConfig()) -> np.ndarray:
     """Histograms [N, bins] (int64) of same-pixel, same-polarity event intervals of the active pixels.
 
-    x, y, p, t_us: [E] events of one recording sorted by time (µs, the anchors' clock);
-    boxes_px: [N,4] (x1, y1, x2, y2) in pixels; anchor_t_us: [N] window ends (events in
-    [anchor − window_us, anchor))."""
-    t_us = np.asarray(t_us, dtype=np.int64)
+    events: one recording's, sorted by time (µs, the anchors' clock); boxes_px: [N,4] (x1, y1, x2,
+    y2) in pixels; anchor_t_us: [N] window ends (events in [anchor − window_us, anchor))."""
+    x, y, p = events.x, events.y, events.p
+    t_us = np.asarray(events.t_us, dtype=np.int64)
     if len(t_us) > 1 and np.any(np.diff(t_us) < 0):
         raise DronecastError("RPM estimator: events must be sorted by time")
     boxes = np.asarray(boxes_px, dtype=np.float64).reshape(-1, 4)
@@ -129,11 +130,11 @@ def rpm_from_period(period_us: np.ndarray, blades: int = 2) -> np.ndarray:
     return 60.0 / (np.asarray(period_us, dtype=np.float64) * 1e-6 * blades)
 
 
-def estimate_rpm(x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray, boxes_px: np.ndarray,
-                 anchor_t_us: np.ndarray, config: RPMConfig = RPMConfig()) -> np.ndarray:
+def estimate_rpm(events: Events, boxes_px: np.ndarray, anchor_t_us: np.ndarray,
+                 config: RPMConfig = RPMConfig()) -> np.ndarray:
     """[N] propeller RPM at each anchor from the events in its box (see the module docstring);
     NaN where the box saw no usable interval."""
-    hist = interval_histograms(x, y, p, t_us, boxes_px, anchor_t_us, config)
+    hist = interval_histograms(events, boxes_px, anchor_t_us, config)
     return rpm_from_period(dominant_period_us(hist, config), config.blades)
 
 
@@ -151,7 +152,7 @@ def label_rpm(folder: str | Path, anchor_t_us: np.ndarray, boxes: np.ndarray, co
     out = np.full(len(t_us), np.nan)
     for rows in anchor_blocks(t_us, EVENT_BLOCK_US):
         ev = events.window(int(t_us[rows].min()) - config.window_us, int(t_us[rows].max()))
-        out[rows] = estimate_rpm(ev.x, ev.y, ev.p, ev.t_us, corners[rows], t_us[rows], config)
+        out[rows] = estimate_rpm(ev, corners[rows], t_us[rows], config)
     return out
 
 

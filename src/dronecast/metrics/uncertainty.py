@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dronecast.boxes import corner_std, to_corners
 from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX, Frame
 from dronecast.errors import DronecastError
 
@@ -66,10 +67,7 @@ def _pixels(x: torch.Tensor, sensor_px: tuple[int, int]) -> torch.Tensor:
 
 def corners(mean: torch.Tensor, std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Means and std [...,4] of the corners (x1, y1, x2, y2) of independent Gaussian (cx, cy, w, h) boxes."""
-    half = mean[..., 2:] / 2
-    c = torch.cat([mean[..., :2] - half, mean[..., :2] + half], -1)
-    s = torch.sqrt(std[..., :2] ** 2 + std[..., 2:] ** 2 / 4)
-    return c, torch.cat([s, s], -1)
+    return to_corners(mean), corner_std(std)
 
 
 def center_d2(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor) -> torch.Tensor:

@@ -306,7 +306,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
         cut = CutoutConfig()
         centre = to_pixels(hb[i, -1]).numpy()[None, :2]
         ev = RecordingEvents(folders[rec], config.clock).window(t0 - cut.window_us, t0 + 1)  # 0.4 s, not the file
-        cstr = cstr_cutouts(ev.x, ev.y, ev.p, ev.t_us, np.array([t0]), centre, cut, ev.width, ev.height)[0]
+        cstr = cstr_cutouts(ev, np.array([t0]), centre, cut)[0]
         ef = event_frame_cutouts(times, paths, np.array([t0]), centre, cut)[0][0]
         x0, y0 = cutout_origin(centre, cut)[0] * cut.scale
         frame = np.asarray(Image.open(paths[k]).convert("RGB"))

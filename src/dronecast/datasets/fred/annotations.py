@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.boxes import normalized, to_centre_size
 from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX
 from dronecast.errors import DronecastError
 
@@ -47,10 +48,7 @@ class Annotations:
 
     def normalized_boxes(self) -> np.ndarray:
         """[M,4] center-size boxes normalized by the sensor (cx/W, cy/H, w/W, h/H; FRED: 1280×720)."""
-        x1, y1, x2, y2 = self.boxes_px.T
-        width, height = self.sensor_px
-        return np.stack([(x1 + x2) / (2 * width), (y1 + y2) / (2 * height), (x2 - x1) / width, (y2 - y1) / height],
-                        axis=1)
+        return normalized(to_centre_size(self.boxes_px), self.sensor_px)
 
 
 def _parse_line(text: str, width: int, height: int) -> tuple[float, float, float, float, float, int]:

@@ -33,9 +33,6 @@ from dronecast.errors import DronecastError
 
 ECF_FILTER_ID = 36559
 CD_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
-FIELDS = ("x", "y", "p", "t_us")
-
-
 @dataclass
 class Events:
     """Events sorted by time: x, y uint16 (px), p uint8 (0 negative, 1 positive), t_us int64 on the
