@@ -116,19 +116,25 @@ def rows_shared(x: torch.Tensor) -> bool:
     return bool((x == x[:1]).all())
 
 
+@numba.njit(cache=True, inline="always")  # inlined into both kernels, as if written there
+def _clamp_may_bind(boxes: np.ndarray, i: int, c: int, bound_c: float) -> bool:
+    """Whether filtering channel ``c`` of window ``i`` might clamp: its boxes span [lo, hi], and a
+    filtered position lies within ``bound_c``·(hi − lo)/2 of their middle (see :func:`linear_map`)."""
+    lo = hi = boxes[i, 0, c]
+    for j in range(1, boxes.shape[1]):
+        lo = min(lo, boxes[i, j, c])
+        hi = max(hi, boxes[i, j, c])
+    reach = bound_c * (hi - lo) / 2
+    return (hi + lo) / 2 - reach < 0 or (hi + lo) / 2 + reach > 1
+
+
 @numba.njit(cache=True)
 def _clamp_risk_kernel(boxes: np.ndarray, bound: np.ndarray) -> np.ndarray:
-    n, steps, channels = boxes.shape
+    n, _, channels = boxes.shape
     risky = np.zeros(n, dtype=np.bool_)
     for i in range(n):
         for c in range(channels):
-            lo = hi = boxes[i, 0, c]
-            for j in range(1, steps):
-                v = boxes[i, j, c]
-                lo = min(lo, v)
-                hi = max(hi, v)
-            mid, reach = (hi + lo) / 2, bound[c] * (hi - lo) / 2
-            if mid - reach < 0 or mid + reach > 1:
+            if _clamp_may_bind(boxes, i, c, bound[c]):
                 risky[i] = True
                 break
     return risky
@@ -139,7 +145,7 @@ def _clamp_risk(boxes: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
     bound = bound.detach()
     if boxes.device.type == "cpu":
         return torch.from_numpy(_clamp_risk_kernel(boxes.detach().numpy(), bound.to(boxes.dtype).numpy()))
-    hi, lo = boxes.amax(1), boxes.amin(1)
+    hi, lo = boxes.amax(1), boxes.amin(1)  # the same test as _clamp_may_bind, on the GPU
     reach = bound * (hi - lo) / 2
     return (((hi + lo) / 2 - reach < 0) | ((hi + lo) / 2 + reach > 1)).any(-1)
 
@@ -320,12 +326,7 @@ def _fused_cv_kernel(boxes, weights, bound, gains, dt, lead, out):
     n, steps, _ = boxes.shape
     for i in range(n):
         for c in range(4):
-            lo = hi = boxes[i, 0, c]
-            for j in range(1, steps):
-                lo = min(lo, boxes[i, j, c])
-                hi = max(hi, boxes[i, j, c])
-            reach = bound[c] * (hi - lo) / 2
-            if (hi + lo) / 2 - reach < 0 or (hi + lo) / 2 + reach > 1:
+            if _clamp_may_bind(boxes, i, c, bound[c]):
                 pos = min(max(boxes[i, 0, c], 0.0), 1.0)
                 vel = 0.0 * pos
                 for j in range(1, steps):
