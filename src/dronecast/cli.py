@@ -458,7 +458,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     from dronecast.pipeline.stages import train_row
 
     source = _train_source(args)
-    config = TrainConfig(epochs=args.epochs, horizon_steps=source.frame.horizon_steps(args.horizon), seed=args.seed)
+    config = TrainConfig(epochs=args.epochs, seed=args.seed)  # its horizon steps: train_row, from the seconds
     # a root without a test part (an imported dataset whose test annotations are kept apart) trains all the same
     json_out = args.out / "test_metrics.json" if _has_test_part(source) else None
     best, results = train_row(args.out, args.model, args.horizon, source, args.kalman_params, config,
@@ -489,7 +489,8 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast evaluate`` and its options."""
     p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
                        description="Evaluate a run's best checkpoint and the baselines on the same windows.")
-    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
+    p.add_argument("run", type=Path, help="run folder written by 'dronecast train', or a pretrained forecaster's name "
+                   "('dronecast pretrained' lists them)")
     p.add_argument("--split", default="test", choices=PARTS,
                    help="part to evaluate on, with the run's own split configuration (default test)")
     p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
@@ -502,14 +503,23 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
+    from dronecast.deploy.pretrained import is_pretrained, resolve_run
     from dronecast.pipeline.stages import run_horizon_s, score_run
     from dronecast.residual.run import load_model, run_frame
+
+    args.run = resolve_run(args.run)
+    if is_pretrained(args.run) and args.data is None:
+        raise DronecastError("a pretrained forecaster has no data of its own: give --data ROOT to score it on")
 
     desc = load_model(args.run)[1]
     horizon = run_horizon_s(desc)
     results = score_run(args.run, args.split, args.subset, args.json, force=args.force, data_root=args.data)
     sensor = Root.open(args.data) if args.data else None
     _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px)
+    outside = next((m["outside_training_range"] for m in results.values() if "outside_training_range" in m), 0.0)
+    if outside > 0:
+        print(f"dronecast: on {outside:.1%} of these windows the inputs lie outside the row's training range: there "
+              "it gives the CV filter's forecast", file=sys.stderr)
 
 
 def _add_export_parser(sub: argparse._SubParsersAction) -> None:
@@ -519,7 +529,8 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
                                    "history_boxes [B,13,4] (and image [B,3,64,64] for CNN rows) -> boxes, std "
                                    "[B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
                                    "examples/run_onnx.py for running it with ONNX Runtime alone.")
-    p.add_argument("run", type=Path, help="run folder written by 'dronecast train'")
+    p.add_argument("run", type=Path, help="run folder written by 'dronecast train', or a pretrained forecaster's name "
+                   "('dronecast pretrained' lists them)")
     p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"), help="default onnx")
     p.add_argument("--out", type=Path, help="file or folder to write (default: the run folder)")
     _add_file_force_arg(p)
@@ -528,7 +539,11 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_export(args: argparse.Namespace) -> None:
     from dronecast.deploy.export import export_run
+    from dronecast.deploy.pretrained import is_pretrained, resolve_run
 
+    args.run = resolve_run(args.run)
+    if is_pretrained(args.run) and args.out is None:
+        raise DronecastError("a pretrained forecaster's folder is part of the installation: give --out")
     path = export_run(args.run, args.out or args.run, args.format, force=args.force)
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
@@ -546,7 +561,8 @@ def _add_show_parser(sub: argparse._SubParsersAction) -> None:
     _ranged(p, NumberRange(0, what="a finite number of seconds"), "--start", type=float, default=0.0,
             help="first label time shown, s (default 0)")
     _ranged(p, SECONDS, "--seconds", type=float, default=10.0, help="how long, s (default 10)")
-    p.add_argument("--run", type=Path, action="append", default=[], help="a trained run to show (repeatable)")
+    p.add_argument("--run", type=Path, action="append", default=[],
+                   help="a trained run folder or pretrained forecaster's name to show (repeatable)")
     p.add_argument("--kalman-params", default="fred-paper", help="the CV filter's parameters (default fred-paper)")
     p.add_argument("--out", type=Path, help="video to write: .mp4 (H.264) or .gif")
     p.add_argument("--replay", action="store_true", help="stream in real time and print latency and ADE instead")
@@ -566,8 +582,10 @@ def cmd_show(args: argparse.Namespace) -> None:
     if args.recording not in folders:
         raise DronecastError(f"no recording {args.recording} (it has {len(folders)}: "
                              f"{', '.join(map(str, sorted(folders)[:8]))}{'…' if len(folders) > 8 else ''})", args.data)
+    from dronecast.deploy.pretrained import resolve_run
+
     forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params)}
-    for run in args.run:
+    for run in map(resolve_run, args.run):
         f = Forecaster.from_run(run, device=args.device)
         forecasters[f"{f.method} ({run.name})"] = f
     folder, clock = folders[args.recording], _clock(args)
@@ -795,8 +813,26 @@ def cmd_demo(args: argparse.Namespace) -> None:
 
 
 # in the order --help lists them
+def _add_pretrained_parser(sub: argparse._SubParsersAction) -> None:
+    """``dronecast pretrained``."""
+    p = sub.add_parser("pretrained", help="list the forecasters shipped with dronecast (usable as RUN by evaluate, "
+                                          "show, export, and Forecaster.from_pretrained)",
+                       description="List the pretrained forecasters: the camera each is for, its training data and "
+                                   "what it measured (model cards: docs/pretrained.md).")
+    p.set_defaults(func=cmd_pretrained)
+
+
+def cmd_pretrained(args: argparse.Namespace) -> None:
+    from dronecast.deploy.pretrained import CATALOGUE
+
+    for p in CATALOGUE.values():
+        print(f"{p.name}\n  camera:     {p.camera}\n  trained on: {p.trained_on}\n  measured:   {p.measured}\n"
+              f"  folder:     {p.run}")
+
+
 SUBCOMMAND_PARSERS = (_add_demo_parser, _add_reproduce_parser, _add_baselines_parser, _add_fit_kalman_parser,
                       _add_prepare_parser, _add_train_parser, _add_evaluate_parser, _add_export_parser,
+                      _add_pretrained_parser,
                       _add_show_parser, _add_table1_parser, _add_decorrelate_parser, _add_analyze_parser,
                       _add_compare_parser, _add_windows_parser, _add_import_parser, _add_synth_parser)
 

@@ -198,6 +198,13 @@ class Forecaster:
         return cls.from_row(TrainedRow.load(run, device), config)
 
     @classmethod
+    def from_pretrained(cls, name: str, config: StreamConfig = StreamConfig(), device: str = "cpu") -> Forecaster:
+        """A forecaster over a pretrained row shipped with dronecast (``dronecast pretrained`` lists them)."""
+        from dronecast.deploy.pretrained import pretrained_run
+
+        return cls.from_run(pretrained_run(name), config, device)
+
+    @classmethod
     def from_row(cls, row, config: StreamConfig = StreamConfig()) -> Forecaster:
         """A forecaster over a loaded :class:`~dronecast.residual.run.TrainedRow`."""
         out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on

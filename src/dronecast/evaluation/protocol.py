@@ -221,8 +221,8 @@ def results_files(json_out: Path) -> tuple[Path, Path, Path]:
 
 def score(forecasters: dict[str, ForecastFn | WindowsMethod | object], windows: Windows,
           horizons_s: tuple[float, ...], json_out: Path | None = None, held_out: Windows | None = None,
-          command: str = "baselines", force: bool = False, inputs: tuple[Path, ...] = ()
-          ) -> dict[str, dict[str, dict]]:
+          command: str = "baselines", force: bool = False, inputs: tuple[Path, ...] = (),
+          notes: dict[str, dict] | None = None) -> dict[str, dict[str, dict]]:
     """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
     windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
     uncertainty is calibrated on them first (:func:`calibrate_forecasters`).
@@ -230,12 +230,16 @@ def score(forecasters: dict[str, ForecastFn | WindowsMethod | object], windows: 
     (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``), as one set of
     ``command``'s output files (:func:`dronecast.outputs.write_output_files`: a stale calibration of
     an earlier set goes; files it did not write, and ``inputs``, are replaced only with ``force``).
-    Returns the metrics without the curves."""
+    ``notes``: ``{method: {key: value}}`` written beside that method's metrics. Returns the metrics
+    without the curves."""
     calibrations = {}
     if held_out is not None:
         steps = max(windows.frame.horizon_steps(h) for h in horizons_s)
         forecasters, calibrations = calibrate_forecasters(forecasters, held_out, steps)
     results = evaluate(forecasters, windows, horizons_s)
+    for by_method in results.values():  # facts about a method beside its metrics (e.g. where a row abstained)
+        for method, note in (notes or {}).items():
+            by_method[method] |= note
     curves = {h: {m: r.pop("curves") for m, r in by_method.items()} for h, by_method in results.items()}
     if json_out is not None:
         metrics_path, curves_path, calibration_path = results_files(Path(json_out))

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dronecast.configs import FitConfig, TrainConfig
 from dronecast.constants import FRAME_PERIOD_US
@@ -62,6 +63,7 @@ from dronecast.residual.run import (
     predict_distribution,
     run_frame,
     run_inputs,
+    run_kalman_params,
 )
 from dronecast.residual.train import fit_run_uncertainty, rank_device, train_model
 from dronecast.subsets import save_subset
@@ -214,7 +216,7 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
         forecasters = {model.config.name: predict_distribution(run, data, device)}
     else:
         forecasters = {model.config.name: predict(model, data, device)}
-    forecasters |= baseline_forecasters(load_kalman_params(desc["source"]["kalman_params"]))
+    forecasters |= baseline_forecasters(run_kalman_params(run, desc))
     held_out = None
     if calibration_part(part):
         try:
@@ -223,7 +225,14 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
             if data_root is None:
                 raise
             # another root without a train-eval part (e.g. test recordings only): the filters' own spread
-    return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs)[f"{horizon:g}"]
+    notes = {}
+    if hasattr(model, "outside_training_range"):  # the share of windows the row abstained on (the CV forecast)
+        w = data.windows
+        outside = model.outside_training_range(torch.from_numpy(w.history_boxes).float(),
+                                               torch.from_numpy(w.history_t_s).float())
+        notes[model.config.name] = {"outside_training_range": float(outside.float().mean())}
+    return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs,
+                 notes)[f"{horizon:g}"]
 
 
 def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),

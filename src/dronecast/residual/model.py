@@ -10,7 +10,14 @@ One module covers the rows of Table 1, switched by :class:`ResidualConfig`:
 - ``cnn``: the same head with φ_R, a ResNet-18-style encoder of the 64×64 event cutout (CSTR or EF).
 
 φ_h encodes the final 12 history boxes relative to the final box plus their relative times; FS is
-the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0). Both can be standardized
+the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0).
+
+Outside its training data a learned row is not to be trusted, so it abstains there: a window whose
+φ_h or FS lies outside the range the training windows spanned (:meth:`ResidualForecaster.fit_input_range`,
+by more than 10 % of that range) gets no residual, and so exactly the CV filter's forecast
+(:meth:`ResidualForecaster.outside_training_range`). A camera at another label rate is outside at
+once (the history's relative times were one value in training); Anti-UAV410's test sequences are
+outside on 1 % of their windows. Both can be standardized
 (:meth:`ResidualForecaster.fit_input_scaling`, from the training windows): history offsets are a few
 thousandths of the frame and filtered velocities a tenth of it per second, so unscaled they reach the
 head a hundred times smaller than the centre position, and AdamW at lr 1e-3 takes far more steps to
@@ -33,6 +40,8 @@ SEQUENCE_VARIANTS = ("lstm", "transformer", "cnn-transformer")  # FRED's baselin
 IMAGES = ("cstr", "ef")
 SCALE_FLOOR = 0.01  # smallest standardizing scale: a feature nearly constant in training (the size
 # velocities under the published CV preset) is not blown up when the rollout moves it
+RANGE_MARGIN = 0.1  # how far, as a share of its training range, an input may lie outside it before the row abstains
+RANGE_FLOOR = 1e-4  # and at least this (normalized units, s): label times jitter by less
 
 @dataclass(frozen=True)
 class ResidualConfig:
@@ -156,6 +165,48 @@ class ResidualForecaster(nn.Module):
         self.register_buffer("history_scale", torch.ones(config.history_steps * 5))
         self.register_buffer("state_shift", torch.zeros(8))
         self.register_buffer("state_scale", torch.ones(8))
+        # the range of [φ_h, FS] over the training windows; unbounded (never abstain) unless fitted
+        self.register_buffer("range_low", torch.full((config.history_steps * 5 + 8,), -torch.inf))
+        self.register_buffer("range_high", torch.full((config.history_steps * 5 + 8,), torch.inf))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # runs trained before the range existed load with an unbounded one: they never abstain
+        for name in ("range_low", "range_high"):
+            state_dict.setdefault(prefix + name, getattr(self, name).new_full(getattr(self, name).shape,
+                                                                              -torch.inf if name == "range_low"
+                                                                              else torch.inf))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _range_features(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, state: torch.Tensor
+                        ) -> torch.Tensor:
+        return torch.cat([history_features(history_boxes, history_t_s, self.config.history_steps),
+                          filter_state_features(state)], 1)
+
+    @torch.no_grad()
+    def fit_input_range(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, mirrored: bool = False) -> None:
+        """Set the range of [φ_h, FS] to that of the training windows [N,S,4], [N,S] (and of their
+        left-right mirror images, when training mirrors them)."""
+        history_boxes, history_t_s = history_boxes.to(self.state_shift), history_t_s.to(self.state_shift)
+        parts = [history_boxes]
+        if mirrored:
+            flipped = history_boxes.clone()
+            flipped[..., 0] = 1.0 - flipped[..., 0]
+            parts.append(flipped)
+        features = torch.cat([self._range_features(b, history_t_s, filter_history(b, history_t_s, self.kalman))
+                              for b in parts])
+        self.range_low.copy_(features.amin(0))
+        self.range_high.copy_(features.amax(0))
+
+    def outside_training_range(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
+                               state: torch.Tensor | None = None) -> torch.Tensor:
+        """[B] bool: windows whose φ_h or FS lies outside the training range by more than
+        :data:`RANGE_MARGIN` of it (at least :data:`RANGE_FLOOR`); the row gives them the CV forecast."""
+        if state is None:
+            with torch.no_grad():
+                state = filter_history(history_boxes, history_t_s, self.kalman)
+        features = self._range_features(history_boxes, history_t_s, state)
+        slack = RANGE_MARGIN * (self.range_high - self.range_low) + RANGE_FLOOR
+        return ((features < self.range_low - slack) | (features > self.range_high + slack)).any(1)
 
     @torch.no_grad()
     def fit_input_scaling(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
@@ -197,13 +248,16 @@ class ResidualForecaster(nn.Module):
                 parts.append(self.image(image))
             context = torch.cat(parts, 1)
         pos, vel = state[..., 0], state[..., 1]
+        # outside its training range the row abstains (the CV forecast); training windows are inside
+        keep = 1.0 if self.training else (~self.outside_training_range(history_boxes, history_t_s, state)
+                                          ).to(pos.dtype)[:, None]
         lead = future_t_s - history_t_s[:, -1:]
         dt = torch.diff(lead, dim=1, prepend=torch.zeros_like(lead[:, :1]))
         out = []
         for k in range(lead.shape[1]):
             x_k = self._state_input(torch.stack([pos, vel], -1))
             step = dt[:, k : k + 1]
-            acc = self.head(torch.cat([context, x_k, step], 1))
+            acc = self.head(torch.cat([context, x_k, step], 1)) * keep
             pos = (pos + vel * step + 0.5 * acc * step * step).clamp(0.0, 1.0)
             vel = vel + acc * step
             out.append(pos)

@@ -22,7 +22,7 @@ from torch import nn
 from dronecast.configs import TrainConfig
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
-from dronecast.filters.params import KalmanParams
+from dronecast.filters.params import PRESETS, KalmanParams, load_kalman_params
 from dronecast.filters.predictive import kalman_forecast_std
 from dronecast.metrics.uncertainty import Calibration
 from dronecast.outputs import read_json
@@ -240,3 +240,11 @@ def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = 
 def run_inputs(run: Path) -> tuple[Path, ...]:
     """The files of a run folder that evaluating or exporting it reads (never to be written over)."""
     return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
+
+
+def run_kalman_params(run_dir: str | Path, desc: dict) -> dict[str, KalmanParams]:
+    """The filter sets scored beside a run's row: its ``kalman_params`` (a preset, a path, or a path
+    relative to the run folder, as a shipped forecaster holds its own)."""
+    name = desc["source"]["kalman_params"]
+    beside = Path(run_dir) / str(name)
+    return load_kalman_params(str(beside) if name not in PRESETS and beside.is_file() else name)

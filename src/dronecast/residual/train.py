@@ -171,10 +171,13 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
            world: int) -> dict:
     torch.manual_seed(config.seed)
     model = build_forecaster(model_config, kalman, config.horizon_steps).to(device)
-    if config.standardize_inputs:  # the same on every rank (each holds all training windows); resuming reloads it
-        w = train_data.windows
+    w = train_data.windows  # fitted the same on every rank (each holds all training windows); resuming reloads it
+    if config.standardize_inputs:
         model.fit_input_scaling(*(torch.from_numpy(a).float() for a in (w.history_boxes, w.history_t_s,
                                                                          w.future_boxes)))
+    if hasattr(model, "fit_input_range"):
+        model.fit_input_range(torch.from_numpy(w.history_boxes).float(), torch.from_numpy(w.history_t_s).float(),
+                              mirrored=config.mirror)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     start_epoch, best = 0, {"loss": float("inf"), "j": float("inf"), "epoch": -1}
     if resume and (run_dir / "last.pt").is_file():

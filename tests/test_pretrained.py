@@ -1,0 +1,59 @@
+"""The shipped forecasters: listed, loadable by name everywhere a run folder is taken, abstaining on
+another camera's label rate, and one-line errors for what they cannot do."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dronecast.cli import main
+from dronecast.deploy.online import Forecaster
+from dronecast.deploy.pretrained import CATALOGUE, pretrained_run, resolve_run
+from dronecast.errors import DronecastError
+
+NAME = "anti-uav410-mlp-0.8"
+
+
+def test_the_command_lists_every_shipped_forecaster(capsys):
+    assert main(["pretrained"]) == 0
+    out = capsys.readouterr().out
+    assert set(CATALOGUE) == {NAME}
+    for name in CATALOGUE:
+        assert name in out
+        assert (pretrained_run(name) / "best.pt").is_file()
+
+
+def test_names_resolve_and_paths_stay_paths(tmp_path):
+    assert resolve_run(NAME) == CATALOGUE[NAME].run
+    assert resolve_run(tmp_path) == tmp_path
+    with pytest.raises(DronecastError, match="dronecast pretrained"):
+        pretrained_run("no-such-model")
+
+
+def _track_forecast(f: Forecaster, period_s: float) -> np.ndarray:
+    """A drone crossing a 640×512 frame (Anti-UAV410's) at 150 px/s, then slowing, one box a label."""
+    for k in range(13):
+        x = 200 + 150 * k * period_s - 40 * (k * period_s) ** 2
+        f.update("d", k * period_s, (x, 250, x + 24, 268))
+    return f.predict("d", [0.4, 0.8]).boxes_xyxy_px
+
+
+def test_from_pretrained_forecasts_and_abstains_at_another_rate():
+    kalman = Forecaster.from_pretrained(NAME).row.kalman  # the CV filter the row corrects
+
+    def cv():
+        return Forecaster("cv", kalman, frame_size_px=(640, 512))
+
+    at_25 = _track_forecast(Forecaster.from_pretrained(NAME), 1 / 25)
+    at_30 = _track_forecast(Forecaster.from_pretrained(NAME), 1 / 30)
+    assert np.isfinite(at_25).all()
+    assert np.abs(at_25 - _track_forecast(cv(), 1 / 25)).max() > 1.0  # its own rate: the row forecasts (px)
+    # FRED's rate: the CV filter's forecast (the row's float32 rollout against the filter's float64: < 0.01 px)
+    np.testing.assert_allclose(at_30, _track_forecast(cv(), 1 / 30), atol=0.01)
+
+
+def test_what_a_shipped_folder_cannot_do_is_a_one_line_error(capsys):
+    assert main(["evaluate", NAME]) != 0
+    assert "give --data" in capsys.readouterr().err
+    assert main(["export", NAME]) != 0
+    assert "give --out" in capsys.readouterr().err
