@@ -18,6 +18,7 @@ done, over the bytes of the annotation files it reads:
 - full, read in 32k chunks: the same, then every window's dense arrays read 32,768 windows at a time
   (``take(slice).horizon(24)``, as ``evaluation.protocol`` scores them);
 - full, materialized: the same, then all dense float64 arrays of all windows at once (``arrays()``);
+- full, scored: the same, then ``evaluation.protocol.evaluate`` of the last-four baseline on them;
 - capped: the capped build (train, the default 80k cap), as returned;
 - capped, materialized: the same, then its dense arrays (what training reads).
 """
@@ -43,7 +44,8 @@ from dronecast.windows import SplitConfig, recording_windows, split_windows
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "fred-sample"
 LABEL_PERIOD_S = 0.033333
 MEMORY_CASES = {"parse": "parse", "full": "full", "full-chunks": "full, read in 32k chunks",
-                "full-dense": "full, materialized", "capped": "capped", "capped-dense": "capped, materialized"}
+                "full-dense": "full, materialized", "full-scored": "full, scored (last four)", "capped": "capped",
+                "capped-dense": "capped, materialized"}
 CHUNK_WINDOWS = 32_768  # as evaluation.protocol
 
 
@@ -145,6 +147,8 @@ def _resident_bytes(field: str) -> int:
 
 def run_case(case: str, root: Path) -> dict:
     """One case in this process (a fresh one): peak memory above the imports, in bytes (Linux)."""
+    if case.endswith("-scored"):  # torch and the metrics: imports, not counted
+        from dronecast.evaluation.protocol import baseline_forecasters, evaluate
     base = _resident_bytes("VmRSS")  # now; if the imports peaked higher, the figure errs high
     t0 = time.perf_counter()
     if case == "parse":
@@ -161,6 +165,8 @@ def run_case(case: str, root: Path) -> dict:
                 part = windows.take(slice(start, start + CHUNK_WINDOWS)).horizon(steps)
                 for a in (part.history_boxes, part.history_t_s, part.future_t_s, part.future_boxes):
                     np.ascontiguousarray(a)
+        elif case.endswith("-scored"):
+            evaluate(baseline_forecasters({}), windows)
     seconds = time.perf_counter() - t0
     peak = _resident_bytes("VmHWM")
     return {"case": case, "count": count, "seconds": seconds, "base_bytes": base,
@@ -168,7 +174,7 @@ def run_case(case: str, root: Path) -> dict:
             "file_bytes": sum(p.stat().st_size for p in _files_read(root, case))}
 
 
-def memory_table(total_mb: float, recordings: int, repeats: int) -> None:
+def memory_table(total_mb: float, recordings: int, repeats: int, cases: list[str]) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
@@ -178,7 +184,8 @@ def memory_table(total_mb: float, recordings: int, repeats: int) -> None:
         print(f"| case | annotations read, MB | boxes or windows | seconds | peak above the imports, MB "
               f"| × the annotations (median of {repeats}; range) |")
         print("|---|---|---|---|---|---|")
-        for case, label in MEMORY_CASES.items():
+        for case in cases:
+            label = MEMORY_CASES[case]
             runs = []
             for _ in range(repeats):
                 out = subprocess.run([sys.executable, __file__, "--child", case, str(root)], capture_output=True,
@@ -202,6 +209,8 @@ def main() -> None:
     parser.add_argument("--memory-mb", type=float, default=100.0, help="annotations of the memory table (0: none)")
     parser.add_argument("--memory-recordings", type=int, default=4)
     parser.add_argument("--memory-repeats", type=int, default=3, help="runs of each memory case (median)")
+    parser.add_argument("--memory-cases", nargs="+", choices=list(MEMORY_CASES), default=list(MEMORY_CASES),
+                        metavar="CASE", help=f"memory cases to run (default all: {', '.join(MEMORY_CASES)})")
     parser.add_argument("--child", nargs=2, metavar=("CASE", "ROOT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -210,7 +219,7 @@ def main() -> None:
     if args.recordings > 0:
         time_table(args.recordings, args.repeats)
     if args.memory_mb > 0:
-        memory_table(args.memory_mb, args.memory_recordings, args.memory_repeats)
+        memory_table(args.memory_mb, args.memory_recordings, args.memory_repeats, args.memory_cases)
 
 
 if __name__ == "__main__":
