@@ -109,7 +109,7 @@ def test_a_failed_scale_head_write_keeps_the_previous_one(trained_run, root, mon
     assert not [p.name for p in trained_run.iterdir() if ".tmp" in p.name]
 
 
-def test_baselines_results_are_one_set_a_kill_leaves_old_or_refused(root, tmp_path, monkeypatch, capsys):
+def test_baselines_results_are_one_set_a_failed_rename_leaves_the_old_set(root, tmp_path, monkeypatch, capsys):
     import dronecast.outputs as outputs
     from dronecast.deploy.forecast import forecast_boxes
     from dronecast.metrics.uncertainty import load_calibration
@@ -120,34 +120,29 @@ def test_baselines_results_are_one_set_a_kill_leaves_old_or_refused(root, tmp_pa
     old = {n: (tmp_path / n).read_bytes() for n in names}
     assert len(json.loads(old["b_calibration.json"])["cv_kalman"]["temperature"]) == 24
 
-    # the next run (0.4 s only: other curves, a 12-step calibration) is killed after its curves are renamed
+    # the next run (0.4 s only: other curves, a 12-step calibration) fails after its curves are renamed
     replace, renamed = os.replace, []
 
-    def replace_then_die(src, dst):
-        if Path(dst).name in names:
+    def replace_then_fail(src, dst):
+        if Path(dst).name in names and ".old" not in Path(src).name:
             renamed.append(Path(dst).name)
             if len(renamed) == 2:
                 raise OSError(5, "Input/output error")
         replace(src, dst)
 
-    monkeypatch.setattr(outputs.os, "replace", replace_then_die)
+    monkeypatch.setattr(outputs.os, "replace", replace_then_fail)
     assert main(["baselines", "--data", str(root), "--horizons", "0.4", "--json", str(out)]) == 2
     monkeypatch.undo()
-    _refused(capsys, "b_calibration.json", "could not rename")
+    assert "previous files are back in place" in _refused(capsys, "b_calibration.json", "could not rename")
     assert renamed == ["b_curves.json", "b_calibration.json"]
-    assert (tmp_path / "b.json").read_bytes() == old["b.json"]
-    assert (tmp_path / "b_calibration.json").read_bytes() == old["b_calibration.json"]
-    assert (tmp_path / "b_curves.json").read_bytes() != old["b_curves.json"]
-    # the stale calibration is never used beside the other run's curves: every reader refuses the mixed set
+    # the old set, every file of it, and readable as one: the stale calibration beside its own curves
+    assert {n: (tmp_path / n).read_bytes() for n in names} == old
     for name in names:
-        with pytest.raises(DronecastError, match=f"{name}: belongs to a set .* on disk is another version"):
-            read_json(tmp_path / name)
-    with pytest.raises(DronecastError, match="b_curves.json on disk is another version"):
-        load_calibration(tmp_path / "b_calibration.json", "cv_kalman")
-    with pytest.raises(DronecastError, match="on disk is another version"):
-        forecast_boxes(np.zeros((13, 4)) + [100, 100, 140, 130], np.arange(13) / 30, np.array([0.5]),
-                       return_std=True, calibration=tmp_path / "b_calibration.json")
-    assert not [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]
+        read_json(tmp_path / name)
+    assert len(load_calibration(tmp_path / "b_calibration.json", "cv_kalman").temperature) == 24
+    forecast_boxes(np.zeros((13, 4)) + [100, 100, 140, 130], np.arange(13) / 30, np.array([0.5]),
+                   return_std=True, calibration=tmp_path / "b_calibration.json")
+    assert not [p.name for p in tmp_path.iterdir() if ".tmp" in p.name or p.name.endswith(".old")]
 
     # rerun: the new set complete and readable
     assert main(["baselines", "--data", str(root), "--horizons", "0.4", "--json", str(out)]) == 0
@@ -307,3 +302,38 @@ def test_patience_counts_after_the_warm_up():
     assert 10 < falls < WARMUP_STEPS  # it rose for longer than the patience, within the warm-up
     assert initial_val == 0.0 and best_val < 0.0 and float(best) > 2.0
     assert steps > WARMUP_STEPS
+
+
+KILLED_WRITER = """
+import os, sys
+from pathlib import Path
+import dronecast.outputs as outputs
+folder, done = Path(sys.argv[1]), []
+real = os.replace
+def replace_then_die(src, dst):
+    real(src, dst)
+    done.append(dst)
+    if len(done) == 2:
+        os._exit(9)  # killed between the renames: no cleanup runs
+outputs.os.replace = replace_then_die
+outputs.write_output_files({folder / n: outputs.json_file({"version": "new", "n": n}) for n in ("a.json", "b.json", "c.json")},
+                           "baselines")
+"""
+
+
+def test_a_writer_killed_between_its_renames_leaves_the_old_set(tmp_path):
+    from dronecast.outputs import json_file, write_output_files
+
+    folder = tmp_path / "out"
+    names = ("a.json", "b.json", "c.json")
+    write_output_files({folder / n: json_file({"version": "old", "n": n}) for n in names}, "baselines")
+    old = {n: (folder / n).read_bytes() for n in names}
+    killed = subprocess.run([sys.executable, "-c", KILLED_WRITER, str(folder)], capture_output=True, text=True)
+    assert killed.returncode == 9, killed.stderr
+    assert json.loads((folder / "a.json").read_text())["version"] == "new"  # half renamed, as the kill left it
+    assert json.loads((folder / "c.json").read_text())["version"] == "old"
+    assert [read_json(folder / n)["version"] for n in names] == ["old"] * 3  # the first reader puts the old set back
+    assert {n: (folder / n).read_bytes() for n in names} == old
+    assert not [p.name for p in folder.iterdir() if p.name.endswith(".old")]
+    write_output_files({folder / n: json_file({"version": "next", "n": n}) for n in names}, "baselines")
+    assert [read_json(folder / n)["version"] for n in names] == ["next"] * 3

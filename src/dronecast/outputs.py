@@ -13,9 +13,12 @@ replaces only a file it wrote itself: each folder's ``.dronecast-files.json`` re
 of every file dronecast wrote there, by command, so a file that is not recorded (or was changed
 since) is foreign and refused without ``force``, and so are symbolic links (``force`` replaces the
 link, never following it) and the command's own inputs. Files that belong together (a results
-JSON and its curves and calibration) are written as one set: each under a temporary name, the set
-recorded, then renamed; a reader (:func:`read_json`) refuses a file whose set on disk is mixed, as
-a kill between the renames leaves it.
+JSON and its curves and calibration) are written as one set: each under a temporary name, the files
+it replaces kept aside (hard links), the set recorded as pending, then renamed. A rename that fails
+puts the old set back at once; a kill between the renames leaves the pending record, and the next
+reader or writer of the folder puts the old set back before anything else (:func:`recover_output_sets`).
+So a set on disk is always the old one or the new one; a reader (:func:`read_json`) still refuses a
+file whose set was mixed by hand.
 
 Locks. The lock is taken before anything is checked or removed, and held until the command's last
 file is written: an exclusive ``flock`` on the folder's lock file, which the kernel releases when
@@ -141,6 +144,7 @@ def read_json(path: str | Path):
     """A JSON file's content; a truncated or otherwise invalid file, or one of a set of files that a
     write left mixed (:func:`check_output_set`), is a one-line error naming it."""
     path = Path(path)
+    recover_output_sets(path.parent)  # before reading: a killed writer's half-renamed set is put back
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -212,6 +216,7 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
     except OSError as exc:
         raise DronecastError(f"cannot create its folder ({exc.strerror or exc})", paths[0]) from None
     with output_lock(folder, FILE_LOCK_WAIT_S, writing=paths[0]):
+        _roll_back_pending(folder)  # a killed writer's half-renamed set: the old one comes back first
         check_output_files(paths, command, force, inputs)  # a writer that came in between is seen now
         temps: dict[Path, Path] = {}
         try:
@@ -227,16 +232,20 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
             new = {"command": command, "id": uuid.uuid4().hex, "files": {p.name: _sha256(t) for p, t in temps.items()}}
             sets = _read_sets(folder)
             replaced = [s for s in sets if set(s["files"]) & set(new["files"])]
-            _write_sets(folder, [*sets, new])  # recorded before the renames, so a reader can tell old, new and mixed
+            pending = new | {"pending": _keep_aside(paths, new["id"])}
+            _write_sets(folder, [*sets, pending])  # recorded before the renames: a kill among them is undone
             for path, tmp in temps.items():
                 try:
                     os.replace(tmp, path)
                 except OSError as exc:
-                    raise DronecastError(f"could not rename its new version into place ({exc.strerror or exc}); its "
-                                         "set may be mixed now, which readers refuse: rerun", path) from None
+                    _roll_back(folder, pending, sets)
+                    raise DronecastError(f"could not rename its new version into place ({exc.strerror or exc}); the "
+                                         "previous files are back in place: rerun", path) from None
         finally:
             for tmp in temps.values():
                 tmp.unlink(missing_ok=True)
+        for kept in pending["pending"].values():  # the new set is in place: the old files kept aside go
+            (folder / kept).unlink(missing_ok=True)
         for old in replaced:  # what the replaced sets hold beyond the new one is stale (if still as written)
             for name, digest in old["files"].items():
                 if name not in new["files"] and _sha256(folder / name) == digest:
@@ -245,11 +254,69 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
     return paths
 
 
+def _keep_aside(paths: list[Path], set_id: str) -> dict[str, str]:
+    """Hard links to the files about to be replaced (a copy where links are not supported):
+    ``{name: kept name}``, from which a set whose renames did not all happen is put back."""
+    kept = {}
+    for path in paths:
+        if path.is_file() and not path.is_symlink():
+            aside = path.with_name(f".{path.name}.{set_id}.old")
+            aside.unlink(missing_ok=True)
+            try:
+                os.link(path, aside)
+            except OSError:
+                shutil.copy2(path, aside)
+            kept[path.name] = aside.name
+    return kept
+
+
+def _roll_back(folder: Path, pending: dict, sets: list[dict]) -> None:
+    """Put back the set ``pending`` was replacing: its kept-aside files return, the files it newly
+    created go, and the folder's record is ``sets`` again."""
+    for name, digest in pending["files"].items():
+        kept = folder / pending["pending"].get(name, "")
+        if name in pending["pending"] and kept.is_file():
+            target = folder / name
+            if target.exists() and os.path.samefile(kept, target):
+                kept.unlink()  # never renamed over: rename() between two links of one file does nothing
+            else:
+                os.replace(kept, target)
+        elif name not in pending["pending"] and _sha256(folder / name) == digest:
+            (folder / name).unlink()
+    _write_sets(folder, sets)
+
+
+def _roll_back_pending(folder: Path) -> bool:
+    """Undo the sets a killed writer left pending in ``folder`` (the caller holds its lock); whether
+    there was one."""
+    sets = _read_sets(folder)
+    pending = [s for s in sets if isinstance(s.get("pending"), dict)]
+    for s in pending:
+        sets = [x for x in sets if x is not s]
+        _roll_back(folder, s, sets)
+    return bool(pending)
+
+
+def recover_output_sets(folder: str | Path) -> None:
+    """Put back the old set where a writer of ``folder`` was killed among its renames, unless a live
+    writer holds the folder (then it is still writing, and readers refuse what they see)."""
+    folder = Path(folder)
+    if not any(isinstance(s.get("pending"), dict) for s in _read_sets(folder)):
+        return
+    try:
+        with output_lock(folder):
+            _roll_back_pending(folder)
+    except DronecastError:
+        pass
+
+
 def check_output_set(path: str | Path) -> None:
     """Refuse a file that dronecast wrote as one of a set when another file of that set on disk is
-    not the one written with it (a write interrupted between its renames, or a file changed since).
-    Files dronecast did not write, or that were changed since, pass unchecked."""
+    not the one written with it (a set changed since it was written). A set a killed writer left
+    half renamed is put back first (:func:`recover_output_sets`). Files dronecast did not write, or
+    that were changed since, pass unchecked."""
     path = Path(path)
+    recover_output_sets(path.parent)
     sets = [s for s in _read_sets(path.parent) if path.name in s["files"] and len(s["files"]) > 1]
     if not sets:
         return

@@ -162,8 +162,8 @@ def evaluate(
     if len(windows) == 0:
         raise DronecastError("no windows to evaluate")
     longest = max(horizons.values())
-    if longest > windows.future_boxes.shape[1]:
-        raise DronecastError(f"windows hold {windows.future_boxes.shape[1]} future boxes, {longest} needed")
+    if longest > windows.future_steps:
+        raise DronecastError(f"windows hold {windows.future_steps} future boxes, {longest} needed")
     with torch.no_grad():  # methods that read more than boxes forecast all windows once
         forecasters = {name: f.forecast(windows.horizon(longest)) if isinstance(f, WindowsMethod) else f
                        for name, f in forecasters.items()}

@@ -111,4 +111,4 @@ def predict(model: torch.nn.Module, data: ForecastData, device: str = "cpu", bat
         for start in range(0, len(data), batch_size):
             b = data.batch(torch.arange(start, min(start + batch_size, len(data))).numpy(), device)
             out.append(model(b["history_boxes"], b["history_t_s"], b["future_t_s"], b.get("image")).cpu())
-    return torch.cat(out) if out else torch.zeros(0, data.windows.future_boxes.shape[1], 4)
+    return torch.cat(out) if out else torch.zeros(0, data.windows.future_steps, 4)

@@ -232,7 +232,7 @@ def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = 
         means.append(mean)
         stds.append(std)
     if not means:
-        empty = torch.zeros(0, data.windows.future_boxes.shape[1], 4)
+        empty = torch.zeros(0, data.windows.future_steps, 4)
         return empty, empty.clone()
     return torch.cat(means), torch.cat(stds)
 
