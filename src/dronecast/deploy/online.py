@@ -69,7 +69,7 @@ from dronecast.filters.incremental import filter_forecast_windows, filter_noise
 from dronecast.filters.params import KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
 
-FILTERS = ("cv", "ca", "last_four")
+BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
 _INT64 = np.iinfo(np.int64)
 _MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
 
@@ -161,8 +161,8 @@ class Forecaster:
     def __init__(self, method: str = "cv", params: KalmanParams | str = "fred-paper",
                  config: StreamConfig = StreamConfig(), calibration: Calibration | str | Path | None = None,
                  frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)):
-        if method not in FILTERS:
-            raise DronecastError(f"unknown method {method!r}; expected one of {', '.join(FILTERS)} "
+        if method not in BOX_METHODS:
+            raise DronecastError(f"unknown method {method!r}; expected one of {', '.join(BOX_METHODS)} "
                                  "(a trained row: Forecaster.from_run)")
         if len(frame_size_px) != 2 or not all(isinstance(v, int | np.integer) and 0 < v <= _MAX_SENSOR_PX
                                               for v in frame_size_px):

@@ -53,7 +53,7 @@ from dronecast.subsets import part_masks, subset_mask
 from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
-FILTERS = ("cv_kalman", "ca_kalman")
+FILTER_ROWS = ("cv_kalman", "ca_kalman")  # the filters beside the learned rows in Tables 3 and 4
 TRAININGS = ("canonical", "decorrelated", "random")
 STAGES = 7
 
@@ -155,9 +155,9 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
         by_training = {}
         for t in ("decorrelated", "random"):
             runs = {r: train(r, h, t, subsets["train"][t]) for r in paper_rows}
-            by_training[t] = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
+            by_training[t] = exp.score(runs, h, baselines=FILTER_ROWS, kalman=filters[t])
         table3[f"{h:g}"] = {r: (by_training["decorrelated"][r], by_training["random"][r])
-                            for r in (*FILTERS, *paper_rows)}
+                            for r in (*FILTER_ROWS, *paper_rows)}
     _write_relative(out, "table3", [(horizon_label(h), r, *v) for h, rs in table3.items() for r, v in rs.items()])
     bar.begin(6, "Table 4")
     table4: dict[str, dict] = {}
@@ -165,9 +165,9 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
         entries = {}
         for t in ("canonical", "decorrelated"):
             runs = {r: train(r, h, t, subsets["train"][t] if t != "canonical" else None) for r in paper_rows}
-            on_dec = exp.score(runs, h, subsets["test"]["decorrelated"], baselines=FILTERS, kalman=filters[t])
-            on_can = exp.score(runs, h, baselines=FILTERS, kalman=filters[t])
-            entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTERS, *paper_rows)}
+            on_dec = exp.score(runs, h, subsets["test"]["decorrelated"], baselines=FILTER_ROWS, kalman=filters[t])
+            on_can = exp.score(runs, h, baselines=FILTER_ROWS, kalman=filters[t])
+            entries |= {(r, t): (on_dec[r], on_can[r]) for r in (*FILTER_ROWS, *paper_rows)}
         table4[f"{h:g}"] = entries
     _write_relative(out, "table4", [(horizon_label(h), r, *v, t) for h, es in table4.items()
                                     for (r, t), v in es.items()])
@@ -191,7 +191,7 @@ def _write_relative(out: Path, name: str, entries: list[tuple]) -> None:
     """Tables 3 and 4: (horizon, row, value, reference[, training]) → "value (±x %)" cells."""
     labelled = []
     for horizon, row, value, reference, *training in entries:
-        label = METHOD_ROWS[row][0] if row in FILTERS else METHOD_ROWS[row][1]
+        label = METHOD_ROWS[row][0] if row in FILTER_ROWS else METHOD_ROWS[row][1]
         labelled.append((horizon, label + (f" ({training[0]} training)" if training else ""), value, reference))
     _write(out, name, relative_markdown(labelled), relative_latex(labelled))
 
