@@ -337,3 +337,33 @@ def test_a_writer_killed_between_its_renames_leaves_the_old_set(tmp_path):
     assert not [p.name for p in folder.iterdir() if p.name.endswith(".old")]
     write_output_files({folder / n: json_file({"version": "next", "n": n}) for n in names}, "baselines")
     assert [read_json(folder / n)["version"] for n in names] == ["next"] * 3
+
+
+KILLED_AFTER_RENAMES = """
+import os, sys
+from pathlib import Path
+import dronecast.outputs as outputs
+folder, calls = Path(sys.argv[1]), []
+real = outputs._write_sets
+def write_then_die(*args):
+    real(*args)
+    calls.append(1)
+    if len(calls) == 2:  # the set recorded as done, the old files kept aside not yet removed
+        os._exit(9)
+outputs._write_sets = write_then_die
+outputs.write_output_files({folder / n: outputs.json_file({"version": "new", "n": n}) for n in ("a.json", "b.json")},
+                           "baselines")
+"""
+
+
+def test_a_writer_killed_after_its_renames_leaves_the_new_set(tmp_path):
+    from dronecast.outputs import json_file, write_output_files
+
+    folder = tmp_path / "out"
+    write_output_files({folder / n: json_file({"version": "old", "n": n}) for n in ("a.json", "b.json")}, "baselines")
+    killed = subprocess.run([sys.executable, "-c", KILLED_AFTER_RENAMES, str(folder)], capture_output=True, text=True)
+    assert killed.returncode == 9, killed.stderr
+    assert [read_json(folder / n)["version"] for n in ("a.json", "b.json")] == ["new", "new"]
+    assert len([p for p in folder.iterdir() if p.name.endswith(".old")]) == 2  # kept aside, not yet removed
+    write_output_files({folder / n: json_file({"version": "next", "n": n}) for n in ("a.json", "b.json")}, "baselines")
+    assert not [p.name for p in folder.iterdir() if p.name.endswith(".old")]  # the next writer clears them

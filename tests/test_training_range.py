@@ -64,10 +64,25 @@ def test_mirrored_training_spans_the_mirror_image():
     assert not model.outside_training_range(mirror, ht).any()
 
 
-def test_a_run_from_before_the_range_never_abstains():
-    model = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV)
-    old = {k: v for k, v in model.state_dict().items() if not k.startswith("range_")}
-    model.fit_input_range(*_windows(100, 1 / 25, 0.2, seed=0)[:2])
-    model.load_state_dict(old)
+def test_a_run_from_before_the_range_never_abstains_and_a_resumed_one_keeps_its_range():
+    old = {k: v for k, v in ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV).state_dict().items()
+           if not k.startswith("range_")}  # a checkpoint written before the range existed
     other_b, other_t, _ = _windows(20, 1 / 30, 3.0, seed=1)
-    assert not model.outside_training_range(other_b, other_t).any()
+    loaded = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV)  # as load_model builds it
+    loaded.load_state_dict(old)
+    assert not loaded.outside_training_range(other_b, other_t).any()
+    resumed = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV)  # as training resumes
+    resumed.fit_input_range(*_windows(100, 1 / 25, 0.2, seed=0)[:2])
+    resumed.load_state_dict(old)
+    assert resumed.outside_training_range(other_b, other_t).all()
+
+
+def test_clock_jitter_is_not_another_camera():
+    model = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV)
+    hb, ht, _ = _windows(300, 1 / 25, 0.2, seed=0)
+    model.fit_input_range(hb, ht)
+    jb, jt, _ = _windows(50, 1 / 25, 0.1, seed=1)
+    g = torch.Generator().manual_seed(3)
+    jittered = jt + 0.002 * (2 * torch.rand(jt.shape, generator=g) - 1)  # ±2 ms, a twentieth of a period
+    jittered[:, -1] = 0.0
+    assert not model.outside_training_range(jb, jittered).any()

@@ -525,7 +525,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 def _add_export_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast export`` and its options."""
     p = sub.add_parser("export", help="a trained run as one ONNX or TorchScript graph, to run without dronecast",
-                       description="Export a run's row, its calibrated spread included, for FRED's 30 Hz grid: "
+                       description="Export a run's row, its calibrated spread included, for its own label grid: "
                                    "history_boxes [B,13,4] (and image [B,3,64,64] for CNN rows) -> boxes, std "
                                    "[B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
                                    "examples/run_onnx.py for running it with ONNX Runtime alone.")

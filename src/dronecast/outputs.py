@@ -221,7 +221,8 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
         temps: dict[Path, Path] = {}
         try:
             for path, write in writers.items():
-                for stale in folder.glob(_glob_escape(f".{path.name}.") + "*" + _glob_escape(f".tmp{path.suffix}")):
+                for stale in [*folder.glob(_glob_escape(f".{path.name}.") + "*" + _glob_escape(f".tmp{path.suffix}")),
+                              *folder.glob(_glob_escape(f".{path.name}.") + "*.old")]:
                     stale.unlink(missing_ok=True)  # a killed writer's: every live one holds the lock we hold
                 temps[path] = _temp_path(path)
                 try:
@@ -238,13 +239,16 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
                 try:
                     os.replace(tmp, path)
                 except OSError as exc:
-                    _roll_back(folder, pending, sets)
-                    raise DronecastError(f"could not rename its new version into place ({exc.strerror or exc}); the "
-                                         "previous files are back in place: rerun", path) from None
+                    back = ("the previous files are back in place" if _roll_back(folder, pending, sets) else
+                            "the previous files could not all be put back yet; the next reader or writer will")
+                    raise DronecastError(f"could not rename its new version into place ({exc.strerror or exc}); "
+                                         f"{back}: rerun", path) from None
         finally:
             for tmp in temps.values():
                 tmp.unlink(missing_ok=True)
-        for kept in pending["pending"].values():  # the new set is in place: the old files kept aside go
+        # the new set is in place: recorded as done before anything is removed (a kill from here on leaves it)
+        _write_sets(folder, [*sets, new])
+        for kept in pending["pending"].values():  # the old files kept aside go
             (folder / kept).unlink(missing_ok=True)
         for old in replaced:  # what the replaced sets hold beyond the new one is stale (if still as written)
             for name, digest in old["files"].items():
@@ -270,20 +274,25 @@ def _keep_aside(paths: list[Path], set_id: str) -> dict[str, str]:
     return kept
 
 
-def _roll_back(folder: Path, pending: dict, sets: list[dict]) -> None:
+def _roll_back(folder: Path, pending: dict, sets: list[dict]) -> bool:
     """Put back the set ``pending`` was replacing: its kept-aside files return, the files it newly
-    created go, and the folder's record is ``sets`` again."""
-    for name, digest in pending["files"].items():
-        kept = folder / pending["pending"].get(name, "")
-        if name in pending["pending"] and kept.is_file():
-            target = folder / name
-            if target.exists() and os.path.samefile(kept, target):
-                kept.unlink()  # never renamed over: rename() between two links of one file does nothing
-            else:
-                os.replace(kept, target)
-        elif name not in pending["pending"] and _sha256(folder / name) == digest:
-            (folder / name).unlink()
-    _write_sets(folder, sets)
+    created go, and the folder's record is ``sets`` again. False (the record left pending, for the
+    next reader or writer to retry) when a file could not be moved."""
+    try:
+        for name, digest in pending["files"].items():
+            kept = folder / pending["pending"].get(name, "")
+            if name in pending["pending"] and kept.is_file():
+                target = folder / name
+                if target.exists() and os.path.samefile(kept, target):
+                    kept.unlink()  # never renamed over: rename() between two links of one file does nothing
+                else:
+                    os.replace(kept, target)
+            elif name not in pending["pending"] and _sha256(folder / name) == digest:
+                (folder / name).unlink()
+        _write_sets(folder, sets)
+    except (OSError, DronecastError):
+        return False
+    return True
 
 
 def _roll_back_pending(folder: Path) -> bool:
@@ -292,8 +301,9 @@ def _roll_back_pending(folder: Path) -> bool:
     sets = _read_sets(folder)
     pending = [s for s in sets if isinstance(s.get("pending"), dict)]
     for s in pending:
-        sets = [x for x in sets if x is not s]
-        _roll_back(folder, s, sets)
+        rest = [x for x in sets if x is not s]
+        if _roll_back(folder, s, rest):
+            sets = rest
     return bool(pending)
 
 
@@ -306,7 +316,7 @@ def recover_output_sets(folder: str | Path) -> None:
     try:
         with output_lock(folder):
             _roll_back_pending(folder)
-    except DronecastError:
+    except (DronecastError, OSError):  # held by a live writer, or not writable here: readers refuse a mixed set
         pass
 
 

@@ -1,7 +1,8 @@
 """A trained row as one self-contained graph, to run without dronecast (ONNX Runtime, TorchScript).
 
-The graph takes FRED's 30 Hz label grid as given: inputs ``history_boxes`` [B,13,4] (normalized cx,
-cy, w, h, the last box the anchor, one label period apart) and, for CNN rows, ``image`` [B,3,64,64]
+The graph takes the run's own label grid as given (FRED's 30 Hz, or the rate of the root it trained
+on): inputs ``history_boxes`` [B,13,4] (normalized cx, cy, w, h, the last box the anchor, one label
+period apart) and, for CNN rows, ``image`` [B,3,64,64]
 (the cutout in [0, 1]); outputs ``boxes`` [B,T,4] and ``std`` [B,T,4] at the T label periods after
 the anchor. On that grid everything that depends only on the times is a constant of the graph: the
 CV filter's gains (the filter then runs as the exact channel recursion, clamps included), its

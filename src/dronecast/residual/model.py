@@ -14,7 +14,8 @@ the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0).
 
 Outside its training data a learned row is not to be trusted, so it abstains there: a window whose
 φ_h or FS lies outside the range the training windows spanned (:meth:`ResidualForecaster.fit_input_range`,
-by more than 10 % of that range) gets no residual, and so exactly the CV filter's forecast
+by more than 10 % of that range; the history's times also by more than a quarter label period) gets
+no residual, and so exactly the CV filter's forecast
 (:meth:`ResidualForecaster.outside_training_range`). A camera at another label rate is outside at
 once (the history's relative times were one value in training); Anti-UAV410's test sequences are
 outside on 1 % of their windows. Both can be standardized
@@ -41,7 +42,9 @@ IMAGES = ("cstr", "ef")
 SCALE_FLOOR = 0.01  # smallest standardizing scale: a feature nearly constant in training (the size
 # velocities under the published CV preset) is not blown up when the rollout moves it
 RANGE_MARGIN = 0.1  # how far, as a share of its training range, an input may lie outside it before the row abstains
-RANGE_FLOOR = 1e-4  # and at least this (normalized units, s): label times jitter by less
+RANGE_FLOOR = 1e-4  # and at least this (normalized units, s)
+TIME_SLACK_PERIODS = 0.25  # the history's relative times may also be off by a quarter label period (clock jitter;
+# another camera's rate is off by more: 25 → 30 Hz moves the 12th box's time by 1.8 periods)
 
 @dataclass(frozen=True)
 class ResidualConfig:
@@ -170,11 +173,10 @@ class ResidualForecaster(nn.Module):
         self.register_buffer("range_high", torch.full((config.history_steps * 5 + 8,), torch.inf))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # runs trained before the range existed load with an unbounded one: they never abstain
+        # a checkpoint from before the range keeps this model's own: unbounded for a model built to load a
+        # run (such runs never abstain), the range just fitted when training resumes from one
         for name in ("range_low", "range_high"):
-            state_dict.setdefault(prefix + name, getattr(self, name).new_full(getattr(self, name).shape,
-                                                                              -torch.inf if name == "range_low"
-                                                                              else torch.inf))
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def _range_features(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, state: torch.Tensor
@@ -194,8 +196,12 @@ class ResidualForecaster(nn.Module):
             parts.append(flipped)
         features = torch.cat([self._range_features(b, history_t_s, filter_history(b, history_t_s, self.kalman))
                               for b in parts])
-        self.range_low.copy_(features.amin(0))
-        self.range_high.copy_(features.amax(0))
+        # the relative times of the history (every fifth entry of φ_h) get a quarter label period either side
+        period_s = history_t_s.diff(dim=1).abs().median() if history_t_s.shape[1] > 1 else history_t_s.new_tensor(0.0)
+        slack = torch.zeros_like(features[0])
+        slack[4 : self.config.history_steps * 5 : 5] = TIME_SLACK_PERIODS * period_s
+        self.range_low.copy_(features.amin(0) - slack)
+        self.range_high.copy_(features.amax(0) + slack)
 
     def outside_training_range(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
                                state: torch.Tensor | None = None) -> torch.Tensor:
