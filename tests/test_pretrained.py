@@ -30,12 +30,16 @@ def test_names_resolve_and_paths_stay_paths(tmp_path):
         pretrained_run("no-such-model")
 
 
-def _track_forecast(f: Forecaster, period_s: float) -> np.ndarray:
+def _track_prediction(f: Forecaster, period_s: float):
     """A drone crossing a 640×512 frame (Anti-UAV410's) at 150 px/s, then slowing, one box a label."""
     for k in range(13):
         x = 200 + 150 * k * period_s - 40 * (k * period_s) ** 2
         f.update("d", k * period_s, (x, 250, x + 24, 268))
-    return f.predict("d", [0.4, 0.8]).boxes_xyxy_px
+    return f.predict("d", [0.4, 0.8])
+
+
+def _track_forecast(f: Forecaster, period_s: float) -> np.ndarray:
+    return _track_prediction(f, period_s).boxes_xyxy_px
 
 
 def test_from_pretrained_forecasts_and_abstains_at_another_rate():
@@ -57,3 +61,9 @@ def test_what_a_shipped_folder_cannot_do_is_a_one_line_error(capsys):
     assert "give --data" in capsys.readouterr().err
     assert main(["export", NAME]) != 0
     assert "give --out" in capsys.readouterr().err
+
+
+def test_a_prediction_says_when_the_row_abstained():
+    assert _track_prediction(Forecaster.from_pretrained(NAME), 1 / 25).method == "mlp"
+    assert _track_prediction(Forecaster.from_pretrained(NAME), 1 / 30).method == \
+        "cv (mlp: inputs outside its training range)"

@@ -421,11 +421,18 @@ class Forecaster:
                 std = None
             else:
                 std[short] = short_std
+        outside = np.zeros(len(ids), bool)  # full-history tracks the row abstains on (the CV forecast)
         if full.any():
             rows = np.flatnonzero(full)
             mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows])
+            if hasattr(self.row.model, "outside_training_range"):
+                with torch.no_grad():
+                    outside[rows] = self.row.model.outside_training_range(
+                        *(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)) for a in
+                          (boxes[rows], t_rel[rows]))).numpy()
         method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
-            np.where(full, self.method, f"cv (short history for {self.method})")
+            np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)", self.method),
+                     f"cv (short history for {self.method})")
         return {k: self._prediction(times[i], mean[i], None if std is None else std[i], str(method[i]))
                 for i, k in enumerate(ids)}
 
