@@ -425,11 +425,9 @@ class Forecaster:
         if full.any():
             rows = np.flatnonzero(full)
             mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows])
-            if hasattr(self.row.model, "outside_training_range"):
-                with torch.no_grad():
-                    outside[rows] = self.row.model.outside_training_range(
-                        *(torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)) for a in
-                          (boxes[rows], t_rel[rows]))).numpy()
+            abstained = getattr(self.row.model, "last_abstained", None)  # set by that forecast's rollout
+            if abstained is not None:
+                outside[rows] = abstained.cpu().numpy()
         method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
             np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)", self.method),
                      f"cv (short history for {self.method})")

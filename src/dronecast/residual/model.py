@@ -171,6 +171,7 @@ class ResidualForecaster(nn.Module):
         # the range of [φ_h, FS] over the training windows; unbounded (never abstain) unless fitted
         self.register_buffer("range_low", torch.full((config.history_steps * 5 + 8,), -torch.inf))
         self.register_buffer("range_high", torch.full((config.history_steps * 5 + 8,), torch.inf))
+        self.last_abstained: torch.Tensor | None = None  # [B] bool of the last forecast outside training mode
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # a checkpoint from before the range keeps this model's own: unbounded for a model built to load a
@@ -255,8 +256,10 @@ class ResidualForecaster(nn.Module):
             context = torch.cat(parts, 1)
         pos, vel = state[..., 0], state[..., 1]
         # outside its training range the row abstains (the CV forecast); training windows are inside
-        keep = 1.0 if self.training else (~self.outside_training_range(history_boxes, history_t_s, state)
-                                          ).to(pos.dtype)[:, None]
+        keep = 1.0
+        if not self.training:
+            self.last_abstained = self.outside_training_range(history_boxes, history_t_s, state)  # [B], for callers
+            keep = (~self.last_abstained).to(pos.dtype)[:, None]
         lead = future_t_s - history_t_s[:, -1:]
         dt = torch.diff(lead, dim=1, prepend=torch.zeros_like(lead[:, :1]))
         out = []
