@@ -216,7 +216,9 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
     except OSError as exc:
         raise DronecastError(f"cannot create its folder ({exc.strerror or exc})", paths[0]) from None
     with output_lock(folder, FILE_LOCK_WAIT_S, writing=paths[0]):
-        _roll_back_pending(folder)  # a killed writer's half-renamed set: the old one comes back first
+        if _roll_back_pending(folder):  # a killed writer's half-renamed set: the old one comes back first
+            raise DronecastError("an interrupted earlier write here could not be undone (its old files could not be "
+                                 "moved back); check the folder's permissions and rerun", paths[0])
         check_output_files(paths, command, force, inputs)  # a writer that came in between is seen now
         temps: dict[Path, Path] = {}
         try:
@@ -233,7 +235,11 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
             new = {"command": command, "id": uuid.uuid4().hex, "files": {p.name: _sha256(t) for p, t in temps.items()}}
             sets = _read_sets(folder)
             replaced = [s for s in sets if set(s["files"]) & set(new["files"])]
-            pending = new | {"pending": _keep_aside(paths, new["id"])}
+            try:
+                pending = new | {"pending": _keep_aside(paths, new["id"])}
+            except OSError as exc:
+                raise DronecastError(f"could not keep its previous version aside ({exc.strerror or exc}; disk full?)",
+                                     paths[0]) from None
             _write_sets(folder, [*sets, pending])  # recorded before the renames: a kill among them is undone
             for path, tmp in temps.items():
                 try:
@@ -297,14 +303,16 @@ def _roll_back(folder: Path, pending: dict, sets: list[dict]) -> bool:
 
 def _roll_back_pending(folder: Path) -> bool:
     """Undo the sets a killed writer left pending in ``folder`` (the caller holds its lock); whether
-    there was one."""
+    one is still pending (its files could not be moved)."""
     sets = _read_sets(folder)
-    pending = [s for s in sets if isinstance(s.get("pending"), dict)]
-    for s in pending:
+    left = False
+    for s in [s for s in sets if isinstance(s.get("pending"), dict)]:
         rest = [x for x in sets if x is not s]
         if _roll_back(folder, s, rest):
             sets = rest
-    return bool(pending)
+        else:
+            left = True
+    return left
 
 
 def recover_output_sets(folder: str | Path) -> None:
