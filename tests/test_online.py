@@ -141,7 +141,10 @@ def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
     test = load_split(ResidualConfig.from_name("mlp"), "test", 12, data=event_root)
     mean, std = predict_distribution(run, test)
     got = _test_stream(event_root, lambda: Forecaster.from_run(run), test.windows, 12)
-    assert len(got) == len(test) and {p.method for p in got.values()} == {"mlp"}
+    # the row, or (where a test window's inputs leave its training range) the CV forecast it gives offline too
+    methods = [p.method for p in got.values()]
+    assert len(got) == len(test) and set(methods) <= {"mlp", "cv (mlp: inputs outside its training range)"}
+    assert methods.count("mlp") > 0.9 * len(methods)
     order = sorted(got)
     np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(mean.double().numpy()),
                                atol=1e-3)  # px; float32 model, batches of different sizes

@@ -55,9 +55,10 @@ def test_outside_the_training_range_the_row_is_the_cv_filter():
 def test_mirrored_training_spans_the_mirror_image():
     model = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV)
     hb, ht, _ = _windows(300, 1 / 25, 0.2, seed=0)
-    hb[..., 0] = 0.1 + 0.1 * hb[..., 0]  # every training track in the left part of the frame
+    speed = 0.1 + 0.1 * torch.rand(len(hb), 1, generator=torch.Generator().manual_seed(4))
+    hb[..., 0] = 0.5 + speed * ht  # every training track flies right, 0.1 to 0.2 frame widths per s
     mirror = hb.clone()
-    mirror[..., 0] = 1 - mirror[..., 0]
+    mirror[..., 0] = 1 - mirror[..., 0]  # the same tracks flying left
     model.fit_input_range(hb, ht)
     assert model.outside_training_range(mirror, ht).all()
     model.fit_input_range(hb, ht, mirrored=True)

@@ -13,8 +13,9 @@ One module covers the rows of Table 1, switched by :class:`ResidualConfig`:
 the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0).
 
 Outside its training data a learned row is not to be trusted, so it abstains there: a window whose
-φ_h or FS lies outside the range the training windows spanned (:meth:`ResidualForecaster.fit_input_range`,
-by more than 10 % of that range; the history's times also by more than a quarter label period) gets
+φ_h or filtered velocities lie outside the range the training windows spanned
+(:meth:`ResidualForecaster.fit_input_range`, by more than 10 % of that range; the history's times also
+by more than a quarter label period; the box's position and size in the frame are not checked) gets
 no residual, and so exactly the CV filter's forecast
 (:meth:`ResidualForecaster.outside_training_range`). A camera at another label rate is outside at
 once (the history's relative times were one value in training); Anti-UAV410's test sequences are
@@ -41,7 +42,7 @@ SEQUENCE_VARIANTS = ("lstm", "transformer", "cnn-transformer")  # FRED's baselin
 IMAGES = ("cstr", "ef")
 SCALE_FLOOR = 0.01  # smallest standardizing scale: a feature nearly constant in training (the size
 # velocities under the published CV preset) is not blown up when the rollout moves it
-RANGE_MARGIN = 0.1  # how far, as a share of its training range, an input may lie outside it before the row abstains
+RANGE_MARGIN = 0.25  # how far, as a share of its training range, an input may lie outside it before the row abstains
 RANGE_FLOOR = 1e-4  # and at least this (normalized units, s)
 TIME_SLACK_PERIODS = 0.25  # the history's relative times may also be off by a quarter label period (clock jitter;
 # another camera's rate is off by more: 25 → 30 Hz moves the 12th box's time by 1.8 periods)
@@ -213,7 +214,12 @@ class ResidualForecaster(nn.Module):
                 state = filter_history(history_boxes, history_t_s, self.kalman)
         features = self._range_features(history_boxes, history_t_s, state)
         slack = RANGE_MARGIN * (self.range_high - self.range_low) + RANGE_FLOOR
-        return ((features < self.range_low - slack) | (features > self.range_high + slack)).any(1)
+        outside = (features < self.range_low - slack) | (features > self.range_high + slack)
+        # where the drone is in the frame, and how large, is not checked: a drone elsewhere, or nearer, is
+        # not another camera (the filter state's position and size: the first four of its eight entries)
+        checked = torch.ones(outside.shape[1], dtype=torch.bool, device=outside.device)
+        checked[self.config.history_steps * 5 : self.config.history_steps * 5 + 4] = False
+        return (outside & checked).any(1)
 
     @torch.no_grad()
     def fit_input_scaling(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor,
