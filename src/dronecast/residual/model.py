@@ -10,20 +10,20 @@ One module covers the rows of Table 1, switched by :class:`ResidualConfig`:
 - ``cnn``: the same head with φ_R, a ResNet-18-style encoder of the 64×64 event cutout (CSTR or EF).
 
 φ_h encodes the final 12 history boxes relative to the final box plus their relative times; FS is
-the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0).
-
-Outside its training data a learned row is not to be trusted, so it abstains there: a window whose
-φ_h or filtered velocities lie outside the range the training windows spanned
-(:meth:`ResidualForecaster.fit_input_range`, by more than 10 % of that range; the history's times also
-by more than a quarter label period; the box's position and size in the frame are not checked) gets
-no residual, and so exactly the CV filter's forecast
-(:meth:`ResidualForecaster.outside_training_range`). A camera at another label rate is outside at
-once (the history's relative times were one value in training); Anti-UAV410's test sequences are
-outside on 1 % of their windows. Both can be standardized
+the filtered 8-D state with the centre mapped to [−1, 1] (frame centre 0). Both can be standardized
 (:meth:`ResidualForecaster.fit_input_scaling`, from the training windows): history offsets are a few
 thousandths of the frame and filtered velocities a tenth of it per second, so unscaled they reach the
 head a hundred times smaller than the centre position, and AdamW at lr 1e-3 takes far more steps to
 use them.
+
+Outside its training data a learned row is not to be trusted, so it abstains there: a window whose
+φ_h or filtered velocities lie outside the range the training windows spanned
+(:meth:`ResidualForecaster.fit_input_range`, by more than 25 % of that range; the history's times also
+by more than a quarter label period; the box's position and size in the frame are not checked) gets
+no residual, and so exactly the CV filter's forecast
+(:meth:`ResidualForecaster.outside_training_range`). A camera at another label rate is outside at
+once (the history's relative times were one value in training); Anti-UAV410's test sequences are
+outside on almost none (1 of 41,025 windows, for one of three training seeds).
 """
 
 from __future__ import annotations
