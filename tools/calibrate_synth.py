@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.diagnostics.realism import motion_statistics
 from dronecast.filters.params import load_kalman_params
-from dronecast.fred.layout import find_recordings
 from dronecast.synth.flight import FlightConfig
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import SplitConfig, recording_windows, split_windows
