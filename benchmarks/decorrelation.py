@@ -19,7 +19,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, removal_uniforms
+from dronecast.configs import DecorrelationConfig
+from dronecast.diagnostics.decorrelate import greedy_decorrelate, removal_uniforms
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import split_windows

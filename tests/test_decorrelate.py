@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dronecast.configs import DecorrelationConfig
 from dronecast.diagnostics.decorrelate import (
-    DecorrelationConfig,
     _greedy,
     _pooled_standardize,
     greedy_decorrelate,

@@ -9,19 +9,19 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from dronecast.configs import FitConfig, SensorConfig, TrainConfig
+from dronecast.configs import DecorrelationConfig, FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
 from dronecast.errors import DronecastError
-from dronecast.filters.params import PRESETS, load_kalman_params
+from dronecast.filters.params import DEFAULT_PRESET, PRESETS, load_kalman_params
 from dronecast.windows import SplitConfig
 
 # the trainable rows (dronecast.residual.model; named here so that --help needs no torch)
 MODEL_ROWS = ("linear", "mlp", "cnn-cstr", "cnn-ef", "lstm", "transformer", "cnn-transformer")
 
 # torch and numba load inside the commands that need them, so --help and argument errors answer at once; for
-# the same reason the defaults of SynthConfig, PrepareConfig and DecorrelationConfig (whose modules load numba)
-# are repeated in their commands' options, where other options take theirs from the config dataclass fields
+# the same reason the defaults of SynthConfig and PrepareConfig (whose modules load numba) are repeated in
+# their commands' options, where other options take theirs from the config dataclass fields
 
 PARTS = ("train", "train-eval", "test", "train-all")
 SPLIT_DEFAULTS = SplitConfig()
@@ -186,8 +186,8 @@ def _add_baselines_parser(sub: argparse._SubParsersAction) -> None:
     _add_data_args(p, "test")
     _ranged(p, SECONDS, "--horizons", type=float, nargs="+", default=list(HORIZONS_S),
                    help=f"seconds (default {' '.join(map(str, HORIZONS_S))})")
-    p.add_argument("--kalman-params", default="fred-paper",
-                   help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default fred-paper)")
+    p.add_argument("--kalman-params", default=DEFAULT_PRESET,
+                   help=f"preset ({', '.join(PRESETS)}) or a JSON file from fit-kalman (default {DEFAULT_PRESET})")
     p.add_argument("--rpm", action="store_true",
                    help="also the RPM-modulated centre Kalman filter (Hari Prasanth et al. 2026): reads the events "
                         "in every history box to estimate propeller RPM")
@@ -245,8 +245,9 @@ def _add_fit_kalman_parser(sub: argparse._SubParsersAction) -> None:
     _add_data_args(p, None)  # always the train part: never the train-eval recordings, which choose checkpoints
     p.add_argument("--model", nargs="+", default=["cv"], choices=("cv", "ca", "centre", "rpm"),
                    help="filters to fit (default cv)")
-    p.add_argument("--init", default="fred-paper", help="starting parameters: preset or JSON file")
-    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="horizon of the objective, s (default 0.8)")
+    p.add_argument("--init", default=DEFAULT_PRESET, help="starting parameters: preset or JSON file")
+    _ranged(p, SECONDS, "--horizon", type=float, default=max(HORIZONS_S),
+            help=f"horizon of the objective, s (default {max(HORIZONS_S):g})")
     _ranged(p, COUNT, "--steps", type=int, default=FitConfig.max_steps, help="max Adam steps")
     _ranged(p, NumberRange(0, low_open=True), "--lr", type=float, default=FitConfig.learning_rate,
             help="Adam learning rate (log space)")
@@ -443,10 +444,11 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too); "
                         "FRED's baselines, no Kalman prior: lstm, transformer (boxes), cnn-transformer (EF+boxes)")
     p.add_argument("--out", type=Path, required=True, help="run folder")
-    _ranged(p, SECONDS, "--horizon", type=float, default=0.8, help="forecast horizon, s (default 0.8)")
+    _ranged(p, SECONDS, "--horizon", type=float, default=max(HORIZONS_S),
+            help=f"forecast horizon, s (default {max(HORIZONS_S):g})")
     _ranged(p, COUNT, "--epochs", type=int, default=TrainConfig.epochs, help=f"default {TrainConfig.epochs}")
-    p.add_argument("--kalman-params", default="fred-paper",
-                   help="CV filter the residual starts from: preset or fit-kalman JSON (default fred-paper)")
+    p.add_argument("--kalman-params", default=DEFAULT_PRESET,
+                   help=f"CV filter the residual starts from: preset or fit-kalman JSON (default {DEFAULT_PRESET})")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--subset", type=Path, help="train only on the windows of this subset file (dronecast decorrelate)")
@@ -563,7 +565,8 @@ def _add_show_parser(sub: argparse._SubParsersAction) -> None:
     _ranged(p, SECONDS, "--seconds", type=float, default=10.0, help="how long, s (default 10)")
     p.add_argument("--run", type=Path, action="append", default=[],
                    help="a trained run folder or pretrained forecaster's name to show (repeatable)")
-    p.add_argument("--kalman-params", default="fred-paper", help="the CV filter's parameters (default fred-paper)")
+    p.add_argument("--kalman-params", default=DEFAULT_PRESET,
+                   help=f"the CV filter's parameters (default {DEFAULT_PRESET})")
     p.add_argument("--out", type=Path, help="video to write: .mp4 (H.264) or .gif")
     p.add_argument("--replay", action="store_true", help="stream in real time and print latency and ADE instead")
     _ranged(p, NumberRange(0), "--speed", type=float, default=1.0,
@@ -611,8 +614,8 @@ def _add_table1_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rows", nargs="+", choices=MODEL_ROWS,
                    help="learned rows to train (default: every one; the Kalman rows are always scored)")
     _ranged(p, COUNT, "--epochs", type=int, help="override the scale's epochs")
-    p.add_argument("--kalman-params", default="fred-paper",
-                   help="filter parameters: preset or fit-kalman JSON (default fred-paper)")
+    p.add_argument("--kalman-params", default=DEFAULT_PRESET,
+                   help=f"filter parameters: preset or fit-kalman JSON (default {DEFAULT_PRESET})")
     p.add_argument("--device", default="cpu", help="torch device for training: cpu, cuda (default cpu)")
     _ranged(p, COUNT, "--workers", type=int, default=None, help="processes for preparing inputs (default: up to 4)")
     _add_clock_arg(p)
@@ -645,15 +648,16 @@ def _add_decorrelate_parser(sub: argparse._SubParsersAction) -> None:
                                    "writes OUT/decorrelated.json, OUT/random.json (same size) and OUT/stats.json.")
     _add_data_args(p, "train")
     p.add_argument("--out", type=Path, required=True, help="folder for decorrelated.json, random.json, stats.json")
-    _ranged(p, NumberRange(0, low_open=True, high=1, what="a fraction"), "--keep", type=float, default=0.5,
-            help="fraction of the windows kept (default 0.5)")
-    _ranged(p, COUNT, "--candidates", type=int, default=64, help="candidates per step (default 64)")
+    _ranged(p, NumberRange(0, low_open=True, high=1, what="a fraction"), "--keep", type=float,
+            default=DecorrelationConfig.keep_fraction,
+            help=f"fraction of the windows kept (default {DecorrelationConfig.keep_fraction:g})")
+    _ranged(p, COUNT, "--candidates", type=int, default=DecorrelationConfig.candidates,
+            help=f"candidates per step (default {DecorrelationConfig.candidates})")
     _add_force_arg(p)
     p.set_defaults(func=cmd_decorrelate)
 
 
 def cmd_decorrelate(args: argparse.Namespace) -> None:
-    from dronecast.diagnostics.decorrelate import DecorrelationConfig
     from dronecast.outputs import output_folder
     from dronecast.pipeline.stages import decorrelate
 
@@ -720,7 +724,7 @@ def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for compare.md, compare.json, compare.png")
     _ranged(p, COUNT, "--cap", type=int, default=50_000,
                    help="windows per root: whole recordings in a seeded order until this many (default 50000)")
-    p.add_argument("--kalman-params", default="fred-paper", help="filters of the ratios: preset or JSON")
+    p.add_argument("--kalman-params", default=DEFAULT_PRESET, help="filters of the ratios: preset or JSON")
     _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the recording order (default 0)")
     p.add_argument("--skip-bad-lines", action="store_true", help="skip malformed annotation lines, counted")
     _add_force_arg(p)

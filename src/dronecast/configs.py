@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dronecast.constants import FUTURE_BOXES
 from dronecast.errors import DronecastError
 
 
@@ -12,7 +13,7 @@ from dronecast.errors import DronecastError
 class FitConfig:
     """Optimizer settings; ``horizon_steps`` future boxes enter J (24 = 800 ms)."""
 
-    horizon_steps: int = 24
+    horizon_steps: int = FUTURE_BOXES
     max_steps: int = 400
     learning_rate: float = 0.05
     patience: int = 40
@@ -27,7 +28,7 @@ class TrainConfig:
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
     grad_clip: float = 10.0
-    horizon_steps: int = 24
+    horizon_steps: int = FUTURE_BOXES
     seed: int = 0
     untrained_candidate: bool = True  # the untrained model (= the CV filter) competes as "epoch 0"
     mirror: bool = True  # each training window is mirrored left-right with probability ½ (boxes and cutouts)
@@ -57,3 +58,16 @@ class SensorConfig:
     rotor_height_m: float = 0.04
     blade_fire_probability: float = 0.35  # share of disc pixels a blade pass triggers
     edge_density: float = 0.6  # events per px of outline per px swept, before the threshold
+
+
+@dataclass(frozen=True)
+class DecorrelationConfig:
+    """Greedy decorrelation (:mod:`dronecast.diagnostics.decorrelate`): keep ``keep_fraction`` of the
+    pool, drawing ``candidates`` windows a step; α, β weigh the score's terms, ``ridge`` regularizes it."""
+
+    keep_fraction: float = 0.5
+    candidates: int = 64
+    alpha: float = 1.0
+    beta: float = 1.0
+    ridge: float = 1e-3
+    seed: int = 0

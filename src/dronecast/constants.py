@@ -11,6 +11,7 @@ LABEL_PERIOD_S = 0.033333  # one box per event frame, ~30 Hz
 FRAME_PERIOD_US = 33_333  # event frames: one per label period
 HISTORY_BOXES = 13  # boxes a forecast sees, the last one at the anchor time t0
 HORIZONS_S = (0.4, 0.8)  # the paper's short and mid horizons: 12 and 24 future boxes
+FUTURE_BOXES = round(max(HORIZONS_S) / LABEL_PERIOD_S)  # 24: the longer horizon at FRED's label rate
 CSTR_WINDOW_S = 0.4  # trailing event window of the CSTR input
 
 

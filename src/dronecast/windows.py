@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.constants import HISTORY_BOXES
+from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES
 from dronecast.datasets.fred.annotations import Annotations, read_coordinates, segment_tracks
 from dronecast.datasets.fred.layout import split_recordings, train_eval_recordings, validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
@@ -31,7 +31,7 @@ class WindowConfig:
     (24: 0.8 s at FRED's 30 Hz; :meth:`for_frame` gives the same horizon at another rate)."""
 
     history: int = HISTORY_BOXES
-    future: int = 24
+    future: int = FUTURE_BOXES
 
     @classmethod
     def for_frame(cls, frame: Frame, future_s: float = 0.8) -> WindowConfig:

@@ -25,7 +25,7 @@ from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
-from dronecast.filters.params import KalmanParams, load_kalman_params
+from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.filters.predictive import kalman_forecast_std
 from dronecast.metrics.uncertainty import Calibration, load_calibration
 
@@ -37,7 +37,7 @@ def forecast_boxes(
     history_t_s: np.ndarray,
     future_t_s: np.ndarray,
     method: str = "cv",
-    params: KalmanParams | str = "fred-paper",
+    params: KalmanParams | str = DEFAULT_PRESET,
     frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX),
     return_std: bool = False,
     calibration: Calibration | str | Path | None = None,

@@ -66,7 +66,7 @@ from dronecast.boxes import corner_std, to_corners
 from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.incremental import filter_forecast_windows, filter_noise
-from dronecast.filters.params import KalmanParams, load_kalman_params
+from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
 
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
@@ -158,7 +158,7 @@ class Forecaster:
     (:meth:`from_run`). ``calibration`` scales a filter's spread as in
     :func:`dronecast.forecast_boxes` (a :class:`Calibration` or a baselines calibration file)."""
 
-    def __init__(self, method: str = "cv", params: KalmanParams | str = "fred-paper",
+    def __init__(self, method: str = "cv", params: KalmanParams | str = DEFAULT_PRESET,
                  config: StreamConfig = StreamConfig(), calibration: Calibration | str | Path | None = None,
                  frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)):
         if method not in BOX_METHODS:

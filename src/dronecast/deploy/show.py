@@ -22,8 +22,8 @@ from PIL import Image, ImageDraw
 from dronecast.boxes import to_centre_size
 from dronecast.constants import (
     FRAME_PERIOD_US,
+    FUTURE_BOXES,
     HISTORY_BOXES,
-    HORIZONS_S,
     LABEL_PERIOD_S,
     SENSOR_HEIGHT_PX,
     SENSOR_WIDTH_PX,
@@ -36,7 +36,7 @@ from dronecast.errors import DronecastError
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
-FUTURE_STEPS = round(max(HORIZONS_S) / LABEL_PERIOD_S)  # 24: 0.8 s drawn ahead (a row: its own horizon, at most)
+FUTURE_STEPS = FUTURE_BOXES  # 0.8 s drawn ahead (a row: its own horizon, at most)
 
 
 @dataclass

@@ -14,22 +14,11 @@ reproducible (and replayable by a slow reference) for a seed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numba
 import numpy as np
 
+from dronecast.configs import DecorrelationConfig
 from dronecast.errors import DronecastError
-
-
-@dataclass(frozen=True)
-class DecorrelationConfig:
-    keep_fraction: float = 0.5
-    candidates: int = 64
-    alpha: float = 1.0
-    beta: float = 1.0
-    ridge: float = 1e-3
-    seed: int = 0
 
 
 @numba.njit(cache=True)

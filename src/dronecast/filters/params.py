@@ -173,8 +173,9 @@ CENTRE_START = CentreKalmanParams(
     measurement_vel_std=math.sqrt(2) * FRED_PAPER_CV.measurement_pos_std / LABEL_PERIOD_S)
 
 CENTRE_MODELS = ("centre", "rpm")  # plain and RPM-modulated centre filters, one parameter set each
+DEFAULT_PRESET = "fred-paper"  # the parameters every command starts from unless told otherwise
 PRESETS: dict[str, dict] = {
-    "fred-paper": {"cv": FRED_PAPER_CV, "ca": FRED_SAMPLE_CA, "centre": CENTRE_START, "rpm": CENTRE_START},
+    DEFAULT_PRESET: {"cv": FRED_PAPER_CV, "ca": FRED_SAMPLE_CA, "centre": CENTRE_START, "rpm": CENTRE_START},
 }
 
 

@@ -18,7 +18,7 @@ from dronecast.configs import TrainConfig
 from dronecast.constants import HORIZONS_S
 from dronecast.errors import DronecastError
 from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, score
-from dronecast.filters.params import load_kalman_params
+from dronecast.filters.params import DEFAULT_PRESET, load_kalman_params
 from dronecast.inputs.prepare import PrepareConfig, prepare
 from dronecast.pipeline.stages import DataSource, train_row
 from dronecast.residual.data import ForecastData
@@ -41,7 +41,7 @@ class ExperimentConfig:
     horizons: tuple[float, ...] = HORIZONS_S
     epochs: int = 20
     split: SplitConfig = field(default_factory=SplitConfig)
-    kalman_params: str = "fred-paper"
+    kalman_params: str = DEFAULT_PRESET
     device: str = "cpu"
     seed: int = 0
     clock: str | int = "auto"  # event and frame clocks for prepared inputs (dronecast.datasets.fred.events.parse_clock)

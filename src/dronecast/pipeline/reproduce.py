@@ -20,15 +20,14 @@ import numpy as np
 import torch
 from PIL import Image
 
-from dronecast.configs import FitConfig
+from dronecast.configs import DecorrelationConfig, FitConfig
 from dronecast.constants import horizon_label
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import frame_at, frames_on_label_clock
 from dronecast.datasets.fred.layout import dataset_label, find_recordings
-from dronecast.diagnostics.decorrelate import DecorrelationConfig
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import kalman_forecast
-from dronecast.filters.params import load_kalman_params
+from dronecast.filters.params import DEFAULT_PRESET, load_kalman_params
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.metrics.accuracy import to_pixels
@@ -221,7 +220,7 @@ def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, pro
     if training == "canonical":
         events = any(ResidualConfig.from_name(r).image for r in config.rows)
         models += ("centre", "rpm") if events else ("centre",)
-    fit_filters(windows, path, models, "fred-paper", FitConfig(max_steps=steps), meta, progress, root=root,
+    fit_filters(windows, path, models, DEFAULT_PRESET, FitConfig(max_steps=steps), meta, progress, root=root,
                 command="reproduce")
     return path
 

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.configs import FitConfig, TrainConfig
+from dronecast.configs import DecorrelationConfig, FitConfig, TrainConfig
 from dronecast.constants import FRAME_PERIOD_US
 from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
-from dronecast.diagnostics.decorrelate import DecorrelationConfig, greedy_decorrelate, random_subset
+from dronecast.diagnostics.decorrelate import greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
 from dronecast.diagnostics.realism import compare_markdown, motion_statistics
 from dronecast.errors import DronecastError
@@ -38,6 +38,7 @@ from dronecast.filters.fit import fit_kalman_noise, kept_start_note
 from dronecast.filters.params import (
     CENTRE_MODELS,
     CENTRE_START,
+    DEFAULT_PRESET,
     PRESETS,
     KalmanParams,
     load_kalman_params,
@@ -110,7 +111,7 @@ def start_params(init: dict[str, KalmanParams], model: str, source: str) -> Kalm
 
 
 def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("cv", "ca"),
-                init: str = "fred-paper", config: FitConfig = FitConfig(), meta: dict | None = None,
+                init: str = DEFAULT_PRESET, config: FitConfig = FitConfig(), meta: dict | None = None,
                 progress: bool = True, root: Path | None = None, command: str = "fit-kalman",
                 force: bool = False) -> dict[str, dict]:
     """Fit the noise of each filter (cv, ca, centre, rpm) on windows of the train part (never
@@ -275,7 +276,7 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
     return stats
 
 
-def compare(roots: dict[str, Path], out: Path, kalman_params: str = "fred-paper", cap: int | None = 50_000,
+def compare(roots: dict[str, Path], out: Path, kalman_params: str = DEFAULT_PRESET, cap: int | None = 50_000,
             seed: int = 0, skip_bad_lines: bool = False) -> dict[str, dict]:
     """The motion statistics of the windows of each root (``{name: root}``; whole recordings in a
     seeded order until ``cap`` windows), side by side: writes ``out/compare.json``, ``compare.md``
