@@ -11,12 +11,13 @@ import pytest
 import torch
 
 from dronecast.cli import main
+from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.imports import import_anti_uav, import_mot
 from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 from dronecast.evaluation.protocol import evaluate
 from dronecast.filters.extrapolate import last_four_forecast
-from dronecast.windows import SplitConfig, split_windows
+from dronecast.windows import SplitConfig, WindowConfig, recording_windows, split_windows
 from helpers import train_run, window_tensors
 from reference import anti_uav_windows, last_four_reference, metrics_reference
 
@@ -230,3 +231,39 @@ def test_saved_windows_load_without_pickle_and_tables_name_the_sensor(anti_uav_r
     capsys.readouterr()
     assert main(["baselines", "--data", str(anti_uav_root), "--split", "train-eval"]) == 0
     assert "ADE/FDE in px at 640×512" in capsys.readouterr().out
+
+
+def test_motion_prior_and_decorrelation_on_the_imported_root_use_its_sensor(anti_uav_root, tmp_path):
+    """analyze's train statistics equal those of a per-window np.polyfit of the centres in 640×512 px
+    (position features centred on that sensor), and its acceleration fields span 640×512."""
+    import json
+
+    from dronecast.diagnostics.motion_prior import predictability
+
+    assert main(["decorrelate", "--data", str(anti_uav_root), "--out", str(tmp_path / "subsets" / "train")]) == 0
+    out = tmp_path / "analysis"
+    assert main(["analyze", "--data", str(anti_uav_root), "--parts", "train", "--subsets", str(tmp_path / "subsets"),
+                 "--out", str(out)]) == 0
+    stats = json.loads((out / "motion_prior.json").read_text())["train"]
+    windows = split_windows(anti_uav_root, "train")[0]
+    t = np.concatenate([windows.history_t_s, windows.future_t_s], 1)
+    centres = np.concatenate([windows.history_boxes[..., :2], windows.future_boxes[..., :2]], 1) * [640.0, 512.0]
+    coef = np.array([[np.polyfit(t[n], centres[n, :, d], 2) for d in range(2)] for n in range(len(windows))])
+    acc, v0, c0 = 2 * coef[..., 0], coef[..., 1], coef[..., 2]
+    centred = c0 / [640.0, 512.0] - 0.5
+    features = np.column_stack([centred, v0, np.linalg.norm(centred, axis=1), np.linalg.norm(v0, axis=1)])
+    want = predictability(features, acc)
+    assert stats["windows"] == len(windows)
+    assert stats["before"]["mean_r2"] == pytest.approx(want["mean_r2"], rel=1e-6, abs=1e-9)
+    assert stats["before"]["mean_abs_rho"] == pytest.approx(want["mean_abs_rho"], rel=1e-6)
+    assert "after" in stats and (out / "acceleration_by_position_train_decorrelated.png").is_file()
+    # compare's speeds are in the same pixels (all recordings: the root is below its window cap)
+    assert main(["compare", f"a={anti_uav_root}", f"b={anti_uav_root}", "--out", str(tmp_path / "compare")]) == 0
+    root = Root.open(anti_uav_root)
+    every = recording_windows(find_recordings(anti_uav_root), WindowConfig.for_frame(root.frame), frame=root.frame)[0]
+    t = np.concatenate([every.history_t_s, every.future_t_s], 1)
+    centres = np.concatenate([every.history_boxes[..., :2], every.future_boxes[..., :2]], 1) * [640.0, 512.0]
+    speed = [np.hypot(*[np.polyfit(t[n], centres[n, :, d], 2)[1] for d in range(2)]) for n in range(len(every))]
+    compared = json.loads((tmp_path / "compare" / "compare.json").read_text())["a"]
+    assert compared["windows"] == len(every)
+    assert compared["speed_px_s"]["median"] == pytest.approx(np.median(speed), rel=1e-6)

@@ -7,15 +7,19 @@ import json
 import numpy as np
 
 from dronecast.cli import main
+from dronecast.datasets.root import FRED_FRAME, Frame
+from dronecast.diagnostics.motion_prior import fit_constant_acceleration, prior_features
 from dronecast.diagnostics.realism import acceleration_autocorrelation, lagged_pairs, motion_samples
 from dronecast.windows import Windows
 from reference import reference_windows
 
 
-def _track_windows(centres_px: np.ndarray, size_px=(40.0, 20.0), recording=0, track=1) -> Windows:
-    """Stride-1 windows (13 + 24 boxes) of one track whose box centres are ``centres_px`` [K,2] at 30 Hz."""
-    tau = 0.033333
-    scale = np.array([1280.0, 720.0])
+def _track_windows(centres_px: np.ndarray, size_px=(40.0, 20.0), recording=0, track=1,
+                   frame: Frame = FRED_FRAME) -> Windows:
+    """Stride-1 windows (13 + 24 boxes) of one track whose box centres are ``centres_px`` [K,2], one
+    per label period of ``frame`` (FRED: 30 Hz), in pixels of its sensor."""
+    tau = frame.label_period_s
+    scale = np.array(frame.sensor_px, dtype=np.float64)
     boxes = np.column_stack([centres_px / scale, np.full((len(centres_px), 2), size_px) / scale])
     starts = np.arange(len(centres_px) - 36)
     hb = np.stack([boxes[s : s + 13] for s in starts])
@@ -24,20 +28,39 @@ def _track_windows(centres_px: np.ndarray, size_px=(40.0, 20.0), recording=0, tr
     ft = np.tile(np.arange(1, 25) * tau, (len(starts), 1))
     anchors = np.round((starts + 12) * tau * 1e6).astype(np.int64)
     n = len(starts)
-    return Windows(hb, ht, fb, ft, np.full(n, recording), np.full(n, track), anchors)
+    return Windows(hb, ht, fb, ft, np.full(n, recording), np.full(n, track), anchors, frame=frame)
 
 
 def test_a_straight_constant_speed_track():
     """90 px/s to the right: speed 90 px/s, no acceleration, jerk or turning, box size √(40·20)."""
     t = np.arange(200) * 0.033333
     w = _track_windows(np.column_stack([100 + 90 * t, 300 + 0 * t]))
-    from dronecast.diagnostics.motion_prior import fit_constant_acceleration
-
     _, v0, acc = fit_constant_acceleration(w)
     s = motion_samples(w, v0, acc)
     np.testing.assert_allclose(s["speed_px_s"], 90.0, rtol=1e-6)
     assert s["acc_px_s2"].max() < 1e-6 and s["jerk_px_s3"].max() < 1e-4 and s["turn_rate_rad_s"].max() < 1e-9
     np.testing.assert_allclose(s["box_size_px"], np.sqrt(800.0), rtol=1e-9)
+
+
+def test_statistics_at_another_rate_and_sensor_are_in_its_pixels_and_seconds():
+    """A turn at 25 Hz on a 640×512 sensor: speed, turn rate and box size in that sensor's pixels and
+    in seconds; jerk and turn over 0.4 s = 10 labels; lagged pairs 0.04 s apart; the position feature
+    centred on that sensor. Hand values: a circle of radius 100 px at 0.5 rad/s."""
+    frame = Frame((640, 512), 0.04)
+    t = np.arange(300) * 0.04
+    w = _track_windows(np.column_stack([320 + 100 * np.cos(0.5 * t), 256 + 100 * np.sin(0.5 * t)]),
+                       size_px=(30.0, 30.0), frame=frame)
+    c0, v0, acc = fit_constant_acceleration(w)
+    s = motion_samples(w, v0, acc)
+    np.testing.assert_allclose(s["speed_px_s"], 50.0, rtol=0.01)  # r ω
+    np.testing.assert_allclose(s["acc_px_s2"], 25.0, rtol=0.02)  # r ω²
+    np.testing.assert_allclose(s["turn_rate_rad_s"], 0.5, rtol=0.01)
+    np.testing.assert_allclose(s["box_size_px"], 30.0, rtol=1e-9)
+    assert len(s["jerk_px_s3"]) == len(w) - 10  # pairs 0.4 s = 10 labels apart
+    i, j = lagged_pairs(w, 3)
+    assert len(i) == len(w) - 3 and (w.anchor_t_us[j] - w.anchor_t_us[i] == 120_000).all()
+    features = prior_features(c0, v0, frame.sensor_px)
+    np.testing.assert_allclose(features[:, :2], (c0 / [640, 512]) - 0.5)
 
 
 def test_lagged_pairs_stay_within_a_track_and_skip_gaps():

@@ -2,8 +2,9 @@
 velocity predict, vectorized over windows.
 
 Per window, c(t) ≈ c0 + v0 (t − t0) + ½ a (t − t0)² is fitted by least squares to the box centres
-(px) of history and future; the prior features are [c0x/1280 − 0.5, c0y/720 − 0.5, v0x, v0y,
-‖c0/size − 0.5‖₂, ‖v0‖₂] and the targets a = [ax, ay] (px/s²). Predictability is the mean |Pearson ρ|
+(px) of history and future; the prior features are [c0x/W − 0.5, c0y/H − 0.5, v0x, v0y,
+‖c0/size − 0.5‖₂, ‖v0‖₂] (W×H: the root's sensor, FRED's 1280×720) and the targets a = [ax, ay]
+(px/s²). Predictability is the mean |Pearson ρ|
 over the 6×2 feature/target pairs and the ridge-linear R² (λ = 1e-3 on standardized features,
 with intercept) per target, averaged as mean(max(R², 0)).
 """
@@ -12,16 +13,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.windows import Windows
-
-FRAME = np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX], dtype=np.float64)
 
 
 def fit_constant_acceleration(windows: Windows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Least-squares c0 [N,2] (px), v0 [N,2] (px/s), a [N,2] (px/s²) of every window's centres."""
+    """Least-squares c0 [N,2] (px), v0 [N,2] (px/s), a [N,2] (px/s²) of every window's centres, in
+    pixels of the windows' sensor."""
     t = np.concatenate([windows.history_t_s, windows.future_t_s], 1)  # relative to t0
-    centers = np.concatenate([windows.history_boxes[..., :2], windows.future_boxes[..., :2]], 1) * FRAME
+    centers = np.concatenate([windows.history_boxes[..., :2], windows.future_boxes[..., :2]], 1) * np.array(
+        windows.frame.sensor_px, dtype=np.float64)
     return quadratic_fit(t, centers)
 
 
@@ -37,9 +38,9 @@ def quadratic_fit(t_s: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.n
     return coef[:, 0], coef[:, 1], coef[:, 2]
 
 
-def prior_features(c0_px: np.ndarray, v0_px_s: np.ndarray) -> np.ndarray:
-    """[N,6] features of the anchor position and velocity (SPEC §6)."""
-    centred = c0_px / FRAME - 0.5
+def prior_features(c0_px: np.ndarray, v0_px_s: np.ndarray, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> np.ndarray:
+    """[N,6] features of the anchor position and velocity on a ``sensor_px`` (W, H) frame."""
+    centred = c0_px / np.array(sensor_px, dtype=np.float64) - 0.5
     return np.column_stack([centred, v0_px_s, np.linalg.norm(centred, axis=1), np.linalg.norm(v0_px_s, axis=1)])
 
 
@@ -69,4 +70,4 @@ def _standardize(a: np.ndarray) -> np.ndarray:
 def window_predictability(windows: Windows) -> dict[str, float | list]:
     """:func:`predictability` of the prior features for the fitted accelerations of ``windows``."""
     c0, v0, acc = fit_constant_acceleration(windows)
-    return predictability(prior_features(c0, v0), acc)
+    return predictability(prior_features(c0, v0, windows.frame.sensor_px), acc)

@@ -26,7 +26,6 @@ import numpy as np
 import torch
 
 from dronecast.configs import DecorrelationConfig, FitConfig, TrainConfig
-from dronecast.constants import FRAME_PERIOD_US
 from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.diagnostics.decorrelate import greedy_decorrelate, random_subset
@@ -68,7 +67,7 @@ from dronecast.residual.run import (
 )
 from dronecast.residual.train import fit_run_uncertainty, rank_device, train_model
 from dronecast.subsets import save_subset
-from dronecast.windows import SplitConfig, Windows, recording_windows
+from dronecast.windows import SplitConfig, WindowConfig, Windows, recording_windows
 
 
 @dataclass(frozen=True)
@@ -242,7 +241,7 @@ def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = Decor
     ``out/decorrelated.json``, ``out/random.json`` (random written first: a folder whose
     ``decorrelated.json`` exists is complete) and ``out/stats.json``; returns the stats."""
     c0, v0, acc = fit_constant_acceleration(windows)
-    features = prior_features(c0, v0)
+    features = prior_features(c0, v0, windows.frame.sensor_px)
     kept, scores = greedy_decorrelate(features, acc, config)
     reference = random_subset(len(windows), len(kept), seed=config.seed + 1)
     meta = dict(meta or {}) | {"config": asdict(config)}
@@ -263,13 +262,14 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
     stats = {}
     for part, windows in by_part.items():
         c0, v0, acc = fit_constant_acceleration(windows)
-        features = prior_features(c0, v0)
+        features = prior_features(c0, v0, windows.frame.sensor_px)
         stats[part] = {"before": predictability(features, acc), "windows": len(windows)}
-        acceleration_fields(c0, v0, acc, figures, part, dataset=dataset)
+        acceleration_fields(c0, v0, acc, figures, part, dataset=dataset, sensor_px=windows.frame.sensor_px)
         if part in masks:
             m = masks[part]
             stats[part]["after"] = predictability(features[m], acc[m])
-            acceleration_fields(c0[m], v0[m], acc[m], figures, f"{part}_decorrelated", dataset=dataset)
+            acceleration_fields(c0[m], v0[m], acc[m], figures, f"{part}_decorrelated", dataset=dataset,
+                                sensor_px=windows.frame.sensor_px)
     write_json(out / "motion_prior.json", stats)
     write_text(out / "table2.md", table2_markdown(stats))
     write_text(out / "table2.tex", table2_latex(stats))
@@ -282,13 +282,14 @@ def compare(roots: dict[str, Path], out: Path, kalman_params: str = DEFAULT_PRES
     seeded order until ``cap`` windows), side by side: writes ``out/compare.json``, ``compare.md``
     and ``compare.png``; returns ``{name: statistics}``."""
     kalman = load_kalman_params(kalman_params)
-    stats, samples = {}, {}
+    stats, samples, periods_s = {}, {}, {}
     for name, root in roots.items():
-        folders = find_recordings(root)
+        folders, frame = find_recordings(root), Root.open(root).frame
         # whole recordings in a seeded order until the cap: lagged pairs need a track's consecutive windows
         parts, count = [], 0
         for rec in np.random.default_rng(seed).permutation(sorted(folders)):
-            windows, _ = recording_windows({int(rec): folders[int(rec)]}, skip_bad_lines=skip_bad_lines)
+            windows, _ = recording_windows({int(rec): folders[int(rec)]}, WindowConfig.for_frame(frame),
+                                           skip_bad_lines, frame)
             parts.append(windows)
             count += len(windows)
             if cap is not None and count >= cap:
@@ -298,8 +299,8 @@ def compare(roots: dict[str, Path], out: Path, kalman_params: str = DEFAULT_PRES
             raise DronecastError("no forecast windows in any recording", root)
         stats[name], samples[name] = motion_statistics(windows, kalman)
         stats[name]["root"] = str(root)
+        periods_s[name] = frame.label_period_s
     write_json(out / "compare.json", stats)
     write_text(out / "compare.md", compare_markdown(stats))
-    realism_figure(out / "compare.png", samples, {n: s["acc_autocorrelation"] for n, s in stats.items()},
-                   FRAME_PERIOD_US / 1e6)
+    realism_figure(out / "compare.png", samples, {n: s["acc_autocorrelation"] for n, s in stats.items()}, periods_s)
     return stats

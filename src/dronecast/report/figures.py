@@ -66,16 +66,18 @@ def _field_plot(path: Path, edges_x, edges_y, mean, count, xlabel, ylabel, title
 
 
 def acceleration_fields(c0_px: np.ndarray, v0_px_s: np.ndarray, acc_px_s2: np.ndarray, out_dir: str | Path,
-                        label: str = "", bins: tuple[int, int] = (16, 9), dataset: str = "") -> list[Path]:
+                        label: str = "", bins: tuple[int, int] = (16, 9), dataset: str = "",
+                        sensor_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)) -> list[Path]:
     """Write the two acceleration fields as PNG: mean fitted acceleration per bin of anchor position
     and per bin of anchor velocity (arrows: direction and magnitude, with a length key; shading:
-    sample count). ``label`` names the windows (e.g. ``train_decorrelated``), ``dataset`` the data."""
+    sample count). ``label`` names the windows (e.g. ``train_decorrelated``), ``dataset`` the data,
+    ``sensor_px`` the frame (W, H) the positions lie in."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     suffix = f"_{label}" if label else ""
     what = " ".join(x for x in (dataset, label.replace("_", ", ")) if x)
     n = f"{len(c0_px):,} windows"
-    ex, ey = np.linspace(0, SENSOR_WIDTH_PX, bins[0] + 1), np.linspace(0, SENSOR_HEIGHT_PX, bins[1] + 1)
+    ex, ey = np.linspace(0, sensor_px[0], bins[0] + 1), np.linspace(0, sensor_px[1], bins[1] + 1)
     mean, count = binned_field(c0_px, acc_px_s2, ex, ey)
     position = out_dir / f"acceleration_by_position{suffix}.png"
     _field_plot(position, ex, ey, mean, count, "anchor x (px)", "anchor y (px)",
@@ -165,9 +167,10 @@ DISTRIBUTION_LABELS = {"speed_px_s": "speed (px/s)", "acc_px_s2": "acceleration 
 
 
 def realism_figure(path: str | Path, samples: dict[str, dict[str, np.ndarray]], autocorrelation: dict[str, list],
-                   lag_s: float) -> Path:
+                   lag_s: dict[str, float]) -> Path:
     """Distributions of two or more roots side by side (empirical CDFs on a log axis, one panel per
-    statistic, with each root's median) and their acceleration autocorrelation against lag."""
+    statistic, with each root's median) and their acceleration autocorrelation against lag (``lag_s``:
+    each root's label period)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     names = list(samples)
@@ -193,7 +196,7 @@ def realism_figure(path: str | Path, samples: dict[str, dict[str, np.ndarray]], 
     ax = axes.flat[-1]
     for n in names:
         curve = autocorrelation[n]
-        ax.plot(np.arange(len(curve)) * lag_s, curve, label=n)
+        ax.plot(np.arange(len(curve)) * lag_s[n], curve, label=n)
     ax.axhline(0, color="grey", linewidth=0.5)
     ax.set_xlabel("lag (s)")
     ax.set_ylabel("acceleration autocorrelation (0.27 s local fits)")
