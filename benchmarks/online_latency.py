@@ -85,7 +85,7 @@ def run(make, tracks: int, steps: int, events: RecordingEvents | None) -> np.nda
             f.add_events(ev.x, ev.y, ev.p, ev.t_us)
             fed_us = end_us
         for i in range(tracks):
-            x, y = x0[i] + 2 * k, y0[i] + np.sin(k / 10)
+            x, y = x0[i] + 60 * np.sin(k / 15), y0[i] + np.sin(k / 10)  # swings, stays in the frame
             f.update(i, t_s, (x, y, x + 30, y + 18))
         f.predict_all(HORIZONS_S)
         if k >= 13:
