@@ -301,6 +301,19 @@ def test_table1_runner_writes_tables_and_caches(root, tmp_path):
         assert 0.0 < results["0.8"][method]["cover90_center"] <= 1.0
         from PIL import Image
         assert Image.open(tmp_path / "t1" / "figures" / f"reliability_{method}.png").size[0] > 300
+    # which epoch each row kept: the one of lowest train-eval J in its metrics log; epoch 0 is CV itself
+    for h in ("0.4", "0.8"):
+        for row in ("linear", "mlp"):
+            log = [json.loads(line) for line in
+                   (tmp_path / "t1" / "runs" / "canonical" / f"{row}-{h}" / "metrics.jsonl").read_text().splitlines()]
+            kept = results[h][row]["checkpoint"]
+            assert kept["epoch"] == min(log, key=lambda r: r["eval_j"])["epoch"] and kept["epochs"] == 1
+            cell = f"{kept['epoch']} of 1" + (" (= CV)" if kept["epoch"] == 0 else "")
+            assert cell in md
+            if kept["epoch"] == 0:
+                assert results[h][row]["ade_center_px"] == pytest.approx(results[h]["cv_kalman"]["ade_center_px"],
+                                                                         rel=1e-5)
+                assert "Tied with CV by construction" in md
     stamp = (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns
     assert run_table1(root, tmp_path / "t1", config, workers=1, progress=False) == results
     assert (tmp_path / "t1" / "runs" / "canonical" / "mlp-0.8" / "best.pt").stat().st_mtime_ns == stamp  # cached, not retrained

@@ -39,6 +39,7 @@ from dronecast.report.claims import claims_markdown, table1_claims, table2_claim
 from dronecast.report.figures import forecast_examples, model_inputs
 from dronecast.report.tables import (
     METHOD_ROWS,
+    checkpoints_markdown,
     quoted_markdown,
     relative_latex,
     relative_markdown,
@@ -326,7 +327,8 @@ def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, fig
         f"Scale: `{scale}`. Every figure below was computed by `dronecast reproduce`; LaTeX versions of the "
         "tables are beside this file (`table*.tex`).", "",
         "## The paper's claims on these measurements", "", (out / "claims.md").read_text(),
-        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1), quoted_markdown(),
+        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1), checkpoints_markdown(table1),
+        quoted_markdown(),
         f"## Table 1's companion — {dataset}: how sure each row is", "",
         "Every row's predictive spread (the filters' own covariance, the learned rows' scale head, last-four's "
         "train-eval errors), calibrated on train-eval and scored on the same test windows (docs/uncertainty.md). "

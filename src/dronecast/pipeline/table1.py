@@ -14,7 +14,15 @@ from pathlib import Path
 from dronecast.outputs import output_folder, write_json, write_text
 from dronecast.pipeline.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import reliability_diagram
-from dronecast.report.tables import METHOD_ROWS, quoted_markdown, table1_latex, table1_markdown, uncertainty_markdown
+from dronecast.report.tables import (
+    METHOD_ROWS,
+    checkpoints_markdown,
+    quoted_markdown,
+    table1_latex,
+    table1_markdown,
+    uncertainty_markdown,
+)
+from dronecast.residual.run import kept_checkpoint
 from dronecast.windows import SplitConfig, split_windows
 
 __all__ = ["PEER_ROWS", "ROWS", "SCALES", "run_table1", "scaled"]
@@ -50,14 +58,20 @@ def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | 
 def table1_results(exp: Experiment, train: Callable[[str, float], str] | None = None) -> dict:
     """Table 1's numbers: every row of the experiment trained (``train(row, horizon)`` → the training
     it had; by default the canonical run, trained now unless finished) and scored beside every
-    baseline on the same test windows, per horizon: ``{horizon: {method: metrics}}``."""
+    baseline on the same test windows, per horizon: ``{horizon: {method: metrics}}``; each learned
+    row's metrics also say which epoch its run kept (``checkpoint``, :func:`kept_checkpoint`)."""
     def canonical(row: str, h: float) -> str:
         exp.model(row, h)
         return "canonical"
 
     train = train or canonical
     runs = {f"{h:g}": {row: train(row, h) for row in exp.config.rows} for h in exp.config.horizons}
-    return {f"{h:g}": exp.score(runs[f"{h:g}"], h, baselines=BASELINES + PEER_BASELINES) for h in exp.config.horizons}
+    results = {f"{h:g}": exp.score(runs[f"{h:g}"], h, baselines=BASELINES + PEER_BASELINES)
+               for h in exp.config.horizons}
+    for h in exp.config.horizons:
+        for row, training in runs[f"{h:g}"].items():
+            results[f"{h:g}"][row]["checkpoint"] = kept_checkpoint(exp.run_dir(row, h, training))
+    return results
 
 
 def write_table1(out: Path, results: dict) -> dict[str, Path]:
@@ -65,8 +79,8 @@ def write_table1(out: Path, results: dict) -> dict[str, Path]:
     reliability diagram per method under figures/; returns {method: diagram path}."""
     write_json(out / "results.json", results)
     diagrams = reliability_diagrams(out / "figures", results)
-    write_text(out / "table1.md", table1_markdown(results) + "\n" + uncertainty_markdown(results) + "\n"
-               + quoted_markdown() + "\n" + diagrams_markdown(diagrams, out))
+    write_text(out / "table1.md", table1_markdown(results) + "\n" + checkpoints_markdown(results) + "\n"
+               + uncertainty_markdown(results) + "\n" + quoted_markdown() + "\n" + diagrams_markdown(diagrams, out))
     write_text(out / "table1.tex", table1_latex(results))
     return diagrams
 

@@ -69,6 +69,31 @@ def table1_markdown(results: dict[str, dict[str, dict]],
     return "\n".join(lines) + f"\n\n{n} windows; ADE/FDE in px at {sensor_px[0]}×{sensor_px[1]}.\n"
 
 
+def checkpoints_markdown(results: dict[str, dict[str, dict]]) -> str:
+    """Which epoch each learned row kept, per horizon (methods whose metrics carry a ``checkpoint``),
+    with the rows that kept epoch 0 named: those are the CV filter itself."""
+    horizons = sorted(results, key=float)
+    rows = [m for m in results[horizons[0]] if "checkpoint" in results[horizons[0]][m]]
+    if not rows:
+        return ""
+    lines = ["| Method | " + " | ".join(f"{round(float(h) * 1000)} ms: epoch kept" for h in horizons) + " |",
+             "|" + "---|" * (len(horizons) + 1)]
+    tied = []
+    for row in rows:
+        cells = []
+        for h in horizons:
+            c = results[h][row]["checkpoint"]
+            cells.append(f"{c['epoch']} of {c['epochs']}" + (" (= CV)" if c["epoch"] == 0 else ""))
+            if c["epoch"] == 0:
+                tied.append(f"{METHOD_ROWS.get(row, (row,))[0]} at {round(float(h) * 1000)} ms")
+        lines.append(f"| {METHOD_ROWS.get(row, (row,))[0]} | " + " | ".join(cells) + " |")
+    note = ("Each run keeps the epoch with the lowest train-eval J; epoch 0 is the untrained head, whose residual "
+            "is zero, so its forecasts are the CV filter's own.")
+    if tied:
+        note += f" Tied with CV by construction: {', '.join(tied)} (no epoch lowered train-eval J)."
+    return "\n".join(lines) + "\n\n" + note + "\n"
+
+
 UNCERTAINTY_COLUMNS = (("nll_center", "NLL_C", "{:.2f}"), ("cover50_center", "50 % C", "{:.1%}"),
                        ("cover90_center", "90 % C", "{:.1%}"), ("cover90_corners", "90 % corners", "{:.1%}"),
                        ("radius90_center_px", "r90_C px", "{:.1f}"), ("crps_center_px", "CRPS_C px", "{:.2f}"))

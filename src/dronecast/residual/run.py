@@ -153,6 +153,18 @@ def run_finished(run_dir: str | Path) -> bool:
     return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file() and has_uncertainty(run_dir)
 
 
+def kept_checkpoint(run_dir: str | Path) -> dict:
+    """Which epoch a finished run kept: ``{"epoch": E, "epochs": N, "train_eval_j": J}``. Epoch 0 is
+    the untrained head, whose residual is zero: its forecasts are the CV filter's own."""
+    finished = read_json(Path(run_dir) / FINISHED)
+    epochs = int(read_run_description(run_dir)["train"]["epochs"])
+    try:
+        return {"epoch": int(finished["epoch"]), "epochs": epochs, "train_eval_j": float(finished["j"])}
+    except (KeyError, TypeError, ValueError):
+        raise DronecastError("no kept epoch and train-eval J in it: not written by this dronecast",
+                             Path(run_dir) / FINISHED) from None
+
+
 def has_uncertainty(run_dir: str | Path) -> bool:
     return (Path(run_dir) / UNCERTAINTY_FILE).is_file() and (Path(run_dir) / SCALE_FILE).is_file()
 
