@@ -48,3 +48,26 @@ def test_holdout_is_folder_level_and_seeded():
     assert len(held) == 37 and set(train).isdisjoint(held) and sorted(train + held) == ids
     assert validation_holdout(list(reversed(ids)), 0.2, seed=3) == (train, held)
     assert validation_holdout(ids, 0.2, seed=4)[1] != held
+
+
+def test_a_folder_of_recordings_without_split_lists(sample, tmp_path):
+    """The sample's bare recordings folder: the canonical split is refused in one line that offers
+    --split-list none; with it every recording trains (train-eval: a folder holdout), and the test
+    part is refused by name."""
+    from dronecast.datasets.fred.annotations import read_coordinates
+    from dronecast.windows import SplitConfig, annotation_windows, split_windows
+
+    root = tmp_path / "recordings"
+    shutil.copytree(sample / "recordings", root)
+    with pytest.raises(DronecastError, match="--split-list none"):
+        split_windows(root, "train")
+    none = SplitConfig(split="none", train_cap=None, train_eval_cap=None)
+    assert list(split_recordings(root, "none", "train")) == [0, 132]
+    # one of the two recordings is held out for train-eval, the other trains: their windows, whole
+    train, held = split_windows(root, "train", none)[0], split_windows(root, "train-eval", none)[0]
+    by_recording = {r: len(annotation_windows(read_coordinates(root / str(r) / "coordinates.txt"), r)[0])
+                    for r in (0, 132)}
+    assert sorted({int(train.recording[0]), int(held.recording[0])}) == [0, 132]
+    assert len(train) == by_recording[int(train.recording[0])] and len(held) == by_recording[int(held.recording[0])]
+    with pytest.raises(DronecastError, match="no test part"):
+        split_windows(root, "test", none)

@@ -13,6 +13,7 @@ import numpy as np
 from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 
+NO_SPLIT_LISTS = "none"  # a split name for a folder of recordings without dataset_splits/: all of them train
 SPLIT_FILES = {
     ("canonical", "train"): "dataset_splits/canonical/train_split.txt",
     ("canonical", "test"): "dataset_splits/canonical/test_split.txt",
@@ -68,7 +69,9 @@ def read_split_list(root: str | Path, split: str = "canonical", part: str = "tra
         )
     path = Path(root) / SPLIT_FILES[key]
     if not path.is_file():
-        raise DronecastError("split list not found (expected one '<id>/' per line)", path)
+        raise DronecastError(f"split list not found (expected one '<id>/' per line); for a folder of recordings "
+                             f"without split lists, pass --split-list {NO_SPLIT_LISTS} (every recording trains, "
+                             "train-eval is a folder holdout, no test part)", path)
     return _read_ids(path)
 
 
@@ -86,8 +89,15 @@ def _read_ids(path: Path) -> list[int]:
 
 def split_recordings(root: str | Path, split: str = "canonical", part: str = "train") -> dict[int, Path]:
     """Recording folders of a split, in split-list order; a listed id with no folder is an error,
-    and so is one listed in both parts (the test recording would train)."""
+    and so is one listed in both parts (the test recording would train). ``split`` :data:`NO_SPLIT_LISTS`:
+    every recording is in the train part, and there is no test part."""
     folders = find_recordings(root)
+    if split == NO_SPLIT_LISTS:
+        if part == "test":
+            raise DronecastError(f"--split-list {NO_SPLIT_LISTS} has no test part: list the test recordings in "
+                                 f"{SPLIT_FILES[('canonical', 'test')]} (and the others in train_split.txt), "
+                                 "or score another part (--split train-eval)", root)
+        return dict(sorted(folders.items()))
     listed = read_split_list(root, split, part)
     other = "test" if part == "train" else "train"
     if (Path(root) / SPLIT_FILES[(split, other)]).is_file():
