@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dronecast.cli import main
+from dronecast.errors import DronecastError
 from dronecast.evaluation.protocol import baseline_forecasters, evaluate
 from dronecast.filters.params import PRESETS
 from dronecast.metrics.uncertainty import SCORES
@@ -80,3 +81,9 @@ def test_cli_kalman_params_file(real_root, tmp_path):
     out = tmp_path / "b.json"
     assert main(["baselines", "--data", str(real_root), "--kalman-params", str(params), "--json", str(out)]) == 0
     assert set(json.loads(out.read_text())["0.8"]) == {"cv_kalman", "last_four"}
+
+
+def test_a_horizon_past_the_windows_is_refused_in_seconds(real_root):
+    windows, _ = split_windows(real_root, "test")
+    with pytest.raises(DronecastError, match=r"a horizon of 1 s is longer than the windows' 0\.8 s of future boxes"):
+        evaluate(baseline_forecasters(PRESETS["fred-paper"]), windows, (0.4, 1.0))

@@ -163,7 +163,10 @@ def evaluate(
         raise DronecastError("no windows to evaluate")
     longest = max(horizons.values())
     if longest > windows.future_steps:
-        raise DronecastError(f"windows hold {windows.future_steps} future boxes, {longest} needed")
+        period_s = windows.frame.label_period_s
+        raise DronecastError(f"a horizon of {max(horizons_s):g} s is longer than the windows' "
+                             f"{windows.future_steps * period_s:.3g} s of future boxes: give horizons up to that "
+                             "(e.g. 0.4 or 0.8)")
     with torch.no_grad():  # methods that read more than boxes forecast all windows once
         forecasters = {name: f.forecast(windows.horizon(longest)) if isinstance(f, WindowsMethod) else f
                        for name, f in forecasters.items()}
