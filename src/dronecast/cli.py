@@ -9,6 +9,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from dronecast import __version__
 from dronecast.configs import DecorrelationConfig, FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
@@ -846,6 +847,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="dronecast",
         description="Forecast drone bounding boxes on FRED: optimized Kalman baselines, residual models, diagnostics.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add_parser in SUBCOMMAND_PARSERS:
         add_parser(sub)
