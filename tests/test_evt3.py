@@ -118,7 +118,7 @@ def test_encoder_marks_every_wrap_for_any_decoder(tmp_path, gap_us):
     """Two events 2^24 µs apart have equal TIME_HIGH values: a writer that emits TIME_HIGH only when
     the clock's upper bits change lets decoders miss the wrap (they then decode the second event
     2^24 µs early). Ours writes one per period passed; the evt3 package decodes it the same."""
-    import evt3
+    evt3 = pytest.importorskip("evt3")
 
     t = np.array([100, 100, 5_000, 5_000 + gap_us, 5_000 + gap_us + 7], dtype=np.int64)
     x, y, p = np.array([1, 2, 3, 4, 5]), np.array([7, 7, 8, 9, 9]), np.array([0, 1, 1, 0, 1])

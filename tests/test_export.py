@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import onnxruntime
 import pytest
 import torch
 
@@ -20,6 +19,8 @@ from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
 from helpers import tiny_trained_run
+
+onnxruntime = pytest.importorskip("onnxruntime", reason="the export extra (onnxruntime) is not installed")
 
 TOLERANCE_PX = 0.01  # float32 graph with the grid's constants folded in, against the float64-gain PyTorch path
 REPO = Path(__file__).resolve().parents[1]

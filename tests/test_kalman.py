@@ -3,7 +3,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from filterpy.kalman import KalmanFilter
 
 from dronecast.filters.kalman import filter_history, kalman_forecast
 from dronecast.filters.params import FRED_PAPER_CV, FRED_SAMPLE_CA, KalmanParams
@@ -55,10 +54,11 @@ def test_gradients_equal_full_filter(params):
 
 
 def _filterpy_forecast(boxes, t_s, future_t_s, p: KalmanParams):
+    filterpy_kalman = pytest.importorskip("filterpy.kalman")  # the independent reference (test extra)
     v = p.values()
     acc = p.model == "ca"
     dim = 12 if acc else 8
-    kf = KalmanFilter(dim_x=dim, dim_z=4)
+    kf = filterpy_kalman.KalmanFilter(dim_x=dim, dim_z=4)
     init = [v["initial_pos_std"]] * 2 + [v["initial_size_std"]] * 2 + [v["initial_vel_std"]] * 4
     q = [v["process_pos_std"]] * 2 + [v["process_size_std"]] * 2 + [v["process_vel_std"]] * 2 \
         + [v["process_size_vel_std"]] * 2

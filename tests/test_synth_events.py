@@ -99,7 +99,7 @@ def test_events_show_the_tilt_that_leads_acceleration():
 def test_synthetic_evt3_across_a_clock_wrap_decodes_the_same_with_the_evt3_package(tmp_path):
     """A recording longer than the 24-bit clock's 16.8 s wrap: the evt3 package (an independent
     decoder) reads exactly the events ours reads."""
-    import evt3
+    evt3 = pytest.importorskip("evt3")
 
     root = write_synthetic_fred(tmp_path / "fred", SynthConfig(recordings=1, duration_s=18.0, seed=6))
     path = root / "0" / "Event" / "events.raw"
