@@ -256,3 +256,22 @@ def test_show_a_run_trained_for_0_4_s(short_run, tmp_path, capsys):
     t = np.unique(read_coordinates(find_recordings(root)[rec] / "coordinates.txt").t_us)
     expected = int(((t >= 2_000_000) & (t < 3_000_000)).sum())
     assert f"{video}: {expected} frames at 30 fps" in capsys.readouterr().out
+
+
+def test_a_folder_of_recordings_without_split_lists(sample, tmp_path, capsys):
+    """The sample's bare recordings: refused in one line that offers --split-list none; with it the
+    baselines score train-eval (one recording, the folder holdout), and a test part is refused."""
+    import json
+
+    root = tmp_path / "recordings"
+    shutil.copytree(sample / "recordings", root)
+    assert "--split-list none" in _one_line_error(capsys, ["baselines", "--data", root])
+    assert "has no test part" in _one_line_error(capsys, ["baselines", "--data", root, "--split-list", "none"])
+    out = tmp_path / "b.json"
+    assert main(["baselines", "--data", str(root), "--split-list", "none", "--split", "train-eval",
+                 "--json", str(out)]) == 0
+    from dronecast.datasets.fred.annotations import read_coordinates
+    from dronecast.windows import annotation_windows
+
+    per_recording = [len(annotation_windows(read_coordinates(root / str(r) / "coordinates.txt"), r)[0]) for r in (0, 132)]
+    assert json.loads(out.read_text())["0.8"]["cv_kalman"]["windows"] in per_recording  # one whole recording

@@ -102,7 +102,7 @@ def check_device(text: str) -> None:
 
 def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
                    caps: tuple[int | None, int | None] = (SPLIT_DEFAULTS.train_cap, SPLIT_DEFAULTS.train_eval_cap),
-                   caps_default: str = "") -> None:
+                   caps_default: tuple[str, str] = ("", "")) -> None:
     """--data and the split options; ``default_part`` None: the command uses every part (no --split)."""
     p.add_argument("--data", required=data_required, type=Path,
                    help="FRED root (flat <id>/ or train/<id>, test/<id>)")
@@ -110,9 +110,10 @@ def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_re
         p.add_argument("--split", default=default_part, choices=PARTS,
                        help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
                             f"test or train-all (whole train list); default {default_part}")
-    p.add_argument("--split-list", default=SPLIT_DEFAULTS.split, choices=("canonical", "challenging"),
-                   help=f"split lists under dataset_splits/ (default {SPLIT_DEFAULTS.split})")
-    shown = [f"default {c}" if c is not None else caps_default for c in caps]
+    p.add_argument("--split-list", default=SPLIT_DEFAULTS.split, choices=("canonical", "challenging", "none"),
+                   help=f"split lists under dataset_splits/ (default {SPLIT_DEFAULTS.split}); none: a folder of "
+                        "recordings without them (all train, train-eval a folder holdout, no test part)")
+    shown = [f"default {c}" if c is not None else what for c, what in zip(caps, caps_default, strict=True)]
     _ranged(p, COUNT, "--train-cap", type=int, default=caps[0], help=f"max train windows, seeded draw ({shown[0]})")
     _ranged(p, COUNT, "--train-eval-cap", type=int, default=caps[1], help=f"max train-eval windows ({shown[1]})")
     _ranged(p, SEED, "--seed", type=int, default=SPLIT_DEFAULTS.seed,
@@ -438,8 +439,8 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
                                    "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
                                    "DIR/test from 'dronecast prepare'. Runs under torchrun with DDP.")
     _add_data_args(p, None, data_required=False, caps=(None, None),
-                   caps_default=f"default {SPLIT_DEFAULTS.train_cap} / {SPLIT_DEFAULTS.train_eval_cap} with --data; "
-                                "with --prepared, prepare's")
+                   caps_default=(f"default {SPLIT_DEFAULTS.train_cap} with --data; with --prepared, prepare's",
+                                 f"default {SPLIT_DEFAULTS.train_eval_cap} with --data; with --prepared, prepare's"))
     p.add_argument("--prepared", type=Path, help="folder with prepared train/, train-eval/ and test/")
     p.add_argument("--model", required=True, choices=MODEL_ROWS,
                    help="Table 1 row: linear (FS centre pos+vel), mlp (boxes+FS), cnn-cstr / cnn-ef (events too); "
@@ -483,9 +484,9 @@ def _has_test_part(source) -> bool:
     """Whether the training data has test recordings to score a finished run on."""
     if source.data is None:  # prepared parts: their test part was prepared with them
         return True
-    from dronecast.datasets.fred.layout import read_split_list
+    from dronecast.datasets.fred.layout import NO_SPLIT_LISTS, read_split_list
 
-    return bool(read_split_list(source.data, source.split.split, "test"))
+    return source.split.split != NO_SPLIT_LISTS and bool(read_split_list(source.data, source.split.split, "test"))
 
 
 def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
@@ -608,7 +609,7 @@ def _add_table1_parser(sub: argparse._SubParsersAction) -> None:
                        description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
                                    "evaluate them beside the baselines on the test split; every stage is cached in "
                                    "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
-    _add_data_args(p, None, caps=(None, None), caps_default="default: the scale's")
+    _add_data_args(p, None, caps=(None, None), caps_default=("default: the scale's", "default: the scale's"))
     p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
                    help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
