@@ -1,4 +1,4 @@
-"""The numbers of FRED and of the paper's protocol, defined once (SPEC §1–3).
+"""The numbers of FRED and of the paper's protocol, defined once (docs/protocol.md: Dataset, Windows, Metrics).
 
 Everything else imports them; nothing here loads torch or numba.
 """

@@ -1,4 +1,4 @@
-"""Track segments → forecast windows, stored as arrays (SPEC §2).
+"""Track segments → forecast windows, stored as arrays (docs/protocol.md, Windows).
 
 A window anchored at label time t0 holds 13 history boxes (t0−12τ … t0) and 24 future boxes
 (t0+τ … t0+24τ); the 400 ms experiments use the first 12 future boxes of the same windows.
@@ -393,7 +393,7 @@ def cap_windows(windows: Windows, cap: int | None, seed: int = 0) -> Windows:
 
 @dataclass(frozen=True)
 class SplitConfig:
-    """Which windows a stage uses (SPEC §2): split list, validation holdout, caps, seed."""
+    """Which windows a stage uses (docs/protocol.md, Splits): split list, validation holdout, caps, seed."""
 
     split: str = "canonical"
     holdout_fraction: float = 0.2

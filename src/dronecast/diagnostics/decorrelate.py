@@ -1,4 +1,4 @@
-"""Greedy decorrelation (SPEC §6; the paper's "Greedy Decorrelation").
+"""Greedy decorrelation (docs/protocol.md, Greedy decorrelation; the paper's "Greedy Decorrelation").
 
 score(S) = α·mean|corr(X_S, Y_S)| + β·mean(max(R², 0)) for the prior features X and fitted
 accelerations Y of a window subset S, with R² the ridge fit of :func:`predictability`. Starting from

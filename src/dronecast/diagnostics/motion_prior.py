@@ -1,5 +1,5 @@
-"""Motion-prior diagnostics (SPEC §6): how much of a window's acceleration its anchor position and
-velocity predict, vectorized over windows.
+"""Motion-prior diagnostics (docs/protocol.md, Motion-prior diagnostics): how much of a window's
+acceleration its anchor position and velocity predict, vectorized over windows.
 
 Per window, c(t) ≈ c0 + v0 (t − t0) + ½ a (t − t0)² is fitted by least squares to the box centres
 (px) of history and future; the prior features are [c0x/W − 0.5, c0y/H − 0.5, v0x, v0y,

@@ -1,7 +1,7 @@
-"""Scoring forecasts under one protocol (SPEC §3–4), the one place a results number is computed:
-a method set (:func:`baseline_forecasters`, trained rows' forecasts, :class:`WindowsMethod`), its
-uncertainty calibrated on train-eval when test is scored (:func:`calibration_part`,
-:func:`calibrate_forecasters`), the metrics of :mod:`dronecast.metrics` on the same windows
+"""Scoring forecasts under one protocol (docs/protocol.md: Metrics, Kalman filters), the one place a
+results number is computed: a method set (:func:`baseline_forecasters`, trained rows' forecasts,
+:class:`WindowsMethod`), its uncertainty calibrated on train-eval when test is scored
+(:func:`calibration_part`, :func:`calibrate_forecasters`), the metrics of :mod:`dronecast.metrics` on the same windows
 (:func:`evaluate`) and the results JSON (:func:`score`).
 
 Forecasts are computed once for the longest horizon and cut for shorter ones, so every horizon is

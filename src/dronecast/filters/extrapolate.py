@@ -1,5 +1,6 @@
-"""The last-four linear extrapolator (SPEC §4): per channel, a least-squares line through the
-last four history boxes, propagated from the last box: b̂(t_k) = b(t0) + v̂ (t_k − t0)."""
+"""The last-four linear extrapolator (docs/protocol.md, Last-four extrapolator): per channel, a
+least-squares line through the last four history boxes, propagated from the last box:
+b̂(t_k) = b(t0) + v̂ (t_k − t0)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tuning the Kalman noise by backpropagation through the filter (SPEC §4).
+"""Tuning the Kalman noise by backpropagation through the filter (docs/protocol.md, Kalman filters).
 
 The log standard deviations are optimized with Adam on J = FDE_C + 0.25·ADE_C − 100·mIoU over the
 training windows (full batch, deterministic; the CV objective runs as a fused kernel). Windows are

@@ -3,8 +3,8 @@
 The streaming forecaster (:mod:`dronecast.deploy.online`) forecasts a handful of tracks per call, each with
 its own box times and history length. The batched torch path (:mod:`dronecast.filters.kalman`)
 pays for that with one gain computation per distinct Δt sequence; here every window runs the exact
-channel recursion of SPEC §4 on scalars (covariance, gain, Joseph-form update, clamp of positions to
-[0, 1]), then rolls the state and its covariance forward: the same numbers as
+channel recursion of docs/protocol.md (Kalman filters) on scalars (covariance, gain, Joseph-form
+update, clamp of positions to [0, 1]), then rolls the state and its covariance forward: the same numbers as
 :func:`~dronecast.filters.kalman.kalman_forecast` and
 :func:`~dronecast.filters.predictive.kalman_forecast_std`, in microseconds per window.
 """

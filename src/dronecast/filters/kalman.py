@@ -1,4 +1,5 @@
-"""Constant-velocity and constant-acceleration Kalman filters over the full box state (SPEC §4).
+"""Constant-velocity and constant-acceleration Kalman filters over the full box state
+(docs/protocol.md, Kalman filters).
 
 The state per window is x = [cx, cy, w, h, vx, vy, vw, vh] (CV) or with four accelerations more
 (CA), in normalized units and seconds. P0, Q and R are diagonal, so the filter is four

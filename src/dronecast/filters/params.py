@@ -1,4 +1,4 @@
-"""Kalman noise parameters (SPEC §4): names, presets, JSON files, log-space vectors."""
+"""Kalman noise parameters (docs/protocol.md, Kalman filters): names, presets, JSON files, log-space vectors."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ class KalmanParams:
         return 2 if self.model == "cv" else 3
 
     def values(self) -> dict[str, float]:
-        """The parameters by their SPEC names."""
+        """The parameters by their names (docs/protocol.md, Kalman filters)."""
         return {name: getattr(self, name) for name in self.names}
 
     def log_std(self, dtype: torch.dtype | None = None) -> torch.Tensor:
@@ -93,7 +93,7 @@ class KalmanParams:
         return KalmanParams(model=model, **fields)
 
 
-# Tuned on FRED's canonical train split by the paper's authors (SPEC §4).
+# Tuned on FRED's canonical train split by the paper's authors (docs/protocol.md, Kalman filters).
 FRED_PAPER_CV = KalmanParams(
     model="cv",
     initial_pos_std=9.6178901e-06,
@@ -110,7 +110,7 @@ FRED_PAPER_CV = KalmanParams(
 #   dronecast fit-kalman --data ROOT --model ca --init CV.json
 # (then with a --split train-all option, since removed: fits use the train part) where CV.json holds
 # only the "cv" set below (so the fit starts from it, with both acceleration stds at 0.05) and ROOT
-# the real annotations of FRED recordings 0 and 132 (shared/fred-sample) in its train list (fitted on
+# the real annotations of FRED recordings 0 and 132 (the real FRED sample the tests use) in its train list (fitted on
 # 132, early-stopped on 0). Two recordings are a small sample: refit on the full train split for
 # paper-scale work.
 FRED_SAMPLE_CA = KalmanParams(
@@ -164,7 +164,7 @@ class CentreKalmanParams:
 
 # The centre filters' set ("centre" plain, "rpm" modulated; none is published): the published CV
 # filter's centre noise, and the velocity measurement's spread that two such centres one label period
-# apart give (√2 · rp / τ). Fitting it (fit_centre_kalman) on the shared real pair (fit on 132,
+# apart give (√2 · rp / τ). Fitting it (fit_centre_kalman) on the two real sample recordings (fit on 132,
 # early-stopped on 0) did not improve it: validation J 163.306 → 163.306 (2026-12-14).
 CENTRE_START = CentreKalmanParams(
     initial_pos_std=FRED_PAPER_CV.initial_pos_std, initial_vel_std=FRED_PAPER_CV.initial_vel_std,

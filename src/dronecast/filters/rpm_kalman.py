@@ -1,4 +1,5 @@
-"""The RPM-modulated centre Kalman filter of Hari Prasanth et al. 2026, as issue 10 and SPEC §11 describe it.
+"""The RPM-modulated centre Kalman filter of Hari Prasanth et al. 2026, as issue 10 and
+docs/protocol.md (Peers) describe it.
 
 State per window: the box centre and its velocity, [cx, cy, vx, vy] (normalized units, seconds).
 The two axes are independent 2-state filters (diagonal noise), batched over windows:

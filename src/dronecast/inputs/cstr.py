@@ -1,4 +1,4 @@
-"""CSTR cutouts (SPEC §5; El Shair et al., IEEE Access 2023) around each window's final box.
+"""CSTR cutouts (docs/protocol.md, Event inputs; El Shair et al., IEEE Access 2023) around each window's final box.
 
 Over the trailing window [t0 − W, t0] (both ends included, never an event after t0), with
 t̃ = (t − (t0 − W)) / W: channel 0 is the mean t̃ of the negative events of each pixel, channel 1

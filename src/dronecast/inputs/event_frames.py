@@ -1,4 +1,4 @@
-"""Event-frame cutouts (SPEC §5): the FRED event frame at the anchor (the latest one whose events
+"""Event-frame cutouts (docs/protocol.md, Event inputs): the FRED event frame at the anchor (the latest one whose events
 all lie at or before t0, whichever end of its accumulation its name marks: see
 :func:`dronecast.datasets.fred.frames.frame_at`), as three channels [negative, either, positive] (binary),
 halved to 640×360 by 2×2 means and cut to 64×64 around the final history box, zero outside the frame."""

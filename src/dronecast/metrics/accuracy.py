@@ -1,6 +1,6 @@
-"""How close a box forecast is (SPEC §3–4): ADE/FDE of the box and of its centre, mIoU, per-step
-curves, and the paper's tuning objective J, in pixels of the sensor (FRED: 1280×720; an imported root:
-its own, carried by its windows' frame).
+"""How close a box forecast is (docs/protocol.md: Metrics, Tuning objective): ADE/FDE of the box and
+of its centre, mIoU, per-step curves, and the paper's tuning objective J, in pixels of the sensor
+(FRED: 1280×720; an imported root: its own, carried by its windows' frame).
 
 Metrics take normalized centre-size boxes [N,T,4] and return torch values, so the same code scores a
 forecast and is the differentiable objective the filters are fitted on and a trained row's checkpoint

@@ -20,8 +20,8 @@ METHOD_ROWS = {
 }
 
 
-# Published numbers of the other systems, each under its own protocol (SPEC §11): (system, inputs,
-# {horizon: (ADE/FDE_BB, ADE/FDE_C, mIoU)}, source); "—" where the paper gives none
+# Published numbers of the other systems, each under its own protocol (docs/protocol.md, Reported by the
+# paper): (system, inputs, {horizon: (ADE/FDE_BB, ADE/FDE_C, mIoU)}, source); "—" where the paper gives none
 QUOTED_ROWS = (
     ("Box Centers+RPM (Kalman)", "Box centers+RPM",
      {"0.4": ("—", "15.35/34.85", "—"), "0.8": ("—", "31.16/77.76", "—")}, "Hari Prasanth et al. 2026"),

@@ -1,4 +1,4 @@
-"""Residual Kalman forecasters (SPEC §5; the paper's "Residual Kalman Forecaster").
+"""Residual Kalman forecasters (docs/protocol.md, Residual model; the paper's "Residual Kalman Forecaster").
 
 From the final filtered state of the optimized CV Kalman filter, a learned head predicts a
 4-channel acceleration a_k at every forecast step and the state is rolled forward:

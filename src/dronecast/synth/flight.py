@@ -1,4 +1,4 @@
-"""Simulated multirotor flights seen by a pinhole camera (SPEC §8), batched over flights.
+"""Simulated multirotor flights seen by a pinhole camera (docs/protocol.md, Synthetic FRED), batched over flights.
 
 Camera frame: X right, Y down, Z forward (metres); the drone must stay in front of the camera.
 A pilot gives stick-like velocity commands that change abruptly at random times (flights toward
@@ -54,7 +54,8 @@ class PilotStyle:
     gust_std_m_s2: float
 
 
-STYLES = (  # calibrated against shared/fred-sample and the paper's full-FRED ratios: tools/calibrate_synth.py
+# calibrated against the real FRED sample (recordings 0, 132) and the paper's full-FRED ratios: tools/calibrate_synth.py
+STYLES = (
     PilotStyle("hover", 0.3, (0.61, 2.39), 4.19, 0.6, 0.2, 0.63),  # slow, mostly holding position (like recording 132)
     PilotStyle("aggressive", 0.3, (4.8, 12.05), 1.73, 0.1, 0.35, 1.25),  # fast, quick reversals (like recording 0)
     PilotStyle("mixed", 0.4, (1.82, 7.26), 2.59, 0.3, 0.25, 0.94),

@@ -1,4 +1,4 @@
-"""Events of simulated drones seen by an event camera (SPEC §8), generated per simulation step.
+"""Events of simulated drones seen by an event camera (docs/protocol.md, Synthetic FRED), generated per simulation step.
 
 Sources, all on one µs clock:
 - propellers: four rotor discs above the body (±0.15 m sideways and in depth). Each blade pass

@@ -2,8 +2,8 @@
 
 ``<recording>/rotor_rpm.txt`` (dronecast's own file, not part of FRED's layout), one line per
 label of ``coordinates.txt``: ``t_s: rpm_back_left, rpm_back_right, rpm_front_left, rpm_front_right,
-drone_id`` — the rotor speeds the event simulator used at that label's time (SPEC §8 flight,
-:func:`dronecast.synth.sensor.rotor_rpm`).
+drone_id`` — the rotor speeds the event simulator used at that label's time (docs/protocol.md,
+Synthetic FRED; :func:`dronecast.synth.sensor.rotor_rpm`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Writing a synthetic FRED root in FRED's own layout (Drive-release flavour, SPEC §8).
+"""Writing a synthetic FRED root in FRED's own layout (Drive-release flavour; docs/protocol.md, Synthetic FRED).
 
 Per recording: ``coordinates.txt`` (5 columns: time, corners, id), ``Event/events.raw`` (EVT3 on a
 sensor clock shifted by a non-zero ``ts_shift_us``) with ``events.raw.tmp_index``,

@@ -1,6 +1,6 @@
 """``coordinates.txt`` → boxes → track segments.
 
-Line format (SPEC §1): ``time: x1, y1, x2, y2[, id[, class]]`` with time in seconds and corners
+Line format (docs/protocol.md, Dataset): ``time: x1, y1, x2, y2[, id[, class]]`` with time in seconds and corners
 in pixels of the 1280×720 frame. Old files have 4 columns, some 5 (id as ``1.0``), the HF release
 6 (``1, DJI Mini 2``). Boxes touching or passing the frame border are valid and kept as they are
 (FRED's own files have them: recording 0 has x1 = −29 and x2 = 1287); a box that does not overlap the

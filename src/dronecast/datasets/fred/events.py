@@ -1,4 +1,4 @@
-"""FRED event files → one event structure on the label clock (SPEC §1).
+"""FRED event files → one event structure on the label clock (docs/protocol.md, Dataset).
 
 Three forms are read: ``Event/events.raw`` (EVT3; raw time − ``ts_shift_us`` of
 ``events.raw.tmp_index`` = label time), ``Event/output_events.npz`` (key ``data``, [N,4]; column

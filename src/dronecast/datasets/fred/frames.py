@@ -5,7 +5,7 @@ darker blue for OFF (negative) and white for ON, as Prophesee's dark palette dra
 
 The ``<t_us>`` in the names is meant to be the label clock; as public FRED readers do, a constant
 offset (the difference of the first frame time and the first label time) is kept when it makes
-more frame names match label times (SPEC §1). Whether a name marks the start or the end of its
+more frame names match label times (docs/protocol.md, Dataset). Whether a name marks the start or the end of its
 frame's 33 ms is not documented either; :func:`frame_at` picks frames that are safe under both.
 """
 
