@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import importlib
 
+from dronecast import version
+
 _SOURCES = {
     "dronecast.evaluation.protocol": ("baseline_forecasters", "evaluate"),
     "dronecast.metrics.accuracy": ("forecast_metrics", "metric_curves", "summarize"),
@@ -34,7 +36,7 @@ _SOURCES = {
 }
 _MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}
 __all__ = sorted(_MODULE_OF)
-__version__ = "0.1.0"  # the one copy: pyproject.toml reads it (dynamic version)
+__version__ = version.__version__  # dronecast/version.py holds the one copy
 
 
 def __getattr__(name: str):

@@ -9,12 +9,12 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from dronecast import __version__
 from dronecast.configs import DecorrelationConfig, FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
 from dronecast.errors import DronecastError
 from dronecast.filters.params import DEFAULT_PRESET, PRESETS, load_kalman_params
+from dronecast.version import __version__
 from dronecast.windows import SplitConfig
 
 # the trainable rows (dronecast.residual.model; named here so that --help needs no torch)
