@@ -161,3 +161,23 @@ def test_analyze_refuses_a_missing_subset_folder(real_root, tmp_path):
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "nosuch/train/decorrelated.json" in out.stderr and "dronecast decorrelate" in out.stderr
     assert not (tmp_path / "a").exists()
+
+
+def test_a_bad_horizon_is_refused_in_seconds_before_torch_loads(real_root):
+    """1.0 s is past the windows' 0.8 s of future, 0.41 s no multiple of the label period: both
+    refused by baselines, fit-kalman and train before torch or numba is imported."""
+    code = (
+        "import sys\n"
+        "from dronecast.cli import main\n"
+        f"root = {str(real_root)!r}\n"
+        "codes = [main(['baselines', '--data', root, '--horizons', '0.4', '1.0']),\n"
+        "         main(['fit-kalman', '--data', root, '--horizon', '1.0', '--out', '/nonexistent/k.json']),\n"
+        "         main(['train', '--data', root, '--model', 'mlp', '--horizon', '0.41', '--out', '/nonexistent/r'])]\n"
+        "print(codes, sorted(m for m in ('torch', 'numba') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip().splitlines()[-1] == "[2, 2, 2] []", out.stderr
+    errors = out.stderr.strip().splitlines()
+    assert errors[0] == errors[1] == ("dronecast: error: a horizon of 1 s is longer than the windows' 0.8 s of "
+                                      "future boxes: give horizons up to that (e.g. 0.4 or 0.8)")
+    assert errors[2].startswith("dronecast: error: horizon 0.41 s is not a positive multiple of the label period")

@@ -198,13 +198,21 @@ def _add_baselines_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_baselines)
 
 
+def _horizon_steps(data: Path, horizon_s: float) -> int:
+    """Future boxes in a horizon at ``data``'s label rate, checked before anything heavy loads: a
+    multiple of the label period, and no longer than the windows' future (the longest of HORIZONS_S)."""
+    if horizon_s > max(HORIZONS_S) + 1e-9:
+        raise DronecastError(f"a horizon of {horizon_s:g} s is longer than the windows' {max(HORIZONS_S):g} s of "
+                             f"future boxes: give horizons up to that (e.g. {' or '.join(map(str, HORIZONS_S))})")
+    return Root.open(data).frame.horizon_steps(horizon_s)
+
+
 def cmd_baselines(args: argparse.Namespace) -> None:
+    for h in args.horizons:  # horizons become steps at the root's label rate
+        _horizon_steps(args.data, h)
     from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, results_files, score
     from dronecast.outputs import check_output_files
 
-    frame = Root.open(args.data).frame  # horizons become steps at the root's label rate
-    for h in args.horizons:
-        frame.horizon_steps(h)
     inputs = _file_inputs(args.kalman_params)
     if args.json:  # refused now, not after the scoring (the calibration is written for the test part only)
         check_output_files(results_files(args.json)[:3 if calibration_part(args.split) else 2], "baselines",
@@ -259,10 +267,10 @@ def _add_fit_kalman_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
+    config = FitConfig(horizon_steps=_horizon_steps(args.data, args.horizon), max_steps=args.steps,
+                       learning_rate=args.lr, seed=args.seed)
     from dronecast.pipeline.stages import fit_filters
 
-    config = FitConfig(horizon_steps=Root.open(args.data).frame.horizon_steps(args.horizon), max_steps=args.steps,
-                       learning_rate=args.lr, seed=args.seed)
     windows, report = _windows(args, "train")
     meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
     results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta, root=args.data,
@@ -459,6 +467,8 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
+    if args.data is not None:
+        _horizon_steps(args.data, args.horizon)
     from dronecast.pipeline.stages import train_row
 
     source = _train_source(args)
