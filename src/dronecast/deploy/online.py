@@ -7,16 +7,21 @@
 >>> [round(v) for v in p.boxes_xyxy_px[0]], bool(p.std_px[0, 0] > 0)
 ([671, 350, 711, 380], True)
 
-Rules, per track (``track_id``: any hashable), on one stream clock (seconds; events and frames in µs
-on it):
+A tracker's whole frame goes in one call, ``update_frame(t_s, ids, boxes_xyxy_px)``, the same as
+``update`` per row in order; ``remove(track_id)`` forgets a track, ``reset()`` everything.
 
-- every input is checked before it changes anything. A box is 4 finite numbers with x1 <= x2 and
-  y1 <= y2 that overlap the frame (zero size is allowed: FRED has a point box); events are four
-  equal-length integer arrays inside the sensor (0 <= x < width, 0 <= y < height), polarity 0/1,
-  times in int64 µs that do not decrease and do not precede the stored ones; a frame is [2,H,W]
-  finite masks in [0, 1] of the sensor's size, later than the previous frame; horizons are finite,
-  positive and non-decreasing, ``now_s`` finite. A bad input raises
-  :class:`~dronecast.errors.DronecastError` for that call and leaves the forecaster as it was;
+Rules, per track (``track_id``: any hashable), on one stream clock. Every time is in seconds except
+those of events and event frames, in int µs as event cameras count them: ``event_time_s(t_us)`` =
+``t_us / 1e6`` is the same instant in seconds.
+
+- every input is checked before it changes anything (a tracker's frame: all its rows first). A box
+  is 4 finite numbers with x1 <= x2 and y1 <= y2 that overlap the frame (zero size is allowed: FRED
+  has a point box); a frame's track ids are distinct; events are four equal-length integer arrays
+  inside the sensor (0 <= x < width, 0 <= y < height), polarity 0/1, times in int64 µs that do not
+  decrease and do not precede the stored ones; an event frame is [2,H,W] finite masks in [0, 1] of
+  the sensor's size, later than the previous one; horizons are finite, positive and non-decreasing,
+  ``now_s`` finite. A bad input raises :class:`~dronecast.errors.DronecastError` for that call (naming
+  a frame's bad row) and leaves the forecaster as it was;
 - the stream clock is the newest time seen (boxes, events, frames). The first input sets it; after
   that an input more than ``StreamConfig.max_jump_s`` (60 s) from it, ahead or behind, is an error:
   it is on another clock (µs given as s, another epoch), and taking it would drop every live track
@@ -72,6 +77,9 @@ from dronecast.metrics.uncertainty import Calibration, load_calibration
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
 _INT64 = np.iinfo(np.int64)
 _MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
+# update_frame checks and normalizes a frame of this many boxes or more as arrays; fewer, one by one, as
+# update does (numpy's cost per call, some 20 to 40 µs a frame on a 2-core machine, exceeds theirs)
+ROWS_CHECKED_AS_ARRAYS = 16
 
 
 @dataclass(frozen=True)
@@ -145,6 +153,43 @@ def _integers(name: str, values, low: int, high: int, kinds: str = "iu") -> np.n
     return a
 
 
+def event_time_s(t_us):
+    """An event or event-frame time (int µs, or an array of them) in seconds on the same stream clock:
+    ``t_us / 1e6``. Events and frames keep the µs that event cameras and
+    :class:`~dronecast.datasets.fred.events.Events` count; every other time of a Forecaster is seconds."""
+    return t_us / 1e6
+
+
+def _normalized(x1, y1, x2, y2, width: int, height: int) -> tuple:
+    """Corners x1 y1 x2 y2 px (numbers, or [N] arrays) as (cx, cy, w, h) in units of the width x height frame."""
+    return (x1 + x2) / 2 / width, (y1 + y2) / 2 / height, (x2 - x1) / width, (y2 - y1) / height
+
+
+def _checked_frame_ids(ids) -> list:
+    """``ids`` as a list of distinct hashable track ids (an array's items as Python scalars)."""
+    if isinstance(ids, str | bytes) or (isinstance(ids, np.ndarray) and ids.ndim != 1):
+        raise DronecastError(f"ids is a 1-D sequence of track ids, got {type(ids).__name__} {ids!r}")
+    try:
+        ids = ids.tolist() if isinstance(ids, np.ndarray) else list(ids)
+    except TypeError:
+        raise DronecastError(f"ids is a sequence of track ids, got {type(ids).__name__} {ids!r}") from None
+    try:
+        if len(set(ids)) == len(ids):
+            return ids
+    except TypeError:  # unhashable: the rows say which
+        pass
+    first_row: dict[Hashable, int] = {}
+    for row, track_id in enumerate(ids):
+        try:
+            first = first_row.setdefault(track_id, row)
+        except TypeError:
+            raise DronecastError(f"row {row}: a track id must be hashable, got {type(track_id).__name__} "
+                                 f"{track_id!r}") from None
+        if first != row:
+            raise DronecastError(f"track id {track_id!r} appears twice in one frame, in rows {first} and {row}")
+    return ids
+
+
 def _check_hashable(track_id) -> None:
     try:
         hash(track_id)
@@ -178,12 +223,17 @@ class Forecaster:
         self.calibration = None if calibration is None else load_calibration(calibration, key)
         self.frame_size_px = (int(frame_size_px[0]), int(frame_size_px[1]))
         self.scale = np.array([*self.frame_size_px, *self.frame_size_px], dtype=np.float64)
+        self._start_stream()
+
+    def _start_stream(self) -> None:
+        """Everything a stream changes, as before its first input."""
         self.tracks: dict[Hashable, _Track] = {}
-        # (a last box time of the track, tie-break, id, track): one entry per live track, oldest first.
-        # An entry is refreshed only when it reaches the front, so updates never touch the heap.
+        # (a last box time of the track, tie-break, id, track): one entry per live track (and, until they
+        # reach the front, entries of removed tracks), oldest first. An entry is refreshed only when it
+        # reaches the front, so updates never touch the heap.
         self._by_last_box: list[tuple[float, int, Hashable, _Track]] = []
         self._tie_break = itertools.count()
-        self._recent_steps_s: deque[float] = deque(maxlen=config.rate_steps)  # of any track: a young track's too
+        self._recent_steps_s: deque[float] = deque(maxlen=self.config.rate_steps)  # any track's: a young track's too
         self.events = _Events()
         self.frames: list[tuple[int, np.ndarray]] = []  # (label time µs, [2,H,W] masks), newest last
         self.now_s = -np.inf
@@ -214,11 +264,46 @@ class Forecaster:
 
     # -- input: each method checks everything first, then changes state ------------------------
     def update(self, track_id: Hashable, t_s: float, box_xyxy_px: Sequence[float]) -> bool:
-        """Add a box (x1, y1, x2, y2 px) of a track at ``t_s``; False when it was dropped as late."""
+        """Add a box (x1, y1, x2, y2 px) of a track at ``t_s`` (s); False when it was dropped as late."""
         _check_hashable(track_id)
-        x1, y1, x2, y2 = self._checked_box(box_xyxy_px)
+        box = _normalized(*self._checked_box(box_xyxy_px), *self.frame_size_px)
         t_s = self._checked_time_s(t_s, "box time")
         self._advance(t_s)
+        return self._add_box(track_id, t_s, box)
+
+    def update_frame(self, t_s: float, ids: Sequence[Hashable] | np.ndarray, boxes_xyxy_px) -> np.ndarray:
+        """Add one frame of a tracker: the boxes ``boxes_xyxy_px`` [N,4] (x1 y1 x2 y2 px) of the tracks
+        ``ids`` [N] (distinct; an array's items are taken as Python scalars), all at ``t_s`` (s).
+
+        The same as ``update(ids[i], t_s, boxes_xyxy_px[i])`` for i = 0 .. N-1 in order, except that
+        every row is checked before any is taken: a bad row is an error naming it, and changes nothing.
+        An empty frame (N = 0) moves the stream clock too, so that tracks the tracker lost are dropped
+        on time. Returns [N] bool: False where a box was dropped as late."""
+        ids = _checked_frame_ids(ids)
+        normalized = self._checked_frame_boxes(ids, boxes_xyxy_px)
+        t_s = self._checked_time_s(t_s, "box time")
+        self._advance(t_s)
+        taken = np.empty(len(ids), dtype=bool)
+        for row, (track_id, box) in enumerate(zip(ids, normalized, strict=True)):  # each track's state, in order
+            taken[row] = self._add_box(track_id, t_s, box)
+        return taken
+
+    def remove(self, track_id: Hashable) -> bool:
+        """Forget a track (say, its tracker ended it): True if it was live; False, and nothing done, if it
+        is unknown (never seen, removed, or dropped after silence). Its steps stay in the stream's rate
+        estimate; a later box of the id starts a new track."""
+        _check_hashable(track_id)
+        return self.tracks.pop(track_id, None) is not None
+
+    def reset(self) -> None:
+        """Forget every track, buffered event and frame, the stream clock, the counts and the warnings
+        given: the forecaster is as new (its method, parameters, row and configuration stay), say for
+        the next video or a new clock."""
+        self._start_stream()
+
+    def _add_box(self, track_id: Hashable, t_s: float, box) -> bool:
+        """Take a checked box (normalized cx, cy, w, h) of a track at ``t_s``, the clock already there;
+        False when it is late."""
         track = self.tracks.get(track_id)
         if track is None:
             track = self._new_track(track_id, t_s)
@@ -234,8 +319,7 @@ class Forecaster:
         if 0 < step_s < math.inf:
             track.recent_steps_s.append(step_s)
             self._recent_steps_s.append(step_s)
-        width, height = self.frame_size_px
-        track.push(t_s, ((x1 + x2) / 2 / width, (y1 + y2) / 2 / height, (x2 - x1) / width, (y2 - y1) / height))
+        track.push(t_s, box)
         track.boxes_seen += 1
         self.stats["boxes"] += 1
         if track.count == 1:
@@ -243,8 +327,9 @@ class Forecaster:
         return True
 
     def add_events(self, x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray) -> None:
-        """Append events (pixel x, y, polarity 0/1, time µs on the stream clock, in time order);
-        those older than any cutout still needs are let go."""
+        """Append events: [E] pixel x, y, polarity 0/1 and time ``t_us`` (int µs on the stream clock, as
+        event cameras count; :func:`event_time_s` gives seconds), in time order. Those older than any
+        cutout still needs are let go."""
         from dronecast.inputs.cstr import CutoutConfig
 
         width, height = self.frame_size_px
@@ -265,8 +350,8 @@ class Forecaster:
         if len(ev.t_us) and t_us[0] < ev.t_us[-1]:
             raise DronecastError(f"events must follow the stored ones: the first is at {t_us[0]} µs, the newest "
                                  f"stored at {ev.t_us[-1]} µs")
-        self._checked_time_s(t_us[0] / 1e6, "first event time")
-        newest_s = self._checked_time_s(t_us[-1] / 1e6, "last event time")
+        self._checked_time_s(event_time_s(t_us[0]), "first event time")
+        newest_s = self._checked_time_s(event_time_s(t_us[-1]), "last event time")
         keep_from = t_us[-1] - CutoutConfig().window_us - round(self.config.drop_after_s * 1e6)
         start = int(np.searchsorted(ev.t_us, keep_from))
         self.events = _Events(*(np.concatenate([old[start:], new.astype(old.dtype)]) for old, new in
@@ -275,7 +360,8 @@ class Forecaster:
 
     def add_frame(self, t_us: int, frame: np.ndarray | str | Path) -> None:
         """Add a FRED event frame (a PNG path or its [2,H,W] negative/positive masks) whose label
-        time is ``t_us`` (µs: the end of its accumulation), for EF rows."""
+        time is ``t_us`` (int µs on the stream clock: the end of its accumulation; :func:`event_time_s`
+        gives seconds), for EF rows."""
         from dronecast.datasets.fred.frames import read_event_frame
 
         try:
@@ -286,7 +372,7 @@ class Forecaster:
             raise DronecastError(f"a frame's time must fit int64 µs, got {t_us}")
         if self.frames and t_us <= self.frames[-1][0]:
             raise DronecastError(f"frames must arrive in time order: {t_us} µs after {self.frames[-1][0]} µs")
-        t_s = self._checked_time_s(t_us / 1e6, "frame time")
+        t_s = self._checked_time_s(event_time_s(t_us), "frame time")
         width, height = self.frame_size_px
         # a copy of an array: the caller may reuse its buffer for the next frame
         masks = read_event_frame(frame, width, height) if isinstance(frame, str | Path) else np.array(frame)
@@ -316,6 +402,49 @@ class Forecaster:
             raise DronecastError(f"a box must overlap the {width}x{height} frame, got ({x1:g}, {y1:g}, {x2:g}, "
                                  f"{y2:g})")
         return x1, y1, x2, y2
+
+    def _checked_frame_boxes(self, ids: list, boxes_xyxy_px) -> np.ndarray | list:
+        """A frame's boxes ``boxes_xyxy_px`` [N,4] x1 y1 x2 y2 px, N = len(ids), as normalized (cx, cy, w, h)
+        rows, if every row is a box ``update`` takes; else an error naming the first row that is not."""
+        if len(ids) >= ROWS_CHECKED_AS_ARRAYS:
+            normalized = self._normalized_if_all_taken(len(ids), boxes_xyxy_px)
+            if normalized is not None:
+                return normalized
+        return self._checked_rows(ids, boxes_xyxy_px)  # and where some row is no box, the error names it
+
+    def _normalized_if_all_taken(self, n: int, boxes_xyxy_px) -> np.ndarray | None:
+        """[n,4] normalized boxes, if ``boxes_xyxy_px`` is n boxes that ``_checked_box`` takes (its rules,
+        every row at once); else None."""
+        try:
+            boxes = np.asarray(boxes_xyxy_px, dtype=np.float64)
+        except (TypeError, ValueError):  # ragged, or not numbers
+            return None
+        if boxes.shape != (n, 4):
+            return None
+        lo, hi = boxes[:, :2], boxes[:, 2:]
+        if not (((lo <= hi) & (hi > 0) & (lo < self.scale[:2])).all() and np.isfinite(boxes).all()):  # NaN fails
+            return None
+        with np.errstate(over="ignore"):  # a box 1e308 px wide is inf wide, as with Python's floats
+            return np.concatenate([(lo + hi) / 2, hi - lo], axis=1) / self.scale  # _normalized's numbers
+
+    def _checked_rows(self, ids: list, boxes_xyxy_px) -> list:
+        """The frame's boxes as normalized rows, checked one by one as ``update`` checks a box."""
+        as_array = isinstance(boxes_xyxy_px, np.ndarray) and boxes_xyxy_px.ndim > 0
+        try:
+            rows = boxes_xyxy_px.tolist() if as_array else list(boxes_xyxy_px)
+        except TypeError:  # not a sequence
+            rows = None
+        if rows is None or len(rows) != len(ids):
+            got = f"{len(rows)} rows" if rows is not None else f"{type(boxes_xyxy_px).__name__} {boxes_xyxy_px!r}"
+            raise DronecastError(f"boxes_xyxy_px must be [N,4] x1 y1 x2 y2 px, a row for each of the {len(ids)} "
+                                 f"ids; got {got}")
+        normalized = []
+        for row, box in enumerate(rows):
+            try:
+                normalized.append(_normalized(*self._checked_box(box), *self.frame_size_px))
+            except DronecastError as error:
+                raise DronecastError(f"row {row} (track {ids[row]!r}): {error}") from None
+        return normalized
 
     def _checked_time_s(self, t_s, what: str) -> float:
         """``t_s`` as a float, if finite and within ``max_jump_s`` of the stream clock (once it is set)."""
@@ -353,7 +482,9 @@ class Forecaster:
         heap, drop_after_s = self._by_last_box, self.config.drop_after_s
         while heap and t_s - heap[0][0] > drop_after_s:
             _, _, track_id, track = heap[0]
-            if t_s - track.last_t_s > drop_after_s:
+            if self.tracks.get(track_id) is not track:  # removed (and perhaps started anew) since
+                heapq.heappop(heap)
+            elif t_s - track.last_t_s > drop_after_s:
                 heapq.heappop(heap)
                 del self.tracks[track_id]
                 self.stats["dropped"] += 1
@@ -368,7 +499,7 @@ class Forecaster:
         warnings.warn(f"track {track_id!r}: {track.segment_starts} of its {track.boxes_seen} boxes started a new "
                       f"segment (a step over {self._longest_joining_step_s(track):.3g} s is a gap for it), so "
                       f"its forecasts see few boxes; trackers slower than {1 / self.config.max_period_s:g} Hz or "
-                      "with irregular steps need a larger StreamConfig.max_period_s or gap_factor", stacklevel=3)
+                      "with irregular steps need a larger StreamConfig.max_period_s or gap_factor", stacklevel=4)
 
     def _warn_if_most_late(self) -> None:
         late, seen = self.stats["late"], self.stats["late"] + self.stats["boxes"]
@@ -376,7 +507,7 @@ class Forecaster:
             return
         self._warned.add("late")
         warnings.warn(f"{late} of {seen} boxes were older than their track's last and were dropped as late: are "
-                      "the boxes in time order, on one clock?", stacklevel=3)
+                      "the boxes in time order, on one clock?", stacklevel=4)
 
     # -- output --------------------------------------------------------------------------------
     def predict(self, track_id: Hashable, horizons_s: Sequence[float], now_s: float | None = None) -> Prediction:
