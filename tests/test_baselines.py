@@ -70,6 +70,12 @@ def test_cli_json(real_root, reference_results, tmp_path, capsys):
             assert set(metrics) == point | spread
             if method != "centre_kalman":  # the reference implements the box filters (tests/test_rpm_kalman.py: the centre one)
                 assert {k: metrics[k] for k in point} == pytest.approx(reference_results[label][method], rel=1e-9)
+    # a reliability diagram beside the JSON for each method with a spread (here: uncalibrated ones)
+    from PIL import Image
+
+    drawn = {p.name for p in (tmp_path / "res").glob("baselines_reliability_*.png")}
+    assert drawn == {f"baselines_reliability_{m}.png" for m in ("cv_kalman", "ca_kalman")}
+    assert all(Image.open(tmp_path / "res" / name).size[0] > 300 for name in drawn)
     curves = json.loads((tmp_path / "res" / "baselines_curves.json").read_text())
     assert len(curves["0.8"]["cv_kalman"]["center_px"]) == 24
     assert curves["0.8"]["cv_kalman"]["center_px"][-1] == pytest.approx(data["0.8"]["cv_kalman"]["fde_center_px"])

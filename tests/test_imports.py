@@ -166,6 +166,10 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(run), "--split", "train-eval", "--json", str(out)]) == 0
     got = json.loads(out.read_text())["0.4"]
+    # beside it, a reliability diagram for every method with a spread: the row's and the box filters'
+    drawn = sorted(p.name for p in tmp_path.glob("eval_reliability_*.png"))
+    assert drawn == sorted(f"eval_reliability_{m}.png" for m, r in got.items() if "reliability" in r)
+    assert "eval_reliability_linear.png" in drawn
     data = DataSource(anti_uav_root).load(TrainedRow.load(run).model.config, "train-eval", 0.4)
     mean, _ = predict_distribution(run, data)
     want = metrics_reference(mean.double().numpy(), data.windows.future_boxes, 640.0, 512.0)

@@ -224,7 +224,11 @@ def cmd_baselines(args: argparse.Namespace) -> None:
                              "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
     forecasters = baseline_forecasters(kalman, args.data if args.rpm else None, progress=True)
     held_out, note = _calibration_windows(args)
-    results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs)
+    from dronecast.report.figures import reliability_writers
+
+    calibrated_on = calibration_part(args.split) if held_out is not None else None
+    results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs,
+                    figures=lambda r, path: reliability_writers(r, path, args.split, calibrated_on))
     _print_results(results, args.json, windows.frame.sensor_px)
     if note:
         print(f"dronecast: {note}", file=sys.stderr)

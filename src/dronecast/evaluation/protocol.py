@@ -225,7 +225,8 @@ def results_files(json_out: Path) -> tuple[Path, Path, Path]:
 def score(forecasters: dict[str, ForecastFn | WindowsMethod | object], windows: Windows,
           horizons_s: tuple[float, ...], json_out: Path | None = None, held_out: Windows | None = None,
           command: str = "baselines", force: bool = False, inputs: tuple[Path, ...] = (),
-          notes: dict[str, dict] | None = None) -> dict[str, dict[str, dict]]:
+          notes: dict[str, dict] | None = None, figures: Callable[[dict, Path], dict] | None = None
+          ) -> dict[str, dict[str, dict]]:
     """Metrics of every forecaster (a function, its forecasts [N,T,4] or (forecasts, std)) on the same
     windows, per horizon and method. With ``held_out`` windows (train-eval), each function's
     uncertainty is calibrated on them first (:func:`calibrate_forecasters`).
@@ -233,8 +234,9 @@ def score(forecasters: dict[str, ForecastFn | WindowsMethod | object], windows: 
     (``<stem>_curves.json``) and the calibrations too (``<stem>_calibration.json``), as one set of
     ``command``'s output files (:func:`dronecast.outputs.write_output_files`: a stale calibration of
     an earlier set goes; files it did not write, and ``inputs``, are replaced only with ``force``).
-    ``notes``: ``{method: {key: value}}`` written beside that method's metrics. Returns the metrics
-    without the curves."""
+    ``notes``: ``{method: {key: value}}`` written beside that method's metrics. ``figures(results,
+    json_out)``: more files of the set (path → writer), drawn from the metrics (e.g. reliability
+    diagrams, by the report layer). Returns the metrics without the curves."""
     calibrations = {}
     if held_out is not None:
         steps = max(windows.frame.horizon_steps(h) for h in horizons_s)
@@ -250,6 +252,7 @@ def score(forecasters: dict[str, ForecastFn | WindowsMethod | object], windows: 
         if calibrations:
             used = {"recordings": sorted({int(r) for r in held_out.recording})}
             files[calibration_path] = json_file({name: c.as_dict() | used for name, c in calibrations.items()})
+        files |= figures(results, metrics_path) if figures else {}
         files[metrics_path] = json_file(results)  # last: the set's name is in place once the rest is
         write_output_files(files, command, force, inputs)
     return results

@@ -52,7 +52,7 @@ from dronecast.outputs import (
     write_output_files,
     write_text,
 )
-from dronecast.report.figures import acceleration_fields, realism_figure
+from dronecast.report.figures import acceleration_fields, realism_figure, reliability_writers
 from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split, predict
 from dronecast.residual.model import ResidualConfig
@@ -231,8 +231,10 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
         outside = model.outside_training_range(torch.from_numpy(w.history_boxes).float(),
                                                torch.from_numpy(w.history_t_s).float())
         notes[model.config.name] = {"outside_training_range": float(outside.float().mean())}
-    return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs,
-                 notes)[f"{horizon:g}"]
+    calibrated_on = calibration_part(part) if held_out is not None else None
+    own = {model.config.name: "the run's train-eval"} if data_root is None else {}
+    return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs, notes,
+                 lambda r, path: reliability_writers(r, path, part, calibrated_on, own))[f"{horizon:g}"]
 
 
 def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),

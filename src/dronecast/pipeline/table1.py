@@ -13,9 +13,8 @@ from pathlib import Path
 
 from dronecast.outputs import output_folder, write_json, write_text
 from dronecast.pipeline.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
-from dronecast.report.figures import reliability_diagram
+from dronecast.report.figures import reliability_diagram, reliability_methods, reliability_title
 from dronecast.report.tables import (
-    METHOD_ROWS,
     checkpoints_markdown,
     quoted_markdown,
     table1_latex,
@@ -87,11 +86,9 @@ def write_table1(out: Path, results: dict) -> dict[str, Path]:
 
 def reliability_diagrams(folder: Path, results: dict) -> dict[str, Path]:
     """One reliability diagram per method that has an uncertainty: ``folder/reliability_<method>.png``."""
-    methods = [m for m in next(iter(results.values())) if all("reliability" in r.get(m, {}) for r in results.values())]
     return {m: reliability_diagram(folder / f"reliability_{m}.png",
-                                   {h: r[m]["reliability"] for h, r in results.items()},
-                                   f"{' '.join(METHOD_ROWS.get(m, (m, ''))).strip()}\ncalibrated on train-eval, "
-                                   "scored on test") for m in methods}
+                                   {h: r[m]["reliability"] for h, r in results.items()}, reliability_title(m))
+            for m in reliability_methods(results)}
 
 
 def diagrams_markdown(diagrams: dict[str, Path], out: Path) -> str:

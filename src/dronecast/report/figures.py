@@ -12,6 +12,7 @@ import numpy as np
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.outputs import replacing
+from dronecast.report.tables import METHOD_ROWS
 
 
 def binned_field(keys: np.ndarray, acc: np.ndarray, edges_x: np.ndarray, edges_y: np.ndarray):
@@ -232,6 +233,32 @@ def reliability_diagram(path: str | Path, by_horizon: dict[str, dict], title: st
     _save(fig, path)
     plt.close(fig)
     return path
+
+
+def reliability_title(method: str, part: str = "test", calibrated_on: str | None = "train-eval") -> str:
+    """A diagram's title: the method's Table 1 name, its inputs apart, and what it was scored on."""
+    label, inputs = METHOD_ROWS.get(method, (method, ""))
+    name = f"{label} (inputs: {inputs})" if inputs else label
+    how = f"calibrated on {calibrated_on}, scored on {part}" if calibrated_on else f"uncalibrated, scored on {part}"
+    return f"{name}\n{how}"
+
+
+def reliability_methods(results: dict[str, dict[str, dict]]) -> list[str]:
+    """The methods of ``{horizon: {method: metrics}}`` that have a reliability curve at every horizon."""
+    return [m for m in next(iter(results.values())) if all("reliability" in r.get(m, {}) for r in results.values())]
+
+
+def reliability_writers(results: dict[str, dict[str, dict]], json_out: Path, part: str = "test",
+                        calibrated_on: str | None = "train-eval", own: dict[str, str] | None = None
+                        ) -> dict[Path, object]:
+    """Writers (for :func:`dronecast.outputs.write_output_files`) of one reliability diagram per method
+    with an uncertainty, beside a results JSON: ``<stem>_reliability_<method>.png``. ``own``: methods
+    calibrated elsewhere (a trained run, on its own train-eval) and where."""
+    json_out, own = Path(json_out), own or {}
+    return {json_out.with_name(f"{json_out.stem}_reliability_{m}.png"):
+            (lambda path, m=m: reliability_diagram(path, {h: r[m]["reliability"] for h, r in results.items()},
+                                                   reliability_title(m, part, own.get(m, calibrated_on))))
+            for m in reliability_methods(results)}
 
 
 def _save(fig, path: Path, **kwargs) -> None:
