@@ -10,7 +10,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "dronecast"
 
 # bottom to top; a module's layer is its first component below dronecast
 LAYERS = (
-    ("constants", "errors", "outputs", "configs", "boxes", "version"),
+    ("constants", "errors", "outputs", "configs", "boxes", "version", "progress"),
     ("datasets",),
     ("windows", "subsets"),
     ("metrics",),

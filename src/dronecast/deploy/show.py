@@ -240,7 +240,7 @@ def write_video(path: Path, images: Iterator[Image.Image], fps: float = 1 / LABE
 def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: float, seconds: float,
          clock: str | int = "auto", title: str = "", progress: bool = True) -> int:
     """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif); returns the frame count."""
-    from tqdm import tqdm
+    from dronecast.progress import progress_bar
 
     labels = _Labels.read(folder)
     backdrop = _Backdrop(folder, np.sort(np.concatenate(list(labels.t_us.values()))), clock)
@@ -248,7 +248,7 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     for name, f in forecasters.items():
         colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")
     frames = stream_recording(folder, forecasters, start_s, start_s + seconds, clock)
-    bar = tqdm(frames, desc=f"rendering {out.name}", unit="frame", disable=not progress,
+    bar = progress_bar(frames, desc=f"rendering {out.name}", unit="frame", disable=not progress,
                total=round(seconds / LABEL_PERIOD_S))
     return write_video(out, (render(m, labels, backdrop, colours, title) for m in bar))
 

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from dronecast.configs import FitConfig
 from dronecast.errors import DronecastError
@@ -22,6 +21,7 @@ from dronecast.filters.kalman import filter_history, kalman_forecast
 from dronecast.filters.objective import cv_forecast_objective
 from dronecast.filters.params import KalmanParams
 from dronecast.metrics.accuracy import kalman_objective
+from dronecast.progress import progress_bar
 from dronecast.windows import Windows
 
 # Adam's first steps from a poor start can raise the validation J for a while before it falls (from
@@ -115,7 +115,7 @@ def minimize_objective(log_std: torch.Tensor, objective, fit, val, config: FitCo
     best = log_std.detach().clone()
     since_best = 0
     trace = []
-    bar = tqdm(range(config.max_steps), desc=desc, disable=not progress, leave=False)
+    bar = progress_bar(range(config.max_steps), desc=desc, disable=not progress, leave=False)
     step = 0
     for step in bar:
         optimizer.zero_grad()

@@ -28,7 +28,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file, fingerprint
@@ -38,6 +37,7 @@ from dronecast.errors import DronecastError
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
 from dronecast.outputs import output_folder, read_json, worker_pool, write_json
+from dronecast.progress import progress_bar
 from dronecast.windows import SplitConfig, Windows, split_windows
 
 FORMAT_VERSION = 2  # 2: the index file is one of the sources
@@ -261,7 +261,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
             manifest["windows"][str(rec)] = len(mine)
             continue
         jobs.append((folders[rec], mine, config, shard))
-    bar = tqdm(total=len(recordings), initial=len(recordings) - len(jobs), desc=f"prepare {config.part}",
+    bar = progress_bar(total=len(recordings), initial=len(recordings) - len(jobs), desc=f"prepare {config.part}",
                unit="rec", disable=not progress)
     workers = workers or min(os.cpu_count() or 1, 4)
     runner = worker_pool(workers) if workers > 1 and len(jobs) > 1 else None

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from tqdm import tqdm
 
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.datasets.fred.events import Events
 from dronecast.errors import DronecastError
+from dronecast.progress import progress_bar
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,7 @@ def window_rpm(folders: dict[int, Path], windows, config: RPMConfig = RPMConfig(
         jobs.append((rec, folders[rec], unique[:, 1], boxes, config, clock))
         places[rec] = (mine, inverse.reshape(-1))
     workers = workers or min(os.cpu_count() or 1, 4, max(len(jobs), 1))
-    bar = tqdm(total=len(jobs), desc="propeller RPM", unit="rec", disable=not progress)
+    bar = progress_bar(total=len(jobs), desc="propeller RPM", unit="rec", disable=not progress)
     pool = worker_pool(workers) if workers > 1 and len(jobs) > 1 else None
     try:
         for rec, rpm in (pool.map(_recording_job, jobs) if pool else map(_recording_job, jobs)):

@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from tqdm import tqdm
 
 from dronecast.configs import TrainConfig
 from dronecast.datasets.root import FRED_FRAME, Frame
@@ -36,6 +35,7 @@ from dronecast.errors import DronecastError
 from dronecast.filters.params import KalmanParams
 from dronecast.metrics.accuracy import objective_j, summarize
 from dronecast.outputs import json_file, output_folder, read_json, write_json, write_output_files
+from dronecast.progress import progress_bar
 from dronecast.residual.data import ForecastData, batches, predict
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.run import (
@@ -211,7 +211,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         model.train()
         t0, seen, total = time.perf_counter(), 0, 0.0
         steps = list(batches(len(train_data), config.batch_size, config.seed, epoch, rank, world))
-        bar = tqdm(steps, desc=f"{label} epoch {epoch + 1}/{config.epochs}", disable=not progress or rank != 0,
+        bar = progress_bar(steps, desc=f"{label} epoch {epoch + 1}/{config.epochs}", disable=not progress or rank != 0,
                    leave=False)
         for step, index in enumerate(bar):
             b = train_data.batch(index, device)

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from dronecast.configs import SensorConfig
 from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
@@ -29,6 +28,7 @@ from dronecast.datasets.fred.frames import write_event_frame
 from dronecast.datasets.root import SYNTHETIC_MARKER
 from dronecast.errors import DronecastError
 from dronecast.outputs import output_folder, worker_pool
+from dronecast.progress import progress_bar
 from dronecast.synth.flight import Camera, Flight, FlightConfig, flight_boxes, simulate_flights
 from dronecast.synth.sensor import recording_events, rotor_rpm
 from dronecast.synth.truth import ROTOR_RPM_FILE, rotor_rpm_line
@@ -204,7 +204,7 @@ def _write_root(root: Path, cfg: SynthConfig, workers: int | None, progress: boo
                      for r in range(cfg.recordings)]
     jobs = [(root / str(r), r, per_recording[r], cfg, seeds[r + 2]) for r in range(cfg.recordings)]
     workers = workers or min(os.cpu_count() or 1, cfg.recordings, 4)
-    bar = tqdm(total=len(jobs), desc="synthetic recordings", disable=not progress)
+    bar = progress_bar(total=len(jobs), desc="synthetic recordings", disable=not progress)
     if workers > 1 and cfg.events:
         with worker_pool(workers) as pool:
             for _ in pool.map(_write_job, jobs):
