@@ -59,3 +59,19 @@ def test_show_errors(root, tmp_path, capsys):
     assert main(["show", "--data", str(root), "--recording", rec, "--start", "100", "--out",
                  str(tmp_path / "v.gif")]) == 2
     assert "nothing to show" in capsys.readouterr().err
+
+
+def test_a_trained_rows_legend_name_gives_its_horizon_and_tells_runs_apart():
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from dronecast.cli import _row_label
+
+    def row(method, steps, period_s):
+        return SimpleNamespace(method=method, row=SimpleNamespace(horizon_steps=steps,
+                                                                  frame=SimpleNamespace(label_period_s=period_s)))
+
+    assert _row_label(row("mlp", 24, 1 / 30), Path("runs/mlp"), {}) == "mlp 0.8 s"
+    assert _row_label(row("mlp", 10, 0.04), Path("runs/short"), {}) == "mlp 0.4 s (short)"
+    taken = {"mlp 0.8 s": None}
+    assert _row_label(row("mlp", 24, 1 / 30), Path("seed1/mlp"), taken) == "mlp 0.8 s (seed1/mlp)"

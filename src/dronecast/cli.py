@@ -566,6 +566,15 @@ def cmd_export(args: argparse.Namespace) -> None:
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
 
+def _row_label(f, run: Path, taken: dict) -> str:
+    """A trained row's name in show's legend: the model and its horizon, and the run folder where that
+    tells it apart ("mlp 0.8 s", "mlp 0.4 s (runs/short)")."""
+    label = f"{f.method} {f.row.horizon_steps * f.row.frame.label_period_s:.1f} s"
+    if run.name != f.method or label in taken:
+        label += f" ({run.parent.name}/{run.name})" if label in taken else f" ({run.name})"
+    return label
+
+
 def _add_show_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast show`` and its options."""
     p = sub.add_parser("show", help="watch forecasts over a recording: a video (MP4/GIF), or a real-time replay",
@@ -606,7 +615,7 @@ def cmd_show(args: argparse.Namespace) -> None:
     forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params)}
     for run in map(resolve_run, args.run):
         f = Forecaster.from_run(run, device=args.device)
-        forecasters[f"{f.method} ({run.name})"] = f
+        forecasters[_row_label(f, run, forecasters)] = f
     folder, clock = folders[args.recording], _clock(args)
     if args.replay:
         print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock)))
