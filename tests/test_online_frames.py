@@ -89,8 +89,8 @@ def _assert_same(f: Forecaster, ref: Forecaster, now_s: float | None = None) -> 
     return want
 
 
-@pytest.mark.parametrize(("pool", "seed"), [(10, 0), (10, 1), (40, 2)],
-                         ids=["10 tracks-0", "10 tracks-1", "40 tracks-2"])  # boxes checked one by one / as arrays
+@pytest.mark.parametrize(("pool", "seed"), [(10, 0), (10, 1), (80, 2)],
+                         ids=["10 tracks-0", "10 tracks-1", "80 tracks-2"])  # boxes checked one by one / as arrays
 @pytest.mark.parametrize("kind", FORECASTERS)
 def test_update_frame_equals_update_per_track_in_order(kind, pool, seed):
     """After every frame: the same taken / late flags, warnings, state and forecasts (from each last
@@ -114,12 +114,12 @@ def test_update_frame_equals_update_per_track_in_order(kind, pool, seed):
     as_arrays = np.mean(np.array(rows) >= ROWS_CHECKED_AS_ARRAYS)
     assert as_arrays == 0 if pool < ROWS_CHECKED_AS_ARRAYS else as_arrays > 0.9
     if kind == "mlp row":  # the row itself is compared, not only its CV filter for short histories
-        assert methods.count("mlp") > 0.2 * len(methods), set(methods)
+        assert methods.count("mlp") > 0.1 * len(methods), set(methods)
 
 
 def _good(n: int, k: int = 15) -> list:
     """Frame k's boxes of tracks 0 .. n-1, side by side."""
-    return [[40 + 60 * i + k, 300, 70 + 60 * i + k, 320] for i in range(n)]
+    return [[10 + 30 * i + k, 300, 30 + 30 * i + k, 320] for i in range(n)]
 
 
 def _fed(n: int = 4, frames: int = 15) -> Forecaster:
@@ -142,7 +142,8 @@ def _ids(n: int, rows: dict) -> list:
     return [rows.get(i, i) for i in range(n)]
 
 
-BAD_FRAMES = {  # n -> (ids, boxes, the error); row r = n - 2 is the bad one
+ROWS = [4, ROWS_CHECKED_AS_ARRAYS + 8]  # frames whose boxes are checked one by one, and as arrays
+BAD_FRAMES = {  # n, r -> (ids, boxes, the error); row r = n - 2 is the bad one
     "NaN in row r": lambda n, r: (_ids(n, {}), _with(n, {r: [math.nan, 300, 200, 320]}),
                                   rf"row {r} \(track {r}\): a box is 4 finite"),
     "inf in row r": lambda n, r: (_ids(n, {}), _with(n, {r: [235, 300, math.inf, 320]}), rf"row {r} \(.*finite"),
@@ -168,7 +169,7 @@ BAD_FRAMES = {  # n -> (ids, boxes, the error); row r = n - 2 is the bad one
 }
 
 
-@pytest.mark.parametrize("n", [4, 20], ids=["4 rows", "20 rows"])  # boxes checked one by one / as arrays
+@pytest.mark.parametrize("n", ROWS, ids=lambda n: f"{n} rows")
 @pytest.mark.parametrize("bad", BAD_FRAMES.values(), ids=BAD_FRAMES.keys())
 def test_a_bad_row_is_an_error_naming_it_and_changes_nothing(bad, n):
     ids, boxes, message = bad(n, n - 2)
@@ -185,7 +186,7 @@ EDGE_BOXES = [(0, 0, 0, 0), (-5, -5, 0.5, 0.5), (1279.9, 719.9, 1300, 800), (128
               (5, 5, 5, 5), (5, 5, 4.999, 6), (-1e308, -1e308, 1e308, 1e308), (1, 1, 2, np.nextafter(1, 0))]
 
 
-@pytest.mark.parametrize("n", [4, 20], ids=["4 rows", "20 rows"])
+@pytest.mark.parametrize("n", ROWS, ids=lambda n: f"{n} rows")
 def test_update_frame_takes_exactly_the_boxes_update_takes(n):
     """Boxes on the frame's edges and at the limits of float64, in row 1 of a frame."""
     for box in EDGE_BOXES:

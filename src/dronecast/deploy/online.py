@@ -77,9 +77,9 @@ from dronecast.metrics.uncertainty import Calibration, load_calibration
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
 _INT64 = np.iinfo(np.int64)
 _MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
-# update_frame checks and normalizes a frame of this many boxes or more as arrays; fewer, one by one, as
-# update does (numpy's cost per call, some 20 to 40 µs a frame on a 2-core machine, exceeds theirs)
-ROWS_CHECKED_AS_ARRAYS = 16
+# update_frame checks and normalizes a frame of this many boxes or more as arrays, fewer one by one:
+# numpy's cost per call (some 20 to 40 µs a frame on a shared 2-core machine) is theirs at about 32 boxes
+ROWS_CHECKED_AS_ARRAYS = 32
 
 
 @dataclass(frozen=True)
@@ -266,10 +266,11 @@ class Forecaster:
     def update(self, track_id: Hashable, t_s: float, box_xyxy_px: Sequence[float]) -> bool:
         """Add a box (x1, y1, x2, y2 px) of a track at ``t_s`` (s); False when it was dropped as late."""
         _check_hashable(track_id)
-        box = _normalized(*self._checked_box(box_xyxy_px), *self.frame_size_px)
+        x1, y1, x2, y2 = self._checked_box(box_xyxy_px)
         t_s = self._checked_time_s(t_s, "box time")
         self._advance(t_s)
-        return self._add_box(track_id, t_s, box)
+        width, height = self.frame_size_px
+        return self._add_box(track_id, t_s, _normalized(x1, y1, x2, y2, width, height))
 
     def update_frame(self, t_s: float, ids: Sequence[Hashable] | np.ndarray, boxes_xyxy_px) -> np.ndarray:
         """Add one frame of a tracker: the boxes ``boxes_xyxy_px`` [N,4] (x1 y1 x2 y2 px) of the tracks
@@ -391,9 +392,13 @@ class Forecaster:
             box = np.asarray(box_xyxy_px, dtype=np.float64)
         except (TypeError, ValueError):
             box = None
-        values = box.tolist() if box is not None and box.shape == (4,) else None
+        return self._checked_corners(box.tolist() if box is not None and box.shape == (4,) else None, box_xyxy_px)
+
+    def _checked_corners(self, values: list[float] | None, given=None) -> tuple[float, float, float, float]:
+        """``values``, 4 floats x1 y1 x2 y2 px (None: ``given`` is not 4 numbers), if they are a box to take."""
         if values is None or not all(map(math.isfinite, values)):
-            raise DronecastError(f"a box is 4 finite numbers x1 y1 x2 y2 (px), got {box_xyxy_px!r}")
+            shown = values if given is None else given
+            raise DronecastError(f"a box is 4 finite numbers x1 y1 x2 y2 (px), got {shown!r}")
         x1, y1, x2, y2 = values
         if x2 < x1 or y2 < y1:
             raise DronecastError(f"a box has x1 <= x2 and y1 <= y2, got ({x1:g}, {y1:g}, {x2:g}, {y2:g})")
@@ -406,29 +411,25 @@ class Forecaster:
     def _checked_frame_boxes(self, ids: list, boxes_xyxy_px) -> np.ndarray | list:
         """A frame's boxes ``boxes_xyxy_px`` [N,4] x1 y1 x2 y2 px, N = len(ids), as normalized (cx, cy, w, h)
         rows, if every row is a box ``update`` takes; else an error naming the first row that is not."""
-        if len(ids) >= ROWS_CHECKED_AS_ARRAYS:
-            normalized = self._normalized_if_all_taken(len(ids), boxes_xyxy_px)
-            if normalized is not None:
-                return normalized
-        return self._checked_rows(ids, boxes_xyxy_px)  # and where some row is no box, the error names it
-
-    def _normalized_if_all_taken(self, n: int, boxes_xyxy_px) -> np.ndarray | None:
-        """[n,4] normalized boxes, if ``boxes_xyxy_px`` is n boxes that ``_checked_box`` takes (its rules,
-        every row at once); else None."""
         try:
             boxes = np.asarray(boxes_xyxy_px, dtype=np.float64)
         except (TypeError, ValueError):  # ragged, or not numbers
-            return None
-        if boxes.shape != (n, 4):
-            return None
-        lo, hi = boxes[:, :2], boxes[:, 2:]
-        if not (((lo <= hi) & (hi > 0) & (lo < self.scale[:2])).all() and np.isfinite(boxes).all()):  # NaN fails
-            return None
-        with np.errstate(over="ignore"):  # a box 1e308 px wide is inf wide, as with Python's floats
-            return np.concatenate([(lo + hi) / 2, hi - lo], axis=1) / self.scale  # _normalized's numbers
+            boxes = None
+        if boxes is None or boxes.shape != (len(ids), 4):  # the rows, one by one, say what is wrong
+            return self._checked_rows(ids, boxes_xyxy_px, self._checked_box)
+        if len(ids) >= ROWS_CHECKED_AS_ARRAYS and self._all_taken(boxes):
+            lo, hi = boxes[:, :2], boxes[:, 2:]
+            with np.errstate(over="ignore"):  # a box 1e308 px wide is inf wide, as with Python's floats
+                return np.concatenate([(lo + hi) / 2, hi - lo], axis=1) / self.scale  # _normalized's numbers
+        return self._checked_rows(ids, boxes.tolist(), self._checked_corners)
 
-    def _checked_rows(self, ids: list, boxes_xyxy_px) -> list:
-        """The frame's boxes as normalized rows, checked one by one as ``update`` checks a box."""
+    def _all_taken(self, boxes: np.ndarray) -> bool:
+        """Whether ``_checked_corners`` takes every row of [N,4] boxes: its rules on all rows at once."""
+        lo, hi = boxes[:, :2], boxes[:, 2:]
+        return bool(((lo <= hi) & (hi > 0) & (lo < self.scale[:2])).all() and np.isfinite(boxes).all())  # NaN fails
+
+    def _checked_rows(self, ids: list, boxes_xyxy_px, check_box) -> list:
+        """The frame's boxes as normalized rows, each checked by ``check_box``; an error names the row."""
         as_array = isinstance(boxes_xyxy_px, np.ndarray) and boxes_xyxy_px.ndim > 0
         try:
             rows = boxes_xyxy_px.tolist() if as_array else list(boxes_xyxy_px)
@@ -441,7 +442,7 @@ class Forecaster:
         normalized = []
         for row, box in enumerate(rows):
             try:
-                normalized.append(_normalized(*self._checked_box(box), *self.frame_size_px))
+                normalized.append(_normalized(*check_box(box), *self.frame_size_px))
             except DronecastError as error:
                 raise DronecastError(f"row {row} (track {ids[row]!r}): {error}") from None
         return normalized
