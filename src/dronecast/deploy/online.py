@@ -78,7 +78,7 @@ BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trai
 _INT64 = np.iinfo(np.int64)
 _MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
 # update_frame checks and normalizes a frame of this many boxes or more as arrays, fewer one by one:
-# numpy's cost per call (some 20 to 40 µs a frame on a shared 2-core machine) is theirs at about 32 boxes
+# numpy's cost per call (some 20 to 40 µs a frame on a shared 2-core machine) equals theirs at about 32 boxes
 ROWS_CHECKED_AS_ARRAYS = 32
 
 
@@ -161,7 +161,7 @@ def event_time_s(t_us):
 
 
 def _normalized(x1, y1, x2, y2, width: int, height: int) -> tuple:
-    """Corners x1 y1 x2 y2 px (numbers, or [N] arrays) as (cx, cy, w, h) in units of the width x height frame."""
+    """Corners x1 y1 x2 y2 px as (cx, cy, w, h) in units of the width x height frame."""
     return (x1 + x2) / 2 / width, (y1 + y2) / 2 / height, (x2 - x1) / width, (y2 - y1) / height
 
 
