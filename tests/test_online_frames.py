@@ -307,3 +307,17 @@ def test_readme_tracker_example_runs():
     forecasts = namespace["forecasts"]
     assert set(forecasts) == {7, 9} and forecasts[7].boxes_xyxy_px.shape == (2, 4)
     assert namespace["f"].tracks == {} and namespace["f"].now_s == -math.inf  # reset: as new
+
+
+def test_a_trained_rows_times_are_the_label_steps_it_forecast():
+    """Asked for 0.11 and 0.39 s after the last box, a row trained on the 30 Hz grid forecasts steps 3
+    and 12 (0.1 and 0.4 s on its 0.033333 s grid) and says so; a filter forecasts the times asked."""
+    boxes = [(600.0 + 2 * k, 300.0, 630.0 + 2 * k, 318.0) for k in range(13)]
+    row, cv = Forecaster.from_row(_mlp_row()), Forecaster("cv", FRED_PAPER_CV)
+    for f in (row, cv):
+        for k, box in enumerate(boxes):
+            f.update("a", k / 30, box)
+    last_s = 12 / 30
+    period_s = 0.033333  # FRED's label period, the grid the row was trained on
+    np.testing.assert_allclose(row.predict("a", [0.11, 0.39]).t_s, last_s + np.array([3, 12]) * period_s, atol=1e-12)
+    np.testing.assert_allclose(cv.predict("a", [0.11, 0.39]).t_s, last_s + np.array([0.11, 0.39]), atol=1e-12)

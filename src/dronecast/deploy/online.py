@@ -45,8 +45,9 @@ those of events and event frames, in int µs as event cameras count them: ``even
 - the box filters (cv, ca, last_four) forecast from one box on (last_four holds a lone box still); a
   trained row needs a full history and, until it has one, answers with its CV filter
   (``Prediction.method`` says which);
-- a trained row forecasts on the 30 Hz label grid after the last box: a requested time takes the
-  nearest step, 1 to the trained horizon's count. The filters forecast at any time.
+- a trained row forecasts on its label grid after the last box (FRED: 30 Hz): a requested time takes
+  the nearest step, 1 to the trained horizon's count, and ``Prediction.t_s`` is that step's time, not
+  the one asked. The filters forecast at any time.
 
 A CNN row reads the event stream (``add_events``, CSTR rows) or event frames (``add_frame``, EF
 rows); the cutout is taken at the anchor as ``dronecast prepare`` takes it.
@@ -104,7 +105,8 @@ class StreamConfig:
 
 @dataclass
 class Prediction:
-    """One track's forecast: times ``t_s`` [T] on the stream clock, boxes (x1, y1, x2, y2) [T,4]
+    """One track's forecast: times ``t_s`` [T] on the stream clock (those forecast: a trained row's
+    nearest label steps), boxes (x1, y1, x2, y2) [T,4]
     and the std of each corner coordinate [T,4] in px (None: no spread), by ``method``."""
 
     t_s: np.ndarray
@@ -557,6 +559,8 @@ class Forecaster:
         if full.any():
             rows = np.flatnonzero(full)
             mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows])
+            period_s = self.row.frame.label_period_s  # the row forecast the nearest label step: say which
+            times[rows] = last[rows, None] + np.rint(lead[rows] / period_s) * period_s
             abstained = getattr(self.row.model, "last_abstained", None)  # set by that forecast's rollout
             if abstained is not None:
                 outside[rows] = abstained.cpu().numpy()
