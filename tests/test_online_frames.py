@@ -321,3 +321,16 @@ def test_a_trained_rows_times_are_the_label_steps_it_forecast():
     period_s = 0.033333  # FRED's label period, the grid the row was trained on
     np.testing.assert_allclose(row.predict("a", [0.11, 0.39]).t_s, last_s + np.array([3, 12]) * period_s, atol=1e-12)
     np.testing.assert_allclose(cv.predict("a", [0.11, 0.39]).t_s, last_s + np.array([0.11, 0.39]), atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", list(FORECASTERS))
+def test_warm_up_leaves_a_new_forecaster(kind):
+    """After warm_up a forecaster gives what a fresh one gives on the same stream; once it has a box,
+    warm_up is refused (it would reset the stream)."""
+    warmed, fresh = FORECASTERS[kind](), FORECASTERS[kind]()
+    warmed.warm_up()
+    for f in (warmed, fresh):
+        _stream(f, 5.0, 20)
+    _assert_same(warmed, fresh)
+    with pytest.raises(DronecastError, match="for a new forecaster"):
+        warmed.warm_up()

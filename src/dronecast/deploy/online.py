@@ -304,6 +304,21 @@ class Forecaster:
         the next video or a new clock."""
         self._start_stream()
 
+    def warm_up(self) -> None:
+        """Load and compile what a first forecast needs (the filter kernels; a box-only row's network)
+        on a throwaway track, then reset: call it on a forecaster with no tracks yet, so that no
+        latency a caller measures includes that one-off cost. A CNN row's network is not run (it needs
+        events or frames); its filter path is."""
+        if self.tracks or self.now_s > -np.inf or len(self.events.t_us) or self.frames:
+            raise DronecastError("warm_up() is for a new forecaster (it resets it); call it before the first box")
+        width, height = self.frame_size_px
+        boxes = self.config.history_boxes if self.row is None or self.row.image is None else 2
+        box = (0.45 * width, 0.45 * height, 0.55 * width, 0.55 * height)
+        for k in range(boxes):
+            self.update("warm-up", k * 0.04, box)
+        self.predict("warm-up", [0.04])
+        self.reset()
+
     def _add_box(self, track_id: Hashable, t_s: float, box) -> bool:
         """Take a checked box (normalized cx, cy, w, h) of a track at ``t_s``, the clock already there;
         False when it is late."""

@@ -259,8 +259,10 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
     ``every_s`` of recording each method's latency (its updates and forecasts per label time, p50
     and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s (NaN beyond a trained row's
     horizon), each forecast step scored when its label arrives (the next labels of the same track
-    segment). Returns the final figures."""
+    segment). The forecasters are warmed up first (:meth:`Forecaster.warm_up`). Returns the final figures."""
     labels = _Labels.read(folder)
+    for f in forecasters.values():  # one-off loading and compiling stays out of the latency figures
+        f.warm_up()
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
     errors = {name: [[] for _ in range(forecast_steps(f))] for name, f in forecasters.items()}  # px, per step
     latency = {name: [] for name in forecasters}
