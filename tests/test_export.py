@@ -50,7 +50,8 @@ def test_onnx_and_torchscript_equal_pytorch(trained_run, tmp_path, capsys):
     hb, ht, ft = _grid_windows(40, 0, 12)
     assert main(["export", str(trained_run), "--out", str(tmp_path)]) == 0
     path = tmp_path / "mlp-0.4.onnx"
-    assert str(path) in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert str(path) in printed.out and "export: tracing mlp-0.4.onnx (torch.export" in printed.err
     described = json.loads(path.with_name(path.name + ".json").read_text())
     assert set(described["inputs"]) == {"history_boxes"} and set(described["outputs"]) == {"boxes", "std"}
     got = onnxruntime.InferenceSession(str(path)).run(["boxes", "std"], {"history_boxes": hb.numpy()})
