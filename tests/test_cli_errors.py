@@ -270,6 +270,7 @@ def test_a_folder_of_recordings_without_split_lists(sample, tmp_path, capsys):
     out = tmp_path / "b.json"
     assert main(["baselines", "--data", str(root), "--split-list", "none", "--split", "train-eval",
                  "--json", str(out)]) == 0
+    assert "Uncertainty, the methods' own spread, not calibrated:" in capsys.readouterr().out  # nothing to calibrate on
     from dronecast.datasets.fred.annotations import read_coordinates
     from dronecast.windows import annotation_windows
 

@@ -165,12 +165,13 @@ def _print_report(report) -> None:
         print(text, file=sys.stderr)
 
 
-def _print_results(results: dict, json_out: Path | None, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> None:
+def _print_results(results: dict, json_out: Path | None, sensor_px: tuple[int, int] = FRED_SENSOR_PX,
+                   calibrated_on: str | None = "train-eval") -> None:
     from dronecast.report.tables import table1_markdown, uncertainty_markdown
 
     print(table1_markdown(results, sensor_px))
     if any("nll_center" in m for by_method in results.values() for m in by_method.values()):
-        print(uncertainty_markdown(results))
+        print(uncertainty_markdown(results, calibrated_on))
     if json_out:
         print(f"results written to {json_out}")
 
@@ -229,7 +230,7 @@ def cmd_baselines(args: argparse.Namespace) -> None:
     calibrated_on = calibration_part(args.split) if held_out is not None else None
     results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs,
                     figures=lambda r, path: reliability_writers(r, path, args.split, calibrated_on))
-    _print_results(results, args.json, windows.frame.sensor_px)
+    _print_results(results, args.json, windows.frame.sensor_px, calibrated_on)
     if note:
         print(f"dronecast: {note}", file=sys.stderr)
     _print_report(report)

@@ -99,7 +99,7 @@ UNCERTAINTY_COLUMNS = (("nll_center", "NLL_C", "{:.2f}"), ("cover50_center", "50
                        ("radius90_center_px", "r90_C px", "{:.1f}"), ("crps_center_px", "CRPS_C px", "{:.2f}"))
 
 
-def uncertainty_markdown(results: dict[str, dict[str, dict]]) -> str:
+def uncertainty_markdown(results: dict[str, dict[str, dict]], calibrated_on: str | None = "train-eval") -> str:
     """Table 1's companion: per method and horizon, the NLL of the true centre, the share of true
     centres inside the 50 / 90 % regions and of corners inside their 90 % intervals, the 90 %
     region's radius and the CRPS (methods without a complete uncertainty are left out)."""
@@ -115,7 +115,8 @@ def uncertainty_markdown(results: dict[str, dict[str, dict]]) -> str:
         for h in horizons:
             cells += [fmt.format(results[h][method][key]) for key, _, fmt in UNCERTAINTY_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")
-    return ("\n".join(lines) + "\n\nUncertainty, calibrated on train-eval: NLL of the true centre (px², lower is "
+    how = f"calibrated on {calibrated_on}" if calibrated_on else "the methods' own spread, not calibrated"
+    return ("\n".join(lines) + f"\n\nUncertainty, {how}: NLL of the true centre (px², lower is "
             "better); coverage of the nominal 50 / 90 % centre regions and 90 % corner intervals (90 % is the "
             "target); r90: radius of a circle with the 90 % region's area; CRPS of cx and cy (px).\n")
 
