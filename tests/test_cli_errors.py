@@ -245,7 +245,7 @@ def test_show_a_run_trained_for_0_4_s(short_run, tmp_path, capsys):
                  "--seconds", "3", "--replay", "--speed", "0"]) == 0
     final = capsys.readouterr().out.strip().splitlines()[-1]
     cv, row = final.removeprefix("final: ").split("; ")
-    assert row.startswith("linear (linear-0.4): latency p50")
+    assert row.startswith("linear 0.4 s (linear-0.4): latency p50")
     assert " / – over 0.4 / 0.8 s" in row  # no 0.8 s ADE for a 0.4 s row
     assert float(row.split("ADE_C ")[1].split(" px")[0]) > 0
     assert int(row.rsplit("(", 1)[1].split()[0]) > 0 and int(cv.rsplit("(", 1)[1].split()[0]) > 0
