@@ -32,7 +32,7 @@ class Pretrained:
 CATALOGUE = {p.name: p for p in (
     Pretrained("anti-uav410-mlp-0.8", "ground-based thermal camera following a drone, 640×512 px at 25 Hz",
                "Anti-UAV410 (MIT): 160 train sequences; its val part chose the checkpoint and calibrated",
-               "0.8 s ADE_C 0.645× the CV filter on 40 held-out sequences (mIoU 0.443 vs 0.439); on real FRED "
+               "0.8 s ADE_C 0.607× the CV filter on 40 held-out sequences (mIoU 0.475 vs 0.439); on real FRED "
                "(another camera and rate) it abstains: 1.00× CV"),
 )}
 
