@@ -71,7 +71,7 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     for ``<row>-<horizon>.<ext>``), with ``<file>.json`` beside it saying what the inputs and
     outputs are: one set of ``export``'s output files (:func:`dronecast.outputs.write_output_files`;
     a file export did not write, a link or one of the run's own files is replaced only with
-    ``force``). ``progress``: say on stderr what runs (the ONNX export takes up to a minute on 2
+    ``force``). ``progress``: say on stderr when the ONNX export starts (it takes up to a minute on 2
     cores). Returns the model file."""
     from dronecast.residual.run import run_inputs
 
@@ -93,9 +93,9 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     check_output_files([path, described], "export", force, run_inputs(Path(run)))  # before the export's work
     example = (torch.full((2, HISTORY_BOXES, 4), 0.5),) + ((torch.zeros(2, 3, 64, 64),) if row.image else ())
     names = ["history_boxes"] + (["image"] if row.image else [])
-    if progress:
-        how = "torch.export, then the ONNX exporter: up to a minute" if fmt == "onnx" else "torch.jit.trace"
-        print(f"export: tracing {name} ({how})", file=sys.stderr, flush=True)
+    if progress and fmt == "onnx":  # the one slow step (torch.jit.trace takes a second)
+        print(f"export: tracing {path.name} (torch.export, then the ONNX exporter: up to a minute)", file=sys.stderr,
+              flush=True)
     with torch.no_grad():
         if fmt == "onnx":
             graph = _onnx_program(module, example, names)
