@@ -165,6 +165,7 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     # scored on train-eval in the root's pixels, the same numbers as a plain reading of its forecasts
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(run), "--split", "train-eval", "--json", str(out)]) == 0
+    assert "Uncertainty, the methods' own spread, not calibrated:" in capsys.readouterr().out  # train-eval itself
     got = json.loads(out.read_text())["0.4"]
     # beside it, a reliability diagram for every method with a spread: the row's and the box filters'
     drawn = sorted(p.name for p in tmp_path.glob("eval_reliability_*.png"))

@@ -334,3 +334,14 @@ def test_warm_up_leaves_a_new_forecaster(kind):
     _assert_same(warmed, fresh)
     with pytest.raises(DronecastError, match="for a new forecaster"):
         warmed.warm_up()
+
+
+def test_warm_up_at_a_slow_rows_rate():
+    """A row trained at 10 Hz warms up on its own grid (a 0.04 s step would be no label step of it)."""
+    from dataclasses import replace
+
+    from dronecast.datasets.root import Frame
+
+    f = Forecaster.from_row(replace(_mlp_row(), frame=Frame((1280, 720), 0.1)))
+    f.warm_up()
+    assert not f.tracks and f.now_s == -np.inf

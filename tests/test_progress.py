@@ -36,3 +36,10 @@ def test_a_command_logging_to_a_file_writes_no_carriage_returns(tmp_path):
     out = run_cli("synth", tmp_path / "root", "--recordings", "3", "--seconds", "2", "--annotations-only")
     assert out.returncode == 0, out.stderr
     assert "synthetic recordings" in out.stderr and "\r" not in out.stderr
+
+
+def test_a_log_keeps_the_final_state_of_a_transient_bar():
+    log = io.StringIO()
+    for _ in progress_bar(range(50), desc="fit", file=log, leave=False):
+        pass
+    assert "50/50" in log.getvalue().splitlines()[-1]

@@ -115,3 +115,16 @@ def test_progress_estimates_training_left_per_row():
     bar.trained("cnn-ef", "c1", 30.0)
     bar.trained("cnn-ef", "c1", None)  # a cached run again: counted once, no time
     assert bar._left_s() == 2.0 + 30.0 + 30.0  # l2 at linear's mean, c2 at cnn-ef's, m1 at the slowest
+
+
+def test_the_checkpoint_table_names_what_epoch_0_is():
+    from dronecast.report.tables import checkpoints_markdown
+
+    def kept(epoch, untrained):
+        return {"checkpoint": {"epoch": epoch, "epochs": 3, "train_eval_j": 1.0, "untrained": untrained}}
+
+    results = {"0.8": {"cv_kalman": {}, "mlp": kept(0, "cv"), "lstm": kept(0, "last box"), "linear": kept(2, "cv")}}
+    md = checkpoints_markdown(results)
+    assert "| MLP→Acc | 0 of 3 (= CV) |" in md and "| Lin. Regr.→Acc | 2 of 3 |" in md
+    assert "0 of 3 (holds the last box)" in md and "Tied with CV by construction: MLP→Acc at 800 ms" in md
+    assert "Holding the last box (no epoch lowered train-eval J): LSTM (FRED's) at 800 ms" in md

@@ -75,3 +75,7 @@ def test_a_trained_rows_legend_name_gives_its_horizon_and_tells_runs_apart():
     assert _row_label(row("mlp", 10, 0.04), Path("runs/short"), {}) == "mlp 0.4 s (short)"
     taken = {"mlp 0.8 s": None}
     assert _row_label(row("mlp", 24, 1 / 30), Path("seed1/mlp"), taken) == "mlp 0.8 s (seed1/mlp)"
+    taken = {"mlp 0.8 s (mlp-0.8)": None}  # two runs of one folder name: the parent tells them apart
+    assert _row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) == "mlp 0.8 s (b/mlp-0.8)"
+    taken["mlp 0.8 s (b/mlp-0.8)"] = None
+    assert _row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) not in taken

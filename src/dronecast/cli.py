@@ -532,9 +532,11 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
     desc = load_model(args.run)[1]
     horizon = run_horizon_s(desc)
-    results = score_run(args.run, args.split, args.subset, args.json, force=args.force, data_root=args.data)
+    results, calibrated_on = score_run(args.run, args.split, args.subset, args.json, force=args.force,
+                                       data_root=args.data)
     sensor = Root.open(args.data) if args.data else None
-    _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px)
+    _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px,
+                   calibrated_on)
     outside = next((m["outside_training_range"] for m in results.values() if "outside_training_range" in m), 0.0)
     if outside > 0:
         print(f"dronecast: on {outside:.1%} of these windows the inputs lie outside the row's training range: there "
@@ -571,9 +573,12 @@ def _row_label(f, run: Path, taken: dict) -> str:
     """A trained row's name in show's legend: the model and its horizon, and the run folder where that
     tells it apart ("mlp 0.8 s", "mlp 0.4 s (runs/short)")."""
     label = f"{f.method} {f.row.horizon_steps * f.row.frame.label_period_s:.1f} s"
-    if run.name != f.method or label in taken:
-        label += f" ({run.parent.name}/{run.name})" if label in taken else f" ({run.name})"
-    return label
+    candidates = [label if run.name == f.method else f"{label} ({run.name})",
+                  f"{label} ({run.parent.name}/{run.name})"]
+    for candidate in candidates:
+        if candidate not in taken:
+            return candidate
+    return f"{candidates[-1]} #{sum(k.startswith(candidates[-1]) for k in taken) + 1}"
 
 
 def _add_show_parser(sub: argparse._SubParsersAction) -> None:

@@ -1,6 +1,7 @@
 """Progress bars that suit where they are read: tqdm's redrawn line on a terminal; in a log file or a
 pipe (the stream is not a terminal), whole plain lines, at most one every :data:`LOG_INTERVAL_S`
-seconds and the last one when the bar ends, so that a redirected log stays readable."""
+seconds and the last one when the bar ends (also for bars a terminal clears), so that a redirected
+log stays readable."""
 
 from __future__ import annotations
 
@@ -49,4 +50,5 @@ def progress_bar(iterable=None, **kwargs) -> tqdm:
     if isatty is not None and isatty():
         return tqdm(iterable, file=stream, **kwargs)
     kwargs.setdefault("mininterval", LOG_INTERVAL_S)
+    kwargs["leave"] = True  # a log keeps every bar's final state (a terminal may clear transient ones)
     return _LogBar(iterable, file=_Lines(stream), ascii=True, ncols=100, dynamic_ncols=False, **kwargs)

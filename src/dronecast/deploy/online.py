@@ -313,11 +313,15 @@ class Forecaster:
             raise DronecastError("warm_up() is for a new forecaster (it resets it); call it before the first box")
         width, height = self.frame_size_px
         boxes = self.config.history_boxes if self.row is None or self.row.image is None else 2
+        # one label period of the row (any rate the stream accepts for a filter) between boxes and ahead
+        step_s = min(self.row.frame.label_period_s if self.row else 1 / 30, self.config.max_period_s)
         box = (0.45 * width, 0.45 * height, 0.55 * width, 0.55 * height)
-        for k in range(boxes):
-            self.update("warm-up", k * 0.04, box)
-        self.predict("warm-up", [0.04])
-        self.reset()
+        try:
+            for k in range(boxes):
+                self.update("warm-up", k * step_s, box)
+            self.predict("warm-up", [step_s])
+        finally:
+            self.reset()
 
     def _add_box(self, track_id: Hashable, t_s: float, box) -> bool:
         """Take a checked box (normalized cx, cy, w, h) of a track at ``t_s``, the clock already there;

@@ -164,7 +164,7 @@ def evaluate(
     longest = max(horizons.values())
     if longest > windows.future_steps:
         period_s = windows.frame.label_period_s
-        raise DronecastError(f"a horizon of {max(horizons_s):g} s is longer than the windows' "
+        raise DronecastError(f"a horizon of {longest * period_s:.3g} s is longer than the windows' "
                              f"{windows.future_steps * period_s:.3g} s of future boxes: give horizons up to that "
                              "(e.g. 0.4 or 0.8)")
     with torch.no_grad():  # methods that read more than boxes forecast all windows once

@@ -177,7 +177,7 @@ def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_
                       "train-eval", flush=True)
             fit_run_uncertainty(run, train, held, rank_device(device))
         if test_json is not None:
-            tested["results"] = score_run(run, json_out=test_json, command="train")
+            tested["results"] = score_run(run, json_out=test_json, command="train")[0]
 
     best = train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
                        progress=progress, force=force, then=finish)
@@ -191,9 +191,10 @@ def run_horizon_s(desc: dict) -> float:
 
 def score_run(run: Path, part: str = "test", subset: Path | None = None, json_out: Path | None = None,
               device: str = "cpu", command: str = "evaluate", force: bool = False,
-              data_root: Path | None = None) -> dict[str, dict]:
+              data_root: Path | None = None) -> tuple[dict[str, dict], str | None]:
     """A trained run's best checkpoint beside the baselines (with the run's filter parameters) on the
-    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon, written to
+    same windows of ``part``; returns ``{method: metrics}`` at the run's horizon and the part the
+    baselines' spread was calibrated on (None: their own spread), the metrics written to
     ``json_out`` (as :func:`score` does) as ``command``'s output. The run's uncertainty is its own
     calibrated one; on the test part the baselines' is calibrated on the run's train-eval windows,
     elsewhere it is the filters' raw spread.
@@ -233,8 +234,9 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
         notes[model.config.name] = {"outside_training_range": float(outside.float().mean())}
     calibrated_on = calibration_part(part) if held_out is not None else None
     own = {model.config.name: "the run's train-eval"} if data_root is None else {}
-    return score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs, notes,
-                 lambda r, path: reliability_writers(r, path, part, calibrated_on, own))[f"{horizon:g}"]
+    results = score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs, notes,
+                    lambda r, path: reliability_writers(r, path, part, calibrated_on, own))[f"{horizon:g}"]
+    return results, calibrated_on
 
 
 def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),

@@ -71,26 +71,32 @@ def table1_markdown(results: dict[str, dict[str, dict]],
 
 def checkpoints_markdown(results: dict[str, dict[str, dict]]) -> str:
     """Which epoch each learned row kept, per horizon (methods whose metrics carry a ``checkpoint``),
-    with the rows that kept epoch 0 named: those are the CV filter itself."""
+    with the rows that kept epoch 0 named: a residual row's is the CV filter itself, a sequence
+    model's holds the last box."""
     horizons = sorted(results, key=float)
     rows = [m for m in results[horizons[0]] if "checkpoint" in results[horizons[0]][m]]
     if not rows:
         return ""
     lines = ["| Method | " + " | ".join(f"{round(float(h) * 1000)} ms: epoch kept" for h in horizons) + " |",
              "|" + "---|" * (len(horizons) + 1)]
-    tied = []
+    tied, held = [], []
     for row in rows:
         cells = []
         for h in horizons:
             c = results[h][row]["checkpoint"]
-            cells.append(f"{c['epoch']} of {c['epochs']}" + (" (= CV)" if c["epoch"] == 0 else ""))
+            cv = c.get("untrained", "cv") == "cv"
+            cells.append(f"{c['epoch']} of {c['epochs']}" + ((" (= CV)" if cv else " (holds the last box)")
+                                                             if c["epoch"] == 0 else ""))
             if c["epoch"] == 0:
-                tied.append(f"{METHOD_ROWS.get(row, (row,))[0]} at {round(float(h) * 1000)} ms")
+                (tied if cv else held).append(f"{METHOD_ROWS.get(row, (row,))[0]} at {round(float(h) * 1000)} ms")
         lines.append(f"| {METHOD_ROWS.get(row, (row,))[0]} | " + " | ".join(cells) + " |")
-    note = ("Each run keeps the epoch with the lowest train-eval J; epoch 0 is the untrained head, whose residual "
-            "is zero, so its forecasts are the CV filter's own.")
+    note = ("Each run keeps the epoch with the lowest train-eval J; epoch 0 is the untrained model: a residual "
+            "row's residual is then zero, so its forecasts are the CV filter's own (FRED's sequence models hold "
+            "the last box).")
     if tied:
         note += f" Tied with CV by construction: {', '.join(tied)} (no epoch lowered train-eval J)."
+    if held:
+        note += f" Holding the last box (no epoch lowered train-eval J): {', '.join(held)}."
     return "\n".join(lines) + "\n\n" + note + "\n"
 
 

@@ -154,12 +154,15 @@ def run_finished(run_dir: str | Path) -> bool:
 
 
 def kept_checkpoint(run_dir: str | Path) -> dict:
-    """Which epoch a finished run kept: ``{"epoch": E, "epochs": N, "train_eval_j": J}``. Epoch 0 is
-    the untrained head, whose residual is zero: its forecasts are the CV filter's own."""
+    """Which epoch a finished run kept: ``{"epoch": E, "epochs": N, "train_eval_j": J, "untrained": U}``.
+    Epoch 0 is the untrained model: U = "cv" for a residual row (its residual is zero: the CV filter's
+    own forecasts), "last box" for FRED's sequence models (their heads start by holding the last box)."""
     finished = read_json(Path(run_dir) / FINISHED)
-    epochs = int(read_run_description(run_dir)["train"]["epochs"])
+    desc = read_run_description(run_dir)
+    untrained = "last box" if desc["model"]["variant"] in SEQUENCE_VARIANTS else "cv"
     try:
-        return {"epoch": int(finished["epoch"]), "epochs": epochs, "train_eval_j": float(finished["j"])}
+        return {"epoch": int(finished["epoch"]), "epochs": int(desc["train"]["epochs"]),
+                "train_eval_j": float(finished["j"]), "untrained": untrained}
     except (KeyError, TypeError, ValueError):
         raise DronecastError("no kept epoch and train-eval J in it: not written by this dronecast",
                              Path(run_dir) / FINISHED) from None
