@@ -5,10 +5,11 @@
 Trains ``linear`` and ``mlp`` on one recording (its first 80 % of anchors; the last 20 %, never
 trained on, select the checkpoint, the untrained filter being a candidate) and evaluates them with
 the CV/CA Kalman and last-four baselines on the other, in both directions (0 → 132, 132 → 0) and
-for both horizons. No event files are needed. Every row's uncertainty is calibrated on the held-out
-20 % of the training recording (the learned rows' scale heads are fitted on its first 80 %). Prints
-Markdown tables, their uncertainty companions, and summaries of the ratios to the CV filter and of
-the 90 % coverage and NLL.
+for both horizons, each also behind the outcome gate (``<row>_gated``: per track, the row only once
+it has been ahead of the CV filter there, as ``dronecast evaluate`` scores it). No event files are
+needed. Every row's uncertainty is calibrated on the held-out 20 % of the training recording (the
+learned rows' scale heads are fitted on its first 80 %). Prints Markdown tables, their uncertainty
+companions, and summaries of the ratios to the CV filter and of the 90 % coverage and NLL.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from dronecast.evaluation.protocol import baseline_forecasters, calibrate_foreca
 from dronecast.filters.params import PRESETS
 from dronecast.report.tables import table1_markdown, uncertainty_markdown
 from dronecast.residual.data import ForecastData
+from dronecast.residual.gate import gated_forecasts
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import predict_distribution
 from dronecast.residual.train import fit_run_uncertainty, train_model
@@ -56,6 +58,7 @@ def main() -> None:
                                        TrainConfig(epochs=args.epochs, horizon_steps=steps), progress=False)
                     fit_run_uncertainty(run, train, held)
                     predictions[row], epochs[row] = predict_distribution(run, test), best["epoch"]
+                    predictions[f"{row}_gated"] = gated_forecasts(predictions[row][0], test.windows, kalman["cv"])[0]
             baselines, _ = calibrate_forecasters(baseline_forecasters(kalman), held.windows, steps)
             results = evaluate({**baselines, **predictions}, test.windows, [horizon])
             print(f"train: recording {source} ({len(train)} + {len(held)} windows), test: recording {target}, "
@@ -63,15 +66,19 @@ def main() -> None:
             print(table1_markdown(results))
             print(uncertainty_markdown(results))
             by = results[f"{horizon:g}"]
-            spread.append((source, target, horizon, {m: (r["cover90_center"], r["nll_center"]) for m, r in by.items()}))
+            spread.append((source, target, horizon, {m: (r["cover90_center"], r["nll_center"])
+                                                     for m, r in by.items() if "cover90_center" in r}))
             cv = by["cv_kalman"]["ade_center_px"]
-            summary.append((source, target, horizon, cv, *(by[r]["ade_center_px"] / cv for r in ("linear", "mlp")),
+            rows = ("linear", "mlp", "linear_gated", "mlp_gated")
+            summary.append((source, target, horizon, cv, [by[r]["ade_center_px"] / cv for r in rows],
                             epochs["linear"], epochs["mlp"]))
-    print("| train → test | horizon | CV ADE_C (px) | linear / CV | mlp / CV | chosen epochs (linear, mlp) |")
-    print("|---|---|---|---|---|---|")
-    for source, target, horizon, cv, lin, mlp, e_lin, e_mlp in summary:
-        print(f"| {source} → {target} | {horizon:g} s | {cv:.2f} | {lin:.3f} | {mlp:.3f} | {e_lin}, {e_mlp} |")
-    methods = list(spread[0][3])
+    print("| train → test | horizon | CV ADE_C (px) | linear / CV | mlp / CV | linear gated / CV | mlp gated / CV "
+          "| chosen epochs (linear, mlp) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for source, target, horizon, cv, ratios, e_lin, e_mlp in summary:
+        print(f"| {source} → {target} | {horizon:g} s | {cv:.2f} | " + " | ".join(f"{r:.3f}" for r in ratios)
+              + f" | {e_lin}, {e_mlp} |")
+    methods = list(spread[0][3])  # the gated rows are points: no spread
     print("\n| train → test | horizon | " + " | ".join(f"{m} cover90 / NLL_C" for m in methods) + " |")
     print("|---|---|" + "---|" * len(methods))
     for source, target, horizon, by in spread:

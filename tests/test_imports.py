@@ -155,6 +155,7 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     import json
 
     from dronecast import Forecaster
+    from dronecast.deploy.online import StreamConfig
     from dronecast.pipeline.stages import DataSource
     from dronecast.residual.run import TrainedRow, predict_distribution
 
@@ -176,7 +177,7 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     want = metrics_reference(mean.double().numpy(), data.windows.future_boxes, 640.0, 512.0)
     assert got["linear"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-6)
     # online, on the run's own 25 Hz grid and 640×512 sensor
-    f = Forecaster.from_run(run)
+    f = Forecaster.from_run(run, StreamConfig(outcome_gate=False))  # the row itself, not the outcome gate
     hb = data.windows.history_boxes[0]
     for k in range(13):
         cx, cy, w, h = hb[k] * [640, 512, 640, 512]

@@ -24,6 +24,8 @@ SCALE = np.array([1280, 720, 1280, 720], dtype=np.float64)
 def test_docstring_example():
     assert doctest.testmod(dronecast.deploy.online).failed == 0
 
+UNGATED = StreamConfig(outcome_gate=False)  # the row's own forecasts, to compare with offline ones
+
 
 def _stream(f, ann, windows, horizons_of, events=None, frames=None):
     """Feed every box in time order (with ``events`` or ``frames`` (label times, paths), every event or
@@ -132,15 +134,20 @@ def _test_stream(root, forecaster, windows, horizon_steps, with_events=False, wi
     return got
 
 
-def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
+@pytest.fixture(scope="module")
+def mlp_run(event_root, tmp_path_factory):
+    return train_run(event_root, tmp_path_factory.mktemp("run") / "run", "mlp")
+
+
+def test_online_equals_offline_for_a_trained_run(event_root, mlp_run):
     from dronecast.residual.data import load_split
     from dronecast.residual.model import ResidualConfig
     from dronecast.residual.run import predict_distribution
 
-    run = train_run(event_root, tmp_path / "run", "mlp")
+    run = mlp_run
     test = load_split(ResidualConfig.from_name("mlp"), "test", 12, data=event_root)
     mean, std = predict_distribution(run, test)
-    got = _test_stream(event_root, lambda: Forecaster.from_run(run), test.windows, 12)
+    got = _test_stream(event_root, lambda: Forecaster.from_run(run, UNGATED), test.windows, 12)
     # the row, or (where a test window's inputs leave its training range) the CV forecast it gives offline too
     methods = [p.method for p in got.values()]
     assert len(got) == len(test) and set(methods) <= {"mlp", "cv (mlp: inputs outside its training range)"}
@@ -150,6 +157,31 @@ def test_online_equals_offline_for_a_trained_run(event_root, tmp_path):
                                atol=1e-3)  # px; float32 model, batches of different sizes
     corner = torch.sqrt(std[..., 0].double() ** 2 + std[..., 2].double() ** 2 / 4).numpy() * 1280
     np.testing.assert_allclose(np.stack([got[i].std_px[:, 0] for i in order]), corner, rtol=1e-4)
+
+
+def test_online_outcome_gate_equals_the_offline_one(event_root, mlp_run):
+    """By default a row is behind the outcome gate: streamed, each test window's forecast is the row's
+    where the batch gate of ``dronecast evaluate`` uses it and the CV filter's elsewhere, and says which."""
+    from dronecast.residual.data import load_split
+    from dronecast.residual.gate import gated_forecasts
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.run import TrainedRow, predict_distribution
+
+    run = mlp_run
+    test = load_split(ResidualConfig.from_name("mlp"), "test", 12, data=event_root)
+    mean, _ = predict_distribution(run, test)
+    boxes, use = gated_forecasts(mean.double(), test.windows, TrainedRow.load(run).kalman)
+    assert 0 < use.mean() < 1  # both decisions occur
+    got = _test_stream(event_root, lambda: Forecaster.from_run(run), test.windows, 12)
+    order = sorted(got)
+    methods = np.array([got[i].method for i in order])
+    gated, outside = "cv (mlp: not yet ahead of the filter on this track)", "cv (mlp: inputs outside its training range)"
+    assert set(methods) <= {"mlp", gated, outside}
+    # where the range guard abstains the row's forecast is the filter's either way; elsewhere the gate decides
+    said = methods != outside
+    np.testing.assert_array_equal((methods == "mlp")[said], use[order][said])
+    assert (methods == gated).sum() > 0
+    np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(boxes.numpy()[order]), atol=1e-3)
 
 
 @pytest.mark.parametrize("image", ["cstr", "ef"])
@@ -178,7 +210,7 @@ def test_online_cutouts_equal_the_prepared_ones(event_root, tmp_path, image):
     mean, _ = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], b["image"])
     blank, _ = row.forecast(b["history_boxes"], b["history_t_s"], b["future_t_s"], torch.zeros_like(b["image"]))
     assert float((mean - blank).abs().max()) * 1280 > 1.0  # the cutouts matter by more than a pixel
-    got = _test_stream(event_root, lambda: Forecaster.from_row(row), test.windows, 12, with_events=image == "cstr",
+    got = _test_stream(event_root, lambda: Forecaster.from_row(row, UNGATED), test.windows, 12, with_events=image == "cstr",
                        with_frames=image == "ef")
     order = sorted(got)
     assert order == list(range(len(test)))

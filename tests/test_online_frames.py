@@ -46,7 +46,8 @@ def one_torch_thread():
 FORECASTERS = {  # a fresh forecaster of each kind; silent tracks dropped after 0.3 s, so they come and go
     "cv": lambda: Forecaster("cv", config=StreamConfig(drop_after_s=0.3)),
     "last_four": lambda: Forecaster("last_four", config=StreamConfig(drop_after_s=0.3)),
-    "mlp row": lambda: Forecaster.from_row(_mlp_row(), StreamConfig(drop_after_s=0.3)),
+    "mlp row": lambda: Forecaster.from_row(_mlp_row(), StreamConfig(drop_after_s=0.3, outcome_gate=False)),
+    "gated mlp row": lambda: Forecaster.from_row(_mlp_row(), StreamConfig(drop_after_s=0.3)),  # the default
 }
 
 
@@ -70,7 +71,9 @@ def _random_frames(seed: int, pool: int, frames: int = 100):
 def _state(f: Forecaster) -> dict:
     """Everything a stream changes, as plain values."""
     tracks = {k: (tr.boxes.tolist(), tr.t_s.tolist(), list(tr.recent_steps_s), tr.count, tr.last_t_s,
-                  tr.boxes_seen, tr.segment_starts) for k, tr in f.tracks.items()}
+                  tr.boxes_seen, tr.segment_starts,
+                  None if tr.outcomes is None else (tr.outcomes.gain_px, tr.outcomes.counted))
+              for k, tr in f.tracks.items()}
     return {"now_s": f.now_s, "stats": dict(f.stats), "track order": list(f.tracks), "tracks": tracks,
             "stream steps": list(f._recent_steps_s), "warned": set(f._warned),
             "events": [getattr(f.events, n).tolist() for n in ("x", "y", "p", "t_us")],
@@ -107,7 +110,7 @@ def test_update_frame_equals_update_per_track_in_order(kind, pool, seed):
             assert [str(w.message) for w in caught[seen:]] == frame_warnings
             caught.clear()
             methods += [p.method for p in _assert_same(by_frame, by_row).values()]
-            if kind != "mlp row":  # a trained row forecasts up to 12 label periods after the last box
+            if not kind.endswith("mlp row"):  # a trained row forecasts up to 12 label periods after the last box
                 _assert_same(by_frame, by_row, now_s=by_row.now_s)
     stats = by_row.stats
     assert stats["late"] > 0 and stats["dropped"] > 0 and stats["segments"] > pool  # the stream has it all

@@ -170,8 +170,9 @@ def test_a_bad_event_or_frame_never_changes_a_later_cnn_forecast(image):
     """The CNN rows read the stored events (CSTR) or frames (EF): after each bad add_events /
     add_frame, their forecasts equal those of a forecaster that never saw it."""
     row = _cnn_row(image)
-    ref = _feed(Forecaster.from_row(row), range(15))
-    blank = Forecaster.from_row(row)
+    ungated = StreamConfig(outcome_gate=False)  # the row's own forecast on every track
+    ref = _feed(Forecaster.from_row(row, ungated), range(15))
+    blank = Forecaster.from_row(row, ungated)
     for k in range(15):  # the same boxes, with blank events and frames: the image must matter
         blank.add_frame(round(k * STEP_S * 1e6), np.zeros((2, HEIGHT_PX, WIDTH_PX), np.uint8))
         for i, track in enumerate(("a", "b")):
@@ -179,7 +180,7 @@ def test_a_bad_event_or_frame_never_changes_a_later_cnn_forecast(image):
     want = ref.predict_all(HORIZONS_S)
     assert {p.method for p in want.values()} == {f"cnn-{image}"}
     assert np.abs(want["a"].boxes_xyxy_px - blank.predict_all(HORIZONS_S)["a"].boxes_xyxy_px).max() > 1.0
-    f = _feed(Forecaster.from_row(row), range(15))
+    f = _feed(Forecaster.from_row(row, ungated), range(15))
     for name, bad in BAD_CALLS.items():
         if name.startswith(("event", "frame")):
             with pytest.raises(DronecastError):

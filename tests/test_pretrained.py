@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from dronecast.cli import main
-from dronecast.deploy.online import Forecaster
+from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.deploy.pretrained import CATALOGUE, pretrained_run, resolve_run
 from dronecast.errors import DronecastError
 
 NAME = "anti-uav410-mlp-0.8"
+UNGATED = StreamConfig(outcome_gate=False)  # the row itself on every track, not the outcome gate
 
 
 def test_the_command_lists_every_shipped_forecaster(capsys):
@@ -48,8 +49,8 @@ def test_from_pretrained_forecasts_and_abstains_at_another_rate():
     def cv():
         return Forecaster("cv", kalman, frame_size_px=(640, 512))
 
-    at_25 = _track_forecast(Forecaster.from_pretrained(NAME), 1 / 25)
-    at_30 = _track_forecast(Forecaster.from_pretrained(NAME), 1 / 30)
+    at_25 = _track_forecast(Forecaster.from_pretrained(NAME, UNGATED), 1 / 25)
+    at_30 = _track_forecast(Forecaster.from_pretrained(NAME, UNGATED), 1 / 30)
     assert np.isfinite(at_25).all()
     assert np.abs(at_25 - _track_forecast(cv(), 1 / 25)).max() > 1.0  # its own rate: the row forecasts (px)
     # FRED's rate: the CV filter's forecast (the row's float32 rollout against the filter's float64: < 0.01 px)
@@ -64,6 +65,6 @@ def test_what_a_shipped_folder_cannot_do_is_a_one_line_error(capsys):
 
 
 def test_a_prediction_says_when_the_row_abstained():
-    assert _track_prediction(Forecaster.from_pretrained(NAME), 1 / 25).method == "mlp"
-    assert _track_prediction(Forecaster.from_pretrained(NAME), 1 / 30).method == \
+    assert _track_prediction(Forecaster.from_pretrained(NAME, UNGATED), 1 / 25).method == "mlp"
+    assert _track_prediction(Forecaster.from_pretrained(NAME, UNGATED), 1 / 30).method == \
         "cv (mlp: inputs outside its training range)"

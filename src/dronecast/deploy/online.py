@@ -47,7 +47,13 @@ those of events and event frames, in int µs as event cameras count them: ``even
   (``Prediction.method`` says which);
 - a trained row forecasts on its label grid after the last box (FRED: 30 Hz): a requested time takes
   the nearest step, 1 to the trained horizon's count, and ``Prediction.t_s`` is that step's time, not
-  the one asked. The filters forecast at any time.
+  the one asked. The filters forecast at any time;
+- a trained row is behind the *outcome gate* (``StreamConfig.outcome_gate``, on by default): each of
+  its forecasts of a track is scored, with the CV filter's beside it, as the track's labels arrive,
+  and the row forecasts that track only once one such forecast has been scored and the row's summed
+  error there is below the filter's; until then the filter forecasts (``Prediction.method`` says
+  so). Only the forecasts asked for are scored: ask after every box, as the offline windows are, and
+  the decisions are those of ``dronecast evaluate``'s gated row.
 
 A CNN row reads the event stream (``add_events``, CSTR rows) or event frames (``add_frame``, EF
 rows); the cutout is taken at the anchor as ``dronecast prepare`` takes it.
@@ -74,6 +80,7 @@ from dronecast.errors import DronecastError
 from dronecast.filters.incremental import filter_forecast_windows, filter_noise
 from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
+from dronecast.residual.gate import TrackOutcomes
 
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
 _INT64 = np.iinfo(np.int64)
@@ -91,6 +98,7 @@ class StreamConfig:
     max_period_s: float = 0.2  # the slowest tracker served (5 Hz): the longest a typical step can be
     drop_after_s: float = 1.0  # a track this far behind the stream clock is dropped
     max_jump_s: float = 60.0  # an input this far from the stream clock is on another clock: refused
+    outcome_gate: bool = True  # a trained row forecasts a track only once it has been ahead of the filter there
 
     def __post_init__(self) -> None:
         if self.history_boxes < 2 or self.rate_steps < 1:
@@ -124,6 +132,7 @@ class _Track:
     last_t_s: float = -np.inf
     boxes_seen: int = 0
     segment_starts: int = 0
+    outcomes: TrackOutcomes | None = None  # a gated row's score against the filter on this track
 
     def push(self, t_s: float, box: tuple[float, float, float, float]) -> None:
         self.boxes[:-1], self.t_s[:-1] = self.boxes[1:], self.t_s[1:]
@@ -342,6 +351,8 @@ class Forecaster:
             track.recent_steps_s.append(step_s)
             self._recent_steps_s.append(step_s)
         track.push(t_s, box)
+        if track.outcomes is not None:
+            track.outcomes.observe(t_s, np.asarray(box[:2]) * self.scale[:2])
         track.boxes_seen += 1
         self.stats["boxes"] += 1
         if track.count == 1:
@@ -493,6 +504,8 @@ class Forecaster:
     def _new_track(self, track_id: Hashable, t_s: float) -> _Track:
         s = self.config.history_boxes
         track = self.tracks[track_id] = _Track(np.zeros((s, 4)), np.zeros(s), deque(maxlen=self.config.rate_steps))
+        if self.row is not None and self.config.outcome_gate:
+            track.outcomes = TrackOutcomes(self.row.frame.label_period_s)
         heapq.heappush(self._by_last_box, (t_s, next(self._tie_break), track_id, track))
         return track
 
@@ -575,16 +588,20 @@ class Forecaster:
             else:
                 std[short] = short_std
         outside = np.zeros(len(ids), bool)  # full-history tracks the row abstains on (the CV forecast)
+        gated = np.zeros(len(ids), bool)  # full-history tracks the outcome gate gives the filter
         if full.any():
             rows = np.flatnonzero(full)
-            mean[rows], std[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows])
+            mean[rows], std[rows], gated[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows],
+                                                               [tracks[i] for i in rows])
             period_s = self.row.frame.label_period_s  # the row forecast the nearest label step: say which
             times[rows] = last[rows, None] + np.rint(lead[rows] / period_s) * period_s
             abstained = getattr(self.row.model, "last_abstained", None)  # set by that forecast's rollout
             if abstained is not None:
                 outside[rows] = abstained.cpu().numpy()
         method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
-            np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)", self.method),
+            np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)",
+                                    np.where(gated, f"cv ({self.method}: not yet ahead of the filter on this track)",
+                                             self.method)),
                      f"cv (short history for {self.method})")
         return {k: self._prediction(times[i], mean[i], None if std is None else std[i], str(method[i]))
                 for i, k in enumerate(ids)}
@@ -608,7 +625,8 @@ class Forecaster:
             return mean, self.calibration.apply_at_leads(std, lead)
         return mean, None if self.method == "last_four" else std
 
-    def _trained(self, boxes, t_rel, lead, anchor_s):
+    def _trained(self, boxes, t_rel, lead, anchor_s, tracks):
+        """(boxes, std) at the asked leads, and which tracks the outcome gate gave the filter [B] bool."""
         row = self.row
         period_s = row.frame.label_period_s
         steps = np.rint(lead / period_s).astype(np.int64)
@@ -620,11 +638,19 @@ class Forecaster:
         image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
         future = np.broadcast_to(grid, (len(boxes), len(grid)))
         # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
-        cv_std = filter_forecast_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)[1]
+        cv_mean, cv_std = filter_forecast_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
         mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std))
+        mean, std = mean.double().numpy(), std.double().numpy()
+        gated = np.zeros(len(boxes), bool)
+        for i, track in enumerate(tracks):
+            if track.outcomes is not None:  # decided on the forecasts scored so far; this one is scored later
+                gated[i] = not track.outcomes.use_row
+                track.outcomes.expect(anchor_s[i] + grid, mean[i, :, :2] * self.scale[:2],
+                                      cv_mean[i, :, :2] * self.scale[:2])
+        mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
         pick = np.take_along_axis
         idx = (steps - 1)[..., None].repeat(4, -1)
-        return pick(mean.double().numpy(), idx, 1), pick(std.double().numpy(), idx, 1)
+        return pick(mean, idx, 1), pick(std, idx, 1), gated
 
     def _cutouts(self, boxes: np.ndarray, anchor_s: np.ndarray) -> np.ndarray:
         """[B,3,64,64] cutouts in [0, 1] at each anchor, quantized to 8 bits as prepared inputs are."""

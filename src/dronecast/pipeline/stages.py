@@ -55,6 +55,7 @@ from dronecast.outputs import (
 from dronecast.report.figures import acceleration_fields, realism_figure, reliability_writers
 from dronecast.report.tables import table2_latex, table2_markdown
 from dronecast.residual.data import ForecastData, load_split, predict
+from dronecast.residual.gate import gated_forecasts
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import (
     UNCERTAINTY_FILE,
@@ -197,7 +198,9 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
     baselines' spread was calibrated on (None: their own spread), the metrics written to
     ``json_out`` (as :func:`score` does) as ``command``'s output. The run's uncertainty is its own
     calibrated one; on the test part the baselines' is calibrated on the run's train-eval windows,
-    elsewhere it is the filters' raw spread.
+    elsewhere it is the filters' raw spread. Beside the row, ``<row>_gated``: the row behind the
+    outcome gate (:mod:`dronecast.residual.gate`: per track, the row only once it has been ahead of
+    the CV filter there), as points, with the share of windows it used the row (``row_used``).
 
     ``data_root``: score the run on another root instead (its ``part``, at that root's sensor and
     label rate, the horizon in seconds): the row rolls out at that root's label times and its
@@ -213,11 +216,14 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
         raise DronecastError(f"{model.config.name} forecasts a fixed number of label steps; it cannot be scored at "
                              "another label rate", data_root)
     data = source.load(model.config, part, horizon, subset)
-    if data_root is None:
-        forecasters = {model.config.name: predict_distribution(run, data, device)}
-    else:
-        forecasters = {model.config.name: predict(model, data, device)}
-    forecasters |= baseline_forecasters(run_kalman_params(run, desc))
+    row = model.config.name
+    forecasters = {row: predict_distribution(run, data, device) if data_root is None else predict(model, data, device)}
+    kalman = run_kalman_params(run, desc)
+    boxes = forecasters[row][0] if isinstance(forecasters[row], tuple) else forecasters[row]
+    # the row behind the outcome gate (scored as points: its spread belongs to the row alone)
+    forecasters[f"{row}_gated"], used = gated_forecasts(boxes, data.windows, kalman["cv"])
+    notes = {f"{row}_gated": {"row_used": float(used.mean())}}
+    forecasters |= baseline_forecasters(kalman)
     held_out = None
     if calibration_part(part):
         try:
@@ -226,7 +232,6 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
             if data_root is None:
                 raise
             # another root without a train-eval part (e.g. test recordings only): the filters' own spread
-    notes = {}
     if hasattr(model, "outside_training_range"):  # the share of windows the row abstained on (the CV forecast)
         w = data.windows
         outside = model.outside_training_range(torch.from_numpy(w.history_boxes).float(),

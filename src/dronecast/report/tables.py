@@ -32,6 +32,14 @@ QUOTED_ROWS = (
 )
 
 
+def method_row(method: str) -> tuple[str, str]:
+    """(label, inputs) of a result key in a table; a row behind the outcome gate ``<row>_gated`` is
+    its row's, marked."""
+    base = method.removesuffix("_gated")
+    label, inputs = METHOD_ROWS.get(base, (base, ""))
+    return (f"{label}, outcome-gated", inputs) if method != base else (label, inputs)
+
+
 def quoted_markdown() -> str:
     """The other systems' published rows, as quoted (their protocols, splits and targets, not ours)."""
     head = ["Method (quoted)", "Inputs", "400 ms (ADE/FDE)_BB", "400 ms (ADE/FDE)_C", "400 ms mIoU",
@@ -60,8 +68,7 @@ def table1_markdown(results: dict[str, dict[str, dict]],
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     methods = list(results[horizons[0]])
     for method in methods:
-        label, inputs = METHOD_ROWS.get(method, (method, ""))
-        cells = [label, inputs]
+        cells = list(method_row(method))
         for h in horizons:
             cells += _metric_cells(results[h][method])
         lines.append("| " + " | ".join(cells) + " |")
@@ -117,7 +124,7 @@ def uncertainty_markdown(results: dict[str, dict[str, dict]], calibrated_on: str
         head += [f"{ms} ms {name}" for _, name, _ in UNCERTAINTY_COLUMNS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for method in methods:
-        cells = list(METHOD_ROWS.get(method, (method, "")))
+        cells = list(method_row(method))
         for h in horizons:
             cells += [fmt.format(results[h][method][key]) for key, _, fmt in UNCERTAINTY_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")
@@ -137,7 +144,7 @@ def table1_latex(results: dict[str, dict[str, dict]]) -> str:
     lines = [f"\\begin{{tabular}}{{{cols}}}", "\\toprule", f" & & {head} \\\\", f"Method & Inputs & {sub} \\\\",
              "\\midrule"]
     for method in methods:
-        label, inputs = METHOD_ROWS.get(method, (method, ""))
+        label, inputs = method_row(method)
         cells = [label.replace("→", "$\\rightarrow$"), inputs]
         for h in horizons:
             cells += _metric_cells(results[h][method])

@@ -1,0 +1,99 @@
+"""The outcome gate (dronecast.residual.gate): batch decisions against a per-window reference loop and a
+hand-made case, and the online score (TrackOutcomes) fed a real FRED recording's labels against the
+batch decisions for the same windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.errors import DronecastError
+from dronecast.residual.gate import TrackOutcomes, outcome_gate, window_centre_error_px
+from dronecast.windows import annotation_windows
+
+
+def reference_gate(gain, recording, track, anchor, resolved):
+    """The rule written out window by window."""
+    use = np.zeros(len(gain), bool)
+    for i in range(len(gain)):
+        same = (recording == recording[i]) & (track == track[i]) & (resolved <= anchor[i])
+        use[i] = same.any() and gain[same].sum() < 0
+    return use
+
+
+def test_a_hand_made_track():
+    # anchors 0, 10, 20, 30 µs, each resolved 15 µs later; window 0 lost to the filter by 1 px,
+    # window 1 beat it by 3 px
+    gain = np.array([1.0, -3.0, 5.0, 0.0])
+    anchor = np.array([0, 10, 20, 30])
+    use = outcome_gate(gain, np.zeros(4, int), np.zeros(4, int), anchor, anchor + 15)
+    # 0, 10: nothing resolved yet; 20: window 0 (+1) resolved; 30: windows 0 and 1 (+1 - 3 < 0)
+    assert use.tolist() == [False, False, False, True]
+    # another track's evidence is not this track's, nor another recording's
+    use = outcome_gate(gain, np.array([0, 1, 0, 0]), np.array([0, 1, 0, 1]), anchor, anchor + 15)
+    assert use.tolist() == [False, False, False, False]
+    use = outcome_gate(gain, np.zeros(4, int), np.array([0, 1, 0, 1]), anchor, anchor + 15)
+    assert use.tolist() == [False, False, False, True]  # 30 sees 10 (−3), its own track's
+
+
+def test_equals_the_reference_in_any_order():
+    rng = np.random.default_rng(3)
+    n = 600
+    recording, track = rng.integers(0, 3, n), rng.integers(0, 4, n)
+    anchor = rng.integers(0, 5_000_000, n)
+    resolved = anchor + rng.integers(0, 800_000, n)
+    gain = rng.normal(-0.2, 1.0, n)
+    order = rng.permutation(n)
+    got = outcome_gate(gain[order], recording[order], track[order], anchor[order], resolved[order])
+    np.testing.assert_array_equal(got, reference_gate(gain, recording, track, anchor, resolved)[order])
+    assert 0.1 < got.mean() < 0.9  # both decisions occur: the comparison tests something
+
+
+def test_bad_arrays_are_errors():
+    with pytest.raises(DronecastError, match="one value per window"):
+        outcome_gate(np.zeros(3), np.zeros(2), np.zeros(3), np.zeros(3), np.zeros(3))
+    with pytest.raises(DronecastError, match="resolves before its anchor"):
+        outcome_gate(np.zeros(1), np.zeros(1), np.zeros(1), np.array([10]), np.array([5]))
+    assert outcome_gate(np.zeros(0), *(np.zeros(0, int),) * 4).shape == (0,)
+
+
+def test_window_centre_error_by_hand():
+    true = torch.zeros(1, 2, 4)
+    boxes = torch.tensor([[[3 / 640, 4 / 512, 0, 0], [0, 0, 0.5, 0.5]]])  # 5 px off, then on the centre
+    np.testing.assert_allclose(window_centre_error_px(boxes, true, (640, 512)), [2.5])
+
+
+def test_online_score_equals_the_batch_gate_on_real_labels(sample):
+    """Stream FRED recording 132's labels; at each window's anchor, decide, then record two forecasts
+    (a "row" and a "filter" that are each the true future off by a per-window offset); the decisions
+    equal outcome_gate's on the windows' own errors."""
+    ann = read_coordinates(sample / "recordings/132/coordinates.txt")
+    windows, _ = annotation_windows(ann, 132)
+    windows = windows.horizon(24)
+    rng = np.random.default_rng(0)
+    n, scale = len(windows), np.array([1280.0, 720.0])
+    true_px = windows.future_boxes[..., :2] * scale  # [N,T,2]
+    # the "row" ahead over the first 40 % of windows, then far behind: the summed score flips
+    row_off = rng.normal(0, 1, (n, 1, 2)) * np.where(np.arange(n) < 0.4 * n, 0.5, 8.0)[:, None, None]
+    cv_off = rng.normal(0, 2.5, (n, 1, 2))
+    row_px, cv_px = true_px + row_off, true_px + cv_off
+    gain = (np.linalg.norm(row_off, axis=-1) - np.linalg.norm(cv_off, axis=-1)).ravel()
+    resolved = windows.anchor_t_us + np.rint(windows.future_t_s[:, -1] * 1e6).astype(np.int64)
+    expected = outcome_gate(gain, windows.recording, windows.track, windows.anchor_t_us, resolved)
+    assert 0.05 < expected.mean() < 0.95
+
+    anchors = {(int(tr), int(t)): i for i, (tr, t) in enumerate(zip(windows.track, windows.anchor_t_us, strict=True))}
+    tracks: dict[int, TrackOutcomes] = {}
+    got = np.zeros(n, bool)
+    for k in np.argsort(ann.t_us, kind="stable"):
+        t_us, track = int(ann.t_us[k]), int(ann.track_id[k])
+        outcomes = tracks.setdefault(track, TrackOutcomes(1 / 30))
+        x1, y1, x2, y2 = ann.boxes_px[k]
+        outcomes.observe(t_us / 1e6, np.array([(x1 + x2) / 2, (y1 + y2) / 2]))
+        i = anchors.get((track, t_us))
+        if i is not None:
+            got[i] = outcomes.use_row
+            outcomes.expect(t_us / 1e6 + windows.future_t_s[i], row_px[i], cv_px[i])
+    np.testing.assert_array_equal(got, expected)
