@@ -345,3 +345,15 @@ def test_box_loss_is_smooth_l1_in_the_sensors_pixels():
     pred = torch.tensor([[[0.5 / 640, 3 / 512, -2 / 640, 0.0]]])  # 0.5, 3, 2 and 0 px off
     expected = (0.5 * 0.5**2 + (3 - 0.5) + (2 - 0.5) + 0.0) / 4  # squared below 1 px, absolute above
     assert float(box_loss(pred, true, Frame((640, 512), 0.04))) == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_library_trained_runs_filter_is_the_one_it_corrects(tmp_path):
+    """A run trained from the library on windows records no parameter source: the filter scored beside
+    it is its own CV set (run.json's ``kalman``), not an error."""
+    from dronecast.filters.params import FRED_PAPER_CV, KalmanParams
+    from dronecast.residual.run import run_kalman_params
+
+    fields = {k: v for k, v in vars(FRED_PAPER_CV).items() if k != "model"}
+    got = run_kalman_params(tmp_path, {"kalman": fields, "source": {}})
+    assert list(got) == ["cv"] and got["cv"] == KalmanParams(model="cv", **fields)
+    assert run_kalman_params(tmp_path, {"kalman": fields})["cv"] == FRED_PAPER_CV

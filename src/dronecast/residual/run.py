@@ -259,7 +259,10 @@ def run_inputs(run: Path) -> tuple[Path, ...]:
 
 def run_kalman_params(run_dir: str | Path, desc: dict) -> dict[str, KalmanParams]:
     """The filter sets scored beside a run's row: its ``kalman_params`` (a preset, a path, or a path
-    relative to the run folder, as a shipped forecaster holds its own)."""
-    name = desc["source"]["kalman_params"]
+    relative to the run folder, as a shipped forecaster holds its own); a run trained from the library
+    on windows (no parameter source recorded): the CV filter it corrects."""
+    name = desc.get("source", {}).get("kalman_params")
+    if name is None:
+        return {"cv": KalmanParams(model="cv", **desc["kalman"])}
     beside = Path(run_dir) / str(name)
     return load_kalman_params(str(beside) if name not in PRESETS and beside.is_file() else name)
