@@ -507,7 +507,10 @@ def _has_test_part(source) -> bool:
 def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast evaluate`` and its options."""
     p = sub.add_parser("evaluate", help="a trained run beside the CV/CA Kalman and last-four baselines",
-                       description="Evaluate a run's best checkpoint and the baselines on the same windows.")
+                       description="Evaluate a run's best checkpoint and the baselines on the same windows. "
+                                   "Beside the row, '<row>, outcome-gated': per track, the row only once its "
+                                   "forecasts there, scored as their labels arrived, beat the CV filter's (as the "
+                                   "online Forecaster does by default); points only.")
     p.add_argument("run", type=Path, help="run folder written by 'dronecast train', or a pretrained forecaster's name "
                    "('dronecast pretrained' lists them)")
     p.add_argument("--split", default="test", choices=PARTS,
@@ -537,6 +540,11 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     sensor = Root.open(args.data) if args.data else None
     _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px,
                    calibrated_on)
+    used = next((m["row_used"] for m in results.values() if "row_used" in m), None)
+    if used is not None:
+        print(f"dronecast: behind the outcome gate the row forecast {used:.1%} of these windows, the CV filter "
+              "the rest",
+              file=sys.stderr)
     outside = next((m["outside_training_range"] for m in results.values() if "outside_training_range" in m), 0.0)
     if outside > 0:
         print(f"dronecast: on {outside:.1%} of these windows the inputs lie outside the row's training range: there "
