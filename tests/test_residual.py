@@ -357,3 +357,20 @@ def test_a_library_trained_runs_filter_is_the_one_it_corrects(tmp_path):
     got = run_kalman_params(tmp_path, {"kalman": fields, "source": {}})
     assert list(got) == ["cv"] and got["cv"] == KalmanParams(model="cv", **fields)
     assert run_kalman_params(tmp_path, {"kalman": fields})["cv"] == FRED_PAPER_CV
+
+
+def test_the_image_encoders_width_is_part_of_the_model_and_defaults_to_resnet18s():
+    """ResNet-18's layout at a given first width: stages of w, 2w, 4w, 8w channels (the paper's w = 64);
+    a run.json from before the field existed reads as the paper's."""
+    from dronecast.filters.params import FRED_PAPER_CV
+    from dronecast.residual.model import ResidualConfig, ResidualForecaster
+
+    narrow = ResidualConfig(variant="cnn", image="ef", image_channels=8)
+    encoder = ResidualForecaster(ResidualConfig(**narrow.as_dict()), FRED_PAPER_CV).image
+    assert encoder.stem[0].out_channels == 8 and encoder.project.in_features == 64
+    widths = [m.out_channels for m in encoder.blocks.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert sorted(set(widths)) == [8, 16, 32, 64]
+    old = {k: v for k, v in narrow.as_dict().items() if k != "image_channels"}
+    assert ResidualForecaster(ResidualConfig(**old), FRED_PAPER_CV).image.project.in_features == 512
+    with pytest.raises(DronecastError, match="positive integers"):
+        ResidualConfig(variant="cnn", image="ef", image_channels=0)

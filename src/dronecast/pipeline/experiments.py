@@ -9,7 +9,7 @@ is reused, an unfinished one resumed, so the tables built from it can be rebuilt
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -48,6 +48,7 @@ class ExperimentConfig:
     untrained_candidate: bool = True  # the untrained model (= CV filter) competes as epoch 0; the paper's scale: no
     mirror: bool = True  # left-right mirror augmentation of training windows; the paper's scale: no
     standardize_inputs: bool = True  # inputs standardized on the training windows; the paper's scale: no
+    image_channels: int = 64  # the CNN rows' encoder width (ResNet-18's, the paper's: 64; cost goes with its square)
 
 
 @dataclass
@@ -97,7 +98,8 @@ class Experiment:
             config = TrainConfig(epochs=self.config.epochs, seed=self.config.seed,
                                  untrained_candidate=self.config.untrained_candidate, mirror=self.config.mirror,
                                  standardize_inputs=self.config.standardize_inputs)
-            train_row(run, row, horizon, self.source(row), self.config.kalman_params, config, train_subset,
+            model = replace(ResidualConfig.from_name(row), image_channels=self.config.image_channels)
+            train_row(run, model, horizon, self.source(row), self.config.kalman_params, config, train_subset,
                       device=self.config.device, resume=(run / "run.json").is_file(), progress=self.progress)
         return load_model(run)[0]
 

@@ -144,21 +144,22 @@ def _history_rpm(root: Path | None, windows: Windows, progress: bool) -> np.ndar
     return window_rpm(find_recordings(root), windows, progress=progress)
 
 
-def train_row(run: Path, row: str, horizon_s: float, source: DataSource, kalman_params: str,
+def train_row(run: Path, row: str | ResidualConfig, horizon_s: float, source: DataSource, kalman_params: str,
               config: TrainConfig, subset: Path | None = None, *, device: str = "cpu", resume: bool = False,
               force: bool = False, progress: bool = True, test_json: Path | None = None
               ) -> tuple[dict, dict | None]:
     """Train (or resume) one residual row on the train part (within ``subset``), choosing the best
     checkpoint on train-eval; the filter it corrects is ``kalman_params``' CV set. Then its
     uncertainty is fitted and, with ``test_json``, its test metrics beside the baselines written
-    there (:func:`score_run`), all under the run folder's lock. Returns (the best epoch's train-eval
-    metrics, the test metrics or None)."""
+    there (:func:`score_run`), all under the run folder's lock. ``row``: a Table 1 row's name, or its
+    model configuration. Returns (the best epoch's train-eval metrics, the test metrics or None)."""
     kalman = load_kalman_params(kalman_params)
     if "cv" not in kalman:
         raise DronecastError(f"{kalman_params} has no CV parameters for the residual model's filter")
     # the horizon is given once, in seconds: its steps are the source's label periods
     config = replace(config, horizon_steps=source.frame.horizon_steps(horizon_s))
-    model = ResidualConfig.from_name(row)
+    model = row if isinstance(row, ResidualConfig) else ResidualConfig.from_name(row)
+    row = model.name
     train, held = source.load(model, "train", horizon_s, subset), source.load(model, "train-eval", horizon_s)
     if progress:
         print(f"training {row} ({horizon_s:g} s) on {len(train)} windows, checkpoint selection on {len(held)}",

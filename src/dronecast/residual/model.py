@@ -58,9 +58,10 @@ class ResidualConfig:
     hidden: int = 256
     history_dim: int = 128
     image_dim: int = 128
+    image_channels: int = 64  # the image encoder's first width (ResNet-18: 64, the paper's); the demo's is smaller
 
     def __post_init__(self) -> None:
-        sizes = {k: getattr(self, k) for k in ("history_steps", "hidden", "history_dim", "image_dim")}
+        sizes = {k: getattr(self, k) for k in ("history_steps", "hidden", "history_dim", "image_dim", "image_channels")}
         if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in sizes.values()):
             raise DronecastError(f"model sizes must be positive integers, got {sizes}")
         if self.variant not in VARIANTS + SEQUENCE_VARIANTS:
@@ -109,18 +110,19 @@ class BasicBlock(nn.Module):
 
 class ResNet18Encoder(nn.Module):
     """ResNet-18 (torchvision's layout: 7×7 stride-2 stem, max-pool, 2-2-2-2 basic blocks,
-    64→512 channels) on 3×64×64 cutouts, average-pooled and projected to ``out_dim`` features."""
+    ``channels``→8×``channels`` channels, 64→512 in the paper's) on 3×64×64 cutouts, average-pooled
+    and projected to ``out_dim`` features. Its cost goes with ``channels`` squared."""
 
-    def __init__(self, out_dim: int = 128):
+    def __init__(self, out_dim: int = 128, channels: int = 64):
         super().__init__()
-        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(),
+        self.stem = nn.Sequential(nn.Conv2d(3, channels, 7, 2, 3, bias=False), nn.BatchNorm2d(channels), nn.ReLU(),
                                   nn.MaxPool2d(3, 2, 1))
-        layers, c_in = [], 64
-        for c_out, stride in ((64, 1), (128, 2), (256, 2), (512, 2)):
+        layers, c_in = [], channels
+        for c_out, stride in ((channels, 1), (2 * channels, 2), (4 * channels, 2), (8 * channels, 2)):
             layers += [BasicBlock(c_in, c_out, stride), BasicBlock(c_out, c_out, 1)]
             c_in = c_out
         self.blocks = nn.Sequential(*layers)
-        self.project = nn.Linear(512, out_dim)
+        self.project = nn.Linear(8 * channels, out_dim)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """image [B,3,64,64] in [0, 1] → [B, out_dim]."""
@@ -158,7 +160,7 @@ class ResidualForecaster(nn.Module):
         else:
             self.history = nn.Sequential(nn.Linear(config.history_steps * 5, config.history_dim), nn.ReLU(),
                                          nn.Linear(config.history_dim, config.history_dim), nn.ReLU())
-            self.image = ResNet18Encoder(config.image_dim) if config.variant == "cnn" else None
+            self.image = ResNet18Encoder(config.image_dim, config.image_channels) if config.variant == "cnn" else None
             width = config.history_dim + 8 + step_dim + (config.image_dim if self.image is not None else 0)
             self.head = nn.Sequential(nn.Linear(width, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 4))
         last = self.head if isinstance(self.head, nn.Linear) else self.head[-1]

@@ -49,7 +49,7 @@ class SequenceForecaster(nn.Module):
             layer = nn.TransformerEncoderLayer(WIDTH, 4, dim_feedforward=128, dropout=0.0, batch_first=True)
             self.encoder = nn.TransformerEncoder(layer, 4, enable_nested_tensor=False)
             width = WIDTH
-        self.image = ResNet18Encoder(WIDTH) if config.variant == "cnn-transformer" else None
+        self.image = ResNet18Encoder(WIDTH, config.image_channels) if config.variant == "cnn-transformer" else None
         # the heads see the encoding and the tokens themselves: a linear extrapolation of the history
         # (last-four is one) is then one layer away, and the encoder learns what it misses
         self.future_head = nn.Linear(width + steps * 5, horizon_steps * 4)
