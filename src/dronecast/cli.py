@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dronecast.configs import DecorrelationConfig, FitConfig, SensorConfig, TrainConfig
-from dronecast.constants import CSTR_WINDOW_S, HORIZONS_S
+from dronecast.constants import CSTR_WINDOW_S, DEMO_RECORDINGS, DEMO_SECONDS, HORIZONS_S
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
 from dronecast.errors import DronecastError
 from dronecast.filters.params import DEFAULT_PRESET, PRESETS, load_kalman_params
@@ -828,9 +828,10 @@ def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
                                    "Figures 1-3, report.md).")
     p.add_argument("--out", type=Path, default=Path("dronecast-demo"), help="output folder (default dronecast-demo)")
     # three: a test recording and two train ones, one of them held out as train-eval
-    _ranged(p, NumberRange(3, what="a whole number"), "--recordings", type=int, default=8,
-            help="synthetic recordings, at least 3 (default 8)")
-    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    _ranged(p, NumberRange(3, what="a whole number"), "--recordings", type=int, default=DEMO_RECORDINGS,
+            help=f"synthetic recordings, at least 3 (default {DEMO_RECORDINGS})")
+    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=DEMO_SECONDS,
+            help=f"seconds per recording (default {DEMO_SECONDS:g})")
     _ranged(p, COUNT, "--workers", type=int, default=None,
             help="processes for writing the data and preparing inputs (default: up to 4)")
     _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the synthetic flights and events (default 0)")

@@ -30,7 +30,8 @@ SCALES = {
     # the paper's recipe: epochs 1..20, inputs as given, no augmentation
     "paper": ExperimentConfig(untrained_candidate=False, mirror=False, standardize_inputs=False),
     "small": ExperimentConfig(epochs=4, split=SplitConfig(train_cap=4_000, train_eval_cap=1_000)),
-    "demo": ExperimentConfig(epochs=3, split=SplitConfig(train_cap=2_000, train_eval_cap=500)),
+    # the CNN rows' encoder at a quarter of ResNet-18's width: 1/14 of its training time on 2 CPU cores
+    "demo": ExperimentConfig(epochs=3, split=SplitConfig(train_cap=2_000, train_eval_cap=500), image_channels=16),
 }
 
 
