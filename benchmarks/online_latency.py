@@ -7,9 +7,11 @@ every track's forecast at 0.4 and 0.8 s in one ``predict_all`` call; the CNN-CST
 step's events (from a synthetic FRED recording written to a temporary folder) and cuts a CSTR
 cutout per track. A step's time divided by its track count is one "track-step"; the table gives
 its median and 99th percentile over the steps. Trained rows use untrained weights (the time does
-not depend on them). Targets (issue 12): p99 < 0.2 ms per track-step for box-only rows, < 5 ms for
-the CNN rows including the cutout. The reference row does the CV filter's work with filterpy (the
-textbook 8×8 filter per window, as ``benchmarks/kalman_throughput.py`` runs it) on the same stream.
+not depend on them); trained rows run behind the outcome gate, as a Forecaster does by default, and
+"mlp (outcome gate off)" gives what the gate costs. Targets (issue 12): p99 < 0.2 ms per track-step
+for box-only rows, < 5 ms for the CNN rows including the cutout. The reference row does the CV
+filter's work with filterpy (the textbook 8×8 filter per window, as ``benchmarks/kalman_throughput.py``
+runs it) on the same stream.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import torch
 
 from dronecast.datasets.fred.events import RecordingEvents
 from dronecast.datasets.fred.layout import find_recordings
-from dronecast.deploy.online import Forecaster
+from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual.model import ResidualConfig
@@ -33,6 +35,7 @@ from dronecast.residual.scale import ScaleHead
 from dronecast.synth.write import SynthConfig, write_synthetic_fred
 
 HORIZONS_S = (0.4, 0.8)
+UNGATED = StreamConfig(outcome_gate=False)
 STEPS_24 = 24
 
 
@@ -111,6 +114,8 @@ def main() -> None:
             row = trained_row(name, args.device)
             rows.append((name, lambda r=row: Forecaster.from_row(r), events if name == "cnn-cstr" else None,
                          5.0 if name.startswith("cnn") else 0.2))
+            if name == "mlp":  # what the outcome gate's bookkeeping costs (it is on in every row above)
+                rows.append(("mlp (outcome gate off)", lambda r=row: Forecaster.from_row(r, UNGATED), None, 0.2))
         print(f"one CPU thread (torch.set_num_threads(1)), device {args.device}; ms per track-step "
               f"(update + predict of 2 horizons), {args.steps} steps\n")
         print("| row | tracks | p50 ms | p99 ms | target p99 ms |")
