@@ -10,15 +10,15 @@ import torch
 
 from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.errors import DronecastError
-from dronecast.residual.gate import TrackOutcomes, outcome_gate, window_centre_error_px
+from dronecast.residual.gate import TrackOutcomes, outcome_gate, track_segments, window_centre_error_px
 from dronecast.windows import annotation_windows
 
 
-def reference_gate(gain, recording, track, anchor, resolved):
+def reference_gate(gain, segment, anchor, resolved):
     """The rule written out window by window."""
     use = np.zeros(len(gain), bool)
     for i in range(len(gain)):
-        same = (recording == recording[i]) & (track == track[i]) & (resolved <= anchor[i])
+        same = (segment == segment[i]) & (resolved <= anchor[i])
         use[i] = same.any() and gain[same].sum() < 0
     return use
 
@@ -28,14 +28,26 @@ def test_a_hand_made_track():
     # window 1 beat it by 3 px
     gain = np.array([1.0, -3.0, 5.0, 0.0])
     anchor = np.array([0, 10, 20, 30])
-    use = outcome_gate(gain, np.zeros(4, int), np.zeros(4, int), anchor, anchor + 15)
+    use = outcome_gate(gain, np.zeros(4, int), anchor, anchor + 15)
     # 0, 10: nothing resolved yet; 20: window 0 (+1) resolved; 30: windows 0 and 1 (+1 - 3 < 0)
     assert use.tolist() == [False, False, False, True]
-    # another track's evidence is not this track's, nor another recording's
-    use = outcome_gate(gain, np.array([0, 1, 0, 0]), np.array([0, 1, 0, 1]), anchor, anchor + 15)
+    # another segment's evidence is not this one's
+    use = outcome_gate(gain, np.array([0, 1, 0, 2]), anchor, anchor + 15)
     assert use.tolist() == [False, False, False, False]
-    use = outcome_gate(gain, np.zeros(4, int), np.array([0, 1, 0, 1]), anchor, anchor + 15)
-    assert use.tolist() == [False, False, False, True]  # 30 sees 10 (−3), its own track's
+    use = outcome_gate(gain, np.array([0, 1, 0, 1]), anchor, anchor + 15)
+    assert use.tolist() == [False, False, False, True]  # 30 sees 10 (−3), its own segment's
+
+
+def test_segments_break_at_a_gap_between_anchors_and_between_tracks():
+    period_us = 40_000  # 25 Hz
+    anchor = np.array([0, 40_000, 80_000, 2_000_000, 2_040_000, 0, 40_000, 90_000])
+    track = np.array([1, 1, 1, 1, 1, 2, 2, 2])
+    seg = track_segments(np.zeros(8, int), track, anchor, period_us / 1e6)
+    # track 1: a 1.92 s step; track 2: 50 ms = 1.25 periods joins, its first windows start it
+    assert (seg[:3] == seg[0]).all() and (seg[3:5] == seg[3]).all() and seg[3] != seg[0]
+    assert (seg[5:] == seg[5]).all() and seg[5] not in seg[:5]
+    other = track_segments(np.array([0, 1]), np.array([1, 1]), np.array([0, 40_000]), 0.04)
+    assert other[0] != other[1]  # the same track id in another recording
 
 
 def test_equals_the_reference_in_any_order():
@@ -46,17 +58,18 @@ def test_equals_the_reference_in_any_order():
     resolved = anchor + rng.integers(0, 800_000, n)
     gain = rng.normal(-0.2, 1.0, n)
     order = rng.permutation(n)
-    got = outcome_gate(gain[order], recording[order], track[order], anchor[order], resolved[order])
-    np.testing.assert_array_equal(got, reference_gate(gain, recording, track, anchor, resolved)[order])
+    segment = recording * 10 + track
+    got = outcome_gate(gain[order], segment[order], anchor[order], resolved[order])
+    np.testing.assert_array_equal(got, reference_gate(gain, segment, anchor, resolved)[order])
     assert 0.1 < got.mean() < 0.9  # both decisions occur: the comparison tests something
 
 
 def test_bad_arrays_are_errors():
     with pytest.raises(DronecastError, match="one value per window"):
-        outcome_gate(np.zeros(3), np.zeros(2), np.zeros(3), np.zeros(3), np.zeros(3))
+        outcome_gate(np.zeros(3), np.zeros(2), np.zeros(3), np.zeros(3))
     with pytest.raises(DronecastError, match="resolves before its anchor"):
-        outcome_gate(np.zeros(1), np.zeros(1), np.zeros(1), np.array([10]), np.array([5]))
-    assert outcome_gate(np.zeros(0), *(np.zeros(0, int),) * 4).shape == (0,)
+        outcome_gate(np.zeros(1), np.zeros(1), np.array([10]), np.array([5]))
+    assert outcome_gate(np.zeros(0), *(np.zeros(0, int),) * 3).shape == (0,)
 
 
 def test_window_centre_error_by_hand():
@@ -66,9 +79,10 @@ def test_window_centre_error_by_hand():
 
 
 def test_online_score_equals_the_batch_gate_on_real_labels(sample):
-    """Stream FRED recording 132's labels; at each window's anchor, decide, then record two forecasts
-    (a "row" and a "filter" that are each the true future off by a per-window offset); the decisions
-    equal outcome_gate's on the windows' own errors."""
+    """Stream FRED recording 132's labels (a new score at each of its segments: gaps and repeated times
+    cut it into 15 that hold windows); at each window's anchor, decide, then record two forecasts (a "row" and a
+    "filter", each the true future off by a per-window offset); the decisions equal outcome_gate's on
+    the windows' own errors and segments."""
     ann = read_coordinates(sample / "recordings/132/coordinates.txt")
     windows, _ = annotation_windows(ann, 132)
     windows = windows.horizon(24)
@@ -81,15 +95,21 @@ def test_online_score_equals_the_batch_gate_on_real_labels(sample):
     row_px, cv_px = true_px + row_off, true_px + cv_off
     gain = (np.linalg.norm(row_off, axis=-1) - np.linalg.norm(cv_off, axis=-1)).ravel()
     resolved = windows.anchor_t_us + np.rint(windows.future_t_s[:, -1] * 1e6).astype(np.int64)
-    expected = outcome_gate(gain, windows.recording, windows.track, windows.anchor_t_us, resolved)
+    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, 1 / 30)
+    expected = outcome_gate(gain, segment, windows.anchor_t_us, resolved)
     assert 0.05 < expected.mean() < 0.95
 
     anchors = {(int(tr), int(t)): i for i, (tr, t) in enumerate(zip(windows.track, windows.anchor_t_us, strict=True))}
     tracks: dict[int, TrackOutcomes] = {}
+    last_us: dict[int, int] = {}
     got = np.zeros(n, bool)
     for k in np.argsort(ann.t_us, kind="stable"):
         t_us, track = int(ann.t_us[k]), int(ann.track_id[k])
-        outcomes = tracks.setdefault(track, TrackOutcomes(1 / 30))
+        step_us = t_us - last_us.get(track, -(10**12))
+        last_us[track] = t_us
+        if not 0 < step_us <= 1.5e6 / 30:  # FRED's segment rule: a new segment, a new score
+            tracks[track] = TrackOutcomes(1 / 30)
+        outcomes = tracks[track]
         x1, y1, x2, y2 = ann.boxes_px[k]
         outcomes.observe(t_us / 1e6, np.array([(x1 + x2) / 2, (y1 + y2) / 2]))
         i = anchors.get((track, t_us))

@@ -176,6 +176,23 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     mean, _ = predict_distribution(run, data)
     want = metrics_reference(mean.double().numpy(), data.windows.future_boxes, 640.0, 512.0)
     assert got["linear"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-6)
+    # the gated row: per window the row's forecast or that of the CV filter the row corrects (run.json's), where
+    # the gate (on these windows, in the root's 25 Hz segments) says; both occur
+    from dronecast.filters.kalman import kalman_forecast
+    from dronecast.residual.gate import outcome_gate, track_segments, window_centre_error_px
+
+    w, row = data.windows, TrainedRow.load(run)
+    hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(getattr(w, n))) for n in
+                      ("history_boxes", "history_t_s", "future_t_s", "future_boxes"))
+    cv = kalman_forecast(hb, ht, ft, row.kalman).float()
+    outside = row.model.outside_training_range(hb.float(), ht.float()).numpy()
+    gain = np.where(outside, 0.0, window_centre_error_px(mean, fb, (640, 512)) - window_centre_error_px(cv, fb, (640, 512)))
+    use = outcome_gate(gain, track_segments(w.recording, w.track, w.anchor_t_us, 0.04), w.anchor_t_us,
+                       w.anchor_t_us + np.rint(w.future_t_s[:, -1] * 1e6).astype(np.int64))
+    assert 0 < use.mean() < 1 and got["linear_gated"]["row_used"] == pytest.approx(use.mean())
+    gated = np.where(use[:, None, None], mean.double().numpy(), cv.double().numpy())
+    want = metrics_reference(gated, w.future_boxes, 640.0, 512.0)
+    assert got["linear_gated"]["ade_center_px"] == pytest.approx(want["ade_center_px"], rel=1e-5)
     # online, on the run's own 25 Hz grid and 640×512 sensor
     f = Forecaster.from_run(run, StreamConfig(outcome_gate=False))  # the row itself, not the outcome gate
     hb = data.windows.history_boxes[0]

@@ -160,8 +160,11 @@ def test_online_equals_offline_for_a_trained_run(event_root, mlp_run):
 
 
 def test_online_outcome_gate_equals_the_offline_one(event_root, mlp_run):
-    """By default a row is behind the outcome gate: streamed, each test window's forecast is the row's
+    """By default a row is behind the outcome gate: streamed box by box and asked after every box of a
+    full history (not only at the test windows' anchors), each test window's forecast is the row's
     where the batch gate of ``dronecast evaluate`` uses it and the CV filter's elsewhere, and says which."""
+    from dronecast.datasets.fred.layout import find_recordings
+    from dronecast.deploy.online import NOT_AHEAD
     from dronecast.residual.data import load_split
     from dronecast.residual.gate import gated_forecasts
     from dronecast.residual.model import ResidualConfig
@@ -170,18 +173,36 @@ def test_online_outcome_gate_equals_the_offline_one(event_root, mlp_run):
     run = mlp_run
     test = load_split(ResidualConfig.from_name("mlp"), "test", 12, data=event_root)
     mean, _ = predict_distribution(run, test)
-    boxes, use = gated_forecasts(mean.double(), test.windows, TrainedRow.load(run).kalman)
+    row = TrainedRow.load(run)
+    w = test.windows
+    outside = row.model.outside_training_range(torch.from_numpy(w.history_boxes).float(),
+                                               torch.from_numpy(w.history_t_s).float()).numpy()
+    boxes, use = gated_forecasts(mean.double(), w, row.kalman, outside)
     assert 0 < use.mean() < 1  # both decisions occur
-    got = _test_stream(event_root, lambda: Forecaster.from_run(run), test.windows, 12)
-    order = sorted(got)
-    methods = np.array([got[i].method for i in order])
-    gated, outside = "cv (mlp: not yet ahead of the filter on this track)", "cv (mlp: inputs outside its training range)"
-    assert set(methods) <= {"mlp", gated, outside}
+    folders = find_recordings(event_root)
+    got = {}
+    for rec in np.unique(w.recording):
+        ann = read_coordinates(folders[int(rec)] / "coordinates.txt")
+        anchors = {(int(tr), int(t)): i for i, (tr, t, r) in enumerate(zip(w.track, w.anchor_t_us, w.recording,
+                                                                           strict=True)) if r == rec}
+        f = Forecaster.from_run(run)
+        for k in np.argsort(ann.t_us, kind="stable"):
+            t_us, track = int(ann.t_us[k]), int(ann.track_id[k])
+            f.update(track, t_us / 1e6, ann.boxes_px[k])
+            if f.tracks[track].count == f.config.history_boxes:  # every full-history box is asked
+                p = f.predict(track, np.arange(1, 13) / 30)
+                if (track, t_us) in anchors:
+                    got[anchors[(track, t_us)]] = p
+    assert sorted(got) == list(range(len(w)))
+    methods = np.array([got[i].method for i in range(len(w))])
+    gated, guarded = f"cv (mlp: {NOT_AHEAD})", "cv (mlp: inputs outside its training range)"
+    assert set(methods) <= {"mlp", gated, guarded}
     # where the range guard abstains the row's forecast is the filter's either way; elsewhere the gate decides
-    said = methods != outside
-    np.testing.assert_array_equal((methods == "mlp")[said], use[order][said])
+    said = methods != guarded
+    np.testing.assert_array_equal((methods == "mlp")[said], use[said])
     assert (methods == gated).sum() > 0
-    np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(boxes.numpy()[order]), atol=1e-3)
+    np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in range(len(w))]), _xyxy(boxes.numpy()),
+                               atol=1e-3)
 
 
 @pytest.mark.parametrize("image", ["cstr", "ef"])

@@ -118,6 +118,10 @@ def test_update_frame_equals_update_per_track_in_order(kind, pool, seed):
     assert as_arrays == 0 if pool < ROWS_CHECKED_AS_ARRAYS else as_arrays > 0.9
     if kind == "mlp row":  # the row itself is compared, not only its CV filter for short histories
         assert methods.count("mlp") > 0.1 * len(methods), set(methods)
+    if kind == "gated mlp row":  # the gate scored forecasts and decided both ways
+        from dronecast.deploy.online import NOT_AHEAD
+
+        assert {"mlp", f"cv (mlp: {NOT_AHEAD})"} <= set(methods), set(methods)
 
 
 def _good(n: int, k: int = 15) -> list:

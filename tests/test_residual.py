@@ -184,6 +184,12 @@ def test_run_folder_errors(root, tmp_path):
     with pytest.raises(DronecastError, match="nothing to resume"):
         train_model(tmp_path / "new", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held, config,
                     resume=True, progress=False)
+    # a run.json from before the image encoder's width was recorded is the same configuration (ResNet-18's)
+    desc = json.loads((tmp_path / "r" / "run.json").read_text())
+    (tmp_path / "r" / "run.json").write_text(json.dumps(desc | {"model": {
+        k: v for k, v in desc["model"].items() if k != "image_channels"}}))
+    assert train_model(tmp_path / "r", ResidualConfig.from_name("linear"), FRED_PAPER_CV, train, held, config,
+                       resume=True, progress=False)["epoch"] in (0, 1)
     # a checkpoint of another model
     desc = json.loads((tmp_path / "r" / "run.json").read_text())
     desc["model"] = ResidualConfig.from_name("mlp").as_dict()
@@ -225,8 +231,13 @@ def test_cnn_trains_on_prepared_inputs_and_evaluates(root, tmp_path, capsys):
     assert recorded["train_cap"] == 256  # what the windows were cut with, not a default
     assert main(["evaluate", str(run), "--json", str(tmp_path / "eval.json")]) == 0
     results = json.loads((tmp_path / "eval.json").read_text())
-    assert set(results["0.4"]) == {"cnn-cstr", "cv_kalman", "ca_kalman", "centre_kalman", "last_four"}
-    assert "| CNN→Acc | CSTR+Boxes+FS |" in capsys.readouterr().out
+    assert set(results["0.4"]) == {"cnn-cstr", "cnn-cstr_gated", "cv_kalman", "ca_kalman", "centre_kalman",
+                                   "last_four"}
+    gated = results["0.4"]["cnn-cstr_gated"]
+    assert 0 <= gated["row_used"] <= 1 and "nll_center" not in gated  # points only
+    out = capsys.readouterr()
+    assert "| CNN→Acc | CSTR+Boxes+FS |" in out.out and "| CNN→Acc, outcome-gated | CSTR+Boxes+FS |" in out.out
+    assert f"the row forecast {gated['row_used']:.1%} of these windows" in out.err
     with pytest.raises(DronecastError, match="needs ef inputs"):
         load_split(ResidualConfig.from_name("cnn-ef"), "train", 12, prepared=prepared)
 

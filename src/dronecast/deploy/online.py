@@ -50,10 +50,11 @@ those of events and event frames, in int µs as event cameras count them: ``even
   the one asked. The filters forecast at any time;
 - a trained row is behind the *outcome gate* (``StreamConfig.outcome_gate``, on by default): each of
   its forecasts of a track is scored, with the CV filter's beside it, as the track's labels arrive,
-  and the row forecasts that track only once one such forecast has been scored and the row's summed
-  error there is below the filter's; until then the filter forecasts (``Prediction.method`` says
-  so). Only the forecasts asked for are scored: ask after every box, as the offline windows are, and
-  the decisions are those of ``dronecast evaluate``'s gated row.
+  and the row forecasts that track only once one such forecast of the track's current segment has
+  been scored and the row's summed error there is below the filter's; until then the filter
+  forecasts (``Prediction.method`` says so; the filter's own, uncalibrated spread). Only the
+  forecasts asked for are scored: ask after every box, as the offline windows are, and the decisions
+  are those of ``dronecast evaluate``'s gated row.
 
 A CNN row reads the event stream (``add_events``, CSTR rows) or event frames (``add_frame``, EF
 rows); the cutout is taken at the anchor as ``dronecast prepare`` takes it.
@@ -83,6 +84,7 @@ from dronecast.metrics.uncertainty import Calibration, load_calibration
 from dronecast.residual.gate import TrackOutcomes
 
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
+NOT_AHEAD = "not ahead of the filter on this track segment"  # why the outcome gate gave a track the filter
 _INT64 = np.iinfo(np.int64)
 _MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
 # update_frame checks and normalizes a frame of this many boxes or more as arrays, fewer one by one:
@@ -132,7 +134,7 @@ class _Track:
     last_t_s: float = -np.inf
     boxes_seen: int = 0
     segment_starts: int = 0
-    outcomes: TrackOutcomes | None = None  # a gated row's score against the filter on this track
+    outcomes: TrackOutcomes | None = None  # a gated row's score against the filter in the current segment
 
     def push(self, t_s: float, box: tuple[float, float, float, float]) -> None:
         self.boxes[:-1], self.t_s[:-1] = self.boxes[1:], self.t_s[1:]
@@ -347,6 +349,8 @@ class Forecaster:
             track.count = 0
             track.segment_starts += 1
             self.stats["segments"] += 1
+            if self.row is not None and self.config.outcome_gate:  # the gate scores each segment afresh
+                track.outcomes = TrackOutcomes(self.row.frame.label_period_s)
         if 0 < step_s < math.inf:
             track.recent_steps_s.append(step_s)
             self._recent_steps_s.append(step_s)
@@ -504,8 +508,6 @@ class Forecaster:
     def _new_track(self, track_id: Hashable, t_s: float) -> _Track:
         s = self.config.history_boxes
         track = self.tracks[track_id] = _Track(np.zeros((s, 4)), np.zeros(s), deque(maxlen=self.config.rate_steps))
-        if self.row is not None and self.config.outcome_gate:
-            track.outcomes = TrackOutcomes(self.row.frame.label_period_s)
         heapq.heappush(self._by_last_box, (t_s, next(self._tie_break), track_id, track))
         return track
 
@@ -600,8 +602,7 @@ class Forecaster:
                 outside[rows] = abstained.cpu().numpy()
         method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
             np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)",
-                                    np.where(gated, f"cv ({self.method}: not yet ahead of the filter on this track)",
-                                             self.method)),
+                                    np.where(gated, f"cv ({self.method}: {NOT_AHEAD})", self.method)),
                      f"cv (short history for {self.method})")
         return {k: self._prediction(times[i], mean[i], None if std is None else std[i], str(method[i]))
                 for i, k in enumerate(ids)}
@@ -641,12 +642,15 @@ class Forecaster:
         cv_mean, cv_std = filter_forecast_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
         mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std))
         mean, std = mean.double().numpy(), std.double().numpy()
+        abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast, scored 0
+        abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()
         gated = np.zeros(len(boxes), bool)
         for i, track in enumerate(tracks):
             if track.outcomes is not None:  # decided on the forecasts scored so far; this one is scored later
                 gated[i] = not track.outcomes.use_row
-                track.outcomes.expect(anchor_s[i] + grid, mean[i, :, :2] * self.scale[:2],
-                                      cv_mean[i, :, :2] * self.scale[:2])
+                cv_px = cv_mean[i, :, :2] * self.scale[:2]
+                track.outcomes.expect(anchor_s[i] + grid, cv_px if abstained[i] else mean[i, :, :2] * self.scale[:2],
+                                      cv_px)
         mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
         pick = np.take_along_axis
         idx = (steps - 1)[..., None].repeat(4, -1)

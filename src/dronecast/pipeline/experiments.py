@@ -98,7 +98,9 @@ class Experiment:
             config = TrainConfig(epochs=self.config.epochs, seed=self.config.seed,
                                  untrained_candidate=self.config.untrained_candidate, mirror=self.config.mirror,
                                  standardize_inputs=self.config.standardize_inputs)
-            model = replace(ResidualConfig.from_name(row), image_channels=self.config.image_channels)
+            model = ResidualConfig.from_name(row)
+            if model.image is not None:  # the CNN rows' encoder width; the other rows have none
+                model = replace(model, image_channels=self.config.image_channels)
             train_row(run, model, horizon, self.source(row), self.config.kalman_params, config, train_subset,
                       device=self.config.device, resume=(run / "run.json").is_file(), progress=self.progress)
         return load_model(run)[0]

@@ -120,7 +120,8 @@ def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: s
 def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | None, progress: bool,
                rows: tuple[str, ...] | None, clock: str | int) -> Path:
     base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows), clock=clock)
-    _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows)})
+    _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows),
+                        "image_channels": base.image_channels})  # a folder of 64-wide CNN runs is another one
     dataset = dataset_label(root)
     paper_rows = tuple(r for r in base.rows if r in ROWS)  # Tables 3 and 4 are about the paper's rows
     bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS

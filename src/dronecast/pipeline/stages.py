@@ -219,12 +219,18 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
     data = source.load(model.config, part, horizon, subset)
     row = model.config.name
     forecasters = {row: predict_distribution(run, data, device) if data_root is None else predict(model, data, device)}
-    kalman = run_kalman_params(run, desc)
+    notes, outside = {}, None
+    if hasattr(model, "outside_training_range"):  # the share of windows the row abstained on (the CV forecast)
+        w = data.windows
+        outside = model.outside_training_range(torch.from_numpy(w.history_boxes).float(),
+                                               torch.from_numpy(w.history_t_s).float()).numpy()
+        notes[row] = {"outside_training_range": float(outside.mean())}
     boxes = forecasters[row][0] if isinstance(forecasters[row], tuple) else forecasters[row]
-    # the row behind the outcome gate (scored as points: its spread belongs to the row alone)
-    forecasters[f"{row}_gated"], used = gated_forecasts(boxes, data.windows, kalman["cv"])
-    notes = {f"{row}_gated": {"row_used": float(used.mean())}}
-    forecasters |= baseline_forecasters(kalman)
+    # the row behind the outcome gate, against the filter it corrects (as points: its spread is the row's)
+    forecasters[f"{row}_gated"], used = gated_forecasts(boxes, data.windows, KalmanParams(model="cv", **desc["kalman"]),
+                                                        outside)
+    notes[f"{row}_gated"] = {"row_used": float(used.mean())}
+    forecasters |= baseline_forecasters(run_kalman_params(run, desc))
     held_out = None
     if calibration_part(part):
         try:
@@ -233,11 +239,6 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
             if data_root is None:
                 raise
             # another root without a train-eval part (e.g. test recordings only): the filters' own spread
-    if hasattr(model, "outside_training_range"):  # the share of windows the row abstained on (the CV forecast)
-        w = data.windows
-        outside = model.outside_training_range(torch.from_numpy(w.history_boxes).float(),
-                                               torch.from_numpy(w.history_t_s).float())
-        notes[model.config.name] = {"outside_training_range": float(outside.float().mean())}
     calibrated_on = calibration_part(part) if held_out is not None else None
     own = {model.config.name: "the run's train-eval"} if data_root is None else {}
     results = score(forecasters, data.windows, (horizon,), json_out, held_out, command, force, inputs, notes,

@@ -4,11 +4,12 @@ been closer to the labels than the CV filter's.
 The range guard (:mod:`dronecast.residual.model`) looks at inputs and cannot tell a camera whose
 drones move within the training range but differently. The gate looks at outcomes, causally: a
 forecast made at anchor *a* counts once its last label (at *a* + horizon) has arrived, and the
-forecast at anchor *t* uses the row iff at least one of the track's earlier forecasts has counted
+forecast at anchor *t* uses the row iff at least one earlier forecast of the same track *segment*
+(FRED's rule: a step longer than 1.5 label periods, or a repeated time, starts a new one) has counted
 and the row's summed window error over them (ADE_C, px) is below the filter's. Before that, and
-wherever the row has not been ahead, the forecast is the filter's. No parameter: a running sum over
-the whole track, not a forgetting one (docs/real.md: forgetting was no better in domain and worse out
-of it).
+wherever the row has not been ahead, the forecast is the filter's. Where the row abstains (its range
+guard) its forecast is the filter's and scores exactly 0. No parameter: a running sum over the
+segment, not a forgetting one (docs/real.md: forgetting was no better in domain and worse out of it).
 
 :func:`outcome_gate` gives the decisions for whole windows at once (the scoring protocol);
 :class:`TrackOutcomes` keeps one track's score as labels arrive (the online forecaster): fed the
@@ -34,30 +35,49 @@ def window_centre_error_px(boxes: torch.Tensor, true: torch.Tensor, sensor_px: t
     return ((boxes[..., :2].double() - true[..., :2].double()) * scale).norm(dim=-1).mean(1).numpy()
 
 
-def outcome_gate(gain_px: np.ndarray, recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray,
+def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray, label_period_s: float
+                   ) -> np.ndarray:
+    """A segment number per window [N] int64: windows (stride 1) of one track follow each other one
+    label apart within a segment, and a step of more than 1.5 label periods between consecutive
+    anchors is a segment break (a window needs 13 + T labels of one segment, so anchors on either
+    side of a break lie at least T + 12 labels apart)."""
+    anchor = np.asarray(anchor_t_us, dtype=np.int64)
+    if len(anchor) == 0:
+        return np.zeros(0, np.int64)
+    recording, track = np.asarray(recording, np.int64), np.asarray(track, np.int64)
+    order = np.lexsort((anchor, track, recording))
+    r, t, a = recording[order], track[order], anchor[order]
+    new = np.ones(len(a), bool)
+    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > 1.5 * label_period_s * 1e6)
+    segment = np.empty(len(a), np.int64)
+    segment[order] = np.cumsum(new) - 1
+    return segment
+
+
+def outcome_gate(gain_px: np.ndarray, segment: np.ndarray, anchor_t_us: np.ndarray,
                  resolved_t_us: np.ndarray) -> np.ndarray:
     """Which windows the row forecasts [N] bool: window i does iff some window j of the same
-    (recording, track) resolved by i's anchor (``resolved_t_us[j] <= anchor_t_us[i]``) and the
-    ``gain_px`` (row's ADE_C − filter's, px) of all such j sums below 0. Windows in any order;
-    batched (one sort and two searches, no loop over windows or tracks)."""
+    ``segment`` (any integer key per window: :func:`track_segments`) resolved by i's anchor
+    (``resolved_t_us[j] <= anchor_t_us[i]``) and the ``gain_px`` (row's ADE_C − filter's, px) of all
+    such j sums below 0. Windows in any order; batched (one sort and two searches, no loop over
+    windows or segments)."""
     gain = np.asarray(gain_px, dtype=np.float64)
     anchor, resolved = (np.asarray(a, dtype=np.int64) for a in (anchor_t_us, resolved_t_us))
     n = len(gain)
-    if not all(len(a) == n for a in (recording, track, anchor, resolved)):
+    if not all(len(a) == n for a in (segment, anchor, resolved)):
         raise DronecastError("outcome_gate: every array needs one value per window")
     if n == 0:
         return np.zeros(0, bool)
     if (resolved < anchor).any():
         raise DronecastError("outcome_gate: a window resolves before its anchor")
-    _, group = np.unique(np.stack([np.asarray(recording, np.int64), np.asarray(track, np.int64)], 1), axis=0,
-                         return_inverse=True)
+    _, group = np.unique(np.asarray(segment, np.int64), return_inverse=True)
     group = group.ravel().astype(np.int64)
-    # one sortable key per (track, time): times from the track's first anchor, tracks one span apart
+    # one sortable key per (segment, time): times from the segment's first anchor, segments one span apart
     start = np.full(group.max() + 1, np.iinfo(np.int64).max)
     np.minimum.at(start, group, anchor)
     span = int((resolved - start[group]).max()) + 1
-    if span * (group.max() + 1) >= 2**62:
-        raise DronecastError("outcome_gate: tracks too long or too many to key in 64 bits")
+    if span * (int(group.max()) + 1) >= 2**62:
+        raise DronecastError("outcome_gate: segments too long or too many to key in 64 bits")
     resolved_key = group * span + (resolved - start[group])
     order = np.argsort(resolved_key, kind="stable")
     keys = resolved_key[order]
@@ -67,10 +87,13 @@ def outcome_gate(gain_px: np.ndarray, recording: np.ndarray, track: np.ndarray, 
     return (upto > first) & (summed[upto] - summed[first] < 0)
 
 
-def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams) -> tuple[torch.Tensor, np.ndarray]:
+def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams,
+                    abstained: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
     """The row's forecasts [N,T,4] (normalized, at the windows' T future times) behind the outcome gate:
-    (boxes [N,T,4], the row where :func:`outcome_gate` uses it and the ``cv`` filter elsewhere; which
-    windows use the row [N] bool). Every window is scored over its T steps."""
+    (boxes [N,T,4], the row where :func:`outcome_gate` uses it and the ``cv`` filter (the one the row
+    corrects) elsewhere; which windows use the row [N] bool). Every window is scored over its T steps;
+    ``abstained`` [N] bool: windows where the row gave the filter's forecast (scored 0, not its float
+    noise). The gate sees only these windows: on a subset or a capped part, fewer than a stream would."""
     steps = row_boxes.shape[1]
     gain, resolved, filtered = [], [], []
     with torch.no_grad():
@@ -86,8 +109,11 @@ def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams)
             filtered.append(cv_boxes)
     if not gain:
         return row_boxes, np.zeros(0, bool)
-    use = outcome_gate(np.concatenate(gain), windows.recording, windows.track, windows.anchor_t_us,
-                       np.concatenate(resolved))
+    gain = np.concatenate(gain)
+    if abstained is not None:
+        gain[np.asarray(abstained, bool)] = 0.0
+    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, windows.frame.label_period_s)
+    use = outcome_gate(gain, segment, windows.anchor_t_us, np.concatenate(resolved))
     return torch.where(torch.from_numpy(use)[:, None, None], row_boxes, torch.cat(filtered)), use
 
 
@@ -95,10 +121,11 @@ class TrackOutcomes:
     """One track's score of a row against the filter, kept as its labels arrive (online).
 
     :meth:`expect` records a forecast of both at the label times ``t_s`` [T]; :meth:`observe` scores
-    every recorded forecast with a time within half a label period of the new label; a forecast
-    counts once a label reaches its last time, if every one of its times got a label (a forecast
-    whose future the track skipped is dropped, as a window with a gap is never built).
-    :attr:`use_row`: the gate's decision for the track's next forecast.
+    every recorded forecast with a time within half a label period of the new label (once per time);
+    a forecast counts once a label reaches its last time, if every one of its times got a label (a
+    forecast whose future the track skipped is dropped, as a window with a gap is never built).
+    :attr:`use_row`: the gate's decision for the track's next forecast. One object per track segment:
+    the online forecaster starts a new one where a segment starts.
     """
 
     def __init__(self, period_s: float):
@@ -109,7 +136,7 @@ class TrackOutcomes:
         self._row_px = np.zeros((0, 0, 2))  # [P,T,2] their centres, px
         self._cv_px = np.zeros((0, 0, 2))
         self._err_px = np.zeros((0, 2))  # [P,2] summed centre errors so far (row, filter)
-        self._hits = np.zeros(0, np.int64)  # [P] labels matched
+        self._hit = np.zeros((0, 0), bool)  # [P,T] times that got a label
 
     @property
     def use_row(self) -> bool:
@@ -122,36 +149,35 @@ class TrackOutcomes:
             self.clear_pending()  # another horizon: the pending ones cannot share arrays
         if len(self._t_s) and abs(self._t_s[-1, 0] - t_s[0]) < self.period_s / 2:
             self._t_s, self._row_px, self._cv_px = self._t_s[:-1], self._row_px[:-1], self._cv_px[:-1]
-            self._err_px, self._hits = self._err_px[:-1], self._hits[:-1]  # asked again at the same anchor
+            self._err_px, self._hit = self._err_px[:-1], self._hit[:-1]  # asked again at the same anchor
         self._t_s = np.concatenate([self._t_s.reshape(-1, len(t_s)), t_s[None]])
         self._row_px = np.concatenate([self._row_px.reshape(-1, len(t_s), 2), np.asarray(row_centre_px, float)[None]])
         self._cv_px = np.concatenate([self._cv_px.reshape(-1, len(t_s), 2), np.asarray(cv_centre_px, float)[None]])
         self._err_px = np.concatenate([self._err_px, np.zeros((1, 2))])
-        self._hits = np.concatenate([self._hits, [0]])
+        self._hit = np.concatenate([self._hit.reshape(-1, len(t_s)), np.zeros((1, len(t_s)), bool)])
 
     def observe(self, t_s: float, centre_px: np.ndarray) -> None:
         """A new label of the track: its time (s) and box centre [2] (px)."""
         if not len(self._t_s):
             return
-        near = np.abs(self._t_s - t_s) < self.period_s / 2  # [P,T]
+        near = (np.abs(self._t_s - t_s) < self.period_s / 2) & ~self._hit  # [P,T]: a time's first label only
         step = near.argmax(1)
-        hit = near.any(1)
-        rows = np.flatnonzero(hit)
+        rows = np.flatnonzero(near.any(1))
         centre = np.asarray(centre_px, dtype=np.float64)
         for err, forecast in ((0, self._row_px), (1, self._cv_px)):
             self._err_px[rows, err] += np.linalg.norm(forecast[rows, step[rows]] - centre, axis=-1)
-        self._hits[rows] += 1
+        self._hit[rows, step[rows]] = True
         done = t_s >= self._t_s[:, -1] - self.period_s / 2
-        complete = done & (self._hits == self._t_s.shape[1])
+        complete = done & self._hit.all(1)
         if complete.any():
             errors = self._err_px[complete] / self._t_s.shape[1]
             self.gain_px += float((errors[:, 0] - errors[:, 1]).sum())
             self.counted += int(complete.sum())
         keep = ~done
         self._t_s, self._row_px, self._cv_px = self._t_s[keep], self._row_px[keep], self._cv_px[keep]
-        self._err_px, self._hits = self._err_px[keep], self._hits[keep]
+        self._err_px, self._hit = self._err_px[keep], self._hit[keep]
 
     def clear_pending(self) -> None:
         """Forget the forecasts not yet counted (the score stays)."""
         self._t_s, self._row_px, self._cv_px = np.zeros((0, 0)), np.zeros((0, 0, 2)), np.zeros((0, 0, 2))
-        self._err_px, self._hits = np.zeros((0, 2)), np.zeros(0, np.int64)
+        self._err_px, self._hit = np.zeros((0, 2)), np.zeros((0, 0), bool)

@@ -153,6 +153,8 @@ def _setup_run(run_dir: Path, desc: dict, resume: bool) -> dict | None:
         old = read_json(desc_path)
         if isinstance(old, dict) and "frame" not in old:  # written before runs recorded their frame: FRED's
             old = old | {"frame": desc["frame"]} if run_frame(desc) == FRED_FRAME else old
+        if isinstance(old, dict) and isinstance(old.get("model"), dict) and "image_channels" not in old["model"]:
+            old = old | {"model": old["model"] | {"image_channels": ResidualConfig().image_channels}}  # ResNet-18's
         if old != desc:
             raise DronecastError("this run folder holds a run with another configuration; choose a new --out",
                                  desc_path)
