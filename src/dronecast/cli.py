@@ -493,6 +493,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         return
     print(f"\ntest split ({next(iter(results.values()))['windows']} windows), beside the baselines:\n")
     _print_results({f"{args.horizon:g}": results}, json_out, source.frame.sensor_px)
+    _say_where_the_row_gave_way(results)
 
 
 def _has_test_part(source) -> bool:
@@ -540,10 +541,15 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     sensor = Root.open(args.data) if args.data else None
     _print_results({f"{horizon:g}": results}, args.json, (sensor.frame if sensor else run_frame(desc)).sensor_px,
                    calibrated_on)
+    _say_where_the_row_gave_way(results)
+
+
+def _say_where_the_row_gave_way(results: dict) -> None:
+    """One line each on stderr: how often the outcome-gated row used the row, and where it abstained."""
     used = next((m["row_used"] for m in results.values() if "row_used" in m), None)
     if used is not None:
-        print(f"dronecast: behind the outcome gate the row forecast {used:.1%} of these windows, the CV filter "
-              "the rest",
+        print(f"dronecast: behind the outcome gate (per track segment, the row only once its scored forecasts there "
+              f"beat the CV filter's) the row forecast {used:.1%} of these windows, the CV filter the rest",
               file=sys.stderr)
     outside = next((m["outside_training_range"] for m in results.values() if "outside_training_range" in m), 0.0)
     if outside > 0:
