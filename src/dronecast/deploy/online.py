@@ -645,12 +645,14 @@ class Forecaster:
         abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast, scored 0
         abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()
         gated = np.zeros(len(boxes), bool)
-        for i, track in enumerate(tracks):
-            if track.outcomes is not None:  # decided on the forecasts scored so far; this one is scored later
-                gated[i] = not track.outcomes.use_row
-                cv_px = cv_mean[i, :, :2] * self.scale[:2]
-                track.outcomes.expect(anchor_s[i] + grid, cv_px if abstained[i] else mean[i, :, :2] * self.scale[:2],
-                                      cv_px)
+        if any(track.outcomes is not None for track in tracks):
+            cv_px = cv_mean[..., :2] * self.scale[:2]  # [B,T,2]
+            row_px = np.where(abstained[:, None, None], cv_px, mean[..., :2] * self.scale[:2])
+            times_s = anchor_s[:, None] + grid
+            for i, track in enumerate(tracks):
+                if track.outcomes is not None:  # decided on the forecasts scored so far; this one is scored later
+                    gated[i] = not track.outcomes.use_row
+                    track.outcomes.expect(times_s[i], row_px[i], cv_px[i])
         mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
         pick = np.take_along_axis
         idx = (steps - 1)[..., None].repeat(4, -1)

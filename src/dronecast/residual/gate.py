@@ -18,6 +18,8 @@ same windows, both decide alike.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import torch
 
@@ -118,25 +120,23 @@ def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams,
 
 
 class TrackOutcomes:
-    """One track's score of a row against the filter, kept as its labels arrive (online).
+    """One track segment's score of a row against the filter, kept as its labels arrive (online).
 
-    :meth:`expect` records a forecast of both at the label times ``t_s`` [T]; :meth:`observe` scores
-    every recorded forecast with a time within half a label period of the new label (once per time);
-    a forecast counts once a label reaches its last time, if every one of its times got a label (a
-    forecast whose future the track skipped is dropped, as a window with a gap is never built).
-    :attr:`use_row`: the gate's decision for the track's next forecast. One object per track segment:
-    the online forecaster starts a new one where a segment starts.
+    :meth:`expect` records a forecast of both at the label times ``t_s`` [T]; :meth:`observe` takes
+    each new label. A forecast is scored once a label reaches its last time (within half a label
+    period): each of its times by the first label within half a period of it; it counts if every
+    time got one (a forecast whose future the track skipped is dropped, as a window with a gap is
+    never built). :attr:`use_row`: the gate's decision for the next forecast. One object per track
+    segment: the online forecaster starts a new one where a segment starts. An update costs a few
+    Python operations; the NumPy work is one forecast's, when it is scored.
     """
 
     def __init__(self, period_s: float):
         self.period_s = float(period_s)
         self.gain_px = 0.0  # summed (row − filter) window errors of the forecasts that counted
         self.counted = 0
-        self._t_s = np.zeros((0, 0))  # [P,T] pending forecasts' label times
-        self._row_px = np.zeros((0, 0, 2))  # [P,T,2] their centres, px
-        self._cv_px = np.zeros((0, 0, 2))
-        self._err_px = np.zeros((0, 2))  # [P,2] summed centre errors so far (row, filter)
-        self._hit = np.zeros((0, 0), bool)  # [P,T] times that got a label
+        self._pending: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()  # (t_s [T], row, cv [T,2] px)
+        self._labels: deque[tuple[float, np.ndarray]] = deque()  # (t_s, centre px) since the oldest pending
 
     @property
     def use_row(self) -> bool:
@@ -145,39 +145,31 @@ class TrackOutcomes:
     def expect(self, t_s: np.ndarray, row_centre_px: np.ndarray, cv_centre_px: np.ndarray) -> None:
         """Record one forecast: label times [T] (s), the row's and the filter's centres [T,2] (px)."""
         t_s = np.asarray(t_s, dtype=np.float64)
-        if len(self._t_s) and self._t_s.shape[1] != len(t_s):
-            self.clear_pending()  # another horizon: the pending ones cannot share arrays
-        if len(self._t_s) and abs(self._t_s[-1, 0] - t_s[0]) < self.period_s / 2:
-            self._t_s, self._row_px, self._cv_px = self._t_s[:-1], self._row_px[:-1], self._cv_px[:-1]
-            self._err_px, self._hit = self._err_px[:-1], self._hit[:-1]  # asked again at the same anchor
-        self._t_s = np.concatenate([self._t_s.reshape(-1, len(t_s)), t_s[None]])
-        self._row_px = np.concatenate([self._row_px.reshape(-1, len(t_s), 2), np.asarray(row_centre_px, float)[None]])
-        self._cv_px = np.concatenate([self._cv_px.reshape(-1, len(t_s), 2), np.asarray(cv_centre_px, float)[None]])
-        self._err_px = np.concatenate([self._err_px, np.zeros((1, 2))])
-        self._hit = np.concatenate([self._hit.reshape(-1, len(t_s)), np.zeros((1, len(t_s)), bool)])
+        if self._pending and abs(self._pending[-1][0][0] - t_s[0]) < self.period_s / 2:
+            self._pending.pop()  # asked again at the same anchor
+        self._pending.append((t_s, np.asarray(row_centre_px, np.float64), np.asarray(cv_centre_px, np.float64)))
 
     def observe(self, t_s: float, centre_px: np.ndarray) -> None:
         """A new label of the track: its time (s) and box centre [2] (px)."""
-        if not len(self._t_s):
+        if not self._pending:
             return
-        near = (np.abs(self._t_s - t_s) < self.period_s / 2) & ~self._hit  # [P,T]: a time's first label only
-        step = near.argmax(1)
-        rows = np.flatnonzero(near.any(1))
-        centre = np.asarray(centre_px, dtype=np.float64)
-        for err, forecast in ((0, self._row_px), (1, self._cv_px)):
-            self._err_px[rows, err] += np.linalg.norm(forecast[rows, step[rows]] - centre, axis=-1)
-        self._hit[rows, step[rows]] = True
-        done = t_s >= self._t_s[:, -1] - self.period_s / 2
-        complete = done & self._hit.all(1)
-        if complete.any():
-            errors = self._err_px[complete] / self._t_s.shape[1]
-            self.gain_px += float((errors[:, 0] - errors[:, 1]).sum())
-            self.counted += int(complete.sum())
-        keep = ~done
-        self._t_s, self._row_px, self._cv_px = self._t_s[keep], self._row_px[keep], self._cv_px[keep]
-        self._err_px, self._hit = self._err_px[keep], self._hit[keep]
+        half = self.period_s / 2
+        self._labels.append((float(t_s), np.asarray(centre_px, dtype=np.float64)))
+        while self._pending and t_s >= self._pending[0][0][-1] - half:
+            self._score(*self._pending.popleft())
+        if not self._pending:
+            self._labels.clear()
+            return
+        first_s = min(p[0][0] for p in self._pending)
+        while self._labels and self._labels[0][0] < first_s - half:
+            self._labels.popleft()
 
-    def clear_pending(self) -> None:
-        """Forget the forecasts not yet counted (the score stays)."""
-        self._t_s, self._row_px, self._cv_px = np.zeros((0, 0)), np.zeros((0, 0, 2)), np.zeros((0, 0, 2))
-        self._err_px, self._hit = np.zeros((0, 2)), np.zeros((0, 0), bool)
+    def _score(self, t_s: np.ndarray, row_px: np.ndarray, cv_px: np.ndarray) -> None:
+        times = np.fromiter((label[0] for label in self._labels), np.float64, len(self._labels))
+        near = np.abs(times[None, :] - t_s[:, None]) < self.period_s / 2  # [T, labels]
+        if not near.any(1).all():
+            return
+        centres = np.stack([label[1] for label in self._labels])[near.argmax(1)]  # each time's first label
+        error = [np.linalg.norm(f - centres, axis=-1).mean() for f in (row_px, cv_px)]
+        self.gain_px += float(error[0] - error[1])
+        self.counted += 1
