@@ -12,7 +12,7 @@ guard) its forecast is the filter's and scores exactly 0. No parameter: a runnin
 segment, not a forgetting one (docs/real.md: forgetting was no better in domain and worse out of it).
 
 :func:`outcome_gate` gives the decisions for whole windows at once (the scoring protocol);
-:class:`TrackOutcomes` keeps one track's score as labels arrive (the online forecaster): fed the
+:class:`TrackOutcomes` keeps one track segment's score as labels arrive (the online forecaster): fed the
 same windows, both decide alike.
 """
 
