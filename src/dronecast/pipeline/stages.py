@@ -62,6 +62,7 @@ from dronecast.residual.run import (
     has_uncertainty,
     load_model,
     predict_distribution,
+    run_cv_filter,
     run_frame,
     run_inputs,
     run_kalman_params,
@@ -200,8 +201,8 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
     ``json_out`` (as :func:`score` does) as ``command``'s output. The run's uncertainty is its own
     calibrated one; on the test part the baselines' is calibrated on the run's train-eval windows,
     elsewhere it is the filters' raw spread. Beside the row, ``<row>_gated``: the row behind the
-    outcome gate (:mod:`dronecast.residual.gate`: per track, the row only once it has been ahead of
-    the CV filter there), as points, with the share of windows it used the row (``row_used``).
+    outcome gate (:mod:`dronecast.residual.gate`: per track segment, the row only once it has been
+    ahead of the CV filter there), as points, with the share of windows it used the row (``row_used``).
 
     ``data_root``: score the run on another root instead (its ``part``, at that root's sensor and
     label rate, the horizon in seconds): the row rolls out at that root's label times and its
@@ -227,7 +228,7 @@ def score_run(run: Path, part: str = "test", subset: Path | None = None, json_ou
         notes[row] = {"outside_training_range": float(outside.mean())}
     boxes = forecasters[row][0] if isinstance(forecasters[row], tuple) else forecasters[row]
     # the row behind the outcome gate, against the filter it corrects (as points: its spread is the row's)
-    forecasters[f"{row}_gated"], used = gated_forecasts(boxes, data.windows, KalmanParams(model="cv", **desc["kalman"]),
+    forecasters[f"{row}_gated"], used = gated_forecasts(boxes, data.windows, run_cv_filter(desc),
                                                         outside)
     notes[f"{row}_gated"] = {"row_used": float(used.mean())}
     forecasters |= baseline_forecasters(run_kalman_params(run, desc))

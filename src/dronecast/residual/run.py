@@ -102,7 +102,7 @@ def read_run_description(run_dir: str | Path) -> dict:
                              "train again", desc_path)
     try:
         ResidualConfig(**desc["model"])
-        KalmanParams(model="cv", **desc["kalman"])
+        run_cv_filter(desc)
         TrainConfig(**desc["train"])
         run_frame(desc)
         if not isinstance(desc["source"], dict):
@@ -120,7 +120,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[Residu
     """The model of a run folder, with the weights of ``checkpoint``; errors say what is wrong."""
     run_dir = Path(run_dir)
     desc = read_run_description(run_dir)
-    model = build_forecaster(ResidualConfig(**desc["model"]), KalmanParams(model="cv", **desc["kalman"]),
+    model = build_forecaster(ResidualConfig(**desc["model"]), run_cv_filter(desc),
                              desc["train"]["horizon_steps"])
     path = run_dir / checkpoint
     if not path.is_file():
@@ -209,7 +209,7 @@ class TrainedRow:
         model, desc = load_model(run_dir)
         head, calibration = load_scale_head(run_dir)
         model.to(device).eval()
-        return cls(model, head.to(device).eval(), calibration, KalmanParams(model="cv", **desc["kalman"]),
+        return cls(model, head.to(device).eval(), calibration, run_cv_filter(desc),
                    int(desc["train"]["horizon_steps"]), device, run_frame(desc))
 
     @property
@@ -257,12 +257,17 @@ def run_inputs(run: Path) -> tuple[Path, ...]:
     return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
 
 
+def run_cv_filter(desc: dict) -> KalmanParams:
+    """The CV filter a run's row corrects, from its ``run.json`` (``kalman``)."""
+    return KalmanParams(model="cv", **desc["kalman"])
+
+
 def run_kalman_params(run_dir: str | Path, desc: dict) -> dict[str, KalmanParams]:
     """The filter sets scored beside a run's row: its ``kalman_params`` (a preset, a path, or a path
     relative to the run folder, as a shipped forecaster holds its own); a run trained from the library
     on windows (no parameter source recorded): the CV filter it corrects."""
     name = desc.get("source", {}).get("kalman_params")
     if name is None:
-        return {"cv": KalmanParams(model="cv", **desc["kalman"])}
+        return {"cv": run_cv_filter(desc)}
     beside = Path(run_dir) / str(name)
     return load_kalman_params(str(beside) if name not in PRESETS and beside.is_file() else name)

@@ -48,6 +48,7 @@ from dronecast.residual.run import (
     load_checkpoint,
     load_model,
     load_weights,
+    run_cv_filter,
     run_description,
     run_frame,
 )
@@ -301,7 +302,7 @@ def fit_run_uncertainty(run_dir: str | Path, train: ForecastData, held: Forecast
     folder; returns the record written to ``uncertainty.json``."""
     run_dir = Path(run_dir)
     model, desc = load_model(run_dir)
-    kalman = KalmanParams(model="cv", **desc["kalman"])
+    kalman = run_cv_filter(desc)
     head, calibration, record = fit_scale_head(model, kalman, train, held, config, device)
     state = {"model": head.state_dict(), "config": asdict(config), "horizon_steps": desc["train"]["horizon_steps"]}
     record["calibration"] = calibration.as_dict()
