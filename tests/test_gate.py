@@ -111,7 +111,7 @@ def test_online_score_equals_the_batch_gate_on_real_labels(sample):
             tracks[track] = TrackOutcomes(1 / 30)
         outcomes = tracks[track]
         x1, y1, x2, y2 = ann.boxes_px[k]
-        outcomes.observe(t_us / 1e6, np.array([(x1 + x2) / 2, (y1 + y2) / 2]))
+        outcomes.observe(t_us / 1e6, (x1 + x2) / 2, (y1 + y2) / 2)
         i = anchors.get((track, t_us))
         if i is not None:
             got[i] = outcomes.use_row

@@ -22,7 +22,8 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def _mlp_row():
-    """An mlp row with untrained weights (the forecasts need not be good, only the same)."""
+    """An mlp row with random weights (the forecasts need not be good, only the same; not the CV filter's,
+    so that the outcome gate has something to decide)."""
     from dronecast.metrics.uncertainty import Calibration
     from dronecast.residual.model import ResidualConfig, ResidualForecaster
     from dronecast.residual.run import TrainedRow
@@ -30,6 +31,7 @@ def _mlp_row():
 
     torch.manual_seed(0)
     model = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV).eval()
+    torch.nn.init.normal_(model.head[-1].weight, std=0.01)  # created zero: the CV filter itself
     return TrainedRow(model, ScaleHead(12), Calibration(np.ones((12, 4)), np.full((12, 4), np.nan), 1),
                       FRED_PAPER_CV, 12)
 

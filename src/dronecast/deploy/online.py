@@ -78,7 +78,7 @@ import torch
 from dronecast.boxes import corner_std, to_corners
 from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.filters.incremental import filter_forecast_windows, filter_noise
+from dronecast.filters.incremental import filter_forecast_windows, filter_noise, filter_windows
 from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
 from dronecast.residual.gate import TrackOutcomes
@@ -226,7 +226,7 @@ class Forecaster:
                                               for v in frame_size_px):
             raise DronecastError(f"frame_size_px is (width, height), integers in [1, {_MAX_SENSOR_PX}], got "
                                  f"{frame_size_px!r}")
-        self.method, self.config, self.row = method, config, None
+        self.method, self.config, self.row, self._fused = method, config, None, None
         filter_model = "cv" if method == "last_four" else method
         chosen = params if isinstance(params, KalmanParams) else load_kalman_params(params).get(filter_model)
         if chosen is None or chosen.model != filter_model:
@@ -270,9 +270,13 @@ class Forecaster:
     @classmethod
     def from_row(cls, row, config: StreamConfig = StreamConfig()) -> Forecaster:
         """A forecaster over a loaded :class:`~dronecast.residual.run.TrainedRow`."""
+        from dronecast.residual.fused import FusedRow
+
         out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
+        # a box-only residual row on the CPU runs as one numba kernel (2-6 ms → tens of µs for one track)
+        out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
         return out
 
     # -- input: each method checks everything first, then changes state ------------------------
@@ -356,7 +360,7 @@ class Forecaster:
             self._recent_steps_s.append(step_s)
         track.push(t_s, box)
         if track.outcomes is not None:
-            track.outcomes.observe(t_s, np.asarray(box[:2]) * self.scale[:2])
+            track.outcomes.observe(t_s, box[0] * self.frame_size_px[0], box[1] * self.frame_size_px[1])
         track.boxes_seen += 1
         self.stats["boxes"] += 1
         if track.count == 1:
@@ -593,13 +597,10 @@ class Forecaster:
         gated = np.zeros(len(ids), bool)  # full-history tracks the outcome gate gives the filter
         if full.any():
             rows = np.flatnonzero(full)
-            mean[rows], std[rows], gated[rows] = self._trained(boxes[rows], t_rel[rows], lead[rows], last[rows],
-                                                               [tracks[i] for i in rows])
+            mean[rows], std[rows], gated[rows], outside[rows] = self._trained(
+                boxes[rows], t_rel[rows], lead[rows], last[rows], [tracks[i] for i in rows])
             period_s = self.row.frame.label_period_s  # the row forecast the nearest label step: say which
             times[rows] = last[rows, None] + np.rint(lead[rows] / period_s) * period_s
-            abstained = getattr(self.row.model, "last_abstained", None)  # set by that forecast's rollout
-            if abstained is not None:
-                outside[rows] = abstained.cpu().numpy()
         method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
             np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)",
                                     np.where(gated, f"cv ({self.method}: {NOT_AHEAD})", self.method)),
@@ -627,7 +628,8 @@ class Forecaster:
         return mean, None if self.method == "last_four" else std
 
     def _trained(self, boxes, t_rel, lead, anchor_s, tracks):
-        """(boxes, std) at the asked leads, and which tracks the outcome gate gave the filter [B] bool."""
+        """(boxes, std) at the asked leads, which tracks the outcome gate gave the filter [B] bool, and which
+        the range guard abstained on [B] bool (the filter's forecast)."""
         row = self.row
         period_s = row.frame.label_period_s
         steps = np.rint(lead / period_s).astype(np.int64)
@@ -635,15 +637,18 @@ class Forecaster:
             raise DronecastError(f"{self.method} forecasts 1 to {row.horizon_steps} label periods after the last "
                                  f"box; asked for up to {lead.max():.3f} s")
         grid = np.arange(1, row.horizon_steps + 1) * period_s
-        f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-        image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
         future = np.broadcast_to(grid, (len(boxes), len(grid)))
         # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
-        cv_mean, cv_std = filter_forecast_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
-        mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std))
-        mean, std = mean.double().numpy(), std.double().numpy()
-        abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast, scored 0
-        abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()
+        cv_mean, cv_std, state = filter_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
+        if self._fused is not None:
+            mean, std, abstained = self._fused.forecast(boxes, t_rel, grid, state, cv_std)
+        else:
+            f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+            image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
+            mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std))
+            mean, std = mean.double().numpy(), std.double().numpy()
+            abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast
+            abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()
         gated = np.zeros(len(boxes), bool)
         if any(track.outcomes is not None for track in tracks):
             cv_px = cv_mean[..., :2] * self.scale[:2]  # [B,T,2]
@@ -656,7 +661,7 @@ class Forecaster:
         mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
         pick = np.take_along_axis
         idx = (steps - 1)[..., None].repeat(4, -1)
-        return pick(mean, idx, 1), pick(std, idx, 1), gated
+        return pick(mean, idx, 1), pick(std, idx, 1), gated, abstained
 
     def _cutouts(self, boxes: np.ndarray, anchor_s: np.ndarray) -> np.ndarray:
         """[B,3,64,64] cutouts in [0, 1] at each anchor, quantized to 8 bits as prepared inputs are."""

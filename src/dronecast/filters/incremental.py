@@ -33,31 +33,34 @@ def filter_forecast_windows(history_boxes: np.ndarray, history_count: np.ndarray
     seconds after each window's last box. Window i's history is its last ``history_count[i]``
     (>= 1) rows of ``history_boxes`` [N,S,4] at ``history_t_s`` [N,S] (seconds, one clock per
     window); earlier rows are ignored. ``params``: the filter, or its :func:`filter_noise`. The std
-    is rolled on each window's label grid (:func:`segment_period_s`; see
+    is rolled on each window's label grid (the median step of its own history; see
     :mod:`dronecast.filters.predictive`), so it does not depend on the other leads asked for."""
+    return filter_windows(history_boxes, history_count, history_t_s, lead_s, params, default_period_s)[:2]
+
+
+def filter_windows(history_boxes: np.ndarray, history_count: np.ndarray, history_t_s: np.ndarray,
+                   lead_s: np.ndarray, params: KalmanParams | tuple, default_period_s: float = LABEL_PERIOD_S
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`filter_forecast_windows`, and the filtered state at each window's last box [N,4,n]
+    (per channel: position, velocity (, acceleration)), as :func:`~dronecast.filters.kalman.filter_history`."""
     init, proc, meas = filter_noise(params) if isinstance(params, KalmanParams) else params
     n, t = lead_s.shape
-    mean, std = np.empty((n, t, 4)), np.empty((n, t, 4))
+    mean, std, state = np.empty((n, t, 4)), np.empty((n, t, 4)), np.empty((n, 4, init.shape[1]))
     history_t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
     count = np.asarray(history_count, dtype=np.int64)
     _kernel(np.ascontiguousarray(history_boxes, dtype=np.float64), count, history_t_s,
             np.ascontiguousarray(lead_s, dtype=np.float64), init, proc, meas,
-            segment_period_s(history_t_s, count, default_period_s), mean, std)
-    return mean, std
+            float(default_period_s), mean, std, state)
+    return mean, std, state
 
 
-def segment_period_s(history_t_s: np.ndarray, history_count: np.ndarray, default_s: float) -> np.ndarray:
-    """Each window's label period [N]: the median step of its last ``history_count`` times (as
+@numba.njit(cache=True)
+def _window_period(t, first, default_s):
+    """A window's label period: the median step of its own history times t[first:] (as
     :func:`~dronecast.filters.predictive.history_period_s`), ``default_s`` for a single box."""
-    steps = np.diff(history_t_s, axis=1)
-    s = history_t_s.shape[1]
-    used = np.arange(s - 1)[None] >= (s - history_count)[:, None]  # steps inside the window's own history
-    masked = np.where(used, steps, np.nan)
-    out = np.full(len(history_t_s), float(default_s))
-    some = used.any(1)
-    if some.any():
-        out[some] = np.nanmedian(masked[some], axis=1)
-    return out
+    if t.shape[0] - first < 2:
+        return default_s
+    return np.median(t[first + 1 :] - t[first:-1])
 
 
 @numba.njit(cache=True)
@@ -103,7 +106,7 @@ def _update(x, P, tmp, K, z, r2, order):
 
 
 @numba.njit(cache=True)
-def _kernel(boxes, count, t, lead, init, proc, meas, period, mean, std):
+def _kernel(boxes, count, t, lead, init, proc, meas, default_period_s, mean, std, state):
     n, s, _ = boxes.shape
     order = init.shape[1]
     x, K, spare = np.zeros(order), np.zeros(order), np.zeros(order)
@@ -111,6 +114,7 @@ def _kernel(boxes, count, t, lead, init, proc, meas, period, mean, std):
     P_filtered, P_grid, P_lead = np.zeros((order, order)), np.zeros((order, order)), np.zeros((order, order))
     for i in range(n):
         first = s - count[i]
+        period = _window_period(t[i], first, default_period_s)
         for c in range(4):
             x[:] = 0.0
             x[0] = boxes[i, first, c]
@@ -123,6 +127,7 @@ def _kernel(boxes, count, t, lead, init, proc, meas, period, mean, std):
                     _predict(x, P, tmp, t[i, j] - t[i, j - 1], proc[c], order)
                 _update(x, P, tmp, K, boxes[i, j, c], r2, order)
             P_filtered[:, :] = P
+            state[i, c, :] = x
             prev = 0.0
             for k in range(lead.shape[1]):  # the mean: straight to each asked time (exact for CV and CA)
                 _predict(x, P, tmp, lead[i, k] - prev, proc[c], order)
@@ -133,15 +138,15 @@ def _kernel(boxes, count, t, lead, init, proc, meas, period, mean, std):
             grid = 0
             P_grid[:, :] = P_filtered
             for k in range(lead.shape[1]):
-                whole = max(int(np.floor(lead[i, k] / period[i] + GRID_TOLERANCE)), 0)
+                whole = max(int(np.floor(lead[i, k] / period + GRID_TOLERANCE)), 0)
                 if whole < grid:
                     grid = 0
                     P_grid[:, :] = P_filtered
                 while grid < whole:
-                    _predict(spare, P_grid, tmp, period[i], proc[c], order)
+                    _predict(spare, P_grid, tmp, period, proc[c], order)
                     grid += 1
                 P_lead[:, :] = P_grid
-                rest = lead[i, k] - whole * period[i]
-                if rest > GRID_TOLERANCE * period[i]:
+                rest = lead[i, k] - whole * period
+                if rest > GRID_TOLERANCE * period:
                     _predict(spare, P_lead, tmp, rest, proc[c], order)
                 std[i, k, c] = np.sqrt(P_lead[0, 0] + r2)

@@ -136,40 +136,43 @@ class TrackOutcomes:
         self.gain_px = 0.0  # summed (row − filter) window errors of the forecasts that counted
         self.counted = 0
         self._pending: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()  # (t_s [T], row, cv [T,2] px)
-        self._labels: deque[tuple[float, np.ndarray]] = deque()  # (t_s, centre px) since the oldest pending
+        self._labels: deque[tuple[float, float, float]] = deque()  # (t_s, centre x, y px) since the oldest pending
 
     @property
     def use_row(self) -> bool:
         return self.counted > 0 and self.gain_px < 0
 
     def expect(self, t_s: np.ndarray, row_centre_px: np.ndarray, cv_centre_px: np.ndarray) -> None:
-        """Record one forecast: label times [T] (s), the row's and the filter's centres [T,2] (px)."""
+        """Record one forecast: label times [T] (s, increasing, after every earlier forecast's first), the
+        row's and the filter's centres [T,2] (px)."""
         t_s = np.asarray(t_s, dtype=np.float64)
         if self._pending and abs(self._pending[-1][0][0] - t_s[0]) < self.period_s / 2:
             self._pending.pop()  # asked again at the same anchor
         self._pending.append((t_s, np.asarray(row_centre_px, np.float64), np.asarray(cv_centre_px, np.float64)))
 
-    def observe(self, t_s: float, centre_px: np.ndarray) -> None:
-        """A new label of the track: its time (s) and box centre [2] (px)."""
+    def observe(self, t_s: float, centre_x_px: float, centre_y_px: float) -> None:
+        """A new label of the track (later than the previous one): its time (s) and box centre (px)."""
         if not self._pending:
             return
         half = self.period_s / 2
-        self._labels.append((float(t_s), np.asarray(centre_px, dtype=np.float64)))
+        self._labels.append((t_s, centre_x_px, centre_y_px))
         while self._pending and t_s >= self._pending[0][0][-1] - half:
             self._score(*self._pending.popleft())
         if not self._pending:
             self._labels.clear()
             return
-        first_s = min(p[0][0] for p in self._pending)
+        first_s = self._pending[0][0][0]  # forecasts come in anchor order: the oldest pending's first time
         while self._labels and self._labels[0][0] < first_s - half:
             self._labels.popleft()
 
     def _score(self, t_s: np.ndarray, row_px: np.ndarray, cv_px: np.ndarray) -> None:
-        times = np.fromiter((label[0] for label in self._labels), np.float64, len(self._labels))
-        near = np.abs(times[None, :] - t_s[:, None]) < self.period_s / 2  # [T, labels]
-        if not near.any(1).all():
+        labels = np.array(self._labels)  # [L, 3] in time order
+        half = self.period_s / 2
+        first = np.searchsorted(labels[:, 0], t_s - half, side="right")  # each time's first label after t − half
+        if first[-1] >= len(labels) or not (labels[np.minimum(first, len(labels) - 1), 0] < t_s + half).all():
             return
-        centres = np.stack([label[1] for label in self._labels])[near.argmax(1)]  # each time's first label
-        error = [np.linalg.norm(f - centres, axis=-1).mean() for f in (row_px, cv_px)]
-        self.gain_px += float(error[0] - error[1])
+        centres = labels[first, 1:]
+        error_row = np.sqrt(((row_px - centres) ** 2).sum(1)).mean()
+        error_cv = np.sqrt(((cv_px - centres) ** 2).sum(1)).mean()
+        self.gain_px += float(error_row - error_cv)
         self.counted += 1

@@ -1,0 +1,97 @@
+"""The fused numba form of a box-only residual row (dronecast.residual.fused) gives the PyTorch row's
+boxes, calibrated spread and abstentions on real FRED windows, and is what the online forecaster runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from helpers import random_windows, sample_window_tensors
+
+from dronecast.deploy.online import Forecaster
+from dronecast.filters.incremental import filter_noise, filter_windows
+from dronecast.filters.kalman import filter_history
+from dronecast.filters.params import FRED_PAPER_CV
+from dronecast.metrics.uncertainty import Calibration
+from dronecast.residual.fused import FusedRow
+from dronecast.residual.model import ResidualConfig
+from dronecast.residual.run import TrainedRow, build_forecaster
+from dronecast.residual.scale import ScaleHead
+
+SENSOR_PX = np.array([1280, 720, 1280, 720])
+STEPS = 24
+
+
+def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tensor) -> TrainedRow:
+    """A row whose every layer has PyTorch's default random weights (the last ones too, a tenth of that:
+    created zero, the row would be the CV filter; at full size it throws boxes to the frame's edge), inputs
+    standardized and the training range fitted on the first half of the windows, and a calibration with a
+    temperature per step and channel."""
+    torch.manual_seed(1)
+    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval()
+    head = ScaleHead(STEPS).eval()
+    for layer in [*model.modules(), *head.modules()]:
+        if isinstance(layer, torch.nn.Linear):
+            layer.reset_parameters()
+    for last in (model.head if name == "linear" else model.head[-1], head.net[-1]):
+        last.weight.data *= 0.1
+    half = len(history_boxes) // 2
+    model.fit_input_scaling(history_boxes.float(), history_t_s.float())
+    model.fit_input_range(history_boxes[:half].float(), history_t_s[:half].float())
+    rng = np.random.default_rng(2)
+    calibration = Calibration(rng.uniform(0.5, 2.0, (STEPS, 4)), np.full((STEPS, 4), np.nan), 100)
+    return TrainedRow(model, head, calibration, FRED_PAPER_CV, STEPS)
+
+
+@pytest.mark.parametrize("name", ["linear", "mlp"])
+def test_fused_row_equals_the_torch_row_on_real_fred_windows(sample, name):
+    hb, ht, _, _ = sample_window_tensors(sample, 0)
+    pick = torch.from_numpy(np.random.default_rng(0).choice(len(hb), 400, replace=False))
+    hb, ht = hb[pick], ht[pick]
+    row = _random_row(name, hb, ht)
+    grid = np.arange(1, STEPS + 1) / 30
+    future = np.broadcast_to(grid, (len(hb), STEPS))
+    boxes, times = hb.numpy(), ht.numpy()
+    cv_mean, cv_std, state = filter_windows(boxes, np.full(len(hb), 13), times, future, filter_noise(FRED_PAPER_CV))
+
+    mean, std, abstained = FusedRow.from_row(row).forecast(boxes, times, grid, state, cv_std)
+
+    # the same arithmetic in float64 through PyTorch: the same numbers but for the order of sums
+    row64 = TrainedRow(row.model.double(), row.head.double(), row.calibration, FRED_PAPER_CV, STEPS)
+    future64 = torch.from_numpy(future.copy())
+    with torch.no_grad():
+        mean64 = row64.model(hb, ht, future64)
+        std64 = row64.calibration.apply(row64.head(hb, ht, mean64, torch.from_numpy(cv_std)), mean64)
+    np.testing.assert_array_equal(abstained, row64.model.last_abstained.numpy())
+    np.testing.assert_allclose(mean, mean64.numpy(), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(std, std64.numpy(), rtol=1e-9, atol=1e-12)
+    # and the float32 row a caller of TrainedRow.forecast gets: within 0.01 px
+    row.model.float(), row.head.float()
+    mean32, std32 = row.forecast(hb.float(), ht.float(), future64.float(), None,
+                                 torch.from_numpy(cv_std))
+    np.testing.assert_array_equal(abstained, row.model.last_abstained.numpy())
+    assert np.abs(mean - mean32.double().numpy()).max() * 1280 < 0.01
+    assert np.abs(std - std32.double().numpy()).max() * 1280 < 0.01
+
+    assert 0 < abstained.sum() < len(hb) / 2  # the range guard has work on the half it did not see
+    moved_px = np.abs(mean - cv_mean) * SENSOR_PX
+    assert moved_px[~abstained].max() > 20 and moved_px[abstained].max() < 1e-9  # a row, and abstaining is CV
+    assert not np.allclose(std, cv_std * row.calibration.temperature)  # the scale head did something
+
+
+def test_filter_state_equals_the_batched_filter_with_clamps():
+    boxes, ht, ft = random_windows(300, seed=4, shared_steps=False, near_border=True)
+    _, _, state = filter_windows(boxes.numpy(), np.full(300, 13), ht.numpy(), ft.numpy(), FRED_PAPER_CV)
+    np.testing.assert_allclose(state, filter_history(boxes, ht, FRED_PAPER_CV).numpy(), rtol=0, atol=1e-12)
+
+
+def test_the_online_forecaster_runs_box_rows_fused_and_cnn_rows_through_torch():
+    def row(name):
+        return TrainedRow(build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval(),
+                          ScaleHead(STEPS).eval(), Calibration(np.ones((STEPS, 4)), np.full((STEPS, 4), np.nan), 1),
+                          FRED_PAPER_CV, STEPS)
+
+    assert isinstance(Forecaster.from_row(row("mlp"))._fused, FusedRow)
+    assert isinstance(Forecaster.from_row(row("linear"))._fused, FusedRow)
+    assert Forecaster.from_row(row("cnn-cstr"))._fused is None
+    assert Forecaster.from_row(row("lstm"))._fused is None
