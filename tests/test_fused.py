@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from helpers import random_windows, sample_window_tensors
 
 from dronecast.deploy.online import Forecaster
 from dronecast.filters.incremental import filter_noise, filter_windows
@@ -17,6 +16,7 @@ from dronecast.residual.fused import FusedRow
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
+from helpers import random_windows, sample_window_tensors
 
 SENSOR_PX = np.array([1280, 720, 1280, 720])
 STEPS = 24

@@ -277,6 +277,7 @@ class Forecaster:
         out.noise = filter_noise(row.kalman)
         # a box-only residual row on the CPU runs as one numba kernel (2-6 ms → tens of µs for one track)
         out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
+        out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
         return out
 
     # -- input: each method checks everything first, then changes state ------------------------
@@ -574,58 +575,66 @@ class Forecaster:
         if not ids:
             return {}
         tracks = [self.tracks[k] for k in ids]
+        n = len(tracks)
         last = np.array([tr.last_t_s for tr in tracks])
-        times = (last if now_s is None else np.full(len(ids), now_s))[:, None] + horizons[None]
+        times = (last if now_s is None else np.full(n, now_s))[:, None] + horizons
         lead = times - last[:, None]
-        if (lead <= 0).any():
+        if lead[:, 0].min() <= 0:  # horizons are non-decreasing: the first is the nearest
             raise DronecastError("forecast times must lie after each track's last box")
-        boxes = np.stack([tr.boxes for tr in tracks])
-        t_rel = np.stack([tr.t_s for tr in tracks]) - last[:, None]
-        count = np.array([tr.count for tr in tracks])
-        # a trained row forecasts the tracks with a full history; the others, and every track of a
-        # filter, get the filter
-        full = np.zeros(len(ids), bool) if self.row is None else count >= self.config.history_boxes
-        mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
-        if not full.all():
-            short = ~full
-            mean[short], short_std = self._filters(boxes[short], count[short], t_rel[short], lead[short])
-            if short_std is None:  # last-four without calibration (a filter forecaster: every track is short)
-                std = None
-            else:
-                std[short] = short_std
-        outside = np.zeros(len(ids), bool)  # full-history tracks the row abstains on (the CV forecast)
-        gated = np.zeros(len(ids), bool)  # full-history tracks the outcome gate gives the filter
-        if full.any():
-            rows = np.flatnonzero(full)
-            mean[rows], std[rows], gated[rows], outside[rows] = self._trained(
-                boxes[rows], t_rel[rows], lead[rows], last[rows], [tracks[i] for i in rows])
-            period_s = self.row.frame.label_period_s  # the row forecast the nearest label step: say which
-            times[rows] = last[rows, None] + np.rint(lead[rows] / period_s) * period_s
-        method = np.full(len(ids), self.method, dtype=object) if self.row is None else \
-            np.where(full, np.where(outside, f"cv ({self.method}: inputs outside its training range)",
-                                    np.where(gated, f"cv ({self.method}: {NOT_AHEAD})", self.method)),
-                     f"cv (short history for {self.method})")
-        return {k: self._prediction(times[i], mean[i], None if std is None else std[i], str(method[i]))
+        boxes = tracks[0].boxes[None] if n == 1 else np.stack([tr.boxes for tr in tracks])
+        t_rel = (tracks[0].t_s[None] if n == 1 else np.stack([tr.t_s for tr in tracks])) - last[:, None]
+        if self.row is None:  # a filter forecasts every track
+            mean, std = self._filters(boxes, np.array([tr.count for tr in tracks]), t_rel, lead)
+            method = [self.method] * n
+        else:
+            mean, std, times, method = self._row_or_filter(tracks, boxes, t_rel, lead, last, times)
+        xyxy = to_corners(mean * self.scale)
+        spread = corner_std(std) * self.scale
+        no_spread = np.isnan(spread).any((1, 2))  # last-four without calibration: none
+        return {k: Prediction(times[i], xyxy[i], None if no_spread[i] else spread[i], method[i])
                 for i, k in enumerate(ids)}
 
+    def _row_or_filter(self, tracks, boxes, t_rel, lead, last, times):
+        """(boxes, std, forecast times, method per track) of a trained row: the row forecasts the tracks
+        with a full history (behind its range guard and the outcome gate), the filter the others."""
+        count = np.array([tr.count for tr in tracks])
+        full = count >= self.config.history_boxes
+        mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
+        method = np.full(len(tracks), f"cv (short history for {self.method})", dtype=object)
+        if not full.all():
+            short = ~full
+            mean[short], std[short] = self._filters(boxes[short], count[short], t_rel[short], lead[short])
+        if full.any():
+            rows = slice(None) if full.all() else np.flatnonzero(full)
+            mean[rows], std[rows], gated, outside = self._trained(
+                boxes[rows], t_rel[rows], lead[rows], last[rows], [tr for tr, f in zip(tracks, full, strict=True) if f])
+            period_s = self.row.frame.label_period_s  # the row forecast the nearest label step: say which
+            times = times.copy()
+            times[rows] = last[rows, None] + np.rint(lead[rows] / period_s) * period_s
+            method[rows] = np.where(outside, f"cv ({self.method}: inputs outside its training range)",
+                                    np.where(gated, f"cv ({self.method}: {NOT_AHEAD})", self.method))
+        return mean, std, times, method.tolist()
+
     def _filters(self, boxes, count, t_rel, lead):
-        """(boxes, std or None) of the box filter for these tracks."""
+        """(boxes, std) of the box filter for these tracks (std NaN: last-four without a calibration)."""
         if self.method == "last_four":
             from dronecast.filters.extrapolate import last_four_forecast
 
-            mean = np.empty((*lead.shape, 4))
-            points = np.minimum(count, 4)
-            mean[points == 1] = boxes[points == 1, -1:]  # one box: no line yet, the box is held
-            for n_points in np.unique(points[points > 1]):  # at most 3 groups: 2, 3 or 4 points
-                rows = np.flatnonzero(points == n_points)
-                mean[rows] = last_four_forecast(*(torch.from_numpy(np.ascontiguousarray(a[rows])) for a in
-                                                  (boxes, t_rel, lead)), points=int(n_points)).numpy()
+            if count.min() >= 4:  # every track has its four points (a stream's usual case: one call)
+                mean = last_four_forecast(boxes, t_rel, lead)
+            else:
+                mean = np.empty((*lead.shape, 4))
+                points = np.minimum(count, 4)
+                mean[points == 1] = boxes[points == 1, -1:]  # one box: no line yet, the box is held
+                for n_points in np.unique(points[points > 1]):  # at most 3 groups: 2, 3 or 4 points
+                    rows = np.flatnonzero(points == n_points)
+                    mean[rows] = last_four_forecast(boxes[rows], t_rel[rows], lead[rows], points=int(n_points))
             std = np.full_like(mean, np.nan)
         else:
             mean, std = filter_forecast_windows(boxes, count, t_rel, lead, self.noise)
         if self.calibration is not None:
             return mean, self.calibration.apply_at_leads(std, lead)
-        return mean, None if self.method == "last_four" else std
+        return mean, std  # last-four's NaN: no spread
 
     def _trained(self, boxes, t_rel, lead, anchor_s, tracks):
         """(boxes, std) at the asked leads, which tracks the outcome gate gave the filter [B] bool, and which
@@ -633,11 +642,11 @@ class Forecaster:
         row = self.row
         period_s = row.frame.label_period_s
         steps = np.rint(lead / period_s).astype(np.int64)
-        if (steps < 1).any() or (steps > row.horizon_steps).any():
+        if steps.min() < 1 or steps.max() > row.horizon_steps:
             raise DronecastError(f"{self.method} forecasts 1 to {row.horizon_steps} label periods after the last "
                                  f"box; asked for up to {lead.max():.3f} s")
-        grid = np.arange(1, row.horizon_steps + 1) * period_s
-        future = np.broadcast_to(grid, (len(boxes), len(grid)))
+        grid = self._grid_s
+        future = grid[None] if len(boxes) == 1 else np.repeat(grid[None], len(boxes), 0)
         # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
         cv_mean, cv_std, state = filter_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
         if self._fused is not None:
@@ -650,18 +659,19 @@ class Forecaster:
             abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast
             abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()
         gated = np.zeros(len(boxes), bool)
-        if any(track.outcomes is not None for track in tracks):
+        if self.config.outcome_gate:
             cv_px = cv_mean[..., :2] * self.scale[:2]  # [B,T,2]
-            row_px = np.where(abstained[:, None, None], cv_px, mean[..., :2] * self.scale[:2])
-            times_s = anchor_s[:, None] + grid
-            for i, track in enumerate(tracks):
-                if track.outcomes is not None:  # decided on the forecasts scored so far; this one is scored later
-                    gated[i] = not track.outcomes.use_row
-                    track.outcomes.expect(times_s[i], row_px[i], cv_px[i])
-        mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
-        pick = np.take_along_axis
-        idx = (steps - 1)[..., None].repeat(4, -1)
-        return pick(mean, idx, 1), pick(std, idx, 1), gated, abstained
+            row_px = mean[..., :2] * self.scale[:2]
+            row_px[abstained] = cv_px[abstained]
+            times_s = (anchor_s[:, None] + grid).tolist()
+            row_px, cv_px = row_px.tolist(), cv_px.tolist()
+            for i, track in enumerate(tracks):  # decided on the forecasts scored so far; this one is scored later
+                gated[i] = not track.outcomes.use_row
+                track.outcomes.expect(times_s[i], row_px[i], cv_px[i])
+            if gated.any():
+                mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
+        rows = np.arange(len(boxes))[:, None]
+        return mean[rows, steps - 1], std[rows, steps - 1], gated, abstained
 
     def _cutouts(self, boxes: np.ndarray, anchor_s: np.ndarray) -> np.ndarray:
         """[B,3,64,64] cutouts in [0, 1] at each anchor, quantized to 8 bits as prepared inputs are."""
@@ -688,14 +698,12 @@ class Forecaster:
                 raise DronecastError(f"{self.method}: no event frame ending by the anchor of some tracks")
         return quantize_cutouts(out).astype(np.float32) / 255.0
 
-    def _prediction(self, t_s, mean, std, method) -> Prediction:
-        xyxy = to_corners(mean * self.scale)
-        if std is None or np.isnan(std).any():
-            return Prediction(t_s, xyxy, None, method)
-        return Prediction(t_s, xyxy, corner_std(std) * self.scale, method)
-
     @staticmethod
     def _checked_horizons(horizons_s) -> np.ndarray:
+        if isinstance(horizons_s, tuple | list) and 0 < len(horizons_s) <= 8 and all(
+                type(h) is float and 0 < h < math.inf for h in horizons_s) and all(
+                a <= b for a, b in itertools.pairwise(horizons_s)):
+            return np.array(horizons_s)  # a few floats, as most callers ask: checked without NumPy's per-call cost
         try:
             horizons = np.asarray(horizons_s, dtype=np.float64)
         except (TypeError, ValueError):

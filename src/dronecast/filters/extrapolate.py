@@ -10,13 +10,14 @@ import torch
 def last_four_forecast(
     history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor, points: int = 4
 ) -> torch.Tensor:
-    """history_boxes [N,S,4], history_t_s [N,S], future_t_s [N,T] (s, relative) → boxes [N,T,4].
+    """history_boxes [N,S,4], history_t_s [N,S], future_t_s [N,T] (s, relative) → boxes [N,T,4];
+    torch tensors or NumPy arrays (the online forecaster's few windows: no tensor's per-call cost).
 
     Not clamped: the paper's formula is a plain line.
     """
     b = history_boxes[:, -points:]
     t = history_t_s[:, -points:]
-    t_c = t - t.mean(1, keepdim=True)
-    slope = (t_c[..., None] * (b - b.mean(1, keepdim=True))).sum(1) / (t_c**2).sum(1)[:, None]
+    t_c = t - t.mean(1)[:, None]
+    slope = (t_c[..., None] * (b - b.mean(1)[:, None])).sum(1) / (t_c**2).sum(1)[:, None]
     lead = future_t_s - history_t_s[:, -1:]
     return history_boxes[:, -1:, :] + slope[:, None, :] * lead[..., None]

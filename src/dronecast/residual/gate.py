@@ -18,6 +18,7 @@ same windows, both decide alike.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -135,20 +136,19 @@ class TrackOutcomes:
         self.period_s = float(period_s)
         self.gain_px = 0.0  # summed (row − filter) window errors of the forecasts that counted
         self.counted = 0
-        self._pending: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()  # (t_s [T], row, cv [T,2] px)
+        self._pending: deque[tuple] = deque()  # (t_s [T], row [T,2], cv [T,2] px)
         self._labels: deque[tuple[float, float, float]] = deque()  # (t_s, centre x, y px) since the oldest pending
 
     @property
     def use_row(self) -> bool:
         return self.counted > 0 and self.gain_px < 0
 
-    def expect(self, t_s: np.ndarray, row_centre_px: np.ndarray, cv_centre_px: np.ndarray) -> None:
+    def expect(self, t_s, row_centre_px, cv_centre_px) -> None:
         """Record one forecast: label times [T] (s, increasing, after every earlier forecast's first), the
-        row's and the filter's centres [T,2] (px)."""
-        t_s = np.asarray(t_s, dtype=np.float64)
+        row's and the filter's centres [T,2] (px); lists are scored fastest."""
         if self._pending and abs(self._pending[-1][0][0] - t_s[0]) < self.period_s / 2:
             self._pending.pop()  # asked again at the same anchor
-        self._pending.append((t_s, np.asarray(row_centre_px, np.float64), np.asarray(cv_centre_px, np.float64)))
+        self._pending.append((t_s, row_centre_px, cv_centre_px))
 
     def observe(self, t_s: float, centre_x_px: float, centre_y_px: float) -> None:
         """A new label of the track (later than the previous one): its time (s) and box centre (px)."""
@@ -165,14 +165,18 @@ class TrackOutcomes:
         while self._labels and self._labels[0][0] < first_s - half:
             self._labels.popleft()
 
-    def _score(self, t_s: np.ndarray, row_px: np.ndarray, cv_px: np.ndarray) -> None:
-        labels = np.array(self._labels)  # [L, 3] in time order
-        half = self.period_s / 2
-        first = np.searchsorted(labels[:, 0], t_s - half, side="right")  # each time's first label after t − half
-        if first[-1] >= len(labels) or not (labels[np.minimum(first, len(labels) - 1), 0] < t_s + half).all():
-            return
-        centres = labels[first, 1:]
-        error_row = np.sqrt(((row_px - centres) ** 2).sum(1)).mean()
-        error_cv = np.sqrt(((cv_px - centres) ** 2).sum(1)).mean()
-        self.gain_px += float(error_row - error_cv)
+    def _score(self, t_s, row_px, cv_px) -> None:
+        # a few dozen floats: plain Python beats NumPy's per-call cost here
+        labels, half = self._labels, self.period_s / 2
+        error_row = error_cv = 0.0
+        j = 0
+        for k, t in enumerate(t_s):
+            while j < len(labels) and labels[j][0] <= t - half:  # labels in time order: the first after t − half
+                j += 1
+            if j == len(labels) or labels[j][0] >= t + half:
+                return  # no label for this time: not scored
+            _, x, y = labels[j]
+            error_row += math.hypot(row_px[k][0] - x, row_px[k][1] - y)
+            error_cv += math.hypot(cv_px[k][0] - x, cv_px[k][1] - y)
+        self.gain_px += (error_row - error_cv) / len(t_s)
         self.counted += 1
