@@ -85,13 +85,52 @@ def test_filter_state_equals_the_batched_filter_with_clamps():
     np.testing.assert_allclose(state, filter_history(boxes, ht, FRED_PAPER_CV).numpy(), rtol=0, atol=1e-12)
 
 
-def test_the_online_forecaster_runs_box_rows_fused_and_cnn_rows_through_torch():
-    def row(name):
-        return TrainedRow(build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval(),
-                          ScaleHead(STEPS).eval(), Calibration(np.ones((STEPS, 4)), np.full((STEPS, 4), np.nan), 1),
-                          FRED_PAPER_CV, STEPS)
+def row_with_random_weights(name: str) -> TrainedRow:
+    """A row of ``name`` with its last layer random (created zero: the CV filter), for stream tests."""
+    torch.manual_seed(0)
+    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval()
+    if isinstance(getattr(model, "head", None), torch.nn.Sequential):
+        torch.nn.init.normal_(model.head[-1].weight, std=0.01)
+    return TrainedRow(model, ScaleHead(STEPS).eval(), Calibration(np.ones((STEPS, 4)), np.full((STEPS, 4), np.nan), 1),
+                      FRED_PAPER_CV, STEPS)
 
+
+def test_the_online_forecaster_runs_box_rows_fused_and_cnn_rows_through_torch():
+    row = row_with_random_weights
     assert isinstance(Forecaster.from_row(row("mlp"))._fused, FusedRow)
     assert isinstance(Forecaster.from_row(row("linear"))._fused, FusedRow)
     assert Forecaster.from_row(row("cnn-cstr"))._fused is None
     assert Forecaster.from_row(row("lstm"))._fused is None
+
+
+COLD_PROCESS = """
+import numpy as np
+from dronecast.deploy.online import Forecaster
+from dronecast.filters import incremental
+from dronecast.residual import fused
+from test_fused import row_with_random_weights
+
+kernels = (incremental._kernel, fused._forecast_kernel)
+counts = [[len(k.signatures) for k in kernels]]
+f = Forecaster.from_row(row_with_random_weights("mlp"))
+counts.append([len(k.signatures) for k in kernels])
+for k in range(40):
+    f.update(1, k / 30, (600 + 2 * k, 300, 630 + 2 * k, 318))
+    p = f.predict(1, [0.4, 0.8])
+assert p.method.startswith("cv (mlp") or p.method == "mlp", p.method
+counts.append([len(k.signatures) for k in kernels])
+print(counts)
+"""
+
+
+def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp_path):
+    """In a new process: no kernel loaded before, both loaded by construction, none loaded again (for other
+    argument types) by 40 boxes and forecasts."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = subprocess.run([sys.executable, "-c", COLD_PROCESS], capture_output=True, text=True, cwd=tmp_path,
+                         env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).parent)}, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[[0, 0], [1, 1], [1, 1]]"

@@ -237,6 +237,21 @@ class Forecaster:
         self.frame_size_px = (int(frame_size_px[0]), int(frame_size_px[1]))
         self.scale = np.array([*self.frame_size_px, *self.frame_size_px], dtype=np.float64)
         self._start_stream()
+        self._load_kernels()
+
+    def _load_kernels(self) -> None:
+        """Run the numba kernels of a forecast once on a made-up window, with the argument types of a real
+        one: numba loads a kernel at its first call in a process (0.3 to 1 s from its cache, seconds when it
+        compiles after an install), and that is now, not at the first forecast."""
+        boxes, t_rel = np.full((1, self.config.history_boxes, 4), 0.5), np.zeros((1, self.config.history_boxes))
+        t_rel[0] = np.arange(-self.config.history_boxes + 1, 1) / 30
+        if self.row is None:
+            filter_windows(boxes, np.array([self.config.history_boxes]), t_rel, np.array([[0.4]]), self.noise)
+            return
+        _, cv_std, state = filter_windows(boxes, np.array([self.config.history_boxes]), t_rel, self._grid_s[None],
+                                          self.noise)
+        if self._fused is not None:
+            self._fused.forecast(boxes, t_rel, self._grid_s, state, cv_std)
 
     def _start_stream(self) -> None:
         """Everything a stream changes, as before its first input."""
@@ -278,6 +293,7 @@ class Forecaster:
         # a box-only residual row on the CPU runs as one numba kernel (2-6 ms → tens of µs for one track)
         out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
         out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
+        out._load_kernels()
         return out
 
     # -- input: each method checks everything first, then changes state ------------------------
@@ -321,10 +337,10 @@ class Forecaster:
         self._start_stream()
 
     def warm_up(self) -> None:
-        """Load and compile what a first forecast needs (the filter kernels; a box-only row's network)
-        on a throwaway track, then reset: call it on a forecaster with no tracks yet, so that no
-        latency a caller measures includes that one-off cost. A CNN row's network is not run (it needs
-        events or frames); its filter path is."""
+        """Run one whole forecast on a throwaway track, then reset (the constructor already loaded the
+        numba kernels; this also makes PyTorch's first call for the rows that use it): call it on a
+        forecaster with no tracks yet, so that no latency a caller measures includes a one-off cost. A
+        CNN row's network is not run (it needs events or frames); its filter path is."""
         if self.tracks or self.now_s > -np.inf or len(self.events.t_us) or self.frames:
             raise DronecastError("warm_up() is for a new forecaster (it resets it); call it before the first box")
         width, height = self.frame_size_px
@@ -649,12 +665,14 @@ class Forecaster:
         future = grid[None] if len(boxes) == 1 else np.repeat(grid[None], len(boxes), 0)
         # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
         cv_mean, cv_std, state = filter_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
-        if self._fused is not None:
-            mean, std, abstained = self._fused.forecast(boxes, t_rel, grid, state, cv_std)
-        else:
+        fused = None if self._fused is None else self._fused.forecast(boxes, t_rel, grid, state, cv_std)
+        if fused is not None:
+            mean, std, abstained = fused
+        else:  # PyTorch: a CNN or sequence row, or the fused kernel still loading in a new process
             f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
             image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
-            mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std))
+            mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std),
+                                     torch.from_numpy(state))
             mean, std = mean.double().numpy(), std.double().numpy()
             abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast
             abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()

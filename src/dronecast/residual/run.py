@@ -218,15 +218,19 @@ class TrainedRow:
         return self.model.config.image
 
     def forecast(self, history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor,
-                 image: torch.Tensor | None = None, cv_std: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+                 image: torch.Tensor | None = None, cv_std: torch.Tensor | None = None,
+                 state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(boxes, calibrated std) [B,T,4], float32 on the CPU, for float32 history [B,S,4], [B,S], future
         times [B,T] (s after the last box) and, for CNN rows, cutouts [B,3,64,64] in [0, 1].
-        ``cv_std``: the CV filter's std at those times when the caller has it (the head's base)."""
+        ``cv_std``: the CV filter's std at those times, and ``state`` its final state [B,4,2] (a residual
+        row's start), when the caller has them."""
         with torch.no_grad():
             d = self.device
-            mean = self.model(history_boxes.to(d), history_t_s.to(d), future_t_s.to(d),
-                              None if image is None else image.to(d))
+            args = (history_boxes.to(d), history_t_s.to(d), future_t_s.to(d), None if image is None else image.to(d))
+            if state is not None and isinstance(self.model, ResidualForecaster):
+                mean = self.model.rollout(state.to(d).float(), *args)
+            else:
+                mean = self.model(*args)
             base = cv_std if cv_std is not None else kalman_forecast_std(history_t_s.double(), future_t_s.double(),
                                                                          self.kalman)
             base = base.float()
