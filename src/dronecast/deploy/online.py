@@ -293,6 +293,9 @@ class Forecaster:
         # a box-only residual row on the CPU runs as one numba kernel (2-6 ms → tens of µs for one track)
         out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
         out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
+        name = out.method
+        out._methods = (name, f"cv ({name}: inputs outside its training range)", f"cv ({name}: {NOT_AHEAD})",
+                        f"cv (short history for {name})")  # what Prediction.method says
         out._load_kernels()
         return out
 
@@ -615,21 +618,23 @@ class Forecaster:
         with a full history (behind its range guard and the outcome gate), the filter the others."""
         count = np.array([tr.count for tr in tracks])
         full = count >= self.config.history_boxes
-        mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
-        method = np.full(len(tracks), f"cv (short history for {self.method})", dtype=object)
-        if not full.all():
-            short = ~full
-            mean[short], std[short] = self._filters(boxes[short], count[short], t_rel[short], lead[short])
+        row_method, outside_method, gated_method, short_method = self._methods
+        if full.all():  # a stream's usual case: no track to leave to the filter
+            mean, std, gated, outside, steps = self._trained(boxes, t_rel, lead, last, tracks)
+            method = [outside_method if o else gated_method if g else row_method
+                      for o, g in zip(outside.tolist(), gated.tolist(), strict=True)]
+            return mean, std, last[:, None] + steps * self.row.frame.label_period_s, method
+        mean, std = self._filters(boxes, count, t_rel, lead)
+        method = [short_method] * len(tracks)
         if full.any():
-            rows = slice(None) if full.all() else np.flatnonzero(full)
-            mean[rows], std[rows], gated, outside = self._trained(
-                boxes[rows], t_rel[rows], lead[rows], last[rows], [tr for tr, f in zip(tracks, full, strict=True) if f])
-            period_s = self.row.frame.label_period_s  # the row forecast the nearest label step: say which
+            rows = np.flatnonzero(full)
+            mean[rows], std[rows], gated, outside, steps = self._trained(
+                boxes[rows], t_rel[rows], lead[rows], last[rows], [tracks[i] for i in rows])
             times = times.copy()
-            times[rows] = last[rows, None] + np.rint(lead[rows] / period_s) * period_s
-            method[rows] = np.where(outside, f"cv ({self.method}: inputs outside its training range)",
-                                    np.where(gated, f"cv ({self.method}: {NOT_AHEAD})", self.method))
-        return mean, std, times, method.tolist()
+            times[rows] = last[rows, None] + steps * self.row.frame.label_period_s
+            for i, o, g in zip(rows.tolist(), outside.tolist(), gated.tolist(), strict=True):
+                method[i] = outside_method if o else gated_method if g else row_method
+        return mean, std, times, method
 
     def _filters(self, boxes, count, t_rel, lead):
         """(boxes, std) of the box filter for these tracks (std NaN: last-four without a calibration)."""
@@ -653,8 +658,8 @@ class Forecaster:
         return mean, std  # last-four's NaN: no spread
 
     def _trained(self, boxes, t_rel, lead, anchor_s, tracks):
-        """(boxes, std) at the asked leads, which tracks the outcome gate gave the filter [B] bool, and which
-        the range guard abstained on [B] bool (the filter's forecast)."""
+        """(boxes, std) at the asked leads, which tracks the outcome gate gave the filter [B] bool, which
+        the range guard abstained on [B] bool (the filter's forecast), and the label steps forecast [B,T]."""
         row = self.row
         period_s = row.frame.label_period_s
         steps = np.rint(lead / period_s).astype(np.int64)
@@ -689,7 +694,7 @@ class Forecaster:
             if gated.any():
                 mean[gated], std[gated] = cv_mean[gated], cv_std[gated]
         rows = np.arange(len(boxes))[:, None]
-        return mean[rows, steps - 1], std[rows, steps - 1], gated, abstained
+        return mean[rows, steps - 1], std[rows, steps - 1], gated, abstained, steps
 
     def _cutouts(self, boxes: np.ndarray, anchor_s: np.ndarray) -> np.ndarray:
         """[B,3,64,64] cutouts in [0, 1] at each anchor, quantized to 8 bits as prepared inputs are."""
