@@ -686,8 +686,7 @@ class Forecaster:
             cv_px = cv_mean[..., :2] * self.scale[:2]  # [B,T,2]
             row_px = mean[..., :2] * self.scale[:2]
             row_px[abstained] = cv_px[abstained]
-            times_s = (anchor_s[:, None] + grid).tolist()
-            row_px, cv_px = row_px.tolist(), cv_px.tolist()
+            times_s = anchor_s[:, None] + grid
             for i, track in enumerate(tracks):  # decided on the forecasts scored so far; this one is scored later
                 gated[i] = not track.outcomes.use_row
                 track.outcomes.expect(times_s[i], row_px[i], cv_px[i])

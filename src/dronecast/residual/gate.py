@@ -143,9 +143,10 @@ class TrackOutcomes:
     def use_row(self) -> bool:
         return self.counted > 0 and self.gain_px < 0
 
-    def expect(self, t_s, row_centre_px, cv_centre_px) -> None:
+    def expect(self, t_s: np.ndarray, row_centre_px: np.ndarray, cv_centre_px: np.ndarray) -> None:
         """Record one forecast: label times [T] (s, increasing, after every earlier forecast's first), the
-        row's and the filter's centres [T,2] (px); lists are scored fastest."""
+        row's and the filter's centres [T,2] (px). Kept as the arrays given (a pending forecast is then three
+        objects for the garbage collector to pass over, not a hundred lists)."""
         if self._pending and abs(self._pending[-1][0][0] - t_s[0]) < self.period_s / 2:
             self._pending.pop()  # asked again at the same anchor
         self._pending.append((t_s, row_centre_px, cv_centre_px))
@@ -165,8 +166,9 @@ class TrackOutcomes:
         while self._labels and self._labels[0][0] < first_s - half:
             self._labels.popleft()
 
-    def _score(self, t_s, row_px, cv_px) -> None:
+    def _score(self, t_s: np.ndarray, row_px: np.ndarray, cv_px: np.ndarray) -> None:
         # a few dozen floats: plain Python beats NumPy's per-call cost here
+        t_s, row_px, cv_px = t_s.tolist(), row_px.tolist(), cv_px.tolist()
         labels, half = self._labels, self.period_s / 2
         error_row = error_cv = 0.0
         j = 0
