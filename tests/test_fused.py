@@ -105,12 +105,13 @@ def test_the_online_forecaster_runs_box_rows_fused_and_cnn_rows_through_torch():
 
 COLD_PROCESS = """
 import numpy as np
+from dronecast.deploy import online
 from dronecast.deploy.online import Forecaster
 from dronecast.filters import incremental
 from dronecast.residual import fused
 from test_fused import row_with_random_weights
 
-kernels = (incremental._kernel, fused._forecast_kernel)
+kernels = (incremental._kernel, fused._forecast_kernel, online._in_pixels)
 counts = [[len(k.signatures) for k in kernels]]
 f = Forecaster.from_row(row_with_random_weights("mlp"))
 counts.append([len(k.signatures) for k in kernels])
@@ -124,8 +125,8 @@ print(counts)
 
 
 def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp_path):
-    """In a new process: no kernel loaded before, both loaded by construction, none loaded again (for other
-    argument types) by 40 boxes and forecasts."""
+    """In a new process: no kernel loaded before, every one loaded by construction, none loaded again (for
+    other argument types) by 40 boxes and forecasts."""
     import subprocess
     import sys
     from pathlib import Path
@@ -133,4 +134,4 @@ def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp
     out = subprocess.run([sys.executable, "-c", COLD_PROCESS], capture_output=True, text=True, cwd=tmp_path,
                          env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).parent)}, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[[0, 0], [1, 1], [1, 1]]"
+    assert out.stdout.strip() == "[[0, 0, 0], [1, 1, 1], [1, 1, 1]]"

@@ -72,10 +72,10 @@ from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 
-from dronecast.boxes import corner_std, to_corners
 from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.incremental import filter_forecast_windows, filter_noise, filter_windows
@@ -210,6 +210,23 @@ def _check_hashable(track_id) -> None:
         raise DronecastError(f"a track id must be hashable, got {type(track_id).__name__} {track_id!r}") from None
 
 
+@numba.njit(cache=True)
+def _in_pixels(mean, std, scale, xyxy, spread, no_spread):
+    """Forecasts [N,T,4] (normalized cx, cy, w, h and their std) → corners x1 y1 x2 y2 and their std in px
+    (as :func:`~dronecast.boxes.to_corners` and :func:`~dronecast.boxes.corner_std`, in one call), and
+    which tracks have no spread [N] (a NaN: last-four without a calibration)."""
+    for i in range(mean.shape[0]):
+        missing = False
+        for k in range(mean.shape[1]):
+            for c in range(2):
+                centre, half = mean[i, k, c] * scale[c], 0.5 * mean[i, k, c + 2] * scale[c + 2]
+                xyxy[i, k, c], xyxy[i, k, c + 2] = centre - half, centre + half
+                s = np.sqrt(std[i, k, c] ** 2 + std[i, k, c + 2] ** 2 / 4)
+                spread[i, k, c], spread[i, k, c + 2] = s * scale[c], s * scale[c + 2]
+                missing = missing or np.isnan(s)
+        no_spread[i] = missing
+
+
 class Forecaster:
     """Per-track online forecaster over a box filter (``method``: cv | ca | last_four, with
     ``params``: a preset, a parameter file or :class:`KalmanParams`) or a trained run
@@ -245,6 +262,8 @@ class Forecaster:
         compiles after an install), and that is now, not at the first forecast."""
         boxes, t_rel = np.full((1, self.config.history_boxes, 4), 0.5), np.zeros((1, self.config.history_boxes))
         t_rel[0] = np.arange(-self.config.history_boxes + 1, 1) / 30
+        mean, std = np.full((1, 1, 4), 0.5), np.ones((1, 1, 4))
+        _in_pixels(mean, std, self.scale, np.empty_like(mean), np.empty_like(std), np.empty(1, np.bool_))
         if self.row is None:
             filter_windows(boxes, np.array([self.config.history_boxes]), t_rel, np.array([[0.4]]), self.noise)
             return
@@ -607,9 +626,8 @@ class Forecaster:
             method = [self.method] * n
         else:
             mean, std, times, method = self._row_or_filter(tracks, boxes, t_rel, lead, last, times)
-        xyxy = to_corners(mean * self.scale)
-        spread = corner_std(std) * self.scale
-        no_spread = np.isnan(spread).any((1, 2))  # last-four without calibration: none
+        xyxy, spread, no_spread = np.empty_like(mean), np.empty_like(std), np.empty(n, np.bool_)
+        _in_pixels(mean, std, self.scale, xyxy, spread, no_spread)
         return {k: Prediction(times[i], xyxy[i], None if no_spread[i] else spread[i], method[i])
                 for i, k in enumerate(ids)}
 
