@@ -20,6 +20,7 @@ forecaster's construction (it loads the numba kernels) and the first forecast af
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -42,9 +43,10 @@ UNGATED = StreamConfig(outcome_gate=False)
 STEPS_24 = 24
 
 
-def trained_row(name: str, device: str) -> TrainedRow:
+def trained_row(name: str, device: str, image_channels: int = 64) -> TrainedRow:
     torch.manual_seed(0)
-    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS_24).to(device).eval()
+    config = dataclasses.replace(ResidualConfig.from_name(name), image_channels=image_channels)
+    model = build_forecaster(config, FRED_PAPER_CV, STEPS_24).to(device).eval()
     head = getattr(model, "head", None)
     if isinstance(head, torch.nn.Sequential):  # created zero: the row would be the CV filter itself
         torch.nn.init.normal_(head[-1].weight, std=0.01)
@@ -201,6 +203,9 @@ def main() -> None:
                          5.0 if name.startswith("cnn") else 0.3))
             if name == "mlp":  # what the outcome gate's bookkeeping costs (it is on in every row above)
                 rows.append(("mlp (outcome gate off)", lambda r=row: Forecaster.from_row(r, UNGATED), None, 0.3))
+            if name == "cnn-cstr":  # the demo's encoder: ResNet-18 at a quarter of its width
+                rows.append(("cnn-cstr (16-channel encoder)", lambda r=trained_row(name, args.device, 16):
+                             Forecaster.from_row(r), events, 5.0))
             if name in ("linear", "mlp"):
                 path = exported(name, Path(tmp))
                 rows.append((f"onnxruntime-{name} (exported graph)", lambda p=path: OnnxStream(p), None, 0.3))

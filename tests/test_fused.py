@@ -22,6 +22,17 @@ SENSOR_PX = np.array([1280, 720, 1280, 720])
 STEPS = 24
 
 
+class _Given(torch.nn.Module):
+    """An image encoder that returns encodings computed before (so that only the rollout runs in float64)."""
+
+    def __init__(self, encoded: torch.Tensor, module: torch.nn.Module | None = None):
+        super().__init__()
+        self.encoded, self.module = encoded, module
+
+    def forward(self, image):
+        return self.encoded
+
+
 def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tensor) -> TrainedRow:
     """A row whose every layer has PyTorch's default random weights (the last ones too, a tenth of that:
     created zero, the row would be the CV filter; at full size it throws boxes to the frame's edge), inputs
@@ -43,7 +54,7 @@ def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tenso
     return TrainedRow(model, head, calibration, FRED_PAPER_CV, STEPS)
 
 
-@pytest.mark.parametrize("name", ["linear", "mlp"])
+@pytest.mark.parametrize("name", ["linear", "mlp", "cnn-cstr"])
 def test_fused_row_equals_the_torch_row_on_real_fred_windows(sample, name):
     hb, ht, _, _ = sample_window_tensors(sample, 0)
     pick = torch.from_numpy(np.random.default_rng(0).choice(len(hb), 400, replace=False))
@@ -54,21 +65,30 @@ def test_fused_row_equals_the_torch_row_on_real_fred_windows(sample, name):
     boxes, times = hb.numpy(), ht.numpy()
     cv_mean, cv_std, state = filter_windows(boxes, np.full(len(hb), 13), times, future, filter_noise(FRED_PAPER_CV))
 
-    mean, std, abstained = FusedRow.from_row(row).forecast(boxes, times, grid, state, cv_std)
+    # a CNN row's cutouts: random 8-bit images (the encoder's output is what the kernel takes)
+    image = None if row.image is None else \
+        np.random.default_rng(3).integers(0, 256, (len(hb), 3, 64, 64)).astype(np.float32) / 255
+    mean, std, abstained = FusedRow.from_row(row).forecast(boxes, times, grid, state, cv_std, image)
 
-    # the same arithmetic in float64 through PyTorch: the same numbers but for the order of sums
+    # the same arithmetic in float64 through PyTorch: the same numbers but for the order of sums (a CNN
+    # row's encoder runs in float32 in both: its encoding is given to the float64 rollout)
     row64 = TrainedRow(row.model.double(), row.head.double(), row.calibration, FRED_PAPER_CV, STEPS)
     future64 = torch.from_numpy(future.copy())
     with torch.no_grad():
-        mean64 = row64.model(hb, ht, future64)
+        if image is not None:
+            encoder = row64.model.image.float()
+            row64.model.image = _Given(encoder(torch.from_numpy(image)).double(), encoder)
+        mean64 = row64.model(hb, ht, future64, None if image is None else torch.zeros(len(hb)))
         std64 = row64.calibration.apply(row64.head(hb, ht, mean64, torch.from_numpy(cv_std)), mean64)
     np.testing.assert_array_equal(abstained, row64.model.last_abstained.numpy())
     np.testing.assert_allclose(mean, mean64.numpy(), rtol=0, atol=1e-9)
     np.testing.assert_allclose(std, std64.numpy(), rtol=1e-9, atol=1e-12)
     # and the float32 row a caller of TrainedRow.forecast gets: within 0.01 px
+    if image is not None:
+        row.model.image = row64.model.image.module
     row.model.float(), row.head.float()
-    mean32, std32 = row.forecast(hb.float(), ht.float(), future64.float(), None,
-                                 torch.from_numpy(cv_std))
+    mean32, std32 = row.forecast(hb.float(), ht.float(), future64.float(),
+                                 None if image is None else torch.from_numpy(image), torch.from_numpy(cv_std))
     np.testing.assert_array_equal(abstained, row.model.last_abstained.numpy())
     assert np.abs(mean - mean32.double().numpy()).max() * 1280 < 0.01
     assert np.abs(std - std32.double().numpy()).max() * 1280 < 0.01
@@ -95,11 +115,11 @@ def row_with_random_weights(name: str) -> TrainedRow:
                       FRED_PAPER_CV, STEPS)
 
 
-def test_the_online_forecaster_runs_box_rows_fused_and_cnn_rows_through_torch():
+def test_the_online_forecaster_runs_residual_rows_fused_and_sequence_rows_through_torch():
     row = row_with_random_weights
     assert isinstance(Forecaster.from_row(row("mlp"))._fused, FusedRow)
     assert isinstance(Forecaster.from_row(row("linear"))._fused, FusedRow)
-    assert Forecaster.from_row(row("cnn-cstr"))._fused is None
+    assert isinstance(Forecaster.from_row(row("cnn-cstr"))._fused, FusedRow)
     assert Forecaster.from_row(row("lstm"))._fused is None
 
 

@@ -270,7 +270,8 @@ class Forecaster:
         _, cv_std, state = filter_windows(boxes, np.array([self.config.history_boxes]), t_rel, self._grid_s[None],
                                           self.noise)
         if self._fused is not None:
-            self._fused.forecast(boxes, t_rel, self._grid_s, state, cv_std)
+            image = None if self.row.image is None else np.zeros((1, 3, 64, 64), np.float32)
+            self._fused.forecast(boxes, t_rel, self._grid_s, state, cv_std, image)
 
     def _start_stream(self) -> None:
         """Everything a stream changes, as before its first input."""
@@ -309,7 +310,7 @@ class Forecaster:
         out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
-        # a box-only residual row on the CPU runs as one numba kernel (2-6 ms → tens of µs for one track)
+        # a residual row on the CPU runs as one numba kernel (box rows: 2-6 ms → tens of µs for one track)
         out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
         out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
         name = out.method
@@ -688,14 +689,13 @@ class Forecaster:
         future = grid[None] if len(boxes) == 1 else np.repeat(grid[None], len(boxes), 0)
         # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
         cv_mean, cv_std, state = filter_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
-        fused = None if self._fused is None else self._fused.forecast(boxes, t_rel, grid, state, cv_std)
-        if fused is not None:
-            mean, std, abstained = fused
-        else:  # PyTorch: a CNN or sequence row, or the fused kernel still loading in a new process
+        image = None if row.image is None else self._cutouts(boxes, anchor_s)
+        if self._fused is not None:
+            mean, std, abstained = self._fused.forecast(boxes, t_rel, grid, state, cv_std, image)
+        else:  # PyTorch: FRED's sequence rows, or a row on a GPU
             f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-            image = None if row.image is None else f32(self._cutouts(boxes, anchor_s))
-            mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), image, torch.from_numpy(cv_std),
-                                     torch.from_numpy(state))
+            mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), None if image is None else f32(image),
+                                     torch.from_numpy(cv_std), torch.from_numpy(state))
             mean, std = mean.double().numpy(), std.double().numpy()
             abstained = getattr(row.model, "last_abstained", None)  # the range guard's: the filter's forecast
             abstained = np.zeros(len(boxes), bool) if abstained is None else abstained.cpu().numpy()

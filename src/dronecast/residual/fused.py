@@ -1,4 +1,4 @@
-"""A box-only residual row (linear, mlp) with its scale head and calibration as one numba kernel.
+"""A residual row (linear, mlp, cnn) with its scale head and calibration as one numba kernel.
 
 The online forecaster (:mod:`dronecast.deploy.online`) asks for a few tracks at a time, often one.
 Through PyTorch such a forecast is some 150 operator calls (the 24-step rollout calls the head once
@@ -10,7 +10,8 @@ abstentions, to float32 rounding (tests/test_fused.py compares them). Matrix-vec
 written output-innermost over transposed weights, so that the inner loop vectorizes without
 reordering any sum.
 
-The CNN rows (their encoder is a ResNet) and FRED's sequence models keep the PyTorch path.
+A CNN row's image encoder (a ResNet) runs in PyTorch, its encoding then goes into the kernel with the
+rest; FRED's sequence models keep the PyTorch path.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numba
 import numpy as np
 import torch
 
+from dronecast.errors import DronecastError
 from dronecast.metrics.uncertainty import std_floor
 from dronecast.residual.model import RANGE_FLOOR, RANGE_MARGIN, ResidualForecaster
 from dronecast.residual.run import TrainedRow
@@ -38,8 +40,8 @@ def _transposed(layer: torch.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class FusedRow:
-    """A :class:`TrainedRow` of the linear or mlp variant as float64 arrays for :func:`_forecast_kernel`
-    (build it with :meth:`from_row`; None there for other rows)."""
+    """A :class:`TrainedRow` of the linear, mlp or cnn variant as float64 arrays for :func:`_forecast_kernel`
+    (build it with :meth:`from_row`; None there for other rows), and a CNN row's image encoder."""
 
     history_steps: int
     history_shift: np.ndarray  # [5·steps] φ_h standardization
@@ -48,11 +50,11 @@ class FusedRow:
     state_scale: np.ndarray
     range_low: np.ndarray  # [5·steps + 8] the training range of [φ_h, FS]
     range_high: np.ndarray
-    history_layers: tuple  # mlp: (w1T, b1, w2T, b2) of φ_h's encoder; linear: empty arrays
+    history_layers: tuple  # mlp, cnn: (w1T, b1, w2T, b2) of φ_h's encoder; linear: empty arrays
     head_context: np.ndarray  # [C, H] the head's first layer on the window's context
     head_step: np.ndarray  # [9, H] and on (x_k, Δt_k)
     head_bias: np.ndarray  # [H]
-    head_out: np.ndarray  # mlp: [H, 4] the second layer (after ReLU); linear: [0, 4] (none)
+    head_out: np.ndarray  # mlp, cnn: [H, 4] the second layer (after ReLU); linear: [0, 4] (none)
     head_out_bias: np.ndarray  # [4]
     scale_steps: int  # the scale head's history steps
     scale_shift: np.ndarray  # [W] its input standardization
@@ -61,15 +63,16 @@ class FusedRow:
     temperature: np.ndarray  # [T,4] the calibration
     empirical_std: np.ndarray  # [T,4]
     floor: np.ndarray  # [4] normalized std floor
+    image_encoder: torch.nn.Module | None  # cnn: the ResNet of the cutout (PyTorch)
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedRow | None:
-        """The fused form of ``row``, or None where it has none (CNN and sequence rows)."""
+        """The fused form of ``row``, or None where it has none (FRED's sequence rows)."""
         model, head = row.model, row.head
-        if not isinstance(model, ResidualForecaster) or model.config.variant not in ("linear", "mlp"):
+        if not isinstance(model, ResidualForecaster):
             return None
         steps = model.config.history_steps
-        if model.config.variant == "mlp":
+        if model.config.variant != "linear":
             history = (*_transposed(model.history[0]), *_transposed(model.history[2]))
             first = model.head[0]
             out, out_bias = _transposed(model.head[2])
@@ -86,20 +89,30 @@ class FusedRow:
                    (*_transposed(net[0]), *_transposed(net[2]), *_transposed(net[4])),
                    np.ascontiguousarray(calibration.temperature[:t], dtype=np.float64),
                    np.ascontiguousarray(calibration.empirical_std[:t], dtype=np.float64),
-                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), row.frame.sensor_px)))
+                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), row.frame.sensor_px)), getattr(model, "image", None))
 
     def forecast(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_t_s: np.ndarray,
-                 state: np.ndarray, cv_std: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 state: np.ndarray, cv_std: np.ndarray, image: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(boxes, calibrated std) [B,T,4] and which windows the range guard abstained on [B] bool, for
         history [B,S,4], [B,S] (normalized; s), future times [T] (s after the last box: the row's whole
-        label grid, T its horizon steps), the CV filter's final state [B,4,2] and its std [B,T,4] there."""
+        label grid, T its horizon steps), the CV filter's final state [B,4,2] and its std [B,T,4] there,
+        and for a CNN row the cutouts [B,3,64,64] in [0, 1]."""
+        if self.image_encoder is None:
+            image_code = np.zeros((len(history_boxes), 0))
+        else:
+            if image is None:
+                raise DronecastError("a cnn row needs its cutouts")
+            with torch.no_grad():
+                image_code = self.image_encoder(torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
+                                                ).double().numpy()
         b, t = len(history_boxes), len(future_t_s)
         mean, std = np.empty((b, t, 4)), np.empty((b, t, 4))
         abstained = np.empty(b, np.bool_)
         _forecast_kernel(np.ascontiguousarray(history_boxes, dtype=np.float64),
                          np.ascontiguousarray(history_t_s, dtype=np.float64),
                          np.ascontiguousarray(future_t_s, dtype=np.float64), np.ascontiguousarray(state, np.float64),
-                         np.ascontiguousarray(cv_std, np.float64), self.history_steps, self.history_shift,
+                         np.ascontiguousarray(cv_std, np.float64), image_code, self.history_steps, self.history_shift,
                          self.history_scale, self.state_shift, self.state_scale, self.range_low, self.range_high,
                          *self.history_layers, self.head_context, self.head_step, self.head_bias, self.head_out,
                          self.head_out_bias, self.scale_steps, self.scale_shift, self.scale_scale,
@@ -142,14 +155,14 @@ def _state_features(pos, vel, out):
 
 
 @numba.njit(cache=True)
-def _forecast_kernel(boxes, t, future, state, cv_std, steps, h_shift, h_scale, s_shift, s_scale, low, high,
+def _forecast_kernel(boxes, t, future, state, cv_std, image_code, steps, h_shift, h_scale, s_shift, s_scale, low, high,
                      hw1, hb1, hw2, hb2, w_ctx, w_step, b_head, w_out, b_out, scale_steps, sc_shift, sc_scale,
                      sw1, sb1, sw2, sb2, sw3, sb3, temperature, empirical, floor, margin, range_floor, bound,
                      mean, std, abstained):
     n, n_future = boxes.shape[0], future.shape[0]
-    mlp = w_out.shape[0] > 0
+    two_layers = w_out.shape[0] > 0  # mlp, cnn: a hidden layer; linear: none
     phi, fs, x_k = np.empty(5 * steps), np.empty(8), np.empty(8)
-    encoded = np.empty(hw1.shape[1])
+    history_hidden = np.empty(hw1.shape[1])
     history = np.empty(hw2.shape[1])
     context = np.empty(w_ctx.shape[0])
     pre, hidden = np.empty(w_ctx.shape[1]), np.empty(w_ctx.shape[1])
@@ -175,13 +188,14 @@ def _forecast_kernel(boxes, t, future, state, cv_std, steps, h_shift, h_scale, s
         keep = 0.0 if outside else 1.0
         for c in range(8):
             fs[c] = (fs[c] - s_shift[c]) / s_scale[c]
-        if mlp:
+        if two_layers:
             for f in range(5 * steps):
                 phi[f] = (phi[f] - h_shift[f]) / h_scale[f]
-            _dense(phi, hw1, hb1, encoded, True)
-            _dense(encoded, hw2, hb2, history, True)
+            _dense(phi, hw1, hb1, history_hidden, True)
+            _dense(history_hidden, hw2, hb2, history, True)
             context[: history.shape[0]] = history
-            context[history.shape[0] :] = fs
+            context[history.shape[0] : history.shape[0] + 8] = fs
+            context[history.shape[0] + 8 :] = image_code[i]  # a CNN row's image encoding, else nothing
         else:
             context[0], context[1], context[2], context[3] = fs[0], fs[1], fs[4], fs[5]
         _dense(context, w_ctx, b_head, pre, False)
@@ -195,7 +209,7 @@ def _forecast_kernel(boxes, t, future, state, cv_std, steps, h_shift, h_scale, s
                 value = (x_k[f] - s_shift[f]) / s_scale[f] if f < 8 else dt
                 for j in range(hidden.shape[0]):
                     hidden[j] += value * w_step[f, j]
-            if mlp:
+            if two_layers:
                 for j in range(hidden.shape[0]):
                     hidden[j] = max(hidden[j], 0.0)
                 _dense(hidden, w_out, b_out, acc, False)
