@@ -204,8 +204,8 @@ def main() -> None:
             if name == "mlp":  # what the outcome gate's bookkeeping costs (it is on in every row above)
                 rows.append(("mlp (outcome gate off)", lambda r=row: Forecaster.from_row(r, UNGATED), None, 0.3))
             if name == "cnn-cstr":  # the demo's encoder: ResNet-18 at a quarter of its width
-                rows.append(("cnn-cstr (16-channel encoder)", lambda r=trained_row(name, args.device, 16):
-                             Forecaster.from_row(r), events, 5.0))
+                narrow = trained_row(name, args.device, 16)
+                rows.append(("cnn-cstr (16-channel encoder)", lambda r=narrow: Forecaster.from_row(r), events, 5.0))
             if name in ("linear", "mlp"):
                 path = exported(name, Path(tmp))
                 rows.append((f"onnxruntime-{name} (exported graph)", lambda p=path: OnnxStream(p), None, 0.3))

@@ -89,7 +89,8 @@ class FusedRow:
                    (*_transposed(net[0]), *_transposed(net[2]), *_transposed(net[4])),
                    np.ascontiguousarray(calibration.temperature[:t], dtype=np.float64),
                    np.ascontiguousarray(calibration.empirical_std[:t], dtype=np.float64),
-                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), row.frame.sensor_px)), getattr(model, "image", None))
+                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), row.frame.sensor_px)),
+                   getattr(model, "image", None))  # linear has no image attribute
 
     def forecast(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_t_s: np.ndarray,
                  state: np.ndarray, cv_std: np.ndarray, image: np.ndarray | None = None
