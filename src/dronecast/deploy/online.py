@@ -363,7 +363,8 @@ class Forecaster:
         """Run one whole forecast on a throwaway track, then reset (the constructor already loaded the
         numba kernels; this also makes PyTorch's first call for the rows that use it): call it on a
         forecaster with no tracks yet, so that no latency a caller measures includes a one-off cost. A
-        CNN row's network is not run (it needs events or frames); its filter path is."""
+        CNN row's whole forecast is not run (it needs events or frames): its filter path is, and the
+        constructor has run its network once on an empty cutout."""
         if self.tracks or self.now_s > -np.inf or len(self.events.t_us) or self.frames:
             raise DronecastError("warm_up() is for a new forecaster (it resets it); call it before the first box")
         width, height = self.frame_size_px
@@ -643,13 +644,14 @@ class Forecaster:
             method = [outside_method if o else gated_method if g else row_method
                       for o, g in zip(outside.tolist(), gated.tolist(), strict=True)]
             return mean, std, last[:, None] + steps * self.row.frame.label_period_s, method
-        mean, std = self._filters(boxes, count, t_rel, lead)
+        mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
+        short = np.flatnonzero(~full)
+        mean[short], std[short] = self._filters(boxes[short], count[short], t_rel[short], lead[short])
         method = [short_method] * len(tracks)
         if full.any():
             rows = np.flatnonzero(full)
             mean[rows], std[rows], gated, outside, steps = self._trained(
                 boxes[rows], t_rel[rows], lead[rows], last[rows], [tracks[i] for i in rows])
-            times = times.copy()
             times[rows] = last[rows, None] + steps * self.row.frame.label_period_s
             for i, o, g in zip(rows.tolist(), outside.tolist(), gated.tolist(), strict=True):
                 method[i] = outside_method if o else gated_method if g else row_method

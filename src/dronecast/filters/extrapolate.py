@@ -4,12 +4,14 @@ b̂(t_k) = b(t0) + v̂ (t_k − t0)."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
 def last_four_forecast(
-    history_boxes: torch.Tensor, history_t_s: torch.Tensor, future_t_s: torch.Tensor, points: int = 4
-) -> torch.Tensor:
+    history_boxes: torch.Tensor | np.ndarray, history_t_s: torch.Tensor | np.ndarray,
+    future_t_s: torch.Tensor | np.ndarray, points: int = 4
+) -> torch.Tensor | np.ndarray:
     """history_boxes [N,S,4], history_t_s [N,S], future_t_s [N,T] (s, relative) → boxes [N,T,4];
     torch tensors or NumPy arrays (the online forecaster's few windows: no tensor's per-call cost).
 

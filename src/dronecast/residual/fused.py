@@ -82,6 +82,9 @@ class FusedRow:
             out, out_bias = np.zeros((0, 4)), np.zeros(4)
         w1, b1 = _transposed(first)
         net, calibration, t = head.net, row.calibration, row.horizon_steps
+        if net[-1].out_features != 4 * t or len(calibration.temperature) < t:
+            raise DronecastError(f"row {model.config.name}: its scale head gives {net[-1].out_features // 4} steps and "
+                                 f"its calibration {len(calibration.temperature)}, for a horizon of {t} steps")
         return cls(steps, _f64(model.history_shift), _f64(model.history_scale), _f64(model.state_shift),
                    _f64(model.state_scale), _f64(model.range_low), _f64(model.range_high), history,
                    np.ascontiguousarray(w1[:-9]), np.ascontiguousarray(w1[-9:]), b1, out, out_bias,
@@ -89,7 +92,7 @@ class FusedRow:
                    (*_transposed(net[0]), *_transposed(net[2]), *_transposed(net[4])),
                    np.ascontiguousarray(calibration.temperature[:t], dtype=np.float64),
                    np.ascontiguousarray(calibration.empirical_std[:t], dtype=np.float64),
-                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), row.frame.sensor_px)),
+                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), calibration.sensor_px)),
                    getattr(model, "image", None))  # linear has no image attribute
 
     def forecast(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_t_s: np.ndarray,
@@ -98,7 +101,11 @@ class FusedRow:
         """(boxes, calibrated std) [B,T,4] and which windows the range guard abstained on [B] bool, for
         history [B,S,4], [B,S] (normalized; s), future times [T] (s after the last box: the row's whole
         label grid, T its horizon steps), the CV filter's final state [B,4,2] and its std [B,T,4] there,
-        and for a CNN row the cutouts [B,3,64,64] in [0, 1]."""
+        and for a CNN row the cutouts [B,3,64,64] in [0, 1]. (The model's ``last_abstained`` is not set.)"""
+        needed = max(self.history_steps, self.scale_steps)
+        if history_boxes.shape[1] < needed or len(future_t_s) != len(self.temperature):
+            raise DronecastError(f"the fused row needs at least {needed} history boxes and its {len(self.temperature)} "
+                                 f"forecast steps, got {history_boxes.shape[1]} and {len(future_t_s)}")
         if self.image_encoder is None:
             image_code = np.zeros((len(history_boxes), 0))
         else:

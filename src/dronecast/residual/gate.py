@@ -129,7 +129,8 @@ class TrackOutcomes:
     time got one (a forecast whose future the track skipped is dropped, as a window with a gap is
     never built). :attr:`use_row`: the gate's decision for the next forecast. One object per track
     segment: the online forecaster starts a new one where a segment starts. An update costs a few
-    Python operations; the NumPy work is one forecast's, when it is scored.
+    Python operations, and scoring a forecast a loop over its T times in plain Python (a few dozen
+    floats: NumPy's cost per call would be larger).
     """
 
     def __init__(self, period_s: float):
@@ -147,6 +148,7 @@ class TrackOutcomes:
         """Record one forecast: label times [T] (s, increasing, after every earlier forecast's first), the
         row's and the filter's centres [T,2] (px). Kept as the arrays given (a pending forecast is then three
         objects for the garbage collector to pass over, not a hundred lists)."""
+        t_s, row_centre_px, cv_centre_px = (np.asarray(a, np.float64) for a in (t_s, row_centre_px, cv_centre_px))
         if self._pending and abs(self._pending[-1][0][0] - t_s[0]) < self.period_s / 2:
             self._pending.pop()  # asked again at the same anchor
         self._pending.append((t_s, row_centre_px, cv_centre_px))
