@@ -182,3 +182,24 @@ def test_a_forecaster_gives_the_same_forecasts_fused_as_through_pytorch(sample, 
             np.testing.assert_allclose(p.std_px, q.std_px, rtol=1e-4, atol=1e-3)
             methods.add(p.method)
     assert name in methods and len(methods) >= 2, methods  # the row forecast, and the gate or a short history did not
+
+
+def test_the_fused_row_refuses_what_its_kernel_cannot_read():
+    """A history shorter than the row's steps, a horizon other than its scale head's, or a calibration of
+    fewer steps: a DronecastError, not a kernel reading past its arrays."""
+    from dronecast.errors import DronecastError
+
+    row = row_with_random_weights("mlp")
+    fused = FusedRow.from_row(row)
+    grid = np.arange(1, STEPS + 1) / 30
+    boxes, t = np.full((1, 13, 4), 0.5), (np.arange(13) - 12)[None] / 30
+    _, cv_std, state = filter_windows(boxes, np.array([13]), t, grid[None], FRED_PAPER_CV)
+    fused.forecast(boxes, t, grid, state, cv_std)  # the right sizes run
+    with pytest.raises(DronecastError, match="at least 12 history boxes"):
+        fused.forecast(boxes[:, -8:], t[:, -8:], grid, state, cv_std)
+    with pytest.raises(DronecastError, match="forecast steps"):
+        fused.forecast(boxes, t, grid[:12], state, cv_std[:, :12])
+    short = TrainedRow(row.model, row.head, Calibration(np.ones((12, 4)), np.full((12, 4), np.nan), 1),
+                       FRED_PAPER_CV, STEPS)
+    with pytest.raises(DronecastError, match="calibration 12, for a horizon of 24"):
+        FusedRow.from_row(short)
