@@ -2,7 +2,7 @@
 
 The online forecaster (:mod:`dronecast.deploy.online`) asks for a few tracks at a time, often one.
 Through PyTorch such a forecast is some 150 operator calls (the 24-step rollout calls the head once
-per step), 2 to 6 ms for one track; here the same arithmetic runs as plain loops over each window,
+per step), 4 to 9 ms for one track (measured); here the same arithmetic runs as plain loops over each window,
 in float64 from the float32 weights: the boxes of :meth:`ResidualForecaster.rollout
 <dronecast.residual.model.ResidualForecaster.rollout>`, the spread of :class:`~dronecast.residual.scale.ScaleHead`
 and :meth:`Calibration.apply <dronecast.metrics.uncertainty.Calibration.apply>`, and the range guard's
@@ -103,6 +103,10 @@ class FusedRow:
         label grid, T its horizon steps), the CV filter's final state [B,4,2] and its std [B,T,4] there,
         and for a CNN row the cutouts [B,3,64,64] in [0, 1]. (The model's ``last_abstained`` is not set.)"""
         needed = max(self.history_steps, self.scale_steps)
+        b, t = len(history_boxes), len(future_t_s)
+        if state.shape != (b, 4, 2) or cv_std.shape != (b, t, 4):
+            raise DronecastError(f"the fused row needs the CV filter's state [{b},4,2] and std [{b},{t},4], got "
+                                 f"{state.shape} and {cv_std.shape}")
         if history_boxes.shape[1] < needed or len(future_t_s) != len(self.temperature):
             raise DronecastError(f"the fused row needs at least {needed} history boxes and its {len(self.temperature)} "
                                  f"forecast steps, got {history_boxes.shape[1]} and {len(future_t_s)}")
@@ -114,7 +118,6 @@ class FusedRow:
             with torch.no_grad():
                 image_code = self.image_encoder(torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
                                                 ).double().numpy()
-        b, t = len(history_boxes), len(future_t_s)
         mean, std = np.empty((b, t, 4)), np.empty((b, t, 4))
         abstained = np.empty(b, np.bool_)
         _forecast_kernel(np.ascontiguousarray(history_boxes, dtype=np.float64),
