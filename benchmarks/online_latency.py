@@ -28,8 +28,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dronecast.boxes import normalized, to_centre_size
 from dronecast.datasets.fred.events import RecordingEvents
 from dronecast.datasets.fred.layout import find_recordings
+from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.metrics.uncertainty import Calibration
@@ -55,8 +57,8 @@ def trained_row(name: str, device: str, image_channels: int = 64) -> TrainedRow:
 
 
 def _normalized(xyxy) -> list[float]:
-    x1, y1, x2, y2 = xyxy
-    return [(x1 + x2) / 2560, (y1 + y2) / 1440, (x2 - x1) / 1280, (y2 - y1) / 720]
+    """A tracker's corners (px of FRED's sensor) as the references take them: normalized cx, cy, w, h."""
+    return normalized(to_centre_size(np.asarray(xyxy, dtype=np.float64)), FRED_SENSOR_PX).tolist()
 
 
 class FilterpyStream:

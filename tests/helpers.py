@@ -157,6 +157,30 @@ def reference_decode(path):
     return out
 
 
+# ---------------------------------------------------------------- trained rows
+
+
+def row_with_random_weights(name: str, steps: int = 24):
+    """A :class:`~dronecast.residual.run.TrainedRow` of ``name`` (FRED's CV filter, ``steps`` future
+    steps, calibration 1) whose residual head's last layer is random (created zero, the row would be the
+    CV filter itself): forecasts that need not be good, only the same everywhere, and that the outcome
+    gate has something to decide on."""
+    import torch
+
+    from dronecast.filters.params import FRED_PAPER_CV
+    from dronecast.metrics.uncertainty import Calibration
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.run import TrainedRow, build_forecaster
+    from dronecast.residual.scale import ScaleHead
+
+    torch.manual_seed(0)
+    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, steps).eval()
+    if isinstance(getattr(model, "head", None), torch.nn.Sequential):
+        torch.nn.init.normal_(model.head[-1].weight, std=0.01)
+    return TrainedRow(model, ScaleHead(steps).eval(), Calibration(np.ones((steps, 4)), np.full((steps, 4), np.nan), 1),
+                      FRED_PAPER_CV, steps)
+
+
 # ---------------------------------------------------------------- windows as tensors
 
 

@@ -16,7 +16,7 @@ from dronecast.residual.fused import FusedRow
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
-from helpers import random_windows, sample_window_tensors
+from helpers import random_windows, row_with_random_weights, sample_window_tensors
 
 SENSOR_PX = np.array([1280, 720, 1280, 720])
 STEPS = 24
@@ -105,16 +105,6 @@ def test_filter_state_equals_the_batched_filter_with_clamps():
     np.testing.assert_allclose(state, filter_history(boxes, ht, FRED_PAPER_CV).numpy(), rtol=0, atol=1e-12)
 
 
-def row_with_random_weights(name: str) -> TrainedRow:
-    """A row of ``name`` with its last layer random (created zero: the CV filter), for stream tests."""
-    torch.manual_seed(0)
-    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval()
-    if isinstance(getattr(model, "head", None), torch.nn.Sequential):
-        torch.nn.init.normal_(model.head[-1].weight, std=0.01)
-    return TrainedRow(model, ScaleHead(STEPS).eval(), Calibration(np.ones((STEPS, 4)), np.full((STEPS, 4), np.nan), 1),
-                      FRED_PAPER_CV, STEPS)
-
-
 def test_the_online_forecaster_runs_residual_rows_fused_and_sequence_rows_through_torch():
     row = row_with_random_weights
     assert isinstance(Forecaster.from_row(row("mlp"))._fused, FusedRow)
@@ -129,7 +119,7 @@ from dronecast.deploy import online
 from dronecast.deploy.online import Forecaster
 from dronecast.filters import incremental
 from dronecast.residual import fused
-from test_fused import row_with_random_weights
+from helpers import row_with_random_weights
 
 kernels = (incremental._kernel, fused._forecast_kernel, online._in_pixels)
 counts = [[len(k.signatures) for k in kernels]]

@@ -15,6 +15,7 @@ import torch
 from dronecast.deploy.online import ROWS_CHECKED_AS_ARRAYS, Forecaster, StreamConfig, event_time_s
 from dronecast.errors import DronecastError
 from dronecast.filters.params import FRED_PAPER_CV
+from helpers import row_with_random_weights
 
 STEP_S = 1 / 30
 HORIZONS_S = [0.2, 0.4]  # 6 and 12 label periods: on a trained row's grid
@@ -22,18 +23,8 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def _mlp_row():
-    """An mlp row with random weights (the forecasts need not be good, only the same; not the CV filter's,
-    so that the outcome gate has something to decide)."""
-    from dronecast.metrics.uncertainty import Calibration
-    from dronecast.residual.model import ResidualConfig, ResidualForecaster
-    from dronecast.residual.run import TrainedRow
-    from dronecast.residual.scale import ScaleHead
-
-    torch.manual_seed(0)
-    model = ResidualForecaster(ResidualConfig.from_name("mlp"), FRED_PAPER_CV).eval()
-    torch.nn.init.normal_(model.head[-1].weight, std=0.01)  # created zero: the CV filter itself
-    return TrainedRow(model, ScaleHead(12), Calibration(np.ones((12, 4)), np.full((12, 4), np.nan), 1),
-                      FRED_PAPER_CV, 12)
+    """An mlp row with random weights on a 12-step grid (see helpers.row_with_random_weights)."""
+    return row_with_random_weights("mlp", 12)
 
 
 @pytest.fixture(autouse=True)

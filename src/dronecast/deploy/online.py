@@ -638,24 +638,27 @@ class Forecaster:
         with a full history (behind its range guard and the outcome gate), the filter the others."""
         count = np.array([tr.count for tr in tracks])
         full = count >= self.config.history_boxes
-        row_method, outside_method, gated_method, short_method = self._methods
         if full.all():  # a stream's usual case: no track to leave to the filter
             mean, std, gated, outside, steps = self._trained(boxes, t_rel, lead, last, tracks)
-            method = [outside_method if o else gated_method if g else row_method
-                      for o, g in zip(outside.tolist(), gated.tolist(), strict=True)]
-            return mean, std, last[:, None] + steps * self.row.frame.label_period_s, method
+            return mean, std, last[:, None] + steps * self.row.frame.label_period_s, self._row_methods(outside, gated)
         mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
         short = np.flatnonzero(~full)
         mean[short], std[short] = self._filters(boxes[short], count[short], t_rel[short], lead[short])
-        method = [short_method] * len(tracks)
+        method = [self._methods[3]] * len(tracks)
         if full.any():
             rows = np.flatnonzero(full)
             mean[rows], std[rows], gated, outside, steps = self._trained(
                 boxes[rows], t_rel[rows], lead[rows], last[rows], [tracks[i] for i in rows])
             times[rows] = last[rows, None] + steps * self.row.frame.label_period_s
-            for i, o, g in zip(rows.tolist(), outside.tolist(), gated.tolist(), strict=True):
-                method[i] = outside_method if o else gated_method if g else row_method
+            for i, name in zip(rows.tolist(), self._row_methods(outside, gated), strict=True):
+                method[i] = name
         return mean, std, times, method
+
+    def _row_methods(self, outside: np.ndarray, gated: np.ndarray) -> list[str]:
+        """``Prediction.method`` of full-history tracks: the row, or the filter and why."""
+        row, outside_method, gated_method, _ = self._methods
+        return [outside_method if o else gated_method if g else row
+                for o, g in zip(outside.tolist(), gated.tolist(), strict=True)]
 
     def _filters(self, boxes, count, t_rel, lead):
         """(boxes, std) of the box filter for these tracks (std NaN: last-four without a calibration)."""
