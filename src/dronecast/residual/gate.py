@@ -24,6 +24,7 @@ from collections import deque
 import numpy as np
 import torch
 
+from dronecast.datasets.root import GAP_PERIODS
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import KalmanParams
@@ -51,7 +52,7 @@ def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.nda
     order = np.lexsort((anchor, track, recording))
     r, t, a = recording[order], track[order], anchor[order]
     new = np.ones(len(a), bool)
-    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > 1.5 * label_period_s * 1e6)
+    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > GAP_PERIODS * label_period_s * 1e6)
     segment = np.empty(len(a), np.int64)
     segment[order] = np.cumsum(new) - 1
     return segment
