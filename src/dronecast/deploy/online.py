@@ -310,7 +310,7 @@ class Forecaster:
         out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
-        # a residual row on the CPU runs as one numba kernel (box rows: 2-6 ms → tens of µs for one track)
+        # a residual row on the CPU runs as one numba kernel (box rows: 4-9 ms → tens of µs for one track)
         out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
         out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
         name = out.method
