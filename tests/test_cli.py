@@ -163,6 +163,36 @@ def test_analyze_refuses_a_missing_subset_folder(real_root, tmp_path):
     assert not (tmp_path / "a").exists()
 
 
+def test_a_wrong_path_is_refused_before_torch_loads(real_root, tmp_path):
+    """A missing root, run folder, parameter file or subset file is one line naming it, before torch or
+    numba is imported (they take seconds to load)."""
+    missing = str(tmp_path / "nosuch")
+    code = (
+        "import sys\n"
+        "from dronecast.cli import main\n"
+        f"root, missing = {str(real_root)!r}, {missing!r}\n"
+        "codes = [main(['evaluate', missing]), main(['export', missing, '--out', missing + '.onnx']),\n"
+        "         main(['table1', '--data', missing, '--out', missing]),\n"
+        "         main(['show', '--data', root, '--recording', '0', '--run', missing, '--replay']),\n"
+        "         main(['train', '--data', root, '--model', 'mlp', '--kalman-params', missing + '.json',\n"
+        "               '--out', missing]),\n"
+        "         main(['train', '--data', root, '--model', 'mlp', '--subset', missing + '.json', '--out', missing]),\n"
+        "         main(['evaluate', 'anti-uav410-mlp-0.8'])]\n"
+        "print(codes, sorted(m for m in ('torch', 'numba') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip().splitlines()[-1] == "[2, 2, 2, 2, 2, 2, 2] []", out.stderr
+    errors = out.stderr.strip().splitlines()
+    assert len(errors) == 7
+    assert errors[0] == errors[1] == errors[3] == (f"dronecast: error: {missing}: not a training run folder (no "
+                                                   "run.json); run 'dronecast train' first")
+    assert errors[2] == f"dronecast: error: {missing}: root folder not found"
+    assert errors[4].startswith(f"dronecast: error: {missing}.json: not a preset")
+    assert errors[5] == f"dronecast: error: {missing}.json: subset file not found"
+    assert "give --data ROOT" in errors[6]
+    assert not (tmp_path / "nosuch").exists()
+
+
 def test_a_bad_horizon_is_refused_in_seconds_before_torch_loads(real_root):
     """1.0 s is past the windows' 0.8 s of future, 0.41 s no multiple of the label period: both
     refused by baselines, fit-kalman and train before torch or numba is imported."""

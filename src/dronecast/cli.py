@@ -12,7 +12,7 @@ from pathlib import Path
 from dronecast.configs import DecorrelationConfig, FitConfig, SensorConfig, TrainConfig
 from dronecast.constants import CSTR_WINDOW_S, DEMO_RECORDINGS, DEMO_SECONDS, HORIZONS_S
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
-from dronecast.errors import DronecastError
+from dronecast.errors import NOT_A_RUN, DronecastError
 from dronecast.filters.params import DEFAULT_PRESET, PRESETS, load_kalman_params
 from dronecast.version import __version__
 from dronecast.windows import SplitConfig
@@ -73,6 +73,24 @@ def check_numbers(args: argparse.Namespace) -> None:
         for v in value if isinstance(value, list) else [value]:
             if v is not None and not allowed.holds(v):
                 raise DronecastError(f"{flag} must be {allowed.expected()}, got {v!r}")
+
+
+def check_inputs(args: argparse.Namespace) -> None:
+    """The root (``--data``) and run folders a command reads exist and are what they claim: a wrong path is
+    one line at once, before torch loads (2–5 s)."""
+    from dronecast.deploy.pretrained import resolve_run
+    from dronecast.subsets import load_subset
+
+    if isinstance(getattr(args, "data", None), Path):
+        Root.open(args.data)
+    if getattr(args, "kalman_params", None) is not None:
+        load_kalman_params(args.kalman_params)
+    if isinstance(getattr(args, "subset", None), Path):
+        load_subset(args.subset)
+    runs = getattr(args, "run", None)
+    for run in runs if isinstance(runs, list) else [runs] if runs is not None else []:
+        if not (resolve_run(run) / "run.json").is_file():
+            raise DronecastError(NOT_A_RUN, run)
 
 
 def check_device(text: str) -> None:
@@ -527,12 +545,12 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from dronecast.deploy.pretrained import is_pretrained, resolve_run
-    from dronecast.pipeline.stages import run_horizon_s, score_run
-    from dronecast.residual.run import load_model, run_frame
 
     args.run = resolve_run(args.run)
     if is_pretrained(args.run) and args.data is None:
         raise DronecastError("a pretrained forecaster has no data of its own: give --data ROOT to score it on")
+    from dronecast.pipeline.stages import run_horizon_s, score_run
+    from dronecast.residual.run import load_model, run_frame
 
     desc = load_model(args.run)[1]
     horizon = run_horizon_s(desc)
@@ -573,12 +591,12 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> None:
-    from dronecast.deploy.export import export_run
     from dronecast.deploy.pretrained import is_pretrained, resolve_run
 
     args.run = resolve_run(args.run)
     if is_pretrained(args.run) and args.out is None:
         raise DronecastError("a pretrained forecaster's folder is part of the installation: give --out")
+    from dronecast.deploy.export import export_run
     path = export_run(args.run, args.out or args.run, args.format, force=args.force)
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
@@ -623,14 +641,16 @@ def _add_show_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_show(args: argparse.Namespace) -> None:
     from dronecast.datasets.fred.layout import find_recordings
-    from dronecast.deploy.online import Forecaster
-    from dronecast.deploy.show import replay, replay_summary_line, show
+    from dronecast.deploy.pretrained import resolve_run
 
     folders = find_recordings(args.data)
     if args.recording not in folders:
         raise DronecastError(f"no recording {args.recording} (it has {len(folders)}: "
                              f"{', '.join(map(str, sorted(folders)[:8]))}{'…' if len(folders) > 8 else ''})", args.data)
-    from dronecast.deploy.pretrained import resolve_run
+    if args.out is None and not args.replay:
+        raise DronecastError("give --out FILE.mp4 or FILE.gif, or --replay")
+    from dronecast.deploy.online import Forecaster
+    from dronecast.deploy.show import replay, replay_summary_line, show
 
     forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params)}
     for run in map(resolve_run, args.run):
@@ -640,8 +660,6 @@ def cmd_show(args: argparse.Namespace) -> None:
     if args.replay:
         print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock)))
         return
-    if args.out is None:
-        raise DronecastError("give --out FILE.mp4 or FILE.gif, or --replay")
     count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}")
     print(f"{args.out}: {count} frames at 30 fps")
 
@@ -903,6 +921,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_numbers(args)  # before the command claims an output folder or loads torch
+        check_inputs(args)
         if getattr(args, "device", None) is not None:
             check_device(args.device)
         args.func(args)

@@ -19,3 +19,6 @@ class DronecastError(Exception):
         if path is not None:
             where = f"{path}:{line}: " if line is not None else f"{path}: "
         super().__init__(where + message)
+
+
+NOT_A_RUN = "not a training run folder (no run.json); run 'dronecast train' first"

@@ -21,7 +21,7 @@ from torch import nn
 
 from dronecast.configs import TrainConfig
 from dronecast.datasets.root import FRED_FRAME, Frame
-from dronecast.errors import DronecastError
+from dronecast.errors import NOT_A_RUN, DronecastError
 from dronecast.filters.params import PRESETS, KalmanParams, load_kalman_params
 from dronecast.filters.predictive import kalman_forecast_std
 from dronecast.metrics.uncertainty import Calibration
@@ -94,7 +94,7 @@ def read_run_description(run_dir: str | Path) -> dict:
     hand-edited or foreign file is a one-line error naming it)."""
     desc_path = Path(run_dir) / "run.json"
     if not desc_path.is_file():
-        raise DronecastError("not a training run folder (no run.json); run 'dronecast train' first", run_dir)
+        raise DronecastError(NOT_A_RUN, run_dir)
     desc = read_json(desc_path)
     if not isinstance(desc, dict) or desc.get("version") != RUN_VERSION:
         found = desc.get("version") if isinstance(desc, dict) else None
