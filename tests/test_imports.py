@@ -291,3 +291,33 @@ def test_motion_prior_and_decorrelation_on_the_imported_root_use_its_sensor(anti
     compared = json.loads((tmp_path / "compare" / "compare.json").read_text())["a"]
     assert compared["windows"] == len(every)
     assert compared["speed_px_s"]["median"] == pytest.approx(np.median(speed), rel=1e-6)
+
+
+def test_show_and_replay_run_at_the_roots_rate_and_sensor(anti_uav_root, tmp_path, capsys):
+    """On a 25 Hz, 640×512 root: one video frame per label time, at 25 fps and the sensor's size (drawn
+    at half scale), and forecasts that reach 0.8 s in 20 label steps of 0.04 s."""
+    from PIL import Image
+
+    from dronecast.datasets.fred.annotations import read_coordinates
+    from dronecast.deploy.online import Forecaster
+    from dronecast.deploy.show import stream_recording
+
+    folder = find_recordings(anti_uav_root)[0]
+    t_us = read_coordinates(folder / "coordinates.txt").t_us
+    shown = np.unique(t_us[(t_us >= 1_000_000) & (t_us < 3_000_000)])
+    assert len(shown) > 10
+    out = tmp_path / "v.gif"
+    assert main(["show", "--data", str(anti_uav_root), "--recording", "0", "--start", "1", "--seconds", "2",
+                 "--out", str(out)]) == 0
+    assert f"{out}: {len(shown)} frames at 25 fps" in capsys.readouterr().out
+    with Image.open(out) as video:
+        assert video.size == (320, 256) and video.n_frames == len(shown) and video.info["duration"] == 40
+    moments = list(stream_recording(folder, {"cv": Forecaster("cv", frame_size_px=(640, 512))}, 1.0, 1.5,
+                                    frame=Root.open(anti_uav_root).frame))
+    last = moments[-1]
+    (p,) = last.forecasts["cv"].values()
+    np.testing.assert_allclose(p.t_s - last.t_us / 1e6, np.arange(1, 21) * 0.04, atol=1e-9)
+    assert main(["show", "--data", str(anti_uav_root), "--recording", "0", "--start", "1", "--seconds", "4",
+                 "--replay", "--speed", "0"]) == 0
+    final = capsys.readouterr().out.strip().splitlines()[-1]
+    assert final.startswith("final: CV Kalman:") and "–" not in final  # both 0.4 and 0.8 s scored

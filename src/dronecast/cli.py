@@ -652,16 +652,19 @@ def cmd_show(args: argparse.Namespace) -> None:
     from dronecast.deploy.online import Forecaster
     from dronecast.deploy.show import replay, replay_summary_line, show
 
-    forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params)}
+    frame = Root.open(args.data).frame  # its label rate and sensor: the video's pace and size
+    forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params, frame_size_px=frame.sensor_px)}
     for run in map(resolve_run, args.run):
-        f = Forecaster.from_run(run, device=args.device)
+        f = Forecaster.from_run(run, device=args.device, frame_size_px=frame.sensor_px)
         forecasters[_row_label(f, run, forecasters)] = f
     folder, clock = folders[args.recording], _clock(args)
     if args.replay:
-        print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock)))
+        print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock,
+                                         frame=frame)))
         return
-    count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}")
-    print(f"{args.out}: {count} frames at 30 fps")
+    count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}",
+                 frame=frame)
+    print(f"{args.out}: {count} frames at {frame.label_rate_hz:g} fps")
 
 
 def _add_table1_parser(sub: argparse._SubParsersAction) -> None:

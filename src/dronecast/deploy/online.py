@@ -289,25 +289,32 @@ class Forecaster:
         self._warned: set[str] = set()
 
     @classmethod
-    def from_run(cls, run: str | Path, config: StreamConfig = StreamConfig(), device: str = "cpu") -> Forecaster:
-        """A forecaster over a finished training run (its row, calibrated spread, and CV filter)."""
+    def from_run(cls, run: str | Path, config: StreamConfig = StreamConfig(), device: str = "cpu",
+                 frame_size_px: tuple[int, int] | None = None) -> Forecaster:
+        """A forecaster over a finished training run (its row, calibrated spread, and CV filter), for boxes
+        on a ``frame_size_px`` sensor (default: the one it learned on)."""
         from dronecast.residual.run import TrainedRow
 
-        return cls.from_row(TrainedRow.load(run, device), config)
+        return cls.from_row(TrainedRow.load(run, device), config, frame_size_px)
 
     @classmethod
-    def from_pretrained(cls, name: str, config: StreamConfig = StreamConfig(), device: str = "cpu") -> Forecaster:
+    def from_pretrained(cls, name: str, config: StreamConfig = StreamConfig(), device: str = "cpu",
+                        frame_size_px: tuple[int, int] | None = None) -> Forecaster:
         """A forecaster over a pretrained row shipped with dronecast (``dronecast pretrained`` lists them)."""
         from dronecast.deploy.pretrained import pretrained_run
 
-        return cls.from_run(pretrained_run(name), config, device)
+        return cls.from_run(pretrained_run(name), config, device, frame_size_px)
 
     @classmethod
-    def from_row(cls, row, config: StreamConfig = StreamConfig()) -> Forecaster:
-        """A forecaster over a loaded :class:`~dronecast.residual.run.TrainedRow`."""
+    def from_row(cls, row, config: StreamConfig = StreamConfig(), frame_size_px: tuple[int, int] | None = None
+                 ) -> Forecaster:
+        """A forecaster over a loaded :class:`~dronecast.residual.run.TrainedRow`, for boxes on a
+        ``frame_size_px`` sensor (default: the one it learned on; another is normalized by its own size,
+        as ``dronecast evaluate --data`` does)."""
         from dronecast.residual.fused import FusedRow
 
-        out = cls("cv", row.kalman, config, frame_size_px=tuple(row.frame.sensor_px))  # the sensor it learned on
+        size = tuple(row.frame.sensor_px) if frame_size_px is None else frame_size_px
+        out = cls("cv", row.kalman, config, frame_size_px=size)
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
         # a residual row on the CPU runs as one numba kernel (box rows: 4-9 ms → tens of µs for one track)

@@ -20,23 +20,23 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from dronecast.boxes import to_centre_size
-from dronecast.constants import (
-    FRAME_PERIOD_US,
-    FUTURE_BOXES,
-    HISTORY_BOXES,
-    LABEL_PERIOD_S,
-    SENSOR_HEIGHT_PX,
-    SENSOR_WIDTH_PX,
-)
+from dronecast.constants import FRAME_PERIOD_US, HISTORY_BOXES
 from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
+from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.deploy.online import Forecaster, Prediction
 from dronecast.errors import DronecastError
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
-FUTURE_STEPS = FUTURE_BOXES  # 0.8 s drawn ahead (a row: its own horizon, at most)
+SHOWN_S = 0.8  # drawn and scored ahead (a row: its own horizon, at most)
+SCORED_S = (0.4, SHOWN_S)  # replay's running ADE
+
+
+def label_steps(frame: Frame, seconds: float) -> int:
+    """Label periods in ``seconds`` at ``frame``'s rate (at least 1): 0.8 s → 24 at 30 Hz, 20 at 25 Hz."""
+    return max(1, round(seconds / frame.label_period_s))
 
 
 @dataclass
@@ -51,10 +51,11 @@ class Moment:
 
 
 def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: float = 0.0,
-                     end_s: float = np.inf, clock: str | int = "auto") -> Iterator[Moment]:
+                     end_s: float = np.inf, clock: str | int = "auto", frame: Frame = FRED_FRAME) -> Iterator[Moment]:
     """Every label time of a recording in [start_s, end_s) (s on the label clock), in order, after
     feeding each forecaster the boxes of that time (and the events or frames its row reads). The
-    second before ``start_s`` is fed too, without forecasts, so that tracks have their history."""
+    second before ``start_s`` is fed too, without forecasts, so that tracks have their history.
+    ``frame``: the root's label rate (forecasts reach 0.8 s, or a row's horizon, at it)."""
     from dronecast.inputs.cstr import CutoutConfig
 
     ann = read_coordinates(folder / "coordinates.txt")
@@ -69,8 +70,8 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
     frames = frames_on_label_clock(folder, ann.t_us, clock)[:2] if "ef" in reads.values() else None
     if frames is not None and not frames[1]:
         raise DronecastError("an EF row needs the recording's event frames (Event/Frames)", folder)
-    # a trained row forecasts only the steps it was trained for (a 0.4 s run: 12); the filters any
-    grids = {name: np.arange(1, forecast_steps(f) + 1) * LABEL_PERIOD_S for name, f in forecasters.items()}
+    # a trained row forecasts only the steps it was trained for (a 0.4 s run at 30 Hz: 12); the filters any
+    grids = {name: np.arange(1, forecast_steps(f, frame) + 1) * frame.label_period_s for name, f in forecasters.items()}
     start_us, end_us = round(start_s * 1e6), end_s * 1e6
     warm_us = start_us - 1_000_000
     fed_us = warm_us - CutoutConfig().window_us
@@ -101,9 +102,11 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
             yield Moment(t_us, boxes, forecasts, seconds)
 
 
-def forecast_steps(forecaster: Forecaster) -> int:
-    """Label periods ahead that ``forecaster`` is shown and scored over: a trained row's horizon, else 0.8 s."""
-    return FUTURE_STEPS if forecaster.row is None else min(FUTURE_STEPS, forecaster.row.horizon_steps)
+def forecast_steps(forecaster: Forecaster, frame: Frame = FRED_FRAME) -> int:
+    """Label periods ahead that ``forecaster`` is shown and scored over at ``frame``'s rate: 0.8 s, or a
+    trained row's horizon where shorter."""
+    shown = label_steps(frame, SHOWN_S)
+    return shown if forecaster.row is None else min(shown, forecaster.row.horizon_steps)
 
 
 @dataclass
@@ -142,7 +145,8 @@ class _Backdrop:
     """The picture behind the boxes at a label time: FRED's event frame ending by then, or the
     events of the last frame period drawn in FRED's colours, or the empty sky."""
 
-    def __init__(self, folder: Path, label_t_us: np.ndarray, clock: str | int):
+    def __init__(self, folder: Path, label_t_us: np.ndarray, clock: str | int, sensor_px: tuple[int, int]):
+        self.sensor_px = sensor_px
         self.frame_t, self.paths = frames_on_label_clock(folder, label_t_us, clock)[:2]
         self.events = RecordingEvents(folder, clock) if not self.paths and find_event_file(folder) else None
 
@@ -151,7 +155,7 @@ class _Backdrop:
             k = int(frame_at(self.frame_t, np.array([t_us]))[0])
             if k >= 0:
                 return Image.open(self.paths[k]).convert("RGB")
-        image = np.empty((SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, 3), np.uint8)
+        image = np.empty((self.sensor_px[1], self.sensor_px[0], 3), np.uint8)
         image[:] = BACKGROUND_RGB
         if self.events is not None:
             ev = self.events.window(t_us - FRAME_PERIOD_US + 1, t_us + 1)
@@ -164,10 +168,10 @@ def _centre(xyxy: np.ndarray) -> np.ndarray:
 
 
 def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,
-           scale: float = 0.5) -> Image.Image:
-    """One video frame: backdrop, per track history (13 boxes), truth (the next 0.8 s) and each method's
-    forecast over 0.8 s or its trained horizon (centre paths, and the last box of each as a rectangle),
-    legend and time."""
+           scale: float = 0.5, future_steps: int = label_steps(FRED_FRAME, SHOWN_S)) -> Image.Image:
+    """One video frame: backdrop, per track history (13 boxes), truth (the next ``future_steps`` labels,
+    0.8 s) and each method's forecast over 0.8 s or its trained horizon (centre paths, and the last box
+    of each as a rectangle), legend and time."""
     image = backdrop.at(moment.t_us)
     size = (round(image.width * scale) // 2 * 2, round(image.height * scale) // 2 * 2)  # even: H.264
     image = image.resize(size)
@@ -182,7 +186,7 @@ def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[s
         draw.rectangle(tuple(points_xyxy[-1] * scale), outline=colour, width=width)
 
     for track in moment.boxes:
-        past, future = labels.around(track, moment.t_us, HISTORY_BOXES, FUTURE_STEPS)
+        past, future = labels.around(track, moment.t_us, HISTORY_BOXES, future_steps)
         path(past, HISTORY)
         path(future, TRUTH)
         for name, forecasts in moment.forecasts.items():
@@ -200,7 +204,7 @@ def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[s
     return image
 
 
-def write_video(path: Path, images: Iterator[Image.Image], fps: float = 1 / LABEL_PERIOD_S) -> int:
+def write_video(path: Path, images: Iterator[Image.Image], fps: float = FRED_FRAME.label_rate_hz) -> int:
     """Write the images as MP4 (H.264, PyAV) or GIF (Pillow), chosen by the suffix; returns the
     frame count. A run that fails keeps nothing half-written (the file appears complete or not at all)."""
     suffix = path.suffix.lower()
@@ -238,23 +242,27 @@ def write_video(path: Path, images: Iterator[Image.Image], fps: float = 1 / LABE
 
 
 def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: float, seconds: float,
-         clock: str | int = "auto", title: str = "", progress: bool = True) -> int:
-    """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif); returns the frame count."""
+         clock: str | int = "auto", title: str = "", progress: bool = True, frame: Frame = FRED_FRAME) -> int:
+    """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif), one video frame per
+    label time at the root's rate and sensor size (``frame``); returns the frame count."""
     from dronecast.progress import progress_bar
 
     labels = _Labels.read(folder)
-    backdrop = _Backdrop(folder, np.sort(np.concatenate(list(labels.t_us.values()))), clock)
+    backdrop = _Backdrop(folder, np.sort(np.concatenate(list(labels.t_us.values()))), clock, frame.sensor_px)
     colours, others = {}, iter(ROW_COLOURS)
     for name, f in forecasters.items():
         colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")
-    frames = stream_recording(folder, forecasters, start_s, start_s + seconds, clock)
-    bar = progress_bar(frames, desc=f"rendering {out.name}", unit="frame", disable=not progress,
-               total=round(seconds / LABEL_PERIOD_S))
-    return write_video(out, (render(m, labels, backdrop, colours, title) for m in bar))
+    moments = stream_recording(folder, forecasters, start_s, start_s + seconds, clock, frame)
+    bar = progress_bar(moments, desc=f"rendering {out.name}", unit="frame", disable=not progress,
+                       total=round(seconds / frame.label_period_s))
+    steps = label_steps(frame, SHOWN_S)
+    return write_video(out, (render(m, labels, backdrop, colours, title, future_steps=steps) for m in bar),
+                       frame.label_rate_hz)
 
 
 def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, seconds: float, speed: float = 1.0,
-           clock: str | int = "auto", every_s: float = 1.0, out=print) -> dict[str, dict[str, float]]:
+           clock: str | int = "auto", every_s: float = 1.0, out=print, frame: Frame = FRED_FRAME
+           ) -> dict[str, dict[str, float]]:
     """Stream a recording at ``speed`` × its own pace (0: as fast as possible), printing every
     ``every_s`` of recording each method's latency (its updates and forecasts per label time, p50
     and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s (NaN beyond a trained row's
@@ -264,10 +272,11 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
     for f in forecasters.values():  # one-off loading and compiling stays out of the latency figures
         f.warm_up()
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
-    errors = {name: [[] for _ in range(forecast_steps(f))] for name, f in forecasters.items()}  # px, per step
+    errors = {name: [[] for _ in range(forecast_steps(f, frame))] for name, f in forecasters.items()}  # px, per step
+    scored_steps = tuple(label_steps(frame, s) for s in SCORED_S)
     latency = {name: [] for name in forecasters}
     wall0, first_us, printed_us = time.perf_counter(), None, None
-    for m in stream_recording(folder, forecasters, start_s, start_s + seconds, clock):
+    for m in stream_recording(folder, forecasters, start_s, start_s + seconds, clock, frame):
         first_us = m.t_us if first_us is None else first_us
         if speed > 0:  # wait until the labels of this time would have arrived
             wait = (m.t_us - first_us) / 1e6 / speed - (time.perf_counter() - wall0)
@@ -290,8 +299,8 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
             printed_us = m.t_us
             out(f"t = {m.t_us / 1e6:7.2f} s  " + "  |  ".join(
                 f"{name}: {s['p50_ms']:.2f} / {s['p99_ms']:.2f} ms, ADE_C {_px(s['ade_0.4_px'])} / "
-                f"{_px(s['ade_0.8_px'])}" for name, s in _replay_summary(latency, errors).items()))
-    return _replay_summary(latency, errors)
+                f"{_px(s['ade_0.8_px'])}" for name, s in _replay_summary(latency, errors, scored_steps).items()))
+    return _replay_summary(latency, errors, scored_steps)
 
 
 def replay_summary_line(final: dict[str, dict[str, float]]) -> str:
@@ -306,14 +315,14 @@ def _px(value: float) -> str:
     return "–" if np.isnan(value) else f"{value:.1f} px"
 
 
-def _replay_summary(latency: dict, errors: dict) -> dict[str, dict[str, float]]:
-    """p50/p99 latency (ms) and running ADE_C (px) over 12 and 24 steps, per method; forecasts scored
-    over the method's whole horizon."""
+def _replay_summary(latency: dict, errors: dict, scored_steps: tuple[int, int]) -> dict[str, dict[str, float]]:
+    """p50/p99 latency (ms) and running ADE_C (px) over ``scored_steps`` (0.4 and 0.8 s: 12 and 24 at
+    30 Hz), per method; forecasts scored over the method's whole horizon."""
     out = {}
     for name, times in latency.items():
         ms = np.array(times) * 1e3 if times else np.zeros(1)
         per_step = [float(np.mean(e)) for e in errors[name] if e]  # steps scored so far (the nearest first)
-        ade = [float(np.mean(per_step[:k])) if len(per_step) >= k else float("nan") for k in (12, FUTURE_STEPS)]
+        ade = [float(np.mean(per_step[:k])) if len(per_step) >= k else float("nan") for k in scored_steps]
         out[name] = {"p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
                      "ade_0.4_px": ade[0], "ade_0.8_px": ade[1],
                      "scored_forecasts": len(errors[name][-1])}
