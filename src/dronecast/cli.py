@@ -10,7 +10,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dronecast.configs import DecorrelationConfig, FitConfig, SensorConfig, TrainConfig
-from dronecast.constants import CSTR_WINDOW_S, DEMO_RECORDINGS, DEMO_SECONDS, HORIZONS_S
+from dronecast.constants import (
+    COMPARE_CAP,
+    CSTR_WINDOW_S,
+    DEMO_RECORDINGS,
+    DEMO_SECONDS,
+    EVENT_INPUTS,
+    HORIZONS_S,
+    SYNTH_MAX_SECONDS,
+    SYNTH_MIN_SECONDS,
+    SYNTH_RECORDINGS,
+    SYNTH_SECONDS,
+)
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
 from dronecast.errors import NOT_A_RUN, DronecastError
 from dronecast.filters.params import DEFAULT_PRESET, PRESETS, load_kalman_params
@@ -26,9 +37,6 @@ MODEL_ROWS = ("linear", "mlp", "cnn-cstr", "cnn-ef", "lstm", "transformer", "cnn
 
 PARTS = ("train", "train-eval", "test", "train-all")
 SPLIT_DEFAULTS = SplitConfig()
-# seconds per synthetic recording: one window's labels at least; at most an hour, since its flights are
-# simulated in memory at once (= dronecast.synth.write.MIN_DURATION_S, MAX_DURATION_S: that module loads numba)
-SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS = 1.24, 3600.0
 SEED_MAX = 2**32 - 1  # numpy and torch both take it
 
 
@@ -54,7 +62,7 @@ class NumberRange:
 COUNT = NumberRange(1, what="a whole number")
 SEED = NumberRange(0, high=SEED_MAX, what="a whole number")
 SECONDS = NumberRange(0, low_open=True, what="a finite number of seconds")
-SYNTH_SECONDS = NumberRange(SYNTH_MIN_SECONDS, high=SYNTH_MAX_SECONDS, what="a number of seconds")
+SYNTH_SECONDS_RANGE = NumberRange(SYNTH_MIN_SECONDS, high=SYNTH_MAX_SECONDS, what="a number of seconds")
 
 
 def _ranged(p: argparse.ArgumentParser, allowed: NumberRange, *flags: str, **kwargs) -> None:
@@ -317,8 +325,10 @@ def _add_synth_parser(sub: argparse._SubParsersAction) -> None:
                                    "<id>/coordinates.txt, Event/events.raw (+ .tmp_index), Event/Frames/*.png, "
                                    "Event_YOLO/*.txt and dataset_splits/. See docs/synthetic.md.")
     p.add_argument("out", type=Path, help="folder to write the FRED root into")
-    _ranged(p, COUNT, "--recordings", type=int, default=16, help="number of recordings (default 16)")
-    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=60.0, help="seconds per recording (default 60)")
+    _ranged(p, COUNT, "--recordings", type=int, default=SYNTH_RECORDINGS,
+            help=f"number of recordings (default {SYNTH_RECORDINGS})")
+    _ranged(p, SYNTH_SECONDS_RANGE, "--seconds", type=float, default=SYNTH_SECONDS,
+            help=f"seconds per recording (default {SYNTH_SECONDS:g})")
     _ranged(p, NumberRange(0, what="a finite rate"), "--noise-rate", type=float, default=SensorConfig.noise_rate_hz,
                    help=f"background events per second over the frame (default {SensorConfig.noise_rate_hz:g})")
     p.add_argument("--annotations-only", action="store_true", help="write no Event/ or Event_YOLO/ files")
@@ -411,7 +421,7 @@ def _add_prepare_parser(sub: argparse._SubParsersAction) -> None:
                                    "Parallel over recordings; rerunning resumes; a changed configuration is refused.")
     _add_data_args(p, "train")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--inputs", nargs="+", default=["cstr", "ef"], choices=("cstr", "ef"),
+    p.add_argument("--inputs", nargs="+", default=list(EVENT_INPUTS), choices=EVENT_INPUTS,
                    help="CSTR and/or event-frame cutouts (default both)")
     # the kernel packs event times into 38 bits: a minute (dronecast.inputs.cstr.CutoutConfig)
     _ranged(p, NumberRange(0, low_open=True, high=60, what="a finite number of seconds"), "--window-s", type=float,
@@ -664,7 +674,7 @@ def cmd_show(args: argparse.Namespace) -> None:
         return
     count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}",
                  frame=frame)
-    print(f"{args.out}: {count} frames at {frame.label_rate_hz:g} fps")
+    print(f"{args.out}: {count} frames at {frame.label_rate_hz:.4g} fps")
 
 
 def _add_table1_parser(sub: argparse._SubParsersAction) -> None:
@@ -788,8 +798,8 @@ def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
                                    "copy against 'dronecast synth' output.")
     p.add_argument("roots", nargs="+", metavar="NAME=ROOT", help="roots to compare, each NAME=PATH or a PATH")
     p.add_argument("--out", type=Path, required=True, help="folder for compare.md, compare.json, compare.png")
-    _ranged(p, COUNT, "--cap", type=int, default=50_000,
-                   help="windows per root: whole recordings in a seeded order until this many (default 50000)")
+    _ranged(p, COUNT, "--cap", type=int, default=COMPARE_CAP,
+            help=f"windows per root: whole recordings in a seeded order until this many (default {COMPARE_CAP})")
     p.add_argument("--kalman-params", default=DEFAULT_PRESET, help="filters of the ratios: preset or JSON")
     _ranged(p, SEED, "--seed", type=int, default=0, help="seed of the recording order (default 0)")
     p.add_argument("--skip-bad-lines", action="store_true", help="skip malformed annotation lines, counted")
@@ -857,7 +867,7 @@ def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
     # three: a test recording and two train ones, one of them held out as train-eval
     _ranged(p, NumberRange(3, what="a whole number"), "--recordings", type=int, default=DEMO_RECORDINGS,
             help=f"synthetic recordings, at least 3 (default {DEMO_RECORDINGS})")
-    _ranged(p, SYNTH_SECONDS, "--seconds", type=float, default=DEMO_SECONDS,
+    _ranged(p, SYNTH_SECONDS_RANGE, "--seconds", type=float, default=DEMO_SECONDS,
             help=f"seconds per recording (default {DEMO_SECONDS:g})")
     _ranged(p, COUNT, "--workers", type=int, default=None,
             help="processes for writing the data and preparing inputs (default: up to 4)")

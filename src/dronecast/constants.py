@@ -15,6 +15,14 @@ HORIZONS_S = (0.4, 0.8)  # the paper's short and mid horizons: 12 and 24 future 
 # train-eval and test hold several flights each (on seed 0, 8 × 60 s: 16 of the 25 claims agreed; 16 × 30 s: 22)
 DEMO_RECORDINGS = 16
 DEMO_SECONDS = 30.0
+# a synthetic FRED root (dronecast synth, dronecast.synth.write.SynthConfig): its default size, and how long a
+# recording may be: one window's labels at least (37 at 30 Hz); at most an hour, since its flights are simulated
+# in memory at once
+SYNTH_RECORDINGS = 16
+SYNTH_SECONDS = 60.0
+SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS = 1.24, 3600.0
+EVENT_INPUTS = ("cstr", "ef")  # the event cutouts dronecast prepare writes: CSTR and event frames
+COMPARE_CAP = 50_000  # windows per root that dronecast compare measures (whole recordings, a seeded order)
 FUTURE_BOXES = round(max(HORIZONS_S) / LABEL_PERIOD_S)  # 24: the longer horizon at FRED's label rate
 CSTR_WINDOW_S = 0.4  # trailing event window of the CSTR input
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import EVENT_INPUTS, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file, fingerprint
 from dronecast.datasets.fred.frames import frames_on_label_clock
 from dronecast.datasets.fred.layout import find_recordings
@@ -41,7 +41,7 @@ from dronecast.progress import progress_bar
 from dronecast.windows import SplitConfig, Windows, split_windows
 
 FORMAT_VERSION = 2  # 2: the index file is one of the sources
-INPUTS = ("cstr", "ef")
+INPUTS = EVENT_INPUTS
 EVENT_BLOCK_US = 1_000_000  # anchors whose events are read at once: bounds the events in memory
 OWNED = ("manifest.json*", "shards", "windows.npz*", "cstr.npy*", "ef.npy*")  # what prepare writes
 

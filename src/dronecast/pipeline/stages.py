@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from dronecast.configs import DecorrelationConfig, FitConfig, TrainConfig
+from dronecast.constants import COMPARE_CAP
 from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.diagnostics.decorrelate import greedy_decorrelate, random_subset
@@ -288,7 +289,7 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
     return stats
 
 
-def compare(roots: dict[str, Path], out: Path, kalman_params: str = DEFAULT_PRESET, cap: int | None = 50_000,
+def compare(roots: dict[str, Path], out: Path, kalman_params: str = DEFAULT_PRESET, cap: int | None = COMPARE_CAP,
             seed: int = 0, skip_bad_lines: bool = False) -> dict[str, dict]:
     """The motion statistics of the windows of each root (``{name: root}``; whole recordings in a
     seeded order until ``cap`` windows), side by side: writes ``out/compare.json``, ``compare.md``

@@ -22,7 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.configs import SensorConfig
-from dronecast.constants import FRAME_PERIOD_US, LABEL_PERIOD_S
+from dronecast.constants import (
+    FRAME_PERIOD_US,
+    LABEL_PERIOD_S,
+    SYNTH_MAX_SECONDS,
+    SYNTH_MIN_SECONDS,
+    SYNTH_RECORDINGS,
+    SYNTH_SECONDS,
+)
 from dronecast.datasets.fred.evt3 import INDEX_RECORD, encode_evt3
 from dronecast.datasets.fred.frames import write_event_frame
 from dronecast.datasets.root import SYNTHETIC_MARKER
@@ -35,17 +42,15 @@ from dronecast.synth.truth import ROTOR_RPM_FILE, rotor_rpm_line
 from dronecast.windows import WindowConfig
 
 INDEX_PERIOD_US = 10_000
-# one window's labels at least (37 at 30 Hz); at most an hour, since the flights are simulated in memory at once
-MIN_DURATION_S = 1.24
-MAX_DURATION_S = 3600.0
+MIN_DURATION_S, MAX_DURATION_S = SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS  # see dronecast.constants
 
 
 @dataclass(frozen=True)
 class SynthConfig:
     """Size and randomness of a synthetic FRED root."""
 
-    recordings: int = 16
-    duration_s: float = 60.0
+    recordings: int = SYNTH_RECORDINGS
+    duration_s: float = SYNTH_SECONDS
     test_fraction: float = 0.25
     second_drone_probability: float = 0.25
     label_noise_px: float = 3.05  # independent per corner and label
