@@ -3,6 +3,8 @@ boxes, calibrated spread and abstentions on real FRED windows, and is what the o
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -12,8 +14,8 @@ from dronecast.filters.incremental import filter_noise, filter_windows
 from dronecast.filters.kalman import filter_history
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.metrics.uncertainty import Calibration
-from dronecast.residual.fused import FusedRow
-from dronecast.residual.model import ResidualConfig
+from dronecast.residual.fused import FusedRow, inference_encoder
+from dronecast.residual.model import ResidualConfig, ResNet18Encoder
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
 from helpers import random_windows, row_with_random_weights, sample_window_tensors
@@ -46,12 +48,43 @@ def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tenso
             layer.reset_parameters()
     for last in (model.head if name == "linear" else model.head[-1], head.net[-1]):
         last.weight.data *= 0.1
+    _random_batch_norms(model)
     half = len(history_boxes) // 2
     model.fit_input_scaling(history_boxes.float(), history_t_s.float())
     model.fit_input_range(history_boxes[:half].float(), history_t_s[:half].float())
     rng = np.random.default_rng(2)
     calibration = Calibration(rng.uniform(0.5, 2.0, (STEPS, 4)), np.full((STEPS, 4), np.nan), 100)
     return TrainedRow(model, head, calibration, FRED_PAPER_CV, STEPS)
+
+
+def _random_batch_norms(model: torch.nn.Module) -> None:
+    """Running statistics and affine parameters of every batch norm as training would leave them (created,
+    they are the identity, and folding them into a convolution would be tested on nothing)."""
+    g = torch.Generator().manual_seed(5)
+    for bn in (m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        for t, low, high in ((bn.running_mean, -0.2, 0.2), (bn.running_var, 0.3, 3.0), (bn.weight.data, 0.5, 1.5),
+                             (bn.bias.data, -0.2, 0.2)):
+            t.copy_(low + (high - low) * torch.rand(t.shape, generator=g))
+
+
+def test_the_inference_encoder_folds_batch_norms_into_the_same_function():
+    """Every batch norm folded into its convolution: no batch norm left, the same encodings as the
+    encoder (float64: to 1e-12; float32: to its rounding), the encoder itself untouched."""
+    torch.manual_seed(0)
+    encoder = ResNet18Encoder(128, 16).eval()
+    _random_batch_norms(encoder)
+    before = {k: v.clone() for k, v in encoder.state_dict().items()}
+    folded = inference_encoder(encoder)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert len([m for m in folded.modules() if isinstance(m, torch.nn.Conv2d)]) == 20  # 1 + 8·2 + 3 shortcuts
+    image = torch.rand(8, 3, 64, 64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        want = encoder(image)
+        assert want.std() > 0.01
+        np.testing.assert_allclose(folded(image).numpy(), want.numpy(), rtol=0, atol=1e-5 * float(want.abs().max()))
+        want64, got64 = copy.deepcopy(encoder).double()(image.double()), inference_encoder(encoder.double())(image.double())
+        np.testing.assert_allclose(got64.numpy(), want64.numpy(), rtol=0, atol=1e-12)
+    assert all(torch.equal(before[k], v.float()) for k, v in encoder.float().state_dict().items())
 
 
 @pytest.mark.parametrize("name", ["linear", "mlp", "cnn-cstr"])
@@ -71,13 +104,14 @@ def test_fused_row_equals_the_torch_row_on_real_fred_windows(sample, name):
     mean, std, abstained = FusedRow.from_row(row).forecast(boxes, times, grid, state, cv_std, image)
 
     # the same arithmetic in float64 through PyTorch: the same numbers but for the order of sums (a CNN
-    # row's encoder runs in float32 in both: its encoding is given to the float64 rollout)
+    # row's encoder runs in float32 in both, its batch norms folded as the fused row has them (tested
+    # above): its encoding is given to the float64 rollout)
     row64 = TrainedRow(row.model.double(), row.head.double(), row.calibration, FRED_PAPER_CV, STEPS)
     future64 = torch.from_numpy(future.copy())
     with torch.no_grad():
         if image is not None:
             encoder = row64.model.image.float()
-            row64.model.image = _Given(encoder(torch.from_numpy(image)).double(), encoder)
+            row64.model.image = _Given(inference_encoder(encoder)(torch.from_numpy(image)).double(), encoder)
         mean64 = row64.model(hb, ht, future64, None if image is None else torch.zeros(len(hb)))
         std64 = row64.calibration.apply(row64.head(hb, ht, mean64, torch.from_numpy(cv_std)), mean64)
     np.testing.assert_array_equal(abstained, row64.model.last_abstained.numpy())

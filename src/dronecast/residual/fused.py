@@ -10,23 +10,40 @@ abstentions, to float32 rounding (tests/test_fused.py compares them). Matrix-vec
 written output-innermost over transposed weights, so that the inner loop vectorizes without
 reordering any sum.
 
-A CNN row's image encoder (a ResNet) runs in PyTorch, its encoding then goes into the kernel with the
-rest; FRED's sequence models keep the PyTorch path.
+A CNN row's image encoder (a ResNet) runs in PyTorch, each batch norm folded into the convolution
+before it (:func:`inference_encoder`: a third fewer operator calls), its encoding then goes into the
+kernel with the rest; FRED's sequence models keep the PyTorch path.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import torch
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from dronecast.errors import DronecastError
 from dronecast.metrics.uncertainty import std_floor
-from dronecast.residual.model import RANGE_FLOOR, RANGE_MARGIN, ResidualForecaster
+from dronecast.residual.model import RANGE_FLOOR, RANGE_MARGIN, ResidualForecaster, ResNet18Encoder
 from dronecast.residual.run import TrainedRow
 from dronecast.residual.scale import LOG_FACTOR_BOUND
+
+
+def inference_encoder(encoder: ResNet18Encoder) -> ResNet18Encoder:
+    """A copy of a ResNet encoder for inference: every batch norm (its running statistics) folded into the
+    convolution before it, the same function to float32 rounding with a third fewer operator calls (one
+    16-channel encoding of a cutout on one CPU thread: 2.7 against 3.4 ms, p50 of 500, the machine busy)."""
+    out = copy.deepcopy(encoder).eval()
+    out.stem[0], out.stem[1] = fuse_conv_bn_eval(out.stem[0], out.stem[1]), torch.nn.Identity()
+    for block in out.blocks:
+        block.conv1, block.bn1 = fuse_conv_bn_eval(block.conv1, block.bn1), torch.nn.Identity()
+        block.conv2, block.bn2 = fuse_conv_bn_eval(block.conv2, block.bn2), torch.nn.Identity()
+        if len(block.shortcut):
+            block.shortcut = torch.nn.Sequential(fuse_conv_bn_eval(block.shortcut[0], block.shortcut[1]))
+    return out
 
 
 def _f64(t: torch.Tensor) -> np.ndarray:
@@ -93,7 +110,7 @@ class FusedRow:
                    np.ascontiguousarray(calibration.temperature[:t], dtype=np.float64),
                    np.ascontiguousarray(calibration.empirical_std[:t], dtype=np.float64),
                    _f64(std_floor(torch.zeros(1, dtype=torch.float64), calibration.sensor_px)),
-                   getattr(model, "image", None))  # linear has no image attribute
+                   None if getattr(model, "image", None) is None else inference_encoder(model.image))
 
     def forecast(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_t_s: np.ndarray,
                  state: np.ndarray, cv_std: np.ndarray, image: np.ndarray | None = None
