@@ -12,13 +12,14 @@ from dronecast.deploy.pretrained import CATALOGUE, pretrained_run, resolve_run
 from dronecast.errors import DronecastError
 
 NAME = "anti-uav410-mlp-0.8"
+FRED_NAME = "fred-synthetic-mlp-0.8"  # trained on synthetic FRED only
 UNGATED = StreamConfig(outcome_gate=False)  # the row itself on every track, not the outcome gate
 
 
 def test_the_command_lists_every_shipped_forecaster(capsys):
     assert main(["pretrained"]) == 0
     out = capsys.readouterr().out
-    assert set(CATALOGUE) == {NAME}
+    assert set(CATALOGUE) == {NAME, FRED_NAME}
     for name in CATALOGUE:
         assert name in out
         assert (pretrained_run(name) / "best.pt").is_file()
@@ -68,3 +69,22 @@ def test_a_prediction_says_when_the_row_abstained():
     assert _track_prediction(Forecaster.from_pretrained(NAME, UNGATED), 1 / 25).method == "mlp"
     assert _track_prediction(Forecaster.from_pretrained(NAME, UNGATED), 1 / 30).method == \
         "cv (mlp: inputs outside its training range)"
+
+
+@pytest.mark.parametrize("recordings", [[0, 132], [0], [132]])
+def test_the_fred_row_trained_on_synthetic_fred_is_ahead_of_the_filter_on_real_fred(sample, tmp_path, recordings):
+    """Scored on the real FRED recordings (it never saw one), behind the outcome gate as a Forecaster runs
+    it: at most 0.95× the CV filter's ADE_C on both recordings together and within +5 % on each alone, with
+    an mIoU not below the filter's by more than 0.005; nowhere outside its training range."""
+    import json
+
+    from helpers import make_root
+
+    root = make_root(tmp_path / "fred", sample, train=[], test=recordings)
+    out = tmp_path / "scores.json"
+    assert main(["evaluate", FRED_NAME, "--data", str(root), "--json", str(out)]) == 0
+    got = json.loads(out.read_text())["0.8"]
+    cv, gated = got["cv_kalman"], got["mlp_gated"]
+    assert gated["ade_center_px"] <= (0.95 if len(recordings) == 2 else 1.05) * cv["ade_center_px"]
+    assert gated["miou"] >= cv["miou"] - 0.005
+    assert got["mlp"]["outside_training_range"] == 0.0 and 0 < got["mlp_gated"]["row_used"] < 1

@@ -34,6 +34,10 @@ CATALOGUE = {p.name: p for p in (
                "Anti-UAV410 (MIT): 160 train sequences; its val part chose the checkpoint and calibrated",
                "0.8 s ADE_C 0.607× the CV filter on 40 held-out sequences (mIoU 0.475 vs 0.439); on real FRED "
                "(another camera and rate) it abstains: 1.00× CV"),
+    Pretrained("fred-synthetic-mlp-0.8", "a static event camera like FRED's, 1280×720 px, boxes at 30 Hz",
+               "synthetic FRED only (64 simulated recordings of 60 s, seed 7); no real recording",
+               "0.8 s ADE_C 0.803× the CV filter on real FRED recordings 0 and 132 (0.910× behind the outcome "
+               "gate, as a Forecaster runs it; mIoU 0.428, gated 0.449, vs 0.445)"),
 )}
 
 
