@@ -163,26 +163,30 @@ def test_analyze_refuses_a_missing_subset_folder(real_root, tmp_path):
     assert not (tmp_path / "a").exists()
 
 
+def _mains_in_a_new_process(values: dict[str, str], calls: list[str]) -> tuple[str, list[str]]:
+    """Run ``dronecast.cli.main(argv)`` for each of ``calls`` (Python list expressions over the names of
+    ``values``) in a fresh interpreter: its last stdout line, "[exit codes] [torch/numba if imported]",
+    and its stderr lines."""
+    code = ("import sys\nfrom dronecast.cli import main\n"
+            + "".join(f"{name} = {value!r}\n" for name, value in values.items())
+            + "codes = [" + ", ".join(f"main({c})" for c in calls) + "]\n"
+            + "print(codes, sorted(m for m in ('torch', 'numba') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    return (out.stdout.strip().splitlines() or [out.stderr])[-1], out.stderr.strip().splitlines()
+
+
 def test_a_wrong_path_is_refused_before_torch_loads(real_root, tmp_path):
     """A missing root, run folder, parameter file or subset file is one line naming it, before torch or
     numba is imported (they take seconds to load)."""
     missing = str(tmp_path / "nosuch")
-    code = (
-        "import sys\n"
-        "from dronecast.cli import main\n"
-        f"root, missing = {str(real_root)!r}, {missing!r}\n"
-        "codes = [main(['evaluate', missing]), main(['export', missing, '--out', missing + '.onnx']),\n"
-        "         main(['table1', '--data', missing, '--out', missing]),\n"
-        "         main(['show', '--data', root, '--recording', '0', '--run', missing, '--replay']),\n"
-        "         main(['train', '--data', root, '--model', 'mlp', '--kalman-params', missing + '.json',\n"
-        "               '--out', missing]),\n"
-        "         main(['train', '--data', root, '--model', 'mlp', '--subset', missing + '.json', '--out', missing]),\n"
-        "         main(['evaluate', 'anti-uav410-mlp-0.8'])]\n"
-        "print(codes, sorted(m for m in ('torch', 'numba') if m in sys.modules))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.stdout.strip().splitlines()[-1] == "[2, 2, 2, 2, 2, 2, 2] []", out.stderr
-    errors = out.stderr.strip().splitlines()
+    last, errors = _mains_in_a_new_process({"root": str(real_root), "missing": missing}, [
+        "['evaluate', missing]", "['export', missing, '--out', missing + '.onnx']",
+        "['table1', '--data', missing, '--out', missing]",
+        "['show', '--data', root, '--recording', '0', '--run', missing, '--replay']",
+        "['train', '--data', root, '--model', 'mlp', '--kalman-params', missing + '.json', '--out', missing]",
+        "['train', '--data', root, '--model', 'mlp', '--subset', missing + '.json', '--out', missing]",
+        "['evaluate', 'anti-uav410-mlp-0.8']"])
+    assert last == "[2, 2, 2, 2, 2, 2, 2] []", errors
     assert len(errors) == 7
     assert errors[0] == errors[1] == errors[3] == (f"dronecast: error: {missing}: not a training run folder (no "
                                                    "run.json); run 'dronecast train' first")
@@ -196,18 +200,11 @@ def test_a_wrong_path_is_refused_before_torch_loads(real_root, tmp_path):
 def test_a_bad_horizon_is_refused_in_seconds_before_torch_loads(real_root):
     """1.0 s is past the windows' 0.8 s of future, 0.41 s no multiple of the label period: both
     refused by baselines, fit-kalman and train before torch or numba is imported."""
-    code = (
-        "import sys\n"
-        "from dronecast.cli import main\n"
-        f"root = {str(real_root)!r}\n"
-        "codes = [main(['baselines', '--data', root, '--horizons', '0.4', '1.0']),\n"
-        "         main(['fit-kalman', '--data', root, '--horizon', '1.0', '--out', '/nonexistent/k.json']),\n"
-        "         main(['train', '--data', root, '--model', 'mlp', '--horizon', '0.41', '--out', '/nonexistent/r'])]\n"
-        "print(codes, sorted(m for m in ('torch', 'numba') if m in sys.modules))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.stdout.strip().splitlines()[-1] == "[2, 2, 2] []", out.stderr
-    errors = out.stderr.strip().splitlines()
+    last, errors = _mains_in_a_new_process({"root": str(real_root)}, [
+        "['baselines', '--data', root, '--horizons', '0.4', '1.0']",
+        "['fit-kalman', '--data', root, '--horizon', '1.0', '--out', '/nonexistent/k.json']",
+        "['train', '--data', root, '--model', 'mlp', '--horizon', '0.41', '--out', '/nonexistent/r']"])
+    assert last == "[2, 2, 2] []", errors
     assert errors[0] == errors[1] == ("dronecast: error: a horizon of 1 s is longer than the windows' 0.8 s of "
                                       "future boxes: give horizons up to that (e.g. 0.4 or 0.8)")
     assert errors[2].startswith("dronecast: error: horizon 0.41 s is not a positive multiple of the label period")
