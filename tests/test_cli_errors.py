@@ -100,25 +100,49 @@ def test_every_numeric_option_has_a_range():
 
 
 def test_synth_limits_in_the_cli_are_the_library_ones():
-    from dronecast.cli import SYNTH_MAX_SECONDS, SYNTH_MIN_SECONDS
+    """The synth command's --seconds range is the one SynthConfig accepts, and its lower end holds a window."""
+    from dronecast.cli import build_parser
     from dronecast.constants import LABEL_PERIOD_S
-    from dronecast.synth.write import MAX_DURATION_S, MIN_DURATION_S, SynthConfig
+    from dronecast.synth.write import SynthConfig
     from dronecast.windows import WindowConfig
 
-    assert (SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS) == (MIN_DURATION_S, MAX_DURATION_S)
-    assert int(MIN_DURATION_S / LABEL_PERIOD_S) >= WindowConfig().length  # one window's labels
+    allowed = build_parser()._subparsers._group_actions[0].choices["synth"].get_default("number_ranges")["seconds"][1]
+    low, high = allowed.low, allowed.high
+    assert int(low / LABEL_PERIOD_S) >= WindowConfig().length  # one window's labels
+    SynthConfig(duration_s=low), SynthConfig(duration_s=high)  # both ends accepted by the library
+    for outside in (low - 1e-3, high + 1e-3):
+        assert not allowed.holds(outside)
+        with pytest.raises(DronecastError):
+            SynthConfig(duration_s=outside)
     for bad in ({"recordings": 0}, {"duration_s": 1.0}, {"duration_s": float("nan")}, {"seed": -1}):
         with pytest.raises(DronecastError):
             SynthConfig(**bad)
 
 
+def test_the_cli_defaults_are_the_library_ones():
+    """Options whose default a config or library function also has show that one."""
+    import inspect
+
+    from dronecast.cli import build_parser
+    from dronecast.inputs.prepare import PrepareConfig
+    from dronecast.pipeline.stages import compare
+    from dronecast.synth.write import SynthConfig
+
+    commands = build_parser()._subparsers._group_actions[0].choices
+    defaults = {name: {a.dest: a.default for a in sub._actions} for name, sub in commands.items()}
+    assert defaults["synth"]["recordings"] == SynthConfig().recordings
+    assert defaults["synth"]["seconds"] == SynthConfig().duration_s
+    assert tuple(defaults["prepare"]["inputs"]) == PrepareConfig().inputs
+    assert defaults["compare"]["cap"] == inspect.signature(compare).parameters["cap"].default
+
+
 def test_shortest_synthetic_recordings_are_written(tmp_path):
     """At the lower limit every seed writes (a second drone's entry time was drawn from an empty range)."""
-    from dronecast.synth.write import MIN_DURATION_S
+    from dronecast.constants import SYNTH_MIN_SECONDS
 
     for seed in range(1, 4):
         out = tmp_path / str(seed)
-        assert main(["synth", str(out), "--recordings", "3", "--seconds", str(MIN_DURATION_S), "--seed", str(seed),
+        assert main(["synth", str(out), "--recordings", "3", "--seconds", str(SYNTH_MIN_SECONDS), "--seed", str(seed),
                      "--annotations-only"]) == 0
         assert len(list(out.glob("*/coordinates.txt"))) == 3
 

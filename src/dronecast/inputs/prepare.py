@@ -41,7 +41,6 @@ from dronecast.progress import progress_bar
 from dronecast.windows import SplitConfig, Windows, split_windows
 
 FORMAT_VERSION = 2  # 2: the index file is one of the sources
-INPUTS = EVENT_INPUTS
 EVENT_BLOCK_US = 1_000_000  # anchors whose events are read at once: bounds the events in memory
 OWNED = ("manifest.json*", "shards", "windows.npz*", "cstr.npy*", "ef.npy*")  # what prepare writes
 
@@ -52,7 +51,7 @@ class PrepareConfig:
 
     part: str = "train"
     split: SplitConfig = field(default_factory=SplitConfig)
-    inputs: tuple[str, ...] = INPUTS
+    inputs: tuple[str, ...] = EVENT_INPUTS
     cutout: CutoutConfig = field(default_factory=CutoutConfig)
     clock: str | int = "auto"  # event and frame clocks: see dronecast.datasets.fred.events.parse_clock
 
@@ -220,9 +219,9 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     root, out = Path(root), Path(out)
     if shard is not None:
         out = shard_folder(out, shard)
-    unknown = set(config.inputs) - set(INPUTS)
+    unknown = set(config.inputs) - set(EVENT_INPUTS)
     if unknown:
-        raise DronecastError(f"unknown inputs {sorted(unknown)}; expected some of {', '.join(INPUTS)}")
+        raise DronecastError(f"unknown inputs {sorted(unknown)}; expected some of {', '.join(EVENT_INPUTS)}")
     windows, report = split_windows(root, config.part, config.split)
     folders = find_recordings(root)
     recordings = sorted(set(windows.recording.tolist()))

@@ -33,13 +33,13 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from dronecast.constants import EVENT_INPUTS
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import filter_history
 from dronecast.filters.params import KalmanParams
 
 VARIANTS = ("linear", "mlp", "cnn")
 SEQUENCE_VARIANTS = ("lstm", "transformer", "cnn-transformer")  # FRED's baselines: dronecast.residual.sequence
-IMAGES = ("cstr", "ef")
 SCALE_FLOOR = 0.01  # smallest standardizing scale: a feature nearly constant in training (the size
 # velocities under the published CV preset) is not blown up when the rollout moves it
 RANGE_MARGIN = 0.25  # how far, as a share of its training range, an input may lie outside it before the row abstains
@@ -69,7 +69,7 @@ class ResidualConfig:
                                  f"{', '.join(VARIANTS + SEQUENCE_VARIANTS)}")
         if self.variant.startswith("cnn") != (self.image is not None):
             raise DronecastError("a cnn model needs an image input (cstr or ef); the others take none")
-        if self.image is not None and self.image not in IMAGES:
+        if self.image is not None and self.image not in EVENT_INPUTS:
             raise DronecastError(f"unknown image input {self.image!r}; expected cstr or ef")
         if self.variant == "cnn-transformer" and self.image != "ef":
             raise DronecastError("cnn-transformer reads event-frame (ef) cutouts, as in FRED's baseline")

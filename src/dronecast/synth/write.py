@@ -42,7 +42,6 @@ from dronecast.synth.truth import ROTOR_RPM_FILE, rotor_rpm_line
 from dronecast.windows import WindowConfig
 
 INDEX_PERIOD_US = 10_000
-MIN_DURATION_S, MAX_DURATION_S = SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS  # see dronecast.constants
 
 
 @dataclass(frozen=True)
@@ -68,9 +67,10 @@ class SynthConfig:
     def __post_init__(self) -> None:
         if self.recordings < 1:
             raise DronecastError(f"a synthetic FRED needs at least 1 recording, got {self.recordings}")
-        if not MIN_DURATION_S <= self.duration_s <= MAX_DURATION_S:  # NaN fails too
-            raise DronecastError(f"seconds per synthetic recording must be {MIN_DURATION_S:g} to {MAX_DURATION_S:g} "
-                                 f"(one window is {WindowConfig().length} labels), got {self.duration_s:g}")
+        if not SYNTH_MIN_SECONDS <= self.duration_s <= SYNTH_MAX_SECONDS:  # NaN fails too
+            raise DronecastError(f"seconds per synthetic recording must be {SYNTH_MIN_SECONDS:g} to "
+                                 f"{SYNTH_MAX_SECONDS:g} (one window is {WindowConfig().length} labels), got "
+                                 f"{self.duration_s:g}")
         if not (np.isfinite(self.sensor.noise_rate_hz) and self.sensor.noise_rate_hz >= 0):
             raise DronecastError("the background event rate must be finite and ≥ 0 Hz, got "
                                  f"{self.sensor.noise_rate_hz:g}")
