@@ -321,3 +321,39 @@ def test_show_and_replay_run_at_the_roots_rate_and_sensor(anti_uav_root, tmp_pat
                  "--replay", "--speed", "0"]) == 0
     final = capsys.readouterr().out.strip().splitlines()[-1]
     assert final.startswith("final: CV Kalman:") and "–" not in final  # both 0.4 and 0.8 s scored
+
+
+def test_show_streams_a_run_trained_at_another_rate(anti_uav_root, sample, tmp_path, capsys):
+    """A FRED run (30 Hz, 0.4 s) replayed on the 25 Hz Anti-UAV410 root: it forecasts as far as its horizon
+    reaches (0.4 s: 10 of the root's steps), each step scored at the root's label of its time; a CNN row is
+    refused another sensor."""
+    from dronecast.deploy.online import Forecaster
+    from dronecast.deploy.show import forecast_steps
+    from helpers import make_root
+
+    fred = make_root(tmp_path / "fred", sample, train=[0, 7], test=[132], copies={7: 132})  # 7: a copy of 132
+    run = train_run(fred, tmp_path / "fred-linear", "linear", "--train-cap", "2000")
+    capsys.readouterr()
+    f = Forecaster.from_run(run, frame_size_px=(640, 512))
+    assert forecast_steps(f, Root.open(anti_uav_root).frame) == 10 and forecast_steps(f) == 12
+    assert main(["show", "--data", str(anti_uav_root), "--recording", "0", "--start", "1", "--seconds", "4",
+                 "--replay", "--speed", "0", "--run", str(run)]) == 0
+    final = capsys.readouterr().out.strip().splitlines()[-1]
+    row = final.split("; ")[1]
+    assert row.startswith("linear 0.4 s") and " / – over 0.4 / 0.8 s" in row  # scored over 0.4 s, not 0.8
+    assert float(row.split("ADE_C ")[1].split(" px")[0]) > 0
+    with pytest.raises(DronecastError, match="its own 1280x720 sensor"):
+        Forecaster.from_row(_image_row(), frame_size_px=(640, 512))
+
+
+def _image_row():
+    """An untrained cnn-cstr row on FRED's sensor (its weights do not matter to the refusal)."""
+    from dronecast.filters.params import FRED_PAPER_CV
+    from dronecast.metrics.uncertainty import Calibration
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.run import TrainedRow, build_forecaster
+    from dronecast.residual.scale import ScaleHead
+
+    model = build_forecaster(ResidualConfig(variant="cnn", image="cstr", image_channels=8), FRED_PAPER_CV, 12)
+    return TrainedRow(model.eval(), ScaleHead(12).eval(), Calibration(np.ones((12, 4)), np.full((12, 4), np.nan), 1),
+                      FRED_PAPER_CV, 12)

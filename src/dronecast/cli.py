@@ -84,21 +84,25 @@ def check_numbers(args: argparse.Namespace) -> None:
 
 
 def check_inputs(args: argparse.Namespace) -> None:
-    """The root (``--data``) and run folders a command reads exist and are what they claim: a wrong path is
-    one line at once, before torch loads (2–5 s)."""
+    """The inputs a command names exist and are what they claim (the root ``--data``, run folders or
+    pretrained names, ``--kalman-params``, ``--init``, ``--subset``), and show's video is .mp4 or .gif: a
+    wrong one is a line at once, before torch loads (2–5 s)."""
     from dronecast.deploy.pretrained import resolve_run
     from dronecast.subsets import load_subset
 
     if isinstance(getattr(args, "data", None), Path):
         Root.open(args.data)
-    if getattr(args, "kalman_params", None) is not None:
-        load_kalman_params(args.kalman_params)
+    for params in (getattr(args, "kalman_params", None), getattr(args, "init", None)):
+        if params is not None:
+            load_kalman_params(params)
     if isinstance(getattr(args, "subset", None), Path):
         load_subset(args.subset)
     runs = getattr(args, "run", None)
     for run in runs if isinstance(runs, list) else [runs] if runs is not None else []:
         if not (resolve_run(run) / "run.json").is_file():
             raise DronecastError(NOT_A_RUN, run)
+    if args.command == "show" and args.out is not None and args.out.suffix.lower() not in (".mp4", ".gif"):
+        raise DronecastError("the video must be .mp4 or .gif", args.out)
 
 
 def check_device(text: str) -> None:
@@ -809,9 +813,6 @@ def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_compare(args: argparse.Namespace) -> None:
     from dronecast.datasets.fred.layout import find_recordings
-    from dronecast.diagnostics.realism import compare_markdown
-    from dronecast.outputs import output_folder
-    from dronecast.pipeline.stages import compare
 
     roots = {}
     for text in args.roots:
@@ -820,8 +821,12 @@ def cmd_compare(args: argparse.Namespace) -> None:
         roots[name or path.name or str(path)] = path
     if len(roots) < 2:
         raise DronecastError("give two or more roots with distinct names (NAME=PATH)")
-    for root in roots.values():  # a wrong root fails before the output folder is claimed
+    for root in roots.values():  # a wrong root fails before the output folder is claimed (and torch loads)
         find_recordings(root)
+    from dronecast.diagnostics.realism import compare_markdown
+    from dronecast.outputs import output_folder
+    from dronecast.pipeline.stages import compare
+
     owned = ("compare.json*", "compare.md", "compare.png")
     with output_folder(args.out, "compare", owned, args.force, signature="compare.json"):
         stats = compare(roots, args.out, args.kalman_params, args.cap, args.seed, args.skip_bad_lines)

@@ -300,7 +300,8 @@ class Forecaster:
     @classmethod
     def from_pretrained(cls, name: str, config: StreamConfig = StreamConfig(), device: str = "cpu",
                         frame_size_px: tuple[int, int] | None = None) -> Forecaster:
-        """A forecaster over a pretrained row shipped with dronecast (``dronecast pretrained`` lists them)."""
+        """A forecaster over a pretrained row shipped with dronecast (``dronecast pretrained`` lists them), for
+        boxes on a ``frame_size_px`` sensor (default: the one it learned on)."""
         from dronecast.deploy.pretrained import pretrained_run
 
         return cls.from_run(pretrained_run(name), config, device, frame_size_px)
@@ -313,7 +314,10 @@ class Forecaster:
         as ``dronecast evaluate --data`` does)."""
         from dronecast.residual.fused import FusedRow
 
-        size = tuple(row.frame.sensor_px) if frame_size_px is None else frame_size_px
+        size = tuple(row.frame.sensor_px) if frame_size_px is None else tuple(frame_size_px)
+        if row.image is not None and size != tuple(row.frame.sensor_px):
+            raise DronecastError(f"a {row.model.config.name} row reads the events of its own "
+                                 f"{row.frame.sensor_px[0]}x{row.frame.sensor_px[1]} sensor; got frame_size_px {size}")
         out = cls("cv", row.kalman, config, frame_size_px=size)
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
@@ -734,12 +738,12 @@ class Forecaster:
 
         cut = CutoutConfig()
         anchors = np.rint(anchor_s * 1e6).astype(np.int64)
-        centre = boxes[:, -1, :2] * np.array([SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX])
+        centre = boxes[:, -1, :2] * self.scale[:2]
         if self.row.image == "cstr":
             ev = self.events
             a, b = np.searchsorted(ev.t_us, [anchors.min() - cut.window_us, anchors.max()], side="left")
             b = int(np.searchsorted(ev.t_us, anchors.max(), side="right"))
-            recent = Events(ev.x[a:b], ev.y[a:b], ev.p[a:b], ev.t_us[a:b], SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)
+            recent = Events(ev.x[a:b], ev.y[a:b], ev.p[a:b], ev.t_us[a:b], *self.frame_size_px)
             out = cstr_cutouts(recent, anchors, centre, cut)
         else:
             if not self.frames:

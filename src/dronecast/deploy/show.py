@@ -11,6 +11,7 @@ colours), with a legend and the time; :func:`write_video` writes MP4 (PyAV) or G
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -103,10 +104,13 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
 
 
 def forecast_steps(forecaster: Forecaster, frame: Frame = FRED_FRAME) -> int:
-    """Label periods ahead that ``forecaster`` is shown and scored over at ``frame``'s rate: 0.8 s, or a
-    trained row's horizon where shorter."""
+    """Label periods of ``frame`` ahead that ``forecaster`` is shown and scored over: 0.8 s, or a trained
+    row's horizon where shorter (a row trained at another label rate: as far as its horizon reaches)."""
     shown = label_steps(frame, SHOWN_S)
-    return shown if forecaster.row is None else min(shown, forecaster.row.horizon_steps)
+    if forecaster.row is None:
+        return shown
+    reach_s = forecaster.row.horizon_steps * forecaster.row.frame.label_period_s
+    return min(shown, max(1, math.floor((reach_s + 1e-3) / frame.label_period_s)))  # FRED's 12 periods: 0.399996 s
 
 
 @dataclass
@@ -274,6 +278,7 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
     errors = {name: [[] for _ in range(forecast_steps(f, frame))] for name, f in forecasters.items()}  # px, per step
     scored_steps = tuple(label_steps(frame, s) for s in SCORED_S)
+    half_period_us = frame.label_period_s * 1e6 / 2
     latency = {name: [] for name in forecasters}
     wall0, first_us, printed_us = time.perf_counter(), None, None
     for m in stream_recording(folder, forecasters, start_s, start_s + seconds, clock, frame):
@@ -288,13 +293,17 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
                 if track in m.boxes:
                     errors[name][step].append(float(np.linalg.norm(_centre(m.boxes[track]) - centre)))
             for track, p in m.forecasts[name].items():
+                # each step is scored against the label of its time (within half a label period) in the
+                # anchor's segment: a row at another rate forecasts on its own grid, and a label may be missing
                 t, seg = labels.t_us[track], labels.segment[track]
                 i = int(np.searchsorted(t, m.t_us))
-                for step in range(min(len(p.boxes_xyxy_px), len(t) - 1 - i)):
-                    if seg[i + 1 + step] != seg[i]:
+                due_us = np.rint(np.asarray(p.t_s) * 1e6)
+                nearest = np.searchsorted(t, due_us - half_period_us)
+                for step, (k, due) in enumerate(zip(nearest.tolist(), due_us.tolist(), strict=True)):
+                    if k >= len(t) or seg[k] != seg[i]:
                         break
-                    pending[name].setdefault(int(t[i + 1 + step]), []).append(
-                        (track, step, _centre(p.boxes_xyxy_px[step])))
+                    if abs(t[k] - due) <= half_period_us:
+                        pending[name].setdefault(int(t[k]), []).append((track, step, _centre(p.boxes_xyxy_px[step])))
         if printed_us is None or m.t_us - printed_us >= every_s * 1e6:
             printed_us = m.t_us
             out(f"t = {m.t_us / 1e6:7.2f} s  " + "  |  ".join(
