@@ -185,15 +185,21 @@ def test_a_wrong_path_is_refused_before_torch_loads(real_root, tmp_path):
         "['show', '--data', root, '--recording', '0', '--run', missing, '--replay']",
         "['train', '--data', root, '--model', 'mlp', '--kalman-params', missing + '.json', '--out', missing]",
         "['train', '--data', root, '--model', 'mlp', '--subset', missing + '.json', '--out', missing]",
-        "['evaluate', 'anti-uav410-mlp-0.8']"])
-    assert last == "[2, 2, 2, 2, 2, 2, 2] []", errors
-    assert len(errors) == 7
+        "['evaluate', 'anti-uav410-mlp-0.8']",
+        "['show', '--data', root, '--recording', '0', '--run', 'fred-synthetic-mlp-0.8', '--out', missing + '.avi']",
+        "['fit-kalman', '--data', root, '--init', missing + '.json', '--out', missing + '.k.json']",
+        "['compare', root, missing, '--out', missing]"])
+    assert last == "[2, 2, 2, 2, 2, 2, 2, 2, 2, 2] []", errors
+    assert len(errors) == 10
     assert errors[0] == errors[1] == errors[3] == (f"dronecast: error: {missing}: not a training run folder (no "
                                                    "run.json); run 'dronecast train' first")
     assert errors[2] == f"dronecast: error: {missing}: root folder not found"
     assert errors[4].startswith(f"dronecast: error: {missing}.json: not a preset")
     assert errors[5] == f"dronecast: error: {missing}.json: subset file not found"
     assert "give --data ROOT" in errors[6]
+    assert errors[7] == f"dronecast: error: {missing}.avi: the video must be .mp4 or .gif"  # the name resolved
+    assert errors[8].startswith(f"dronecast: error: {missing}.json: not a preset")
+    assert errors[9] == f"dronecast: error: {missing}: root folder not found"
     assert not (tmp_path / "nosuch").exists()
 
 
