@@ -15,6 +15,7 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -230,7 +231,7 @@ def write_video(path: Path, images: Iterator[Image.Image], fps: float = FRED_FRA
             for im in images:
                 if stream is None:
                     stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "h264",
-                                                  rate=round(fps))
+                                                  rate=Fraction(fps).limit_denominator(1001))  # 12.5 Hz: 25/2
                     stream.width, stream.height, stream.pix_fmt = im.width, im.height, "yuv420p"
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.asarray(im), format="rgb24")):
                     container.mux(packet)
