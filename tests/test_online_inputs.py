@@ -279,3 +279,26 @@ def test_ten_thousand_live_tracks_and_exactly_the_silent_ones_dropped():
     history = np.array([(x0[i] + k, 300, x0[i] + k + 20, 312) for k in range(33, 46)], dtype=np.float64)
     np.testing.assert_allclose(forecasts[i].boxes_xyxy_px, forecast_boxes(history, history_t_s, 1.5 + np.array(
         HORIZONS_S)), atol=1e-6)
+
+
+def test_the_event_buffer_keeps_what_a_plain_concatenation_keeps():
+    """Appends of 0 to 3,000 events with a moving cutoff, through growth and compaction: after each, the
+    buffer holds exactly the events a plain concatenate-and-trim keeps, with the buffer's dtypes."""
+    from dronecast.deploy.online import _Events
+
+    rng = np.random.default_rng(7)
+    buffer, want = _Events(), {name: np.zeros(0, dtype) for name, dtype in _Events.FIELDS}
+    t_next = 0
+    for _ in range(300):
+        n = int(rng.integers(0, 3000))
+        t = t_next + np.sort(rng.integers(0, 10_000, n)).astype(np.int64)
+        t_next = int(t[-1]) if n else t_next
+        new = {"x": rng.integers(0, 1280, n), "y": rng.integers(0, 720, n), "p": rng.integers(0, 2, n), "t_us": t}
+        keep_from = t_next - int(rng.integers(0, 60_000))
+        buffer.append(new, keep_from)
+        start = int(np.searchsorted(want["t_us"], keep_from))
+        want = {name: np.concatenate([want[name][start:], new[name].astype(dtype)]) for name, dtype in _Events.FIELDS}
+        for name, dtype in _Events.FIELDS:
+            got = getattr(buffer, name)
+            assert got.dtype == dtype
+            np.testing.assert_array_equal(got, want[name])

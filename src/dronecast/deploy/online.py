@@ -69,7 +69,7 @@ import operator
 import warnings
 from collections import deque
 from collections.abc import Hashable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numba
@@ -143,14 +143,38 @@ class _Track:
         self.last_t_s = t_s
 
 
-@dataclass
 class _Events:
-    """The newest events, enough for a CSTR cutout at any anchor still being forecast."""
+    """The newest events, enough for a CSTR cutout at any anchor still being forecast (``x``, ``y``, ``p``,
+    ``t_us``: views, oldest first). New events are written in place after the stored ones and the oldest
+    are let go by moving a start index; the arrays are compacted (and grown) only when full, so a step's
+    events cost their own copy rather than the whole buffer's (1.4 s of events; measured on the 16-channel
+    cnn-cstr row, one track: 4.50 against 4.73 ms a step, p50, median of 3 interleaved runs)."""
 
-    x: np.ndarray = field(default_factory=lambda: np.zeros(0, np.uint16))
-    y: np.ndarray = field(default_factory=lambda: np.zeros(0, np.uint16))
-    p: np.ndarray = field(default_factory=lambda: np.zeros(0, np.uint8))
-    t_us: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    FIELDS = (("x", np.uint16), ("y", np.uint16), ("p", np.uint8), ("t_us", np.int64))
+
+    def __init__(self) -> None:
+        self._arrays = {name: np.zeros(0, dtype) for name, dtype in self.FIELDS}
+        self._start = self._end = 0
+
+    x = property(lambda self: self._arrays["x"][self._start : self._end])
+    y = property(lambda self: self._arrays["y"][self._start : self._end])
+    p = property(lambda self: self._arrays["p"][self._start : self._end])
+    t_us = property(lambda self: self._arrays["t_us"][self._start : self._end])
+
+    def append(self, new: dict[str, np.ndarray], keep_from_us: int) -> None:
+        """Let go the events before ``keep_from_us``, then add ``new`` (checked arrays by field name)."""
+        self._start += int(np.searchsorted(self.t_us, keep_from_us))
+        n, kept = len(new["t_us"]), self._end - self._start
+        if self._end + n > len(self._arrays["t_us"]):
+            capacity = max(2 * (kept + n), 4096)
+            for name, dtype in self.FIELDS:
+                grown = np.empty(capacity, dtype)
+                grown[:kept] = self._arrays[name][self._start : self._end]
+                self._arrays[name] = grown
+            self._start, self._end = 0, kept
+        for name, _ in self.FIELDS:
+            self._arrays[name][self._end : self._end + n] = new[name]
+        self._end += n
 
 
 def _integers(name: str, values, low: int, high: int, kinds: str = "iu") -> np.ndarray:
@@ -446,9 +470,7 @@ class Forecaster:
         self._checked_time_s(event_time_s(t_us[0]), "first event time")
         newest_s = self._checked_time_s(event_time_s(t_us[-1]), "last event time")
         keep_from = t_us[-1] - CutoutConfig().window_us - round(self.config.drop_after_s * 1e6)
-        start = int(np.searchsorted(ev.t_us, keep_from))
-        self.events = _Events(*(np.concatenate([old[start:], new.astype(old.dtype)]) for old, new in
-                                ((ev.x, x), (ev.y, y), (ev.p, p), (ev.t_us, t_us))))
+        ev.append({"x": x, "y": y, "p": p, "t_us": t_us}, keep_from)
         self._advance(newest_s)
 
     def add_frame(self, t_us: int, frame: np.ndarray | str | Path) -> None:
