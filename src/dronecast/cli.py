@@ -21,6 +21,7 @@ from dronecast.constants import (
     SYNTH_MIN_SECONDS,
     SYNTH_RECORDINGS,
     SYNTH_SECONDS,
+    VIDEO_SUFFIXES,
 )
 from dronecast.datasets.root import FRED_SENSOR_PX, Root
 from dronecast.errors import NOT_A_RUN, DronecastError
@@ -101,8 +102,8 @@ def check_inputs(args: argparse.Namespace) -> None:
     for run in runs if isinstance(runs, list) else [runs] if runs is not None else []:
         if not (resolve_run(run) / "run.json").is_file():
             raise DronecastError(NOT_A_RUN, run)
-    if args.command == "show" and args.out is not None and args.out.suffix.lower() not in (".mp4", ".gif"):
-        raise DronecastError("the video must be .mp4 or .gif", args.out)
+    if args.command == "show" and args.out is not None and args.out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise DronecastError(f"the video must be {' or '.join(VIDEO_SUFFIXES)}", args.out)
 
 
 def check_device(text: str) -> None:

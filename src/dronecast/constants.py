@@ -22,6 +22,7 @@ SYNTH_RECORDINGS = 16
 SYNTH_SECONDS = 60.0
 SYNTH_MIN_SECONDS, SYNTH_MAX_SECONDS = 1.24, 3600.0
 EVENT_INPUTS = ("cstr", "ef")  # the event cutouts dronecast prepare writes: CSTR and event frames
+VIDEO_SUFFIXES = (".mp4", ".gif")  # the videos dronecast show writes: H.264 MP4 or GIF
 COMPARE_CAP = 50_000  # windows per root that dronecast compare measures (whole recordings, a seeded order)
 FUTURE_BOXES = round(max(HORIZONS_S) / LABEL_PERIOD_S)  # 24: the longer horizon at FRED's label rate
 CSTR_WINDOW_S = 0.4  # trailing event window of the CSTR input

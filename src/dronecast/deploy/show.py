@@ -22,7 +22,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from dronecast.boxes import to_centre_size
-from dronecast.constants import FRAME_PERIOD_US, HISTORY_BOXES
+from dronecast.constants import FRAME_PERIOD_US, HISTORY_BOXES, VIDEO_SUFFIXES
 from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
@@ -213,8 +213,8 @@ def write_video(path: Path, images: Iterator[Image.Image], fps: float = FRED_FRA
     """Write the images as MP4 (H.264, PyAV) or GIF (Pillow), chosen by the suffix; returns the
     frame count. A run that fails keeps nothing half-written (the file appears complete or not at all)."""
     suffix = path.suffix.lower()
-    if suffix not in (".mp4", ".gif"):
-        raise DronecastError("the video must be .mp4 or .gif", path)
+    if suffix not in VIDEO_SUFFIXES:
+        raise DronecastError(f"the video must be {' or '.join(VIDEO_SUFFIXES)}", path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial" + suffix)
     count = 0

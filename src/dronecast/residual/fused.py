@@ -35,7 +35,8 @@ from dronecast.residual.scale import LOG_FACTOR_BOUND
 def inference_encoder(encoder: ResNet18Encoder) -> ResNet18Encoder:
     """A copy of a ResNet encoder for inference: every batch norm (its running statistics) folded into the
     convolution before it, the same function to float32 rounding with a third fewer operator calls (one
-    16-channel encoding of a cutout on one CPU thread: 2.7 against 3.4 ms, p50 of 500, the machine busy)."""
+    16-channel encoding of a cutout on one CPU thread: 2.24 against 2.70 ms, p50, an idle 2-core machine;
+    a batch of 100 is no faster)."""
     out = copy.deepcopy(encoder).eval()
     out.stem[0], out.stem[1] = fuse_conv_bn_eval(out.stem[0], out.stem[1]), torch.nn.Identity()
     for block in out.blocks:
