@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dronecast.errors import DronecastError
-from dronecast.outputs import LOCK, MARKER, claim_output_folder, output_lock
+from dronecast.outputs import LOCK, LOCK_HOLDER, MARKER, claim_output_folder, output_lock
 from helpers import CLI, lock_held_elsewhere, run_cli, synthetic_fred
 
 
@@ -43,12 +43,15 @@ def test_lock_refuses_a_second_writer_and_takes_over_a_stale_one(tmp_path):
         with pytest.raises(DronecastError, match=f"another dronecast process \\(pid {pid}\\)"):
             with output_lock(tmp_path):
                 pass
-    # its holder was killed: the kernel released its lock, and the file it left is taken over
+    # its holder was killed: the kernel released its lock, and the files it left are taken over
+    assert (tmp_path / LOCK).exists() and (tmp_path / LOCK_HOLDER).read_text().strip() == str(pid)
     with output_lock(tmp_path):
-        assert (tmp_path / LOCK).read_text().strip() == str(os.getpid())
+        assert (tmp_path / LOCK_HOLDER).read_text().strip() == str(os.getpid())
         with output_lock(tmp_path):  # the same process again (a command's stages nest)
             pass
-    assert not (tmp_path / LOCK).exists()
+    assert not (tmp_path / LOCK_HOLDER).exists()  # released: no pid names a holder
+    with lock_held_elsewhere(tmp_path) as other:  # and another process takes it at once
+        assert (tmp_path / LOCK_HOLDER).read_text().strip() == str(other)
 
 
 def test_synth_refuses_an_existing_fred_root(real_root):

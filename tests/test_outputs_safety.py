@@ -18,7 +18,7 @@ import torch
 from dronecast.cli import main
 from dronecast.errors import DronecastError
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.outputs import LOCK, output_lock, read_json
+from dronecast.outputs import LOCK, LOCK_HOLDER, output_lock, read_json
 from helpers import lock_held_elsewhere, make_root, run_cli, train_args, train_run, window_tensors
 
 COLD_STD = 0.01
@@ -79,7 +79,7 @@ def test_train_holds_its_lock_until_the_uncertainty_and_test_metrics_are_written
     assert "is writing here" in seen["lock during the test metrics"]
     code, err = seen["second train --force"]
     assert code == 2 and "is writing here" in err and len(err.strip().splitlines()) == 1
-    assert (run / "test_metrics.json").is_file() and not (run / LOCK).exists()
+    assert (run / "test_metrics.json").is_file() and not (run / LOCK_HOLDER).exists()
     assert _lock_taken_elsewhere(run) == "free"
     assert not [p.name for p in run.iterdir() if ".tmp" in p.name]  # every file renamed into place
 
@@ -231,9 +231,11 @@ def test_an_unwritable_output_is_one_line_naming_it(trained_run, capsys):
 def test_a_stale_lock_whose_pid_was_reused_is_taken_over(root, tmp_path, capsys):
     folder = tmp_path / "results"
     folder.mkdir()
-    (folder / LOCK).write_text("1\n")  # pid 1 lives, but it is init, not the writer that left this file
+    (folder / LOCK).write_text("")  # what a killed writer leaves: the lock file and its pid (1 lives: init)
+    (folder / LOCK_HOLDER).write_text("1\n")
     assert main(["baselines", "--data", str(root), "--horizons", "0.4", "--json", str(folder / "b.json")]) == 0
-    assert set(read_json(folder / "b.json")) == {"0.4"} and not (folder / LOCK).exists()
+    assert set(read_json(folder / "b.json")) == {"0.4"} and not (folder / LOCK_HOLDER).exists()
+    assert _lock_taken_elsewhere(folder) == "free"
     with lock_held_elsewhere(folder) as pid:  # a live holder still refuses, naming it
         with pytest.raises(DronecastError, match=f"pid {pid}"):
             with output_lock(folder):

@@ -36,7 +36,6 @@ import os
 import shutil
 import signal
 import sys
-import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -45,14 +44,9 @@ from pathlib import Path
 
 from dronecast.errors import DronecastError
 
-try:
-    import fcntl
-except ImportError:  # Windows: a byte-range lock instead of flock
-    fcntl = None
-    import msvcrt
-
 MARKER = ".dronecast-output.json"
-LOCK = ".dronecast.lock"
+LOCK = ".dronecast.lock"  # held by filelock (the kernel's flock on Unix); stays in place, as filelock wants
+LOCK_HOLDER = ".dronecast.lock.pid"  # the holder's pid, for the message a second writer gets
 FILES = ".dronecast-files.json"  # the files dronecast wrote here: {"sets": [{command, id, files: {name: sha256}}]}
 FILE_LOCK_WAIT_S = 10.0  # writing a file takes the folder's lock for a moment: a brief other writer is waited for
 _held: dict[str, int] = {}  # folders whose lock this process holds → how often it took it (stages nest)
@@ -79,7 +73,7 @@ def claim_output_folder(folder: str | Path, command: str, owned: Iterable[str] =
         raise DronecastError("exists and is not a folder", folder)
     mine = marker.is_file() and _marked_by(marker) == command
     if folder.is_dir() and not mine and not force:
-        others = [p.name for p in folder.iterdir() if p.name not in (MARKER, LOCK, FILES)]
+        others = [p.name for p in folder.iterdir() if p.name not in (MARKER, LOCK, LOCK_HOLDER, FILES)]
         if marker.is_file():
             raise DronecastError(f"holds the output of 'dronecast {_marked_by(marker)}'; choose another folder "
                                  f"for 'dronecast {command}'", folder)
@@ -421,49 +415,13 @@ def _marked_by(marker: Path) -> str:
         return "?"
 
 
-def _try_lock(fd: int) -> bool:
-    """Take the exclusive lock of an open lock file without waiting; False when another holds it."""
+def _holder(folder: Path) -> str:
+    """Who holds ``folder``'s lock, as its holder file says (written right after the lock was taken)."""
     try:
-        if fcntl is not None:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        else:
-            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
-    except (BlockingIOError, PermissionError):
-        return False
-    return True
-
-
-def _holder(path: Path) -> str:
-    """Who holds a lock, as its file says (written right after the lock was taken)."""
-    try:
-        pid = path.read_text().split()[0]
+        pid = (folder / LOCK_HOLDER).read_text().split()[0]
     except (OSError, IndexError):
         return "its pid not yet written"
     return f"pid {pid}"
-
-
-def _acquire(path: Path, wait_s: float, folder: Path) -> int:
-    """An open file descriptor holding the lock file at ``path``; raises OSError where it cannot be made."""
-    deadline = time.monotonic() + wait_s
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        if not _try_lock(fd):
-            os.close(fd)
-            if time.monotonic() < deadline:
-                time.sleep(0.05)
-                continue
-            raise DronecastError(f"another dronecast process ({_holder(path)}) is writing here; wait for it to "
-                                 "finish or stop it", folder)
-        try:  # its last holder may have removed it between our open and lock: only the file at the path counts
-            current = os.stat(path)
-            same = (current.st_ino, current.st_dev) == (os.fstat(fd).st_ino, os.fstat(fd).st_dev)
-        except FileNotFoundError:
-            same = False
-        if same:
-            os.ftruncate(fd, 0)
-            os.write(fd, f"{os.getpid()}\n".encode())
-            return fd
-        os.close(fd)
 
 
 @contextmanager
@@ -483,19 +441,28 @@ def output_lock(folder: str | Path, wait_s: float = 0.0, writing: Path | None = 
         finally:
             _held[key] -= 1
         return
-    path = folder / LOCK
+    import filelock  # here: importing it takes ~60 ms, which `--help` should not pay
+
+    lock = filelock.FileLock(folder / LOCK, timeout=wait_s)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd = _acquire(path, wait_s, folder)
+        os.close(os.open(folder / LOCK, os.O_RDWR | os.O_CREAT, 0o644))  # filelock would retry a folder we cannot write
+        lock.acquire(poll_interval=0.05)
+        (folder / LOCK_HOLDER).write_text(f"{os.getpid()}\n")
+    except filelock.Timeout:
+        raise DronecastError(f"another dronecast process ({_holder(folder)}) is writing here; wait for it to "
+                             "finish or stop it", folder) from None
     except OSError as exc:
+        if lock.is_locked:
+            lock.release()
         raise DronecastError(f"cannot write in {folder} ({exc.strerror or exc})", where) from None
     _held[key] = 1
     try:
         yield
     finally:
         del _held[key]
-        path.unlink(missing_ok=True)  # while still holding it: a waiter then sees a new file (see _acquire)
-        os.close(fd)
+        (folder / LOCK_HOLDER).unlink(missing_ok=True)  # while still holding it: the next holder writes its own
+        lock.release()
 
 
 def die_with_parent(parent_pid: int) -> None:
