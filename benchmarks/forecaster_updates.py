@@ -11,6 +11,10 @@ After 13 warm-up steps (full histories) the stream is timed in blocks of at leas
 other work on a shared machine does not count) divided by its updates is one update's cost. The
 table gives the median over a run's blocks, then the median (and the range) over ``--runs`` runs.
 Target (issue: a forecaster one input cannot poison): at most 20 µs per update at 10k tracks.
+
+The second table: one tracker frame of N boxes given by ``update_frame`` against N ``update`` calls,
+two forecasters fed the same frames in one process, taking turns going first; µs of CPU per frame,
+median over a run's frames, then over the runs.
 """
 
 from __future__ import annotations
@@ -58,6 +62,45 @@ def run(tracks: int, blocks: int, churn: float, seed: int) -> float:
     return float(np.median(block_us))
 
 
+FRAME_SIZES = (1, 2, 4, 8, 32, 100, 1000)
+FRAMES = 280
+
+
+def _timed(call, *args) -> float:
+    t0 = time.process_time()
+    call(*args)
+    return time.process_time() - t0
+
+
+def _updates(forecaster: Forecaster, rows: list) -> None:
+    for track, t_s, box in rows:
+        forecaster.update(track, t_s, box)
+
+
+def frame_costs(boxes: int, seed: int) -> tuple[float, float]:
+    """Median µs of CPU per frame of ``boxes`` tracks: (update_frame, the same frame by update calls)."""
+    rng = np.random.default_rng(seed)
+    by_frame, by_box = Forecaster("cv"), Forecaster("cv")
+    ids = np.arange(boxes)
+    x0, y0 = rng.uniform(100, 1100, boxes), rng.uniform(100, 600, boxes)
+    frame_us, box_us = [], []
+    for k in range(WARM_UP_STEPS + FRAMES):
+        t_s = k / 30
+        x = x0 + 80 * np.sin(k / 60)
+        frame = np.stack([x, y0, x + 30, y0 + 18], axis=1)
+        rows = [(i, t_s, tuple(b)) for i, b in zip(ids.tolist(), frame.tolist(), strict=True)]
+        if k % 2:  # taking turns going first
+            frame_s = _timed(by_frame.update_frame, t_s, ids, frame)
+            box_s = _timed(_updates, by_box, rows)
+        else:
+            box_s = _timed(_updates, by_box, rows)
+            frame_s = _timed(by_frame.update_frame, t_s, ids, frame)
+        if k >= WARM_UP_STEPS:
+            frame_us.append(frame_s * 1e6)
+            box_us.append(box_s * 1e6)
+    return float(np.median(frame_us)), float(np.median(box_us))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=5)
@@ -71,6 +114,14 @@ def main() -> None:
     for tracks in TRACK_COUNTS:
         runs = [run(tracks, args.blocks, args.churn, seed) for seed in range(args.runs)]
         print(f"| {tracks} | {np.median(runs):.1f} | {min(runs):.1f} – {max(runs):.1f} | {TARGET_US:g} |", flush=True)
+    print(f"\nµs of CPU per tracker frame of N boxes, cv, {FRAMES} frames; median over frames, then over "
+          f"{args.runs} runs\n")
+    print("| boxes per frame | update_frame µs | N update calls µs | ratio |")
+    print("|---|---|---|---|")
+    for boxes in FRAME_SIZES:
+        costs = np.array([frame_costs(boxes, seed) for seed in range(args.runs)])
+        frame_us, box_us = np.median(costs, axis=0)
+        print(f"| {boxes} | {frame_us:.1f} | {box_us:.1f} | {frame_us / box_us:.2f}× |", flush=True)
 
 
 if __name__ == "__main__":
