@@ -155,7 +155,7 @@ from dronecast.filters import incremental
 from dronecast.residual import fused
 from helpers import row_with_random_weights
 
-kernels = (incremental._kernel, fused._forecast_kernel, online._in_pixels)
+kernels = (incremental._kernel, fused._rollout_kernel, fused._spread_kernel, online._in_pixels)
 counts = [[len(k.signatures) for k in kernels]]
 f = Forecaster.from_row(row_with_random_weights("mlp"))
 counts.append([len(k.signatures) for k in kernels])
@@ -178,7 +178,7 @@ def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp
     out = subprocess.run([sys.executable, "-c", COLD_PROCESS], capture_output=True, text=True, cwd=tmp_path,
                          env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).parent)}, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[[0, 0, 0], [1, 1, 1], [1, 1, 1]]"
+    assert out.stdout.strip() == "[[0, 0, 0, 0], [1, 1, 1, 1], [1, 1, 1, 1]]"
 
 
 @pytest.mark.parametrize("name", ["linear", "mlp"])

@@ -58,7 +58,7 @@ def _transposed(layer: torch.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class FusedRow:
-    """A :class:`TrainedRow` of the linear, mlp or cnn variant as float64 arrays for :func:`_forecast_kernel`
+    """A :class:`TrainedRow` of the linear, mlp or cnn variant as float64 arrays for :func:`_rollout_kernel`
     (build it with :meth:`from_row`; None there for other rows), and a CNN row's image encoder."""
 
     history_steps: int
@@ -74,19 +74,13 @@ class FusedRow:
     head_bias: np.ndarray  # [H]
     head_out: np.ndarray  # mlp, cnn: [H, 4] the second layer (after ReLU); linear: [0, 4] (none)
     head_out_bias: np.ndarray  # [4]
-    scale_steps: int  # the scale head's history steps
-    scale_shift: np.ndarray  # [W] its input standardization
-    scale_scale: np.ndarray
-    scale_layers: tuple  # (w1T, b1, w2T, b2, w3T, b3)
-    temperature: np.ndarray  # [T,4] the calibration
-    empirical_std: np.ndarray  # [T,4]
-    floor: np.ndarray  # [4] normalized std floor
+    spread: FusedSpread  # the scale head and calibration
     image_encoder: torch.nn.Module | None  # cnn: the ResNet of the cutout (PyTorch)
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedRow | None:
         """The fused form of ``row``, or None where it has none (FRED's sequence rows)."""
-        model, head = row.model, row.head
+        model = row.model
         if not isinstance(model, ResidualForecaster):
             return None
         steps = model.config.history_steps
@@ -99,18 +93,10 @@ class FusedRow:
             first = model.head
             out, out_bias = np.zeros((0, 4)), np.zeros(4)
         w1, b1 = _transposed(first)
-        net, calibration, t = head.net, row.calibration, row.horizon_steps
-        if net[-1].out_features != 4 * t or len(calibration.temperature) < t:
-            raise DronecastError(f"row {model.config.name}: its scale head gives {net[-1].out_features // 4} steps and "
-                                 f"its calibration {len(calibration.temperature)}, for a horizon of {t} steps")
         return cls(steps, _f64(model.history_shift), _f64(model.history_scale), _f64(model.state_shift),
                    _f64(model.state_scale), _f64(model.range_low), _f64(model.range_high), history,
                    np.ascontiguousarray(w1[:-9]), np.ascontiguousarray(w1[-9:]), b1, out, out_bias,
-                   head.config.history_steps, _f64(head.shift), _f64(head.scale),
-                   (*_transposed(net[0]), *_transposed(net[2]), *_transposed(net[4])),
-                   np.ascontiguousarray(calibration.temperature[:t], dtype=np.float64),
-                   np.ascontiguousarray(calibration.empirical_std[:t], dtype=np.float64),
-                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), calibration.sensor_px)),
+                   FusedSpread.from_row(row),
                    None if getattr(model, "image", None) is None else inference_encoder(model.image))
 
     def forecast(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_t_s: np.ndarray,
@@ -120,14 +106,10 @@ class FusedRow:
         history [B,S,4], [B,S] (normalized; s), future times [T] (s after the last box: the row's whole
         label grid, T its horizon steps), the CV filter's final state [B,4,2] and its std [B,T,4] there,
         and for a CNN row the cutouts [B,3,64,64] in [0, 1]. (The model's ``last_abstained`` is not set.)"""
-        needed = max(self.history_steps, self.scale_steps)
         b, t = len(history_boxes), len(future_t_s)
-        if state.shape != (b, 4, 2) or cv_std.shape != (b, t, 4):
-            raise DronecastError(f"the fused row needs the CV filter's state [{b},4,2] and std [{b},{t},4], got "
-                                 f"{state.shape} and {cv_std.shape}")
-        if history_boxes.shape[1] < needed or len(future_t_s) != len(self.temperature):
-            raise DronecastError(f"the fused row needs at least {needed} history boxes and its {len(self.temperature)} "
-                                 f"forecast steps, got {history_boxes.shape[1]} and {len(future_t_s)}")
+        if state.shape != (b, 4, 2):
+            raise DronecastError(f"the fused row needs the CV filter's state [{b},4,2], got {state.shape}")
+        self.spread.check(history_boxes, future_t_s, cv_std, self.history_steps)
         if self.image_encoder is None:
             image_code = np.zeros((len(history_boxes), 0))
         else:
@@ -136,18 +118,62 @@ class FusedRow:
             with torch.no_grad():
                 image_code = self.image_encoder(torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))
                                                 ).double().numpy()
-        mean, std = np.empty((b, t, 4)), np.empty((b, t, 4))
-        abstained = np.empty(b, np.bool_)
-        _forecast_kernel(np.ascontiguousarray(history_boxes, dtype=np.float64),
-                         np.ascontiguousarray(history_t_s, dtype=np.float64),
-                         np.ascontiguousarray(future_t_s, dtype=np.float64), np.ascontiguousarray(state, np.float64),
-                         np.ascontiguousarray(cv_std, np.float64), image_code, self.history_steps, self.history_shift,
-                         self.history_scale, self.state_shift, self.state_scale, self.range_low, self.range_high,
-                         *self.history_layers, self.head_context, self.head_step, self.head_bias, self.head_out,
-                         self.head_out_bias, self.scale_steps, self.scale_shift, self.scale_scale,
-                         *self.scale_layers, self.temperature, self.empirical_std, self.floor,
-                         RANGE_MARGIN, RANGE_FLOOR, LOG_FACTOR_BOUND, mean, std, abstained)
-        return mean, std, abstained
+        boxes = np.ascontiguousarray(history_boxes, dtype=np.float64)
+        t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
+        mean, abstained = np.empty((b, t, 4)), np.empty(b, np.bool_)
+        _rollout_kernel(boxes, t_s, np.ascontiguousarray(future_t_s, dtype=np.float64),
+                        np.ascontiguousarray(state, np.float64), image_code, self.history_steps, self.history_shift,
+                        self.history_scale, self.state_shift, self.state_scale, self.range_low, self.range_high,
+                        *self.history_layers, self.head_context, self.head_step, self.head_bias, self.head_out,
+                        self.head_out_bias, RANGE_MARGIN, RANGE_FLOOR, mean, abstained)
+        return mean, self.spread.apply(boxes, t_s, mean, cv_std), abstained
+
+
+@dataclass(frozen=True)
+class FusedSpread:
+    """A row's scale head (:class:`~dronecast.residual.scale.ScaleHead`) and calibration as float64 arrays
+    for :func:`_spread_kernel`: the calibrated std of any row's forecast (residual or sequence)."""
+
+    history_steps: int  # the scale head's history steps
+    shift: np.ndarray  # [W] its input standardization
+    scale: np.ndarray
+    layers: tuple  # (w1T, b1, w2T, b2, w3T, b3)
+    temperature: np.ndarray  # [T,4] the calibration
+    empirical_std: np.ndarray  # [T,4]
+    floor: np.ndarray  # [4] normalized std floor
+
+    @classmethod
+    def from_row(cls, row: TrainedRow) -> FusedSpread:
+        net, calibration, t = row.head.net, row.calibration, row.horizon_steps
+        if net[-1].out_features != 4 * t or len(calibration.temperature) < t:
+            raise DronecastError(f"row {row.model.config.name}: its scale head gives {net[-1].out_features // 4} steps "
+                                 f"and its calibration {len(calibration.temperature)}, for a horizon of {t} steps")
+        return cls(row.head.config.history_steps, _f64(row.head.shift), _f64(row.head.scale),
+                   (*_transposed(net[0]), *_transposed(net[2]), *_transposed(net[4])),
+                   np.ascontiguousarray(calibration.temperature[:t], dtype=np.float64),
+                   np.ascontiguousarray(calibration.empirical_std[:t], dtype=np.float64),
+                   _f64(std_floor(torch.zeros(1, dtype=torch.float64), calibration.sensor_px)))
+
+    def check(self, history_boxes: np.ndarray, future_t_s: np.ndarray, cv_std: np.ndarray, row_steps: int) -> None:
+        """A DronecastError unless the kernels can read these: at least the row's and the head's history
+        boxes, the head's forecast steps, the CV filter's std [B,T,4]."""
+        b, t = len(history_boxes), len(future_t_s)
+        if cv_std.shape != (b, t, 4):
+            raise DronecastError(f"the fused row needs the CV filter's std [{b},{t},4], got {cv_std.shape}")
+        needed = max(row_steps, self.history_steps)
+        if history_boxes.shape[1] < needed or t != len(self.temperature):
+            raise DronecastError(f"the fused row needs at least {needed} history boxes and its {len(self.temperature)} "
+                                 f"forecast steps, got {history_boxes.shape[1]} and {t}")
+
+    def apply(self, history_boxes: np.ndarray, history_t_s: np.ndarray, mean: np.ndarray, cv_std: np.ndarray
+              ) -> np.ndarray:
+        """The calibrated std [B,T,4] of forecasts ``mean`` [B,T,4] from history [B,S,4], [B,S] (float64,
+        normalized; s), the CV filter's std [B,T,4] its base."""
+        std = np.empty_like(mean)
+        _spread_kernel(history_boxes, history_t_s, mean, np.ascontiguousarray(cv_std, np.float64),
+                       self.history_steps, self.shift, self.scale, *self.layers, self.temperature,
+                       self.empirical_std, self.floor, LOG_FACTOR_BOUND, std)
+        return std
 
 
 @numba.njit(cache=True, inline="always")
@@ -184,10 +210,9 @@ def _state_features(pos, vel, out):
 
 
 @numba.njit(cache=True)
-def _forecast_kernel(boxes, t, future, state, cv_std, image_code, steps, h_shift, h_scale, s_shift, s_scale, low, high,
-                     hw1, hb1, hw2, hb2, w_ctx, w_step, b_head, w_out, b_out, scale_steps, sc_shift, sc_scale,
-                     sw1, sb1, sw2, sb2, sw3, sb3, temperature, empirical, floor, margin, range_floor, bound,
-                     mean, std, abstained):
+def _rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale, s_shift, s_scale, low, high,
+                    hw1, hb1, hw2, hb2, w_ctx, w_step, b_head, w_out, b_out, margin, range_floor, mean, abstained):
+    """The residual rollout's boxes ``mean`` [B,T,4] and the range guard's ``abstained`` [B]."""
     n, n_future = boxes.shape[0], future.shape[0]
     two_layers = w_out.shape[0] > 0  # mlp, cnn: a hidden layer; linear: none
     phi, fs, x_k = np.empty(5 * steps), np.empty(8), np.empty(8)
@@ -196,9 +221,6 @@ def _forecast_kernel(boxes, t, future, state, cv_std, image_code, steps, h_shift
     context = np.empty(w_ctx.shape[0])
     pre, hidden = np.empty(w_ctx.shape[1]), np.empty(w_ctx.shape[1])
     acc, pos, vel = np.empty(4), np.empty(4), np.empty(4)
-    features = np.empty(sc_shift.shape[0])
-    layer1, layer2, factors = np.empty(sw1.shape[1]), np.empty(sw2.shape[1]), np.empty(sw3.shape[1])
-    phi_scale = np.empty(5 * scale_steps)
     for i in range(n):
         _history_features(boxes[i], t[i], steps, phi)
         pos[:] = state[i, :, 0]
@@ -249,7 +271,18 @@ def _forecast_kernel(boxes, t, future, state, cv_std, image_code, steps, h_shift
                 pos[c] = min(max(pos[c] + vel[c] * dt + 0.5 * a * dt * dt, 0.0), 1.0)
                 vel[c] = vel[c] + a * dt
                 mean[i, k, c] = pos[c]
-        # the scale head on [φ_h, the forecast's offsets from the last box, log of the CV std]
+
+
+@numba.njit(cache=True)
+def _spread_kernel(boxes, t, mean, cv_std, scale_steps, sc_shift, sc_scale, sw1, sb1, sw2, sb2, sw3, sb3,
+                   temperature, empirical, floor, bound, std):
+    """The scale head on [φ_h, the forecast's offsets from the last box, log of the CV std], then the
+    calibration: ``std`` [B,T,4]."""
+    n, n_future = mean.shape[0], mean.shape[1]
+    features = np.empty(sc_shift.shape[0])
+    layer1, layer2, factors = np.empty(sw1.shape[1]), np.empty(sw2.shape[1]), np.empty(sw3.shape[1])
+    phi_scale = np.empty(5 * scale_steps)
+    for i in range(n):
         _history_features(boxes[i], t[i], scale_steps, phi_scale)
         width = 5 * scale_steps
         features[:width] = phi_scale
