@@ -139,12 +139,12 @@ def test_filter_state_equals_the_batched_filter_with_clamps():
     np.testing.assert_allclose(state, filter_history(boxes, ht, FRED_PAPER_CV).numpy(), rtol=0, atol=1e-12)
 
 
-def test_the_online_forecaster_runs_residual_rows_fused_and_sequence_rows_through_torch():
+def test_the_online_forecaster_runs_residual_rows_fused_and_cnn_transformer_through_torch():
     row = row_with_random_weights
     assert isinstance(Forecaster.from_row(row("mlp"))._fused, FusedRow)
     assert isinstance(Forecaster.from_row(row("linear"))._fused, FusedRow)
     assert isinstance(Forecaster.from_row(row("cnn-cstr"))._fused, FusedRow)
-    assert Forecaster.from_row(row("lstm"))._fused is None
+    assert Forecaster.from_row(row("cnn-transformer"))._fused is None  # lstm, transformer: test_fused_sequence.py
 
 
 COLD_PROCESS = """

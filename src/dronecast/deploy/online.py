@@ -337,6 +337,7 @@ class Forecaster:
         ``frame_size_px`` sensor (default: the one it learned on; another is normalized by its own size,
         as ``dronecast evaluate --data`` does)."""
         from dronecast.residual.fused import FusedRow
+        from dronecast.residual.fused_sequence import FusedSequenceRow
 
         size = tuple(row.frame.sensor_px) if frame_size_px is None else tuple(frame_size_px)
         if row.image is not None and size != tuple(row.frame.sensor_px):
@@ -345,8 +346,9 @@ class Forecaster:
         out = cls("cv", row.kalman, config, frame_size_px=size)
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
-        # a residual row on the CPU runs as one numba kernel (box rows: 4-9 ms → tens of µs for one track)
-        out._fused = FusedRow.from_row(row) if row.device == "cpu" else None
+        # a row on the CPU runs as numba kernels (residual box rows: 4-9 ms → tens of µs for one track;
+        # FRED's lstm and transformer: 1-1.8 ms → 0.25-0.35 ms); a GPU row, and cnn-transformer, through PyTorch
+        out._fused = (FusedRow.from_row(row) or FusedSequenceRow.from_row(row)) if row.device == "cpu" else None
         out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
         name = out.method
         out._methods = (name, f"cv ({name}: inputs outside its training range)", f"cv ({name}: {NOT_AHEAD})",
@@ -730,7 +732,7 @@ class Forecaster:
         image = None if row.image is None else self._cutouts(boxes, anchor_s)
         if self._fused is not None:
             mean, std, abstained = self._fused.forecast(boxes, t_rel, grid, state, cv_std, image)
-        else:  # PyTorch: FRED's sequence rows, or a row on a GPU
+        else:  # PyTorch: FRED's cnn-transformer, or a row on a GPU
             f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
             mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), None if image is None else f32(image),
                                      torch.from_numpy(cv_std), torch.from_numpy(state))

@@ -12,7 +12,7 @@ reordering any sum.
 
 A CNN row's image encoder (a ResNet) runs in PyTorch, each batch norm folded into the convolution
 before it (:func:`inference_encoder`: a third fewer operator calls), its encoding then goes into the
-kernel with the rest; FRED's sequence models keep the PyTorch path.
+kernel with the rest; FRED's lstm and transformer have their own kernels (:mod:`dronecast.residual.fused_sequence`).
 """
 
 from __future__ import annotations

@@ -1,0 +1,264 @@
+"""FRED's box-only sequence rows (``lstm``, ``transformer``) with their scale head and calibration as
+numba kernels, for the online forecaster's few tracks at a time.
+
+Through PyTorch one forecast of these rows is 60 to 100 operator calls (1.5 to 1.8 ms for one track,
+measured); here the forward pass of :class:`~dronecast.residual.sequence.SequenceForecaster` runs as
+loops over each window in float32 from the row's own weights, as PyTorch runs it, then the spread of
+:class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's input layer is folded into its
+first layer's input weights (two affine maps are one). tests/test_fused_sequence.py compares the boxes
+and spreads with the PyTorch row's. ``cnn-transformer`` keeps the PyTorch path (its ResNet dominates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import torch
+
+from dronecast.errors import DronecastError
+from dronecast.residual.fused import FusedSpread
+from dronecast.residual.run import TrainedRow
+from dronecast.residual.sequence import SequenceForecaster
+
+
+def _f32(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().to(torch.float64).numpy(), dtype=np.float32)
+
+
+def _stacked(layers, name: str, transpose: bool = False) -> np.ndarray:
+    """[L, ...] float32: each encoder layer's parameter ``name`` (a dotted path), transposed when asked."""
+    out = []
+    for layer in layers:
+        value = layer
+        for part in name.split("."):
+            value = getattr(value, part)
+        out.append(value.detach().t() if transpose else value.detach())
+    return _f32(torch.stack(out))
+
+
+@dataclass(frozen=True)
+class FusedSequenceRow:
+    """A :class:`TrainedRow` of FRED's ``lstm`` or ``transformer`` as float32 arrays for its kernel
+    (build it with :meth:`from_row`; None there for other rows)."""
+
+    variant: str
+    history_boxes: int  # the boxes a window's history has (the future head reads every token)
+    token_shift: np.ndarray  # [5]
+    token_scale: np.ndarray
+    weights: tuple  # the encoder's arrays, in its kernel's argument order
+    future_head: np.ndarray  # [width + 5·S, 4·T] transposed
+    future_bias: np.ndarray  # [4·T]
+    future_scale: np.ndarray  # [T, 4]
+    spread: FusedSpread
+
+    @classmethod
+    def from_row(cls, row: TrainedRow) -> FusedSequenceRow | None:
+        """The fused form of ``row``, or None where it has none (residual rows, cnn-transformer)."""
+        model = row.model
+        if not isinstance(model, SequenceForecaster) or model.config.variant not in ("lstm", "transformer"):
+            return None
+        embed_w, embed_b = model.embed.weight.detach().double(), model.embed.bias.detach().double()
+        if model.config.variant == "lstm":
+            lstm = model.encoder
+            if lstm.num_layers != 2 or lstm.bidirectional or lstm.proj_size:
+                raise DronecastError("the fused lstm row needs a 2-layer unidirectional LSTM")
+            w_ih0 = lstm.weight_ih_l0.detach().double()
+            bias = [(getattr(lstm, f"bias_ih_l{k}") + getattr(lstm, f"bias_hh_l{k}")).detach().double() for k in (0, 1)]
+            weights = (_f32((w_ih0 @ embed_w).t()), _f32(w_ih0 @ embed_b + bias[0]),  # the input layer folded in
+                       _f32(lstm.weight_hh_l0.t()), _f32(lstm.weight_ih_l1.t()), _f32(lstm.weight_hh_l1.t()),
+                       _f32(bias[1]))
+        else:
+            layers = list(model.encoder.layers)
+            first = layers[0]
+            if first.norm_first or first.activation_relu_or_gelu != 1 or model.encoder.norm is not None:
+                raise DronecastError("the fused transformer row needs post-norm ReLU layers and no final norm")
+            weights = (_f32(embed_w.t()), _f32(embed_b), _f32(model.position[1:]),
+                       _stacked(layers, "self_attn.in_proj_weight", True), _stacked(layers, "self_attn.in_proj_bias"),
+                       _stacked(layers, "self_attn.out_proj.weight", True), _stacked(layers, "self_attn.out_proj.bias"),
+                       _stacked(layers, "norm1.weight"), _stacked(layers, "norm1.bias"),
+                       _stacked(layers, "linear1.weight", True), _stacked(layers, "linear1.bias"),
+                       _stacked(layers, "linear2.weight", True), _stacked(layers, "linear2.bias"),
+                       _stacked(layers, "norm2.weight"), _stacked(layers, "norm2.bias"),
+                       np.float32(first.norm1.eps), first.self_attn.num_heads)
+        return cls(model.config.variant, model.history_len, _f32(model.token_shift), _f32(model.token_scale), weights,
+                   _f32(model.future_head.weight.t()), _f32(model.future_head.bias), _f32(model.future_scale),
+                   FusedSpread.from_row(row))
+
+    def forecast(self, history_boxes: np.ndarray, history_t_s: np.ndarray, future_t_s: np.ndarray,
+                 state: np.ndarray | None, cv_std: np.ndarray, image: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(boxes, calibrated std) [B,T,4] float64 and [B] False (these rows have no range guard), for
+        history [B,S,4], [B,S] (normalized; s), future times [T] (s after the last box: the row's whole
+        label grid) and the CV filter's std [B,T,4] there, as :meth:`FusedRow.forecast
+        <dronecast.residual.fused.FusedRow.forecast>` (``state`` and ``image`` are not read)."""
+        self.spread.check(history_boxes, future_t_s, cv_std, self.history_boxes)
+        if history_boxes.shape[1] != self.history_boxes:
+            raise DronecastError(f"the fused {self.variant} row reads {self.history_boxes} history boxes, got "
+                                 f"{history_boxes.shape[1]}")
+        boxes32 = np.ascontiguousarray(history_boxes, dtype=np.float32)
+        t32 = np.ascontiguousarray(history_t_s, dtype=np.float32)
+        tokens = np.empty((*boxes32.shape[:2], 5), np.float32)
+        tokens[..., :4] = boxes32 - boxes32[:, -1:]
+        tokens[..., 4] = t32 - t32[:, -1:]
+        tokens = (tokens - self.token_shift) / self.token_scale
+        summary = (_lstm_kernel if self.variant == "lstm" else _transformer_kernel)(tokens, *self.weights)
+        summary = np.concatenate([summary, tokens.reshape(len(tokens), -1)], axis=1)
+        t = len(future_t_s)
+        offsets = (summary @ self.future_head + self.future_bias).reshape(len(tokens), -1, 4)[:, :t]
+        mean = np.clip(boxes32[:, -1:] + offsets * self.future_scale[:t], np.float32(0), np.float32(1))
+        mean = mean.astype(np.float64)
+        boxes = np.ascontiguousarray(history_boxes, dtype=np.float64)
+        std = self.spread.apply(boxes, np.ascontiguousarray(history_t_s, dtype=np.float64), mean, cv_std)
+        return mean, std, np.zeros(len(boxes), np.bool_)
+
+
+@numba.njit(cache=True)
+def _lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
+    """The last output [B,H] of a 2-layer LSTM over ``tokens`` [B,S,5] (PyTorch's gate order i, f, g, o);
+    layer 0's input weights ``w_in0`` [5, 4H] already include the embedding. Layer by layer: the input
+    part of a layer's gates for every step first (its weights read once), then the recurrence."""
+    n, steps = tokens.shape[0], tokens.shape[1]
+    hidden = w_hh0.shape[0]
+    out = np.empty((n, hidden), np.float32)
+    pre = np.empty((steps, 4 * hidden), np.float32)
+    seq = np.empty((steps, hidden), np.float32)
+    h, c = np.empty(hidden, np.float32), np.empty(hidden, np.float32)
+    gates = np.empty(4 * hidden, np.float32)
+    for i in range(n):
+        _rows_times(tokens[i], w_in0, b0, pre)
+        for layer in range(2):
+            w_hh = w_hh0 if layer == 0 else w_hh1
+            h[:] = 0
+            c[:] = 0
+            for s in range(steps):
+                gates[:] = pre[s]
+                for k in range(hidden):
+                    _axpy(h[k], w_hh[k], gates)
+                _cell(gates, h, c)
+                seq[s] = h
+            if layer == 0:
+                _rows_times(seq, w_in1, b1, pre)
+        out[i] = h
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _axpy(a, x, y):
+    """y += a · x (y's loop innermost: it vectorizes)."""
+    if a != 0:
+        for j in range(y.shape[0]):
+            y[j] += a * x[j]
+
+
+@numba.njit(cache=True, fastmath=True, inline="always")
+def _exp(x):
+    """exp(x) for |x| ≤ 40 (clamped beyond: the gates saturate long before) to 3e-7 relative, in float64
+    arithmetic a loop can vectorize (numba's exp cannot): exp(x/64) by its Taylor series to degree 9,
+    squared 6 times. The LSTM's gates take 5 exponentials per unit and step: with numba's, half its time."""
+    y = min(max(x, -40.0), 40.0) * (1.0 / 64)
+    p = 1.0 + y * (1.0 + y * (1 / 2 + y * (1 / 6 + y * (1 / 24 + y * (1 / 120 + y * (1 / 720 + y * (
+        1 / 5040 + y * (1 / 40320 + y / 362880))))))))
+    for _ in range(6):
+        p = p * p
+    return p
+
+
+@numba.njit(cache=True, fastmath=True)  # not inlined: its caller's flags would apply, and it would not vectorize
+def _cell(gates, h, c):
+    """One LSTM cell step in place: gates [4H] (i, f, g, o) → c = f·c + i·g, h = o·tanh(c)."""
+    hidden = h.shape[0]
+    for j in range(hidden):
+        i_gate = 1.0 / (1.0 + _exp(-np.float64(gates[j])))
+        f_gate = 1.0 / (1.0 + _exp(-np.float64(gates[hidden + j])))
+        g_gate = 2.0 / (1.0 + _exp(-2.0 * np.float64(gates[2 * hidden + j]))) - 1.0  # tanh
+        o_gate = 1.0 / (1.0 + _exp(-np.float64(gates[3 * hidden + j])))
+        c_j = f_gate * c[j] + i_gate * g_gate
+        c[j] = c_j
+        h[j] = o_gate * (2.0 / (1.0 + _exp(-2.0 * c_j)) - 1.0)
+
+
+@numba.njit(cache=True)
+def _rows_times(x, w_t, bias, out):
+    """out [S, M] = x [S, N] @ w_t [N, M] + bias [M] (each row of w_t read once, for every s)."""
+    for s in range(x.shape[0]):
+        out[s] = bias
+    for k in range(x.shape[1]):
+        for s in range(x.shape[0]):
+            _axpy(x[s, k], w_t[k], out[s])
+
+
+@numba.njit(cache=True)
+def _layer_norm(x, weight, bias, eps):
+    """Each row of x [S, W] normalized in place (biased variance, as PyTorch's LayerNorm)."""
+    width = x.shape[1]
+    for s in range(x.shape[0]):
+        mean = np.float32(0)
+        for j in range(width):
+            mean += x[s, j]
+        mean /= width
+        var = np.float32(0)
+        for j in range(width):
+            var += (x[s, j] - mean) ** 2
+        inv = np.float32(1) / np.sqrt(var / width + eps)
+        for j in range(width):
+            x[s, j] = (x[s, j] - mean) * inv * weight[j] + bias[j]
+
+
+@numba.njit(cache=True)
+def _transformer_kernel(tokens, embed_w, embed_b, position, in_w, in_b, out_w, out_b, norm1_w, norm1_b,
+                        ff1_w, ff1_b, ff2_w, ff2_b, norm2_w, norm2_b, eps, heads):
+    """The mean over tokens [B,W] of a post-norm Transformer encoder (ReLU feed-forward, no dropout) over
+    the embedded ``tokens`` [B,S,5] plus their position embeddings; every layer's weights stacked [L,...]."""
+    n, steps = tokens.shape[0], tokens.shape[1]
+    width, layers = embed_w.shape[1], in_w.shape[0]
+    head_width = width // heads
+    scale = np.float32(1 / np.sqrt(head_width))
+    out = np.empty((n, width), np.float32)
+    x = np.empty((steps, width), np.float32)
+    qkv = np.empty((steps, 3 * width), np.float32)
+    attended, projected = np.empty((steps, width), np.float32), np.empty((steps, width), np.float32)
+    ff = np.empty((steps, ff1_w.shape[2]), np.float32)
+    weights = np.empty(steps, np.float32)
+    for i in range(n):
+        _rows_times(tokens[i], embed_w, embed_b, x)
+        x += position[:steps]
+        for layer in range(layers):
+            _rows_times(x, in_w[layer], in_b[layer], qkv)
+            for h in range(heads):
+                q0, k0, v0 = h * head_width, width + h * head_width, 2 * width + h * head_width
+                for s in range(steps):
+                    top = -np.inf
+                    for r in range(steps):
+                        dot = np.float32(0)
+                        for d in range(head_width):
+                            dot += qkv[s, q0 + d] * qkv[r, k0 + d]
+                        weights[r] = dot * scale
+                        top = max(top, weights[r])
+                    total = np.float32(0)
+                    for r in range(steps):
+                        weights[r] = np.exp(weights[r] - top)
+                        total += weights[r]
+                    for d in range(head_width):
+                        attended[s, q0 + d] = 0
+                    for r in range(steps):
+                        w = weights[r] / total
+                        for d in range(head_width):
+                            attended[s, q0 + d] += w * qkv[r, v0 + d]
+            _rows_times(attended, out_w[layer], out_b[layer], projected)
+            x += projected
+            _layer_norm(x, norm1_w[layer], norm1_b[layer], eps)
+            _rows_times(x, ff1_w[layer], ff1_b[layer], ff)
+            for s in range(steps):
+                for j in range(ff.shape[1]):
+                    ff[s, j] = max(ff[s, j], np.float32(0))
+            _rows_times(ff, ff2_w[layer], ff2_b[layer], projected)
+            x += projected
+            _layer_norm(x, norm2_w[layer], norm2_b[layer], eps)
+        for j in range(width):
+            total = np.float32(0)
+            for s in range(steps):
+                total += x[s, j]
+            out[i, j] = total / steps
+    return out
