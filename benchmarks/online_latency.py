@@ -12,7 +12,7 @@ depend on their values); they run behind the outcome gate, as a Forecaster does 
 the filters and last-four, ≤ 0.3 ms for the box-only learned rows, ≤ 5 ms for the CNN rows with
 their cutout. Two references run the same stream: filterpy's KalmanFilter (the textbook 8×8 filter
 per track, as ``benchmarks/kalman_throughput.py`` runs it) for the CV filter's work, and ONNX Runtime
-on the exported graph of the linear and mlp rows (``dronecast export``; one thread; the graph alone:
+on the exported graph of the box-only learned rows (``dronecast export``; one thread; the graph alone:
 no gate, no checks). A second table gives the cold start: in a new process, the import, the
 forecaster's construction (it loads the numba kernels) and the first forecast after 13 boxes.
 """
@@ -208,7 +208,7 @@ def main() -> None:
             if name == "cnn-cstr":  # the demo's encoder: ResNet-18 at a quarter of its width
                 narrow = trained_row(name, args.device, 16)
                 rows.append(("cnn-cstr (16-channel encoder)", lambda r=narrow: Forecaster.from_row(r), events, 5.0))
-            if name in ("linear", "mlp"):
+            if not name.startswith("cnn"):  # the same graph in ONNX Runtime (a CNN row's needs its cutouts)
                 path = exported(name, Path(tmp))
                 rows.append((f"onnxruntime-{name} (exported graph)", lambda p=path: OnnxStream(p), None, 0.3))
         print(f"one CPU thread (torch.set_num_threads(1)), device {args.device}; ms per track-step "

@@ -112,3 +112,24 @@ def test_the_checks_see_an_upward_import_and_a_circle(tmp_path, monkeypatch):
     graph = import_graph()
     assert upward_imports(graph) == ["dronecast.filters.a → dronecast.pipeline.b"]
     assert import_circles(graph) == ["dronecast.filters.a → dronecast.pipeline.b → dronecast.filters.a"]
+
+
+def test_the_readme_layout_names_every_module():
+    """README's layout block (``src/dronecast/`` then one line per group, ``dir/a.py, b.py   what they
+    do``) names every module of the package, and only modules that exist."""
+    lines = (SRC.parent.parent / "README.md").read_text().splitlines()
+    named = set()
+    for line in lines[lines.index("src/dronecast/") + 1:]:
+        if not line.startswith("  "):
+            break
+        if line.startswith("   "):  # a description's second line
+            continue
+        folder = ""
+        for item in line.strip().split("   ")[0].split(","):
+            folder_part, _, base = item.strip().rpartition("/")
+            folder = folder_part + "/" if folder_part else folder
+            named.add(folder + base)
+    modules = {str(p.relative_to(SRC)) for p in SRC.rglob("*.py") if p.name != "__init__.py"}
+    covered = {m for m in modules if m in named or any(n.endswith("/") and m.startswith(n) for n in named)}
+    assert modules - covered == set()
+    assert {n for n in named if not n.endswith("/") and not (SRC / n).exists()} == set()
