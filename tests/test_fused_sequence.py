@@ -129,3 +129,39 @@ def test_the_fused_sequence_row_refuses_what_its_kernels_cannot_read():
         fast.forecast(np.concatenate([boxes[:, :1], boxes], axis=1), more_t, grid, state, cv_std)
     with pytest.raises(DronecastError, match="forecast steps"):
         fast.forecast(boxes, t, grid[:12], state, cv_std[:, :12])
+
+
+@pytest.mark.parametrize("name", ["lstm", "transformer"])
+def test_many_tracks_go_through_pytorch_and_give_what_one_track_gets_from_the_kernels(name, monkeypatch):
+    """Beyond ``max_batch`` tracks in one call the forecaster runs the PyTorch row (faster there); each
+    track's forecast is then what a call for that track alone gets from the kernels (0.01 px)."""
+    config = StreamConfig(outcome_gate=False)
+    f = Forecaster.from_row(row_with_random_weights(name), config)
+    tracks = f._fused.max_batch + 2
+    rng = np.random.default_rng(4)
+    start = rng.uniform([100, 100], [1100, 600], (tracks, 2))
+    velocity = rng.normal(0, 120, (tracks, 2))
+    for k in range(20):
+        corner = start + velocity * k / 30
+        f.update_frame(k / 30, np.arange(tracks), np.concatenate([corner, corner + [40, 24]], axis=1))
+    calls = []
+    monkeypatch.setattr(f, "_fused", _Counting(f._fused, calls))
+    together = f.predict_all([0.4, 0.8])
+    assert calls == []  # every track at once: PyTorch
+    for track in range(tracks):
+        alone = f.predict(track, [0.4, 0.8])
+        assert alone.method == together[track].method == name
+        np.testing.assert_allclose(alone.boxes_xyxy_px, together[track].boxes_xyxy_px, rtol=0, atol=0.01)
+        np.testing.assert_allclose(alone.std_px, together[track].std_px, rtol=1e-4, atol=1e-3)
+    assert calls == [1] * tracks  # one track at a time: the kernels
+
+
+class _Counting:
+    """A fused row that records the batch size of each call."""
+
+    def __init__(self, row, calls):
+        self.row, self.calls, self.max_batch = row, calls, row.max_batch
+
+    def forecast(self, history_boxes, *args):
+        self.calls.append(len(history_boxes))
+        return self.row.forecast(history_boxes, *args)

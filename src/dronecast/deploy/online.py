@@ -730,9 +730,9 @@ class Forecaster:
         # the head's base, the CV filter's std on the grid, from the kernel (the same numbers as the torch path)
         cv_mean, cv_std, state = filter_windows(boxes, np.full(len(boxes), boxes.shape[1]), t_rel, future, self.noise)
         image = None if row.image is None else self._cutouts(boxes, anchor_s)
-        if self._fused is not None:
+        if self._fused is not None and len(boxes) <= self._fused.max_batch:
             mean, std, abstained = self._fused.forecast(boxes, t_rel, grid, state, cv_std, image)
-        else:  # PyTorch: FRED's cnn-transformer, or a row on a GPU
+        else:  # PyTorch: FRED's cnn-transformer, a row on a GPU, or more windows than its kernels beat it at
             f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
             mean, std = row.forecast(f32(boxes), f32(t_rel), f32(future), None if image is None else f32(image),
                                      torch.from_numpy(cv_std), torch.from_numpy(state))

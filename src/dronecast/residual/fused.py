@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numba
 import numpy as np
@@ -76,6 +77,7 @@ class FusedRow:
     head_out_bias: np.ndarray  # [4]
     spread: FusedSpread  # the scale head and calibration
     image_encoder: torch.nn.Module | None  # cnn: the ResNet of the cutout (PyTorch)
+    max_batch: ClassVar[int] = 1 << 62  # the kernel beats PyTorch at any batch (docs/online.md)
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedRow | None:

@@ -1,8 +1,8 @@
 """FRED's box-only sequence rows (``lstm``, ``transformer``) with their scale head and calibration as
 numba kernels, for the online forecaster's few tracks at a time.
 
-Through PyTorch one forecast of these rows is 60 to 100 operator calls (1.5 to 1.8 ms for one track,
-measured); here the forward pass of :class:`~dronecast.residual.sequence.SequenceForecaster` runs as
+Through PyTorch one forecast of these rows took 1.5 to 1.8 ms for one track (docs/online.md, before
+this module); here the forward pass of :class:`~dronecast.residual.sequence.SequenceForecaster` runs as
 loops over each window in float32 from the row's own weights, as PyTorch runs it, then the spread of
 :class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's input layer is folded into its
 first layer's input weights (two affine maps are one). tests/test_fused_sequence.py compares the boxes
@@ -38,6 +38,13 @@ def _stacked(layers, name: str, transpose: bool = False) -> np.ndarray:
     return _f32(torch.stack(out))
 
 
+# The most windows at once for which these kernels beat PyTorch's batched forward (one CPU thread, ms per
+# track, kernels against PyTorch, 2026-12-17 on a shared 2-core machine: lstm 0.30 / 0.33 at 4 windows,
+# 0.29 / 0.22 at 10; transformer 0.20 / 0.20 at 10, 0.19 / 0.12 at 30); beyond, PyTorch's batched
+# matrix products win and the forecaster uses them.
+MAX_BATCH = {"lstm": 4, "transformer": 10}
+
+
 @dataclass(frozen=True)
 class FusedSequenceRow:
     """A :class:`TrainedRow` of FRED's ``lstm`` or ``transformer`` as float32 arrays for its kernel
@@ -52,6 +59,11 @@ class FusedSequenceRow:
     future_bias: np.ndarray  # [4·T]
     future_scale: np.ndarray  # [T, 4]
     spread: FusedSpread
+
+    @property
+    def max_batch(self) -> int:
+        """The most windows per call worth giving these kernels (more: the PyTorch row is faster)."""
+        return MAX_BATCH[self.variant]
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedSequenceRow | None:
