@@ -49,7 +49,8 @@ def main() -> None:
     args = parser.parse_args()
     numba.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=100, duration_s=60.0, events=False))
+        recordings = int(np.ceil(args.pool / 350))  # about 400 train windows per 60 s recording (2026-12-17)
+        root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=recordings, duration_s=60.0, events=False))
         windows, _ = split_windows(root, "train-all")
     c0, v0, acc = fit_constant_acceleration(windows)
     x, y = prior_features(c0, v0), acc

@@ -136,8 +136,10 @@ def main() -> None:
     torch.set_num_threads(2)
     numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
     with tempfile.TemporaryDirectory() as tmp:
-        recordings = int(np.ceil(args.fit_windows / 1_000))  # about 1,000 train windows per 60 s recording
-        root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=recordings, duration_s=60.0, test_fraction=0.01))
+        # about 590 train windows per 60 s recording (2026-12-17's generator); the fit reads no events
+        recordings = int(np.ceil(args.fit_windows / 500))
+        root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=recordings, duration_s=60.0, test_fraction=0.01,
+                                                           events=False))
         windows, _ = split_windows(root, "train-all")
         windows = windows.take(np.arange(min(len(windows), args.fit_windows)))
         t0 = time.perf_counter()

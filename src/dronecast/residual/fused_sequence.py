@@ -109,21 +109,52 @@ class FusedSequenceRow:
         if history_boxes.shape[1] != self.history_boxes:
             raise DronecastError(f"the fused {self.variant} row reads {self.history_boxes} history boxes, got "
                                  f"{history_boxes.shape[1]}")
-        boxes32 = np.ascontiguousarray(history_boxes, dtype=np.float32)
-        t32 = np.ascontiguousarray(history_t_s, dtype=np.float32)
-        tokens = np.empty((*boxes32.shape[:2], 5), np.float32)
-        tokens[..., :4] = boxes32 - boxes32[:, -1:]
-        tokens[..., 4] = t32 - t32[:, -1:]
-        tokens = (tokens - self.token_shift) / self.token_scale
-        summary = (_lstm_kernel if self.variant == "lstm" else _transformer_kernel)(tokens, *self.weights)
-        summary = np.concatenate([summary, tokens.reshape(len(tokens), -1)], axis=1)
-        t = len(future_t_s)
-        offsets = (summary @ self.future_head + self.future_bias).reshape(len(tokens), -1, 4)[:, :t]
-        mean = np.clip(boxes32[:, -1:] + offsets * self.future_scale[:t], np.float32(0), np.float32(1))
-        mean = mean.astype(np.float64)
         boxes = np.ascontiguousarray(history_boxes, dtype=np.float64)
-        std = self.spread.apply(boxes, np.ascontiguousarray(history_t_s, dtype=np.float64), mean, cv_std)
+        t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
+        tokens = _tokens_kernel(boxes, t_s, self.token_shift, self.token_scale)
+        summary = (_lstm_kernel if self.variant == "lstm" else _transformer_kernel)(tokens, *self.weights)
+        mean = _boxes_kernel(summary, tokens, boxes, self.future_head, self.future_bias, self.future_scale,
+                             len(future_t_s))
+        std = self.spread.apply(boxes, t_s, mean, cv_std)
         return mean, std, np.zeros(len(boxes), np.bool_)
+
+
+@numba.njit(cache=True)
+def _tokens_kernel(boxes, t, shift, scale):
+    """[B,S,5] float32 standardized tokens: each box (as float32) relative to the final one, and its
+    time relative to the final one, as ``SequenceForecaster._tokens``."""
+    n, steps = boxes.shape[0], boxes.shape[1]
+    tokens = np.empty((n, steps, 5), np.float32)
+    for i in range(n):
+        for s in range(steps):
+            for c in range(4):
+                offset = np.float32(boxes[i, s, c]) - np.float32(boxes[i, steps - 1, c])
+                tokens[i, s, c] = (offset - shift[c]) / scale[c]
+            offset = np.float32(t[i, s]) - np.float32(t[i, steps - 1])
+            tokens[i, s, 4] = (offset - shift[4]) / scale[4]
+    return tokens
+
+
+@numba.njit(cache=True)
+def _boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
+    """[B,T,4] float64 boxes: the final box (float32) plus the future head on [summary, tokens] scaled,
+    clamped to [0, 1], for the first ``steps`` of its steps."""
+    n, width = summary.shape[0], summary.shape[1]
+    flat = tokens.shape[1] * tokens.shape[2]
+    features = np.empty(width + flat, np.float32)
+    offsets = np.empty(head_t.shape[1], np.float32)
+    mean = np.empty((n, steps, 4))
+    for i in range(n):
+        features[:width] = summary[i]
+        features[width:] = tokens[i].reshape(flat)
+        offsets[:] = bias
+        for k in range(features.shape[0]):
+            _axpy(features[k], head_t[k], offsets)
+        for k in range(steps):
+            for c in range(4):
+                box = np.float32(boxes[i, boxes.shape[1] - 1, c]) + offsets[4 * k + c] * future_scale[k, c]
+                mean[i, k, c] = min(max(box, np.float32(0)), np.float32(1))
+    return mean
 
 
 @numba.njit(cache=True)
