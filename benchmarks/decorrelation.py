@@ -54,7 +54,9 @@ def main() -> None:
         windows, _ = split_windows(root, "train-all")
     c0, v0, acc = fit_constant_acceleration(windows)
     x, y = prior_features(c0, v0), acc
-    pool = np.random.default_rng(0).choice(len(x), size=min(args.pool, len(x)), replace=False)
+    if len(x) < args.pool:  # the generator's yield per recording changed: size the root anew
+        raise SystemExit(f"the synthetic root holds {len(x):,} training windows, fewer than --pool {args.pool:,}")
+    pool = np.random.default_rng(0).choice(len(x), size=args.pool, replace=False)
     cfg = DecorrelationConfig()
     greedy_decorrelate(x[:100], y[:100], cfg)  # compile
     t0 = time.perf_counter()

@@ -141,7 +141,10 @@ def main() -> None:
         root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=recordings, duration_s=60.0, test_fraction=0.01,
                                                            events=False))
         windows, _ = split_windows(root, "train-all")
-        windows = windows.take(np.arange(min(len(windows), args.fit_windows)))
+        if len(windows) < args.fit_windows:  # the generator's yield per recording changed: size the root anew
+            raise SystemExit(f"the synthetic root holds {len(windows):,} training windows, fewer than --fit-windows "
+                             f"{args.fit_windows:,}")
+        windows = windows.take(np.arange(args.fit_windows))
         t0 = time.perf_counter()
         result = fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(), progress=False)
         sec = time.perf_counter() - t0

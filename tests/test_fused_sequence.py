@@ -35,6 +35,8 @@ def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tenso
         if isinstance(layer, torch.nn.Linear):
             layer.reset_parameters()
     head.net[-1].weight.data *= 0.1
+    if name == "transformer":  # created at std 0.02, the position embeddings would hardly count
+        torch.nn.init.normal_(model.position, std=1.0)
     model.fit_input_scaling(history_boxes.float(), history_t_s.float(), future_boxes.float())
     rng = np.random.default_rng(2)
     calibration = Calibration(rng.uniform(0.5, 2.0, (STEPS, 4)), np.full((STEPS, 4), np.nan), 100)
@@ -71,6 +73,10 @@ def test_fused_sequence_row_equals_the_torch_row_on_real_fred_windows(sample, na
 
     moved_px = np.abs(mean - boxes[:, -1:]) * SENSOR_PX
     assert moved_px.max() > 20  # the row forecasts, it does not hold the last box (as in test_fused.py)
+    # and the encoder counts: without its summary in the head the boxes are others
+    row.model.future_head.weight.data[:, : row.model.future_head.in_features - 5 * boxes.shape[1]] = 0
+    without, _, _ = FusedSequenceRow.from_row(row).forecast(boxes, times, grid, state, cv_std)
+    assert np.abs(without - mean).max() * 1280 > 1
 
 
 def test_the_online_forecaster_runs_lstm_and_transformer_fused_and_cnn_transformer_through_torch():
@@ -88,7 +94,7 @@ def test_a_forecaster_gives_the_same_forecasts_fused_as_through_pytorch(sample, 
     forecasts use (no kernel gets a new signature while streaming)."""
     hb, ht, _, fb = sample_window_tensors(sample, 0)
     row = _random_row(name, hb, ht, fb)
-    kernels = (fused._spread_kernel,
+    kernels = (fused._spread_kernel, fused_sequence._tokens_kernel, fused_sequence._boxes_kernel,
                fused_sequence._lstm_kernel if name == "lstm" else fused_sequence._transformer_kernel)
     config = StreamConfig(outcome_gate=False)
     fast, through_torch = Forecaster.from_row(row, config), Forecaster.from_row(row, config)
@@ -132,11 +138,12 @@ def test_the_fused_sequence_row_refuses_what_its_kernels_cannot_read():
 
 
 @pytest.mark.parametrize("name", ["lstm", "transformer"])
-def test_many_tracks_go_through_pytorch_and_give_what_one_track_gets_from_the_kernels(name, monkeypatch):
+def test_many_tracks_go_through_pytorch_and_give_what_one_track_gets_from_the_kernels(sample, name, monkeypatch):
     """Beyond ``max_batch`` tracks in one call the forecaster runs the PyTorch row (faster there); each
     track's forecast is then what a call for that track alone gets from the kernels (0.01 px)."""
+    hb, ht, _, fb = sample_window_tensors(sample, 0)
     config = StreamConfig(outcome_gate=False)
-    f = Forecaster.from_row(row_with_random_weights(name), config)
+    f = Forecaster.from_row(_random_row(name, hb, ht, fb), config)
     tracks = f._fused.max_batch + 2
     rng = np.random.default_rng(4)
     start = rng.uniform([100, 100], [1100, 600], (tracks, 2))
@@ -148,6 +155,9 @@ def test_many_tracks_go_through_pytorch_and_give_what_one_track_gets_from_the_ke
     monkeypatch.setattr(f, "_fused", _Counting(f._fused, calls))
     together = f.predict_all([0.4, 0.8])
     assert calls == []  # every track at once: PyTorch
+    last = np.concatenate([corner, corner + [40, 24]], axis=1)  # the last frame's boxes, x1 y1 x2 y2 px
+    moved = [np.abs(together[track].boxes_xyxy_px[-1] - last[track]).max() for track in range(tracks)]
+    assert max(moved) > 20  # the row forecasts, it does not hold the last box
     for track in range(tracks):
         alone = f.predict(track, [0.4, 0.8])
         assert alone.method == together[track].method == name

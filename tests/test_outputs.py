@@ -179,3 +179,15 @@ def test_utf8_error_names_its_own_line(tmp_path):
     path.write_bytes(b"".join(lines))
     with pytest.raises(DronecastError, match=r"coordinates.txt:1501: not UTF-8 text"):
         read_coordinates(path)
+
+
+def test_a_pid_file_that_cannot_be_written_is_one_line_and_frees_the_lock(tmp_path):
+    import fcntl
+
+    (tmp_path / LOCK_HOLDER).mkdir()  # where the holder's pid goes: not a file
+    with pytest.raises(DronecastError, match="cannot write in") as err:
+        with output_lock(tmp_path):
+            raise AssertionError("the block must not run")
+    assert "\n" not in str(err.value)
+    with open(tmp_path / LOCK, "r+") as f:  # the lock was let go: a new flock on the file is granted at once
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)

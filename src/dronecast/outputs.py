@@ -443,26 +443,36 @@ def output_lock(folder: str | Path, wait_s: float = 0.0, writing: Path | None = 
         return
     import filelock  # here: importing it takes ~60 ms, which `--help` should not pay
 
-    lock = filelock.FileLock(folder / LOCK, timeout=wait_s)
+    # 0o666 less the umask, as any new file: the lock file stays (Unix), and in a folder shared by a group
+    # the next user must be able to open it too
+    lock = filelock.FileLock(folder / LOCK, timeout=wait_s, mode=0o666)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        os.close(os.open(folder / LOCK, os.O_RDWR | os.O_CREAT, 0o644))  # filelock would retry a folder we cannot write
+        # opened here first, not through a link: filelock would retry (until timeout) a folder we cannot write
+        os.close(os.open(folder / LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666))
         lock.acquire(poll_interval=0.05)
-        (folder / LOCK_HOLDER).write_text(f"{os.getpid()}\n")
     except filelock.Timeout:
         raise DronecastError(f"another dronecast process ({_holder(folder)}) is writing here; wait for it to "
                              "finish or stop it", folder) from None
+    except (OSError, NotImplementedError, RuntimeError) as exc:  # not a folder we can lock (or write) in
+        raise DronecastError(f"cannot write in {folder} (no lock there: {getattr(exc, 'strerror', None) or exc})",
+                             where) from None
+    try:
+        (folder / LOCK_HOLDER).write_text(f"{os.getpid()}\n")
     except OSError as exc:
-        if lock.is_locked:
-            lock.release()
+        lock.release()
         raise DronecastError(f"cannot write in {folder} ({exc.strerror or exc})", where) from None
     _held[key] = 1
     try:
         yield
     finally:
         del _held[key]
-        (folder / LOCK_HOLDER).unlink(missing_ok=True)  # while still holding it: the next holder writes its own
-        lock.release()
+        try:  # while still holding the lock: the next holder writes its own
+            (folder / LOCK_HOLDER).unlink(missing_ok=True)
+        except OSError:
+            pass
+        finally:
+            lock.release()
 
 
 def die_with_parent(parent_pid: int) -> None:

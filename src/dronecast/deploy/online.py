@@ -346,8 +346,8 @@ class Forecaster:
         out = cls("cv", row.kalman, config, frame_size_px=size)
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
-        # a row on the CPU runs as numba kernels (residual box rows: 4-9 ms → tens of µs for one track;
-        # FRED's lstm and transformer: 1-1.8 ms → 0.25-0.35 ms); a GPU row, and cnn-transformer, through PyTorch
+        # a row on the CPU runs as numba kernels where they are faster than PyTorch (docs/online.md, Latency);
+        # a GPU row, and cnn-transformer, through PyTorch
         out._fused = (FusedRow.from_row(row) or FusedSequenceRow.from_row(row)) if row.device == "cpu" else None
         out._grid_s = np.arange(1, row.horizon_steps + 1) * row.frame.label_period_s  # the row's forecast times
         name = out.method

@@ -18,6 +18,7 @@ kernel with the rest; FRED's lstm and transformer have their own kernels (:mod:`
 from __future__ import annotations
 
 import copy
+import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -77,7 +78,8 @@ class FusedRow:
     head_out_bias: np.ndarray  # [4]
     spread: FusedSpread  # the scale head and calibration
     image_encoder: torch.nn.Module | None  # cnn: the ResNet of the cutout (PyTorch)
-    max_batch: ClassVar[int] = 1 << 62  # the kernel beats PyTorch at any batch (docs/online.md)
+    # any batch: at 1 and at 100 tracks the kernel beats the PyTorch row (docs/online.md, Latency)
+    max_batch: ClassVar[int] = sys.maxsize
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedRow | None:
@@ -146,6 +148,7 @@ class FusedSpread:
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedSpread:
+        """The arrays of ``row``'s scale head and calibration, for its whole horizon."""
         net, calibration, t = row.head.net, row.calibration, row.horizon_steps
         if net[-1].out_features != 4 * t or len(calibration.temperature) < t:
             raise DronecastError(f"row {row.model.config.name}: its scale head gives {net[-1].out_features // 4} steps "

@@ -51,7 +51,7 @@ class FusedSequenceRow:
     (build it with :meth:`from_row`; None there for other rows)."""
 
     variant: str
-    history_boxes: int  # the boxes a window's history has (the future head reads every token)
+    history_len: int  # the boxes a window's history has (the future head reads every token)
     token_shift: np.ndarray  # [5]
     token_scale: np.ndarray
     weights: tuple  # the encoder's arrays, in its kernel's argument order
@@ -67,15 +67,16 @@ class FusedSequenceRow:
 
     @classmethod
     def from_row(cls, row: TrainedRow) -> FusedSequenceRow | None:
-        """The fused form of ``row``, or None where it has none (residual rows, cnn-transformer)."""
+        """The fused form of ``row``, or None where it has none (residual rows, cnn-transformer, and a
+        sequence model built otherwise than :class:`SequenceForecaster` builds it: PyTorch runs those)."""
         model = row.model
         if not isinstance(model, SequenceForecaster) or model.config.variant not in ("lstm", "transformer"):
+            return None
+        if not _as_built(model):
             return None
         embed_w, embed_b = model.embed.weight.detach().double(), model.embed.bias.detach().double()
         if model.config.variant == "lstm":
             lstm = model.encoder
-            if lstm.num_layers != 2 or lstm.bidirectional or lstm.proj_size:
-                raise DronecastError("the fused lstm row needs a 2-layer unidirectional LSTM")
             w_ih0 = lstm.weight_ih_l0.detach().double()
             bias = [(getattr(lstm, f"bias_ih_l{k}") + getattr(lstm, f"bias_hh_l{k}")).detach().double() for k in (0, 1)]
             weights = (_f32((w_ih0 @ embed_w).t()), _f32(w_ih0 @ embed_b + bias[0]),  # the input layer folded in
@@ -84,8 +85,6 @@ class FusedSequenceRow:
         else:
             layers = list(model.encoder.layers)
             first = layers[0]
-            if first.norm_first or first.activation_relu_or_gelu != 1 or model.encoder.norm is not None:
-                raise DronecastError("the fused transformer row needs post-norm ReLU layers and no final norm")
             weights = (_f32(embed_w.t()), _f32(embed_b), _f32(model.position[1:]),
                        _stacked(layers, "self_attn.in_proj_weight", True), _stacked(layers, "self_attn.in_proj_bias"),
                        _stacked(layers, "self_attn.out_proj.weight", True), _stacked(layers, "self_attn.out_proj.bias"),
@@ -105,9 +104,9 @@ class FusedSequenceRow:
         history [B,S,4], [B,S] (normalized; s), future times [T] (s after the last box: the row's whole
         label grid) and the CV filter's std [B,T,4] there, as :meth:`FusedRow.forecast
         <dronecast.residual.fused.FusedRow.forecast>` (``state`` and ``image`` are not read)."""
-        self.spread.check(history_boxes, future_t_s, cv_std, self.history_boxes)
-        if history_boxes.shape[1] != self.history_boxes:
-            raise DronecastError(f"the fused {self.variant} row reads {self.history_boxes} history boxes, got "
+        self.spread.check(history_boxes, future_t_s, cv_std, self.history_len)
+        if history_boxes.shape[1] != self.history_len:
+            raise DronecastError(f"the fused {self.variant} row reads {self.history_len} history boxes, got "
                                  f"{history_boxes.shape[1]}")
         boxes = np.ascontiguousarray(history_boxes, dtype=np.float64)
         t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
@@ -117,6 +116,24 @@ class FusedSequenceRow:
                              len(future_t_s))
         std = self.spread.apply(boxes, t_s, mean, cv_std)
         return mean, std, np.zeros(len(boxes), np.bool_)
+
+
+def _as_built(model: SequenceForecaster) -> bool:
+    """Whether the encoder is the one the kernels compute: a 2-layer unidirectional LSTM with biases, batch
+    first; or post-norm Transformer layers with ReLU, biases, one LayerNorm eps, batch first, no final norm."""
+    encoder = model.encoder
+    if model.config.variant == "lstm":
+        return (encoder.num_layers == 2 and not encoder.bidirectional and not encoder.proj_size and encoder.bias
+                and encoder.batch_first)
+    layers = list(encoder.layers)
+    eps = layers[0].norm1.eps
+    return encoder.norm is None and all(
+        not layer.norm_first and layer.activation_relu_or_gelu == 1 and layer.self_attn.batch_first
+        and layer.norm1.eps == layer.norm2.eps == eps
+        and all(part is not None for part in (layer.self_attn.in_proj_bias, layer.self_attn.out_proj.bias,
+                                              layer.linear1.bias, layer.linear2.bias, layer.norm1.weight,
+                                              layer.norm1.bias, layer.norm2.weight, layer.norm2.bias))
+        for layer in layers)
 
 
 @numba.njit(cache=True)
@@ -195,7 +212,10 @@ def _axpy(a, x, y):
             y[j] += a * x[j]
 
 
-@numba.njit(cache=True, fastmath=True, inline="always")
+FAST = {"contract", "reassoc", "afn", "arcp"}  # fastmath without its no-NaN / no-inf promises: NaN stays NaN
+
+
+@numba.njit(cache=True, fastmath=FAST, inline="always")
 def _exp(x):
     """exp(x) for |x| ≤ 40 (clamped beyond: the gates saturate long before) to 3e-7 relative, in float64
     arithmetic a loop can vectorize (numba's exp cannot): exp(x/64) by its Taylor series to degree 9,
@@ -208,7 +228,7 @@ def _exp(x):
     return p
 
 
-@numba.njit(cache=True, fastmath=True)  # not inlined: its caller's flags would apply, and it would not vectorize
+@numba.njit(cache=True, fastmath=FAST)  # not inlined: its caller's flags would apply, and it would not vectorize
 def _cell(gates, h, c):
     """One LSTM cell step in place: gates [4H] (i, f, g, o) → c = f·c + i·g, h = o·tanh(c)."""
     hidden = h.shape[0]
