@@ -175,3 +175,14 @@ class _Counting:
     def forecast(self, history_boxes, *args):
         self.calls.append(len(history_boxes))
         return self.row.forecast(history_boxes, *args)
+
+
+def test_a_sequence_model_built_otherwise_runs_through_pytorch():
+    """A layer the kernels do not compute (pre-norm in one Transformer layer, an LSTM without biases):
+    no fused form, so the forecaster keeps PyTorch's, which computes it."""
+    row = row_with_random_weights("transformer")
+    row.model.encoder.layers[2].norm_first = True
+    assert FusedSequenceRow.from_row(row) is None and Forecaster.from_row(row)._fused is None
+    row = row_with_random_weights("lstm")
+    row.model.encoder = torch.nn.LSTM(128, 128, num_layers=2, batch_first=True, bias=False)
+    assert FusedSequenceRow.from_row(row) is None
