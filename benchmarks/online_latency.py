@@ -3,9 +3,10 @@
     python benchmarks/online_latency.py [--steps 200] [--rows cv mlp ...] [--device cpu]
 
 At 1, 10 and 100 simultaneous tracks, each step gives every track one box (30 Hz) and then asks for
-every track's forecast at 0.4 and 0.8 s in one ``predict_all`` call; the CNN-CSTR row also takes the
-step's events (from a synthetic FRED recording written to a temporary folder) and cuts a CSTR
-cutout per track. A step's time divided by its track count is one "track-step"; the table gives
+every track's forecast at 0.4 and 0.8 s in one ``predict_all`` call; the CNN-CSTR rows also take the
+step's events (from a synthetic FRED recording written to a temporary folder) and cut a CSTR cutout
+per track, the CNN-EF rows the recording's event frame ending in the step (read into memory before
+the clock starts) and one EF cutout per track. A step's time divided by its track count is one "track-step"; the table gives
 its median and 99th percentile over the steps. Trained rows use random weights (the time does not
 depend on their values); they run behind the outcome gate, as a Forecaster does by default, and
 "mlp (outcome gate off)" gives what the gate costs. Targets (issue 24, one track): p99 ≤ 0.05 ms for
@@ -30,6 +31,7 @@ import torch
 
 from dronecast.boxes import normalized, to_centre_size
 from dronecast.datasets.fred.events import RecordingEvents
+from dronecast.datasets.fred.frames import list_event_frames, read_event_frame
 from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.deploy.online import Forecaster, StreamConfig
@@ -123,9 +125,21 @@ def exported(name: str, folder: Path) -> Path:
     return path
 
 
-def run(make, tracks: int, steps: int, events: RecordingEvents | None) -> np.ndarray:
-    """Seconds per track-step of ``steps`` measured steps (after 13 warm-up steps filling the histories)."""
+class Frames:
+    """A synthetic recording's event frames as masks in memory (read before the clock starts), by label time."""
+
+    def __init__(self, folder: Path, until_s: float):
+        t_us, paths = list_event_frames(folder)
+        keep = t_us <= round(until_s * 1e6)
+        self.t_us = t_us[keep].tolist()
+        self.masks = [read_event_frame(path) for path, k in zip(paths, keep, strict=True) if k]
+
+
+def run(make, tracks: int, steps: int, events: RecordingEvents | Frames | None) -> np.ndarray:
+    """Seconds per track-step of ``steps`` measured steps (after 13 warm-up steps filling the histories);
+    ``events``: the recording's events (CSTR rows) or its event frames (EF rows), given as they end."""
     f = make()
+    next_frame = 0
     rng = np.random.default_rng(0)
     x0 = rng.uniform(100, 1100, tracks)
     y0 = rng.uniform(100, 600, tracks)
@@ -134,7 +148,11 @@ def run(make, tracks: int, steps: int, events: RecordingEvents | None) -> np.nda
     for k in range(13 + steps):
         t_s = 1.0 + k / 30  # the synthetic recording's drone is in view from about 1 s
         t0 = time.perf_counter()
-        if events is not None:
+        if isinstance(events, Frames):
+            while next_frame < len(events.t_us) and events.t_us[next_frame] <= round(t_s * 1e6):
+                f.add_frame(events.t_us[next_frame], events.masks[next_frame])
+                next_frame += 1
+        elif events is not None:
             end_us = round(t_s * 1e6) + 1
             ev = events.window(fed_us, end_us)
             f.add_events(ev.x, ev.y, ev.p, ev.t_us)
@@ -193,21 +211,23 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = write_synthetic_fred(Path(tmp), SynthConfig(recordings=1, duration_s=12.0, seed=1), workers=1,
                                     progress=False)
-        events = RecordingEvents(next(iter(find_recordings(root).values())))
+        folder = next(iter(find_recordings(root).values()))
+        events = RecordingEvents(folder)
+        frames = Frames(folder, 1.0 + (13 + args.steps) / 30) if not args.rows or "cnn-ef" in args.rows else None
         rows = [("filterpy CV (reference)", FilterpyStream, None, 0.05), ("cv", lambda: Forecaster("cv"), None, 0.05),
                 ("ca", lambda: Forecaster("ca"), None, 0.05),
                 ("last_four", lambda: Forecaster("last_four"), None, 0.05)]
-        for name in ("linear", "mlp", "lstm", "transformer", "cnn-cstr"):
+        for name in ("linear", "mlp", "lstm", "transformer", "cnn-ef", "cnn-cstr"):
             if args.rows and name not in args.rows and f"onnxruntime-{name}" not in args.rows:
                 continue
             row = trained_row(name, args.device)
-            rows.append((name, lambda r=row: Forecaster.from_row(r), events if name == "cnn-cstr" else None,
-                         5.0 if name.startswith("cnn") else 0.3))
+            inputs = {"cnn-cstr": events, "cnn-ef": frames}.get(name)
+            rows.append((name, lambda r=row: Forecaster.from_row(r), inputs, 5.0 if name.startswith("cnn") else 0.3))
             if name == "mlp":  # what the outcome gate's bookkeeping costs (it is on in every row above)
                 rows.append(("mlp (outcome gate off)", lambda r=row: Forecaster.from_row(r, UNGATED), None, 0.3))
-            if name == "cnn-cstr":  # the demo's encoder: ResNet-18 at a quarter of its width
+            if name.startswith("cnn"):  # the demo's encoder: ResNet-18 at a quarter of its width
                 narrow = trained_row(name, args.device, 16)
-                rows.append(("cnn-cstr (16-channel encoder)", lambda r=narrow: Forecaster.from_row(r), events, 5.0))
+                rows.append((f"{name} (16-channel encoder)", lambda r=narrow: Forecaster.from_row(r), inputs, 5.0))
             if not name.startswith("cnn"):  # the same graph in ONNX Runtime (a CNN row's needs its cutouts)
                 path = exported(name, Path(tmp))
                 rows.append((f"onnxruntime-{name} (exported graph)", lambda p=path: OnnxStream(p), None, 0.3))
