@@ -220,3 +220,27 @@ def random_windows(n, seed, shared_steps=True, near_border=True):
     boxes[..., 2:] = boxes[..., 2:].abs()
     ft = 0.033333 * torch.arange(1, 25, dtype=torch.float64).expand(n, 24)
     return boxes, ht, ft
+
+
+def same_forecasts_streamed(sample: Path, first, second, boxes: int) -> set:
+    """Real FRED recording 0's first ``boxes`` labels streamed box by box into two forecasters of one row
+    (say, one on its kernels and one through PyTorch), asking both for every track at 0.2 and 0.8 s after
+    every box: the same boxes taken, the same methods and times, boxes within 0.01 px and spreads within
+    1e-3 px. Returns the methods seen."""
+    from dronecast.datasets.fred.annotations import read_coordinates
+
+    ann = read_coordinates(sample / "recordings/0/coordinates.txt")
+    methods = set()
+    for k in np.argsort(ann.t_us, kind="stable")[:boxes]:
+        t_s, track, box = ann.t_us[k] / 1e6, int(ann.track_id[k]), ann.boxes_px[k]
+        if first.update(track, t_s, box) != second.update(track, t_s, box):
+            raise AssertionError("the two forecasters took different boxes")
+        got, want = first.predict_all([0.2, 0.8]), second.predict_all([0.2, 0.8])
+        assert got.keys() == want.keys()
+        for track_id, p in got.items():
+            q = want[track_id]
+            assert p.method == q.method and np.array_equal(p.t_s, q.t_s)
+            np.testing.assert_allclose(p.boxes_xyxy_px, q.boxes_xyxy_px, rtol=0, atol=0.01)
+            np.testing.assert_allclose(p.std_px, q.std_px, rtol=1e-4, atol=1e-3)
+            methods.add(p.method)
+    return methods

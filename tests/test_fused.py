@@ -18,7 +18,7 @@ from dronecast.residual.fused import FusedRow, inference_encoder
 from dronecast.residual.model import ResidualConfig, ResNet18Encoder
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
-from helpers import random_windows, row_with_random_weights, sample_window_tensors
+from helpers import random_windows, row_with_random_weights, same_forecasts_streamed, sample_window_tensors
 
 SENSOR_PX = np.array([1280, 720, 1280, 720])
 STEPS = 24
@@ -185,26 +185,11 @@ def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp
 def test_a_forecaster_gives_the_same_forecasts_fused_as_through_pytorch(sample, name):
     """The real FRED recording 0 streamed box by box into two forecasters of one row, one on the fused
     kernel and one through PyTorch: the same boxes (0.01 px), spreads and methods after every box."""
-    from dronecast.datasets.fred.annotations import read_coordinates
-
     hb, ht, _, _ = sample_window_tensors(sample, 0)
     row = _random_row(name, hb, ht)
     fused, through_torch = Forecaster.from_row(row), Forecaster.from_row(row)
     through_torch._fused = None
-    ann = read_coordinates(sample / "recordings/0/coordinates.txt")
-    methods = set()
-    for k in np.argsort(ann.t_us, kind="stable")[:1500]:
-        t_s, track, box = ann.t_us[k] / 1e6, int(ann.track_id[k]), ann.boxes_px[k]
-        if fused.update(track, t_s, box) != through_torch.update(track, t_s, box):
-            raise AssertionError("the two forecasters took different boxes")
-        got, want = fused.predict_all([0.2, 0.8]), through_torch.predict_all([0.2, 0.8])
-        assert got.keys() == want.keys()
-        for track_id, p in got.items():
-            q = want[track_id]
-            assert p.method == q.method and np.array_equal(p.t_s, q.t_s)
-            np.testing.assert_allclose(p.boxes_xyxy_px, q.boxes_xyxy_px, rtol=0, atol=0.01)
-            np.testing.assert_allclose(p.std_px, q.std_px, rtol=1e-4, atol=1e-3)
-            methods.add(p.method)
+    methods = same_forecasts_streamed(sample, fused, through_torch, 1500)
     assert name in methods and len(methods) >= 2, methods  # the row forecast, and the gate or a short history did not
 
 

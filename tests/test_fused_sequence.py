@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 import torch
 
-from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.filters.incremental import filter_noise, filter_windows
 from dronecast.filters.params import FRED_PAPER_CV
@@ -17,7 +16,7 @@ from dronecast.residual.fused_sequence import FusedSequenceRow
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import TrainedRow, build_forecaster
 from dronecast.residual.scale import ScaleHead
-from helpers import row_with_random_weights, sample_window_tensors
+from helpers import row_with_random_weights, same_forecasts_streamed, sample_window_tensors
 
 STEPS = 24
 SENSOR_PX = np.array([1280, 720, 1280, 720])
@@ -100,20 +99,7 @@ def test_a_forecaster_gives_the_same_forecasts_fused_as_through_pytorch(sample, 
     fast, through_torch = Forecaster.from_row(row, config), Forecaster.from_row(row, config)
     through_torch._fused = None
     loaded = [len(k.signatures) for k in kernels]
-    ann = read_coordinates(sample / "recordings/0/coordinates.txt")
-    methods = set()
-    for k in np.argsort(ann.t_us, kind="stable")[:800]:
-        t_s, track, box = ann.t_us[k] / 1e6, int(ann.track_id[k]), ann.boxes_px[k]
-        if fast.update(track, t_s, box) != through_torch.update(track, t_s, box):
-            raise AssertionError("the two forecasters took different boxes")
-        got, want = fast.predict_all([0.2, 0.8]), through_torch.predict_all([0.2, 0.8])
-        assert got.keys() == want.keys()
-        for track_id, p in got.items():
-            q = want[track_id]
-            assert p.method == q.method and np.array_equal(p.t_s, q.t_s)
-            np.testing.assert_allclose(p.boxes_xyxy_px, q.boxes_xyxy_px, rtol=0, atol=0.01)
-            np.testing.assert_allclose(p.std_px, q.std_px, rtol=1e-4, atol=1e-3)
-            methods.add(p.method)
+    methods = same_forecasts_streamed(sample, fast, through_torch, 800)
     assert name in methods, methods
     assert [len(k.signatures) for k in kernels] == loaded
 
