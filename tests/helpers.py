@@ -244,3 +244,25 @@ def same_forecasts_streamed(sample: Path, first, second, boxes: int) -> set:
             np.testing.assert_allclose(p.std_px, q.std_px, rtol=1e-4, atol=1e-3)
             methods.add(p.method)
     return methods
+
+
+def row_parts_with_random_layers(name: str, steps: int = 24):
+    """(model, scale head, calibration) of a ``name`` row for FRED's CV filter: every linear layer at
+    PyTorch's default random weights (seed 1; created, the last ones are zero), and a calibration with a
+    temperature per step and channel (seed 2). The caller scales what it needs and fits the inputs."""
+    import torch
+
+    from dronecast.filters.params import FRED_PAPER_CV
+    from dronecast.metrics.uncertainty import Calibration
+    from dronecast.residual.model import ResidualConfig
+    from dronecast.residual.run import build_forecaster
+    from dronecast.residual.scale import ScaleHead
+
+    torch.manual_seed(1)
+    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, steps).eval()
+    head = ScaleHead(steps).eval()
+    for layer in [*model.modules(), *head.modules()]:
+        if isinstance(layer, torch.nn.Linear):
+            layer.reset_parameters()
+    rng = np.random.default_rng(2)
+    return model, head, Calibration(rng.uniform(0.5, 2.0, (steps, 4)), np.full((steps, 4), np.nan), 100)

@@ -15,10 +15,15 @@ from dronecast.filters.kalman import filter_history
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual.fused import FusedRow, inference_encoder
-from dronecast.residual.model import ResidualConfig, ResNet18Encoder
-from dronecast.residual.run import TrainedRow, build_forecaster
-from dronecast.residual.scale import ScaleHead
-from helpers import random_windows, row_with_random_weights, same_forecasts_streamed, sample_window_tensors
+from dronecast.residual.model import ResNet18Encoder
+from dronecast.residual.run import TrainedRow
+from helpers import (
+    random_windows,
+    row_parts_with_random_layers,
+    row_with_random_weights,
+    same_forecasts_streamed,
+    sample_window_tensors,
+)
 
 SENSOR_PX = np.array([1280, 720, 1280, 720])
 STEPS = 24
@@ -40,20 +45,13 @@ def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tenso
     created zero, the row would be the CV filter; at full size it throws boxes to the frame's edge), inputs
     standardized and the training range fitted on the first half of the windows, and a calibration with a
     temperature per step and channel."""
-    torch.manual_seed(1)
-    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval()
-    head = ScaleHead(STEPS).eval()
-    for layer in [*model.modules(), *head.modules()]:
-        if isinstance(layer, torch.nn.Linear):
-            layer.reset_parameters()
+    model, head, calibration = row_parts_with_random_layers(name, STEPS)
     for last in (model.head if name == "linear" else model.head[-1], head.net[-1]):
         last.weight.data *= 0.1
     _random_batch_norms(model)
     half = len(history_boxes) // 2
     model.fit_input_scaling(history_boxes.float(), history_t_s.float())
     model.fit_input_range(history_boxes[:half].float(), history_t_s[:half].float())
-    rng = np.random.default_rng(2)
-    calibration = Calibration(rng.uniform(0.5, 2.0, (STEPS, 4)), np.full((STEPS, 4), np.nan), 100)
     return TrainedRow(model, head, calibration, FRED_PAPER_CV, STEPS)
 
 

@@ -10,13 +10,15 @@ import torch
 from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.filters.incremental import filter_noise, filter_windows
 from dronecast.filters.params import FRED_PAPER_CV
-from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual import fused, fused_sequence
 from dronecast.residual.fused_sequence import FusedSequenceRow
-from dronecast.residual.model import ResidualConfig
-from dronecast.residual.run import TrainedRow, build_forecaster
-from dronecast.residual.scale import ScaleHead
-from helpers import row_with_random_weights, same_forecasts_streamed, sample_window_tensors
+from dronecast.residual.run import TrainedRow
+from helpers import (
+    row_parts_with_random_layers,
+    row_with_random_weights,
+    same_forecasts_streamed,
+    sample_window_tensors,
+)
 
 STEPS = 24
 SENSOR_PX = np.array([1280, 720, 1280, 720])
@@ -27,18 +29,11 @@ def _random_row(name: str, history_boxes: torch.Tensor, history_t_s: torch.Tenso
     """A row whose every layer has PyTorch's default random weights, its heads too (created zero, the row
     would hold the last box), tokens and offsets scaled on the windows, and a calibration with a
     temperature per step and channel; the scale head's last layer at a tenth (at full size it saturates)."""
-    torch.manual_seed(1)
-    model = build_forecaster(ResidualConfig.from_name(name), FRED_PAPER_CV, STEPS).eval()
-    head = ScaleHead(STEPS).eval()
-    for layer in [*model.modules(), *head.modules()]:
-        if isinstance(layer, torch.nn.Linear):
-            layer.reset_parameters()
+    model, head, calibration = row_parts_with_random_layers(name, STEPS)
     head.net[-1].weight.data *= 0.1
     if name == "transformer":  # created at std 0.02, the position embeddings would hardly count
         torch.nn.init.normal_(model.position, std=1.0)
     model.fit_input_scaling(history_boxes.float(), history_t_s.float(), future_boxes.float())
-    rng = np.random.default_rng(2)
-    calibration = Calibration(rng.uniform(0.5, 2.0, (STEPS, 4)), np.full((STEPS, 4), np.nan), 100)
     return TrainedRow(model, head, calibration, FRED_PAPER_CV, STEPS)
 
 
