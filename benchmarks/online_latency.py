@@ -6,16 +6,17 @@ At 1, 10 and 100 simultaneous tracks, each step gives every track one box (30 Hz
 every track's forecast at 0.4 and 0.8 s in one ``predict_all`` call; the CNN-CSTR rows also take the
 step's events (from a synthetic FRED recording written to a temporary folder) and cut a CSTR cutout
 per track, the CNN-EF rows the recording's event frame ending in the step (read into memory before
-the clock starts) and one EF cutout per track. A step's time divided by its track count is one "track-step"; the table gives
-its median and 99th percentile over the steps. Trained rows use random weights (the time does not
-depend on their values); they run behind the outcome gate, as a Forecaster does by default, and
-"mlp (outcome gate off)" gives what the gate costs. Targets (issue 24, one track): p99 ≤ 0.05 ms for
-the filters and last-four, ≤ 0.3 ms for the box-only learned rows, ≤ 5 ms for the CNN rows with
-their cutout. Two references run the same stream: filterpy's KalmanFilter (the textbook 8×8 filter
-per track, as ``benchmarks/kalman_throughput.py`` runs it) for the CV filter's work, and ONNX Runtime
-on the exported graph of the box-only learned rows (``dronecast export``; one thread; the graph alone:
-no gate, no checks). A second table gives the cold start: in a new process, the import, the
-forecaster's construction (it loads the numba kernels) and the first forecast after 13 boxes.
+the clock starts) and one EF cutout per track. A step's time divided by its track count is one
+"track-step"; the table gives its median and 99th percentile over the steps. Trained rows use random
+weights (the time does not depend on their values); they run behind the outcome gate, as a
+Forecaster does by default, and "mlp (outcome gate off)" gives what the gate costs. Targets (issue
+24, one track): p99 ≤ 0.05 ms for the filters and last-four, ≤ 0.3 ms for the box-only learned rows,
+≤ 5 ms for the CNN rows with their cutout. Two references run the same stream: filterpy's
+KalmanFilter (the textbook 8×8 filter per track, as ``benchmarks/kalman_throughput.py`` runs it) for
+the CV filter's work, and ONNX Runtime on the exported graph of the box-only learned rows
+(``dronecast export``; one thread; the graph alone: no gate, no checks). A second table gives the
+cold start: in a new process, the import, the forecaster's construction (it loads the numba kernels)
+and the first forecast after 13 boxes.
 """
 
 from __future__ import annotations
