@@ -454,7 +454,8 @@ def output_lock(folder: str | Path, wait_s: float = 0.0, writing: Path | None = 
     except filelock.Timeout:
         raise DronecastError(f"another dronecast process ({_holder(folder)}) is writing here; wait for it to "
                              "finish or stop it", folder) from None
-    except (OSError, NotImplementedError, RuntimeError) as exc:  # not a folder we can lock (or write) in
+    # OSError: no write access; NotImplementedError (filelock 3) / RuntimeError (4): a filesystem without locks
+    except (OSError, NotImplementedError, RuntimeError) as exc:
         raise DronecastError(f"cannot write in {folder} (no lock there: {getattr(exc, 'strerror', None) or exc})",
                              where) from None
     try:

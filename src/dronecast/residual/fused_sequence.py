@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from dronecast.errors import DronecastError
-from dronecast.residual.fused import FusedSpread
+from dronecast.residual.fused import FusedSpread, dense_layer
 from dronecast.residual.run import TrainedRow
 from dronecast.residual.sequence import SequenceForecaster
 
@@ -166,9 +166,7 @@ def _boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
     for i in range(n):
         features[:width] = summary[i]
         features[width:] = tokens[i].reshape(flat)
-        offsets[:] = bias
-        for k in range(features.shape[0]):
-            _axpy(features[k], head_t[k], offsets)
+        dense_layer(features, head_t, bias, offsets, False)
         for k in range(steps):
             for c in range(4):
                 box = np.float32(boxes[i, boxes.shape[1] - 1, c]) + offsets[4 * k + c] * future_scale[k, c]
@@ -195,9 +193,7 @@ def _lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
             h[:] = 0
             c[:] = 0
             for s in range(steps):
-                gates[:] = pre[s]
-                for k in range(hidden):
-                    _axpy(h[k], w_hh[k], gates)
+                dense_layer(h, w_hh, pre[s], gates, False)
                 _cell(gates, h, c)
                 seq[s] = h
             if layer == 0:
