@@ -357,3 +357,30 @@ def _image_row():
     model = build_forecaster(ResidualConfig(variant="cnn", image="cstr", image_channels=8), FRED_PAPER_CV, 12)
     return TrainedRow(model.eval(), ScaleHead(12).eval(), Calibration(np.ones((12, 4)), np.full((12, 4), np.nan), 1),
                       FRED_PAPER_CV, 12)
+
+
+def test_show_draws_full_histories_at_10_hz_on_a_sensor_wider_than_freds(tmp_path, capsys):
+    """A 10 Hz, 1920×1080 MOT root (steps of 0.1 s, twice FRED's gap; boxes right of FRED's 1280 px): the
+    video has one frame per label time at the sensor's half size, each drawn history has 13 boxes (the
+    root's gap rule, not FRED's), and replay scores both horizons."""
+    from PIL import Image
+
+    from dronecast.deploy.show import _Labels
+
+    lines = "".join(f"{k},1,{1400 + 3 * k},{500 + k},40,30,1,1,1\n" for k in range(1, 81))  # 8 s
+    import_mot(_mot(tmp_path / "mot", lines), tmp_path / "root", fps=10, size_px=(1920, 1080))
+    root = Root.open(tmp_path / "root")
+    folder = find_recordings(root.path)[0]
+    past, future = _Labels.read(folder, root.frame).around(1, 3_000_000, 13, 8)
+    assert len(past) == 13 and len(future) == 8
+    assert past[-1].tolist() == [1400 + 3 * 31, 500 + 31, 1440 + 3 * 31, 530 + 31]  # frame 31: t = 3.0 s
+    out = tmp_path / "v.gif"
+    assert main(["show", "--data", str(root.path), "--recording", "0", "--start", "2", "--seconds", "2",
+                 "--out", str(out)]) == 0
+    with Image.open(out) as video:
+        assert video.size == (960, 540) and video.n_frames == 20 and video.info["duration"] == 100
+    capsys.readouterr()
+    assert main(["show", "--data", str(root.path), "--recording", "0", "--start", "2", "--seconds", "5",
+                 "--replay", "--speed", "0"]) == 0
+    final = capsys.readouterr().out.strip().splitlines()[-1]
+    assert final.startswith("final: CV Kalman:") and "–" not in final

@@ -227,3 +227,49 @@ def test_uncapped_build_within_8x_the_annotations(tmp_path):
     assert len(every) > 70_000 and every.materialized == ()
     assert built_bytes < 8 * file_bytes, built_bytes / file_bytes
     assert read_bytes < 8 * file_bytes, read_bytes / file_bytes
+
+
+def _around_by_walking(t_us, track_id, track, at_us, before, after, max_step_us):
+    """Rows of ``track`` around ``at_us`` found by walking the track's boxes one by one: its boxes in
+    time order (ties in file order), the last at or before ``at_us``, then back and forth while each
+    step stays in (0, max_step_us]."""
+    rows = sorted(np.flatnonzero(track_id == track).tolist(), key=lambda r: (t_us[r], r))
+    at = [k for k, r in enumerate(rows) if t_us[r] <= at_us]
+    if not at:
+        return [], []
+    i = at[-1]
+    def joined(a: int, b: int) -> bool:
+        return 0 < t_us[rows[b]] - t_us[rows[a]] <= max_step_us
+
+    first = last = i
+    while i - first + 1 < before and first > 0 and joined(first - 1, first):
+        first -= 1
+    while last - i < after and last + 1 < len(rows) and joined(last, last + 1):
+        last += 1
+    past, future = range(first, i + 1), range(i + 1, last + 1)
+    return [rows[k] for k in past], [rows[k] for k in future]
+
+
+@pytest.mark.parametrize("rec", [0, 132])
+def test_track_segments_around_walks_each_segment(sample, rec):
+    """The windows ``show`` draws (shorter near a segment's ends) against a walk of the real file, at
+    label times, between them, before a track's first box and past its last; the full ones are the
+    batch windows."""
+    from dronecast.datasets.root import FRED_FRAME
+    from dronecast.windows import TrackSegments
+
+    ann = read_coordinates(sample / f"recordings/{rec}/coordinates.txt")
+    segments = TrackSegments.of(ann, FRED_FRAME)
+    rng = np.random.default_rng(rec)
+    times = np.concatenate([rng.choice(ann.t_us, 60), rng.integers(ann.t_us.min() - 10**6, ann.t_us.max() + 10**6, 30)])
+    for track in np.unique(ann.track_id):
+        for at_us in times.tolist():
+            past, future = segments.around(int(track), at_us, 13, 24)
+            want = _around_by_walking(ann.t_us, ann.track_id, track, at_us, 13, 24, FRED_FRAME.max_step_us)
+            assert (past.tolist(), future.tolist()) == want, (track, at_us)
+    assert segments.track_rows(10**6) == slice(len(ann.t_us), len(ann.t_us))  # no such track: no rows
+    win, _ = annotation_windows(ann, rec)
+    boxes = ann.normalized_boxes()
+    for k in rng.choice(len(win), 20).tolist():
+        past, future = segments.around(int(win.track[k]), int(win.anchor_t_us[k]), 13, 24)
+        assert np.array_equal(boxes[past], win.history_boxes[k]) and np.array_equal(boxes[future], win.future_boxes[k])

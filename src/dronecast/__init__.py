@@ -32,7 +32,8 @@ _SOURCES = {
     "dronecast.metrics.uncertainty": ("Calibration", "fit_calibration", "interval_scores"),
     "dronecast.deploy.online": ("Forecaster", "StreamConfig"),
     "dronecast.filters.params": ("FRED_PAPER_CV", "FRED_SAMPLE_CA", "PRESETS", "KalmanParams", "load_kalman_params"),
-    "dronecast.windows": ("SplitConfig", "WindowConfig", "Windows", "annotation_windows", "split_windows"),
+    "dronecast.windows": ("SplitConfig", "TrackSegments", "WindowConfig", "Windows", "annotation_windows",
+                          "split_windows"),
 }
 _MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}
 __all__ = sorted(_MODULE_OF)

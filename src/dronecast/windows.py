@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES
-from dronecast.datasets.fred.annotations import Annotations, read_coordinates, segment_tracks
+from dronecast.datasets.fred.annotations import Annotations, Segments, read_coordinates, segment_tracks
 from dronecast.datasets.fred.layout import split_recordings, train_eval_recordings, validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.errors import DronecastError
@@ -41,6 +41,43 @@ class WindowConfig:
     @property
     def length(self) -> int:
         return self.history + self.future
+
+
+@dataclass(frozen=True)
+class TrackSegments:
+    """One recording's boxes cut into track segments by its root's rule (one id, every step in (0, 1.5
+    label periods]; a gap or a repeated time starts a new segment), in (track, time) order: what every
+    window is made of. A window is consecutive rows of one segment: the batch windows are every full
+    one (:func:`annotation_windows`); :meth:`around` also gives the shorter ones near a segment's ends
+    (what ``show`` draws and ``replay`` scores against); the streaming Forecaster cuts a live track by
+    the same rule, from its own recent steps."""
+
+    segments: Segments  # order [M] (annotation rows in (track, time) order), start / length / track [S]
+    t_us: np.ndarray  # [M] label times, in that order
+    segment: np.ndarray  # [M] each row's segment
+
+    @classmethod
+    def of(cls, ann: Annotations, frame: Frame = FRED_FRAME) -> TrackSegments:
+        seg = segment_tracks(ann, frame.max_step_us)
+        return cls(seg, ann.t_us[seg.order], np.repeat(np.arange(len(seg.start)), seg.length))
+
+    def track_rows(self, track: int) -> slice:
+        """The rows of ``track`` (an empty slice for an id the recording does not have)."""
+        ids = self.segments.track[self.segment]
+        return slice(int(np.searchsorted(ids, track, "left")), int(np.searchsorted(ids, track, "right")))
+
+    def around(self, track: int, t_us: int, history: int, future: int) -> tuple[np.ndarray, np.ndarray]:
+        """Annotation rows of the window of ``track`` anchored at its last box at or before ``t_us``:
+        up to ``history`` rows ending at the anchor and up to ``future`` after it, all in the anchor's
+        segment (both empty if the track has no box by then)."""
+        rows = self.track_rows(track)
+        i = rows.start + int(np.searchsorted(self.t_us[rows], t_us, "right")) - 1
+        if i < rows.start:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        s = self.segment[i]
+        first, end = self.segments.start[s], self.segments.start[s] + self.segments.length[s]
+        order = self.segments.order
+        return order[max(first, i - history + 1) : i + 1], order[i + 1 : min(end, i + 1 + future)]
 
 
 DENSE_FIELDS = ("history_boxes", "history_t_s", "future_boxes", "future_t_s")
@@ -271,7 +308,8 @@ class _WindowSource:
 def _window_source(ann: Annotations, recording: int, config: WindowConfig, skip_short_tracks: bool,
                    frame: Frame = FRED_FRAME) -> tuple[_WindowSource, list[str]]:
     """The source of every window (stride 1) of one recording; short tracks as :func:`annotation_windows`."""
-    seg = segment_tracks(ann, frame.max_step_us)
+    segments = TrackSegments.of(ann, frame)
+    seg = segments.segments
     need = config.length
     short: list[str] = []
     for track in np.unique(seg.track):
@@ -293,7 +331,7 @@ def _window_source(ann: Annotations, recording: int, config: WindowConfig, skip_
     source = _WindowSource(
         recording=recording,
         boxes=ann.normalized_boxes()[seg.order],  # the same numbers as normalizing each window's boxes
-        t_us=ann.t_us[seg.order],
+        t_us=segments.t_us,
         seg_start=seg.start[used],
         seg_first_window=np.cumsum(n_per_seg) - n_per_seg,
         seg_track=seg.track[used],

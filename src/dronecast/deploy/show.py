@@ -3,7 +3,7 @@
 :func:`stream_recording` plays a recording's labels (and, for CNN rows, its events or event frames)
 through one forecaster per method, in time order, as a tracker and a camera would deliver them.
 :func:`render` draws one label time over the event frame of that moment (FRED's PNG, or the
-events of the last frame period when a recording has none): the history (blue), the ground-truth
+events of the last label period when a recording has none): the history (blue), the ground-truth
 future (green), the CV filter's forecast (cyan) and each trained row's (yellow, then other
 colours), with a legend and the time; :func:`write_video` writes MP4 (PyAV) or GIF (Pillow).
 :func:`replay` streams at the recording's own pace and prints the latency and running ADE.
@@ -22,13 +22,14 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from dronecast.boxes import to_centre_size
-from dronecast.constants import FRAME_PERIOD_US, HISTORY_BOXES, VIDEO_SUFFIXES
-from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
+from dronecast.constants import HISTORY_BOXES, VIDEO_SUFFIXES
+from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.deploy.online import Forecaster, Prediction
 from dronecast.errors import DronecastError
+from dronecast.windows import TrackSegments
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
@@ -60,7 +61,7 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
     ``frame``: the root's label rate (forecasts reach 0.8 s, or a row's horizon, at it)."""
     from dronecast.inputs.cstr import CutoutConfig
 
-    ann = read_coordinates(folder / "coordinates.txt")
+    ann = read_coordinates(folder / "coordinates.txt", sensor_px=frame.sensor_px)
     inside = (ann.t_us >= start_s * 1e6) & (ann.t_us < end_s * 1e6)
     if not inside.any():
         span = f"{ann.t_us.min() / 1e6:.2f} to {ann.t_us.max() / 1e6:.2f} s" if len(ann.t_us) else "none"
@@ -114,44 +115,31 @@ def forecast_steps(forecaster: Forecaster, frame: Frame = FRED_FRAME) -> int:
     return min(shown, max(1, math.floor((reach_s + 1e-3) / frame.label_period_s)))  # FRED's 12 periods: 0.399996 s
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Labels:
-    """A recording's labels per track, in time order, with their segment (FRED's track cuts)."""
+    """A recording's boxes (x1 y1 x2 y2 px) and their track segments, cut by the root's gap rule as its
+    windows are."""
 
-    t_us: dict[int, np.ndarray]
-    boxes: dict[int, np.ndarray]
-    segment: dict[int, np.ndarray]
+    boxes_px: np.ndarray
+    segments: TrackSegments
 
     @classmethod
-    def read(cls, folder: Path) -> _Labels:
-        ann = read_coordinates(folder / "coordinates.txt")
-        seg = segment_tracks(ann)
-        ids = np.repeat(np.arange(len(seg.start)), seg.length)
-        order, tracks = seg.order, ann.track_id[seg.order]
-        out = cls({}, {}, {})
-        for track in np.unique(tracks):
-            rows = tracks == track
-            out.t_us[int(track)] = ann.t_us[order][rows]
-            out.boxes[int(track)] = ann.boxes_px[order][rows]
-            out.segment[int(track)] = ids[rows]
-        return out
+    def read(cls, folder: Path, frame: Frame) -> _Labels:
+        ann = read_coordinates(folder / "coordinates.txt", sensor_px=frame.sensor_px)
+        return cls(ann.boxes_px, TrackSegments.of(ann, frame))
 
     def around(self, track: int, t_us: int, before: int, after: int) -> tuple[np.ndarray, np.ndarray]:
         """The track's last ``before`` boxes up to t_us and next ``after`` boxes, within t_us's segment."""
-        t, boxes, seg = self.t_us[track], self.boxes[track], self.segment[track]
-        i = int(np.searchsorted(t, t_us, side="right")) - 1
-        same = seg == seg[i]
-        past = np.flatnonzero(same[: i + 1])[-before:]
-        future = i + 1 + np.flatnonzero(same[i + 1 :])[:after]
-        return boxes[past], boxes[future]
+        past, future = self.segments.around(track, t_us, before, after)
+        return self.boxes_px[past], self.boxes_px[future]
 
 
 class _Backdrop:
     """The picture behind the boxes at a label time: FRED's event frame ending by then, or the
-    events of the last frame period drawn in FRED's colours, or the empty sky."""
+    events of the last label period drawn in FRED's colours, or the empty sky."""
 
-    def __init__(self, folder: Path, label_t_us: np.ndarray, clock: str | int, sensor_px: tuple[int, int]):
-        self.sensor_px = sensor_px
+    def __init__(self, folder: Path, label_t_us: np.ndarray, clock: str | int, frame: Frame):
+        self.sensor_px, self.period_us = frame.sensor_px, round(frame.label_period_s * 1e6)
         self.frame_t, self.paths = frames_on_label_clock(folder, label_t_us, clock)[:2]
         self.events = RecordingEvents(folder, clock) if not self.paths and find_event_file(folder) else None
 
@@ -163,7 +151,7 @@ class _Backdrop:
         image = np.empty((self.sensor_px[1], self.sensor_px[0], 3), np.uint8)
         image[:] = BACKGROUND_RGB
         if self.events is not None:
-            ev = self.events.window(t_us - FRAME_PERIOD_US + 1, t_us + 1)
+            ev = self.events.window(t_us - self.period_us + 1, t_us + 1)
             image[ev.y, ev.x] = np.where(ev.p[:, None] > 0, POSITIVE_RGB, NEGATIVE_RGB)
         return Image.fromarray(image)
 
@@ -252,8 +240,8 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     label time at the root's rate and sensor size (``frame``); returns the frame count."""
     from dronecast.progress import progress_bar
 
-    labels = _Labels.read(folder)
-    backdrop = _Backdrop(folder, np.sort(np.concatenate(list(labels.t_us.values()))), clock, frame.sensor_px)
+    labels = _Labels.read(folder, frame)
+    backdrop = _Backdrop(folder, np.sort(labels.segments.t_us), clock, frame)
     colours, others = {}, iter(ROW_COLOURS)
     for name, f in forecasters.items():
         colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")
@@ -273,7 +261,7 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
     and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s (NaN beyond a trained row's
     horizon), each forecast step scored when its label arrives (the next labels of the same track
     segment). The forecasters are warmed up first (:meth:`Forecaster.warm_up`). Returns the final figures."""
-    labels = _Labels.read(folder)
+    segments = _Labels.read(folder, frame).segments
     for f in forecasters.values():  # one-off loading and compiling stays out of the latency figures
         f.warm_up()
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
@@ -296,7 +284,8 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
             for track, p in m.forecasts[name].items():
                 # each step is scored against the label of its time (within half a label period) in the
                 # anchor's segment: a row at another rate forecasts on its own grid, and a label may be missing
-                t, seg = labels.t_us[track], labels.segment[track]
+                rows = segments.track_rows(track)
+                t, seg = segments.t_us[rows], segments.segment[rows]
                 i = int(np.searchsorted(t, m.t_us))
                 due_us = np.rint(np.asarray(p.t_s) * 1e6)
                 nearest = np.searchsorted(t, due_us - half_period_us)
