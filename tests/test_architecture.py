@@ -4,6 +4,7 @@ below it, and no import circle exists, counting imports inside functions too."""
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "dronecast"
@@ -133,3 +134,33 @@ def test_the_readme_layout_names_every_module():
     covered = {m for m in modules if m in named or any(n.endswith("/") and m.startswith(n) for n in named)}
     assert modules - covered == set()
     assert {n for n in named if not n.endswith("/") and not (SRC / n).exists()} == set()
+
+
+def _is_kernel(node: ast.AST) -> bool:
+    return isinstance(node, ast.FunctionDef) and any("njit" in ast.unparse(d) for d in node.decorator_list)
+
+
+def kernels_calling_other_files(paths: list[Path]) -> list[str]:
+    """numba kernels (``@numba.njit``) that call a kernel imported from another module: numba's cache of the
+    caller would keep the callee's old code after the callee's file changes (a ``git pull`` into an
+    editable install), so a kernel calls only kernels of its own file."""
+    trees = {module_name(p): ast.parse(p.read_text()) for p in paths}
+    kernels = {m: {n.name for n in t.body if _is_kernel(n)} for m, t in trees.items()}
+    found = []
+    for m, tree in trees.items():
+        imported = {a.asname or a.name: node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                    for a in node.names if a.name in kernels.get(node.module or "", ())}
+        for fn in (n for n in tree.body if _is_kernel(n)):
+            called = {x.func.id for x in ast.walk(fn) if isinstance(x, ast.Call) and isinstance(x.func, ast.Name)}
+            found += [f"{m}.{fn.name} → {imported[c]}.{c}" for c in sorted(called & set(imported))]
+    return found
+
+
+def test_no_numba_kernel_calls_a_kernel_of_another_file(tmp_path, monkeypatch):
+    assert kernels_calling_other_files(sorted(SRC.rglob("*.py"))) == []
+    pkg = tmp_path / "dronecast"  # the check sees such a call
+    pkg.mkdir()
+    (pkg / "a.py").write_text("import numba\n\n@numba.njit(cache=True)\ndef k(x):\n    return x\n")
+    (pkg / "b.py").write_text("import numba\nfrom dronecast.a import k\n\n@numba.njit\ndef j(x):\n    return k(x)\n")
+    monkeypatch.setattr(sys.modules[__name__], "SRC", pkg)
+    assert kernels_calling_other_files([pkg / "a.py", pkg / "b.py"]) == ["dronecast.b.j → dronecast.a.k"]

@@ -153,14 +153,18 @@ from dronecast.filters import incremental
 from dronecast.residual import fused
 from helpers import row_with_random_weights
 
-kernels = (incremental._kernel, fused._rollout_kernel, fused._spread_kernel, online._in_pixels)
+kernels = (incremental.filter_kernel, fused._rollout_kernel, fused._spread_kernel, incremental.corners_px,
+           incremental.box_forecast_px)
 counts = [[len(k.signatures) for k in kernels]]
-f = Forecaster.from_row(row_with_random_weights("mlp"))
+forecasters = [Forecaster.from_row(row_with_random_weights("mlp")), Forecaster("cv"), Forecaster("last_four")]
 counts.append([len(k.signatures) for k in kernels])
 for k in range(40):
-    f.update(1, k / 30, (600 + 2 * k, 300, 630 + 2 * k, 318))
-    p = f.predict(1, [0.4, 0.8])
-assert p.method.startswith("cv (mlp") or p.method == "mlp", p.method
+    for f in forecasters:
+        f.update(1, k / 30, (600 + 2 * k, 300, 630 + 2 * k, 318))
+        f.predict(1, [0.4, 0.8])
+        f.predict(1, [0.4], now_s=k / 30 + 0.01)
+method = forecasters[0].predict(1, [0.4, 0.8]).method
+assert method.startswith("cv (mlp") or method == "mlp", method
 counts.append([len(k.signatures) for k in kernels])
 print(counts)
 """
@@ -176,7 +180,7 @@ def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp
     out = subprocess.run([sys.executable, "-c", COLD_PROCESS], capture_output=True, text=True, cwd=tmp_path,
                          env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).parent)}, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[[0, 0, 0, 0], [1, 1, 1, 1], [1, 1, 1, 1]]"
+    assert out.stdout.strip() == "[[0, 0, 0, 0, 0], [1, 1, 1, 1, 1], [1, 1, 1, 1, 1]]"
 
 
 @pytest.mark.parametrize("name", ["linear", "mlp"])

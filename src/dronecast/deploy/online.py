@@ -62,6 +62,7 @@ rows); the cutout is taken at the anchor as ``dronecast prepare`` takes it.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 import math
@@ -72,19 +73,25 @@ from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 import torch
 
 from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
-from dronecast.filters.incremental import filter_forecast_windows, filter_noise, filter_windows
+from dronecast.filters.incremental import (
+    box_forecast_px,
+    corners_px,
+    filter_forecast_windows,
+    filter_noise,
+    filter_windows,
+)
 from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
 from dronecast.residual.gate import TrackOutcomes
 
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
 NOT_AHEAD = "not ahead of the filter on this track segment"  # why the outcome gate gave a track the filter
+_NOT_AFTER = "forecast times must lie after each track's last box"
 _INT64 = np.iinfo(np.int64)
 _MAX_SENSOR_PX = np.iinfo(np.uint16).max  # events are stored as uint16 coordinates
 # update_frame checks and normalizes a frame of this many boxes or more as arrays, fewer one by one:
@@ -125,22 +132,48 @@ class Prediction:
     method: str
 
 
-@dataclass
 class _Track:
-    boxes: np.ndarray  # [S,4] normalized cx, cy, w, h, newest last
-    t_s: np.ndarray  # [S]
-    recent_steps_s: deque[float]  # its newest steps > 0, rate_steps at most: its rate
-    count: int = 0  # boxes of the current segment held (at most S)
-    last_t_s: float = -np.inf
-    boxes_seen: int = 0
-    segment_starts: int = 0
-    outcomes: TrackOutcomes | None = None  # a gated row's score against the filter in the current segment
+    """A live track: its newest boxes (normalized cx, cy, w, h) and times, the last ``count`` of the
+    current segment, and its recent steps (its rate). The boxes are kept twice in a ring of 2S rows, so
+    that the newest S are always one contiguous view and a box costs two row writes, not a shift."""
+
+    def __init__(self, history_boxes: int, rate_steps: int):
+        self._boxes, self._t_s = np.zeros((2 * history_boxes, 4)), np.zeros(2 * history_boxes)
+        self._newest = history_boxes - 1  # the newest row's index in the ring's first half
+        self.recent_steps_s: deque[float] = deque(maxlen=rate_steps)  # its newest steps > 0
+        self.sorted_steps_s: list[float] = []  # the same steps, sorted
+        self.count = 0  # boxes of the current segment held (at most S)
+        self.last_t_s = -math.inf
+        self.boxes_seen = 0
+        self.segment_starts = 0
+        self.outcomes: TrackOutcomes | None = None  # a gated row's score against the filter in the current segment
+
+    @property
+    def boxes(self) -> np.ndarray:
+        """[S,4] the newest boxes, newest last (a view)."""
+        k = self._newest + 1
+        return self._boxes[k : k + len(self._boxes) // 2]
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """[S] their times (a view)."""
+        k = self._newest + 1
+        return self._t_s[k : k + len(self._t_s) // 2]
 
     def push(self, t_s: float, box: tuple[float, float, float, float]) -> None:
-        self.boxes[:-1], self.t_s[:-1] = self.boxes[1:], self.t_s[1:]
-        self.boxes[-1], self.t_s[-1] = box, t_s
-        self.count = min(self.count + 1, len(self.t_s))
+        s = len(self._t_s) // 2
+        k = self._newest = (self._newest + 1) % s
+        self._boxes[k] = self._boxes[k + s] = box
+        self._t_s[k] = self._t_s[k + s] = t_s
+        self.count = min(self.count + 1, s)
         self.last_t_s = t_s
+
+    def add_step(self, step_s: float) -> None:
+        recent, ordered = self.recent_steps_s, self.sorted_steps_s
+        if len(recent) == recent.maxlen:
+            del ordered[bisect.bisect_left(ordered, recent[0])]
+        recent.append(step_s)
+        bisect.insort(ordered, step_s)
 
 
 class _Events:
@@ -234,23 +267,6 @@ def _check_hashable(track_id) -> None:
         raise DronecastError(f"a track id must be hashable, got {type(track_id).__name__} {track_id!r}") from None
 
 
-@numba.njit(cache=True)
-def _in_pixels(mean, std, scale, xyxy, spread, no_spread):
-    """Forecasts [N,T,4] (normalized cx, cy, w, h and their std) → corners x1 y1 x2 y2 and their std in px
-    (as :func:`~dronecast.boxes.to_corners` and :func:`~dronecast.boxes.corner_std`, in one call), and
-    which tracks have no spread [N] (a NaN: last-four without a calibration)."""
-    for i in range(mean.shape[0]):
-        missing = False
-        for k in range(mean.shape[1]):
-            for c in range(2):
-                centre, half = mean[i, k, c] * scale[c], 0.5 * mean[i, k, c + 2] * scale[c + 2]
-                xyxy[i, k, c], xyxy[i, k, c + 2] = centre - half, centre + half
-                s = np.sqrt(std[i, k, c] ** 2 + std[i, k, c + 2] ** 2 / 4)
-                spread[i, k, c], spread[i, k, c + 2] = s * scale[c], s * scale[c + 2]
-                missing = missing or np.isnan(s)
-        no_spread[i] = missing
-
-
 class Forecaster:
     """Per-track online forecaster over a box filter (``method``: cv | ca | last_four, with
     ``params``: a preset, a parameter file or :class:`KalmanParams`) or a trained run
@@ -287,9 +303,12 @@ class Forecaster:
         boxes, t_rel = np.full((1, self.config.history_boxes, 4), 0.5), np.zeros((1, self.config.history_boxes))
         t_rel[0] = np.arange(-self.config.history_boxes + 1, 1) / 30
         mean, std = np.full((1, 1, 4), 0.5), np.ones((1, 1, 4))
-        _in_pixels(mean, std, self.scale, np.empty_like(mean), np.empty_like(std), np.empty(1, np.bool_))
+        corners_px(mean, std, self.scale, np.empty_like(mean), np.empty_like(std), np.empty(1, np.bool_))
         if self.row is None:
             filter_windows(boxes, np.array([self.config.history_boxes]), t_rel, np.array([[0.4]]), self.noise)
+            box_forecast_px(self.method == "last_four", boxes, np.array([self.config.history_boxes]), t_rel,
+                             np.zeros(1), math.nan, np.array([0.4]), *self.noise, self.scale, np.empty((1, 1)),
+                             np.empty_like(mean), np.empty_like(std), np.empty(1, np.bool_))
             return
         _, cv_std, state = filter_windows(boxes, np.array([self.config.history_boxes]), t_rel, self._grid_s[None],
                                           self.noise)
@@ -434,7 +453,7 @@ class Forecaster:
             if self.row is not None and self.config.outcome_gate:  # the gate scores each segment afresh
                 track.outcomes = TrackOutcomes(self.row.frame.label_period_s)
         if 0 < step_s < math.inf:
-            track.recent_steps_s.append(step_s)
+            track.add_step(step_s)
             self._recent_steps_s.append(step_s)
         track.push(t_s, box)
         if track.outcomes is not None:
@@ -504,6 +523,9 @@ class Forecaster:
         self._advance(t_s)
 
     def _checked_box(self, box_xyxy_px) -> tuple[float, float, float, float]:
+        if type(box_xyxy_px) in (tuple, list) and len(box_xyxy_px) == 4 and all(
+                type(v) in (float, int) for v in box_xyxy_px):  # a tracker's usual box: no array made
+            return self._checked_corners([float(v) for v in box_xyxy_px], box_xyxy_px)
         try:
             box = np.asarray(box_xyxy_px, dtype=np.float64)
         except (TypeError, ValueError):
@@ -580,14 +602,13 @@ class Forecaster:
     def _longest_joining_step_s(self, track: _Track) -> float:
         """``gap_factor`` typical steps: the lower quartile of the track's recent steps (with the
         stream's, until it has ``rate_steps``), at most ``max_period_s``."""
-        own = track.recent_steps_s
-        steps = own if len(own) == self.config.rate_steps else [*own, *self._recent_steps_s]
-        typical_s = sorted(steps)[len(steps) // 4] if steps else self.config.max_period_s
+        own = track.sorted_steps_s
+        steps = own if len(own) == self.config.rate_steps else sorted([*own, *self._recent_steps_s])
+        typical_s = steps[len(steps) // 4] if steps else self.config.max_period_s
         return self.config.gap_factor * min(typical_s, self.config.max_period_s)
 
     def _new_track(self, track_id: Hashable, t_s: float) -> _Track:
-        s = self.config.history_boxes
-        track = self.tracks[track_id] = _Track(np.zeros((s, 4)), np.zeros(s), deque(maxlen=self.config.rate_steps))
+        track = self.tracks[track_id] = _Track(self.config.history_boxes, self.config.rate_steps)
         heapq.heappush(self._by_last_box, (t_s, next(self._tie_break), track_id, track))
         return track
 
@@ -651,11 +672,13 @@ class Forecaster:
             return {}
         tracks = [self.tracks[k] for k in ids]
         n = len(tracks)
+        if self.row is None and self.calibration is None:  # the whole forecast in one kernel call
+            return self._box_forecasts(ids, tracks, horizons, now_s)
         last = np.array([tr.last_t_s for tr in tracks])
         times = (last if now_s is None else np.full(n, now_s))[:, None] + horizons
         lead = times - last[:, None]
         if lead[:, 0].min() <= 0:  # horizons are non-decreasing: the first is the nearest
-            raise DronecastError("forecast times must lie after each track's last box")
+            raise DronecastError(_NOT_AFTER)
         boxes = tracks[0].boxes[None] if n == 1 else np.stack([tr.boxes for tr in tracks])
         t_rel = (tracks[0].t_s[None] if n == 1 else np.stack([tr.t_s for tr in tracks])) - last[:, None]
         if self.row is None:  # a filter forecasts every track
@@ -664,8 +687,30 @@ class Forecaster:
         else:
             mean, std, times, method = self._row_or_filter(tracks, boxes, t_rel, lead, last, times)
         xyxy, spread, no_spread = np.empty_like(mean), np.empty_like(std), np.empty(n, np.bool_)
-        _in_pixels(mean, std, self.scale, xyxy, spread, no_spread)
+        corners_px(mean, std, self.scale, xyxy, spread, no_spread)
         return {k: Prediction(times[i], xyxy[i], None if no_spread[i] else spread[i], method[i])
+                for i, k in enumerate(ids)}
+
+    def _box_forecasts(self, ids, tracks, horizons, now_s) -> dict[Hashable, Prediction]:
+        """:meth:`predict_all` of a filter or last-four without a calibration: one kernel call."""
+        n, t = len(tracks), len(horizons)
+        if n == 1:
+            track = tracks[0]
+            boxes, t_s, count, last = track.boxes[None], track.t_s[None], np.array([track.count]), np.array(
+                [track.last_t_s])
+        else:
+            boxes, t_s = np.stack([tr.boxes for tr in tracks]), np.stack([tr.t_s for tr in tracks])
+            count, last = np.array([tr.count for tr in tracks]), np.array([tr.last_t_s for tr in tracks])
+        times, xyxy, spread = np.empty((n, t)), np.empty((n, t, 4)), np.empty((n, t, 4))
+        no_spread = np.empty(n, np.bool_)
+        init, proc, meas = self.noise
+        if box_forecast_px(self.method == "last_four", boxes, count, t_s, last, math.nan if now_s is None else now_s,
+                            horizons, init, proc, meas, self.scale, times, xyxy, spread, no_spread) <= 0:
+            raise DronecastError(_NOT_AFTER)
+        method = self.method
+        if n == 1:
+            return {ids[0]: Prediction(times[0], xyxy[0], None if no_spread[0] else spread[0], method)}
+        return {k: Prediction(times[i], xyxy[i], None if no_spread[i] else spread[i], method)
                 for i, k in enumerate(ids)}
 
     def _row_or_filter(self, tracks, boxes, t_rel, lead, last, times):

@@ -1,4 +1,4 @@
-"""The CV and CA box filters for a few windows at a time, each on its own clock: a numba kernel.
+"""The CV and CA box filters for a few windows at a time, each on its own clock: numba kernels.
 
 The streaming forecaster (:mod:`dronecast.deploy.online`) forecasts a handful of tracks per call, each with
 its own box times and history length. The batched torch path (:mod:`dronecast.filters.kalman`)
@@ -7,6 +7,9 @@ channel recursion of docs/protocol.md (Kalman filters) on scalars (covariance, g
 update, clamp of positions to [0, 1]), then rolls the state and its covariance forward: the same numbers as
 :func:`~dronecast.filters.kalman.kalman_forecast` and
 :func:`~dronecast.filters.predictive.kalman_forecast_std`, in microseconds per window.
+:func:`box_forecast_px` is a forecaster's whole forecast of a box method (the filters, or last-four) in
+one call, from its tracks' boxes to corners in pixels; the kernels it calls live here with it, because
+numba's cache of a kernel does not see changes to another file's kernels it calls.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ def filter_windows(history_boxes: np.ndarray, history_count: np.ndarray, history
     mean, std, state = np.empty((n, t, 4)), np.empty((n, t, 4)), np.empty((n, 4, init.shape[1]))
     history_t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
     count = np.asarray(history_count, dtype=np.int64)
-    _kernel(np.ascontiguousarray(history_boxes, dtype=np.float64), count, history_t_s,
+    filter_kernel(np.ascontiguousarray(history_boxes, dtype=np.float64), count, history_t_s,
             np.ascontiguousarray(lead_s, dtype=np.float64), init, proc, meas,
             float(default_period_s), mean, std, state)
     return mean, std, state
@@ -106,7 +109,9 @@ def _update(x, P, tmp, K, z, r2, order):
 
 
 @numba.njit(cache=True)
-def _kernel(boxes, count, t, lead, init, proc, meas, default_period_s, mean, std, state):
+def filter_kernel(boxes, count, t, lead, init, proc, meas, default_period_s, mean, std, state):
+    """:func:`filter_windows` into ``mean``, ``std`` [N,T,4] and ``state`` [N,4,n] from float64 C arrays
+    (``t``: the history's times relative to each window's last box; ``lead`` [N,T]): for other kernels."""
     n, s, _ = boxes.shape
     order = init.shape[1]
     x, K, spare = np.zeros(order), np.zeros(order), np.zeros(order)
@@ -150,3 +155,83 @@ def _kernel(boxes, count, t, lead, init, proc, meas, default_period_s, mean, std
                 if rest > GRID_TOLERANCE * period:
                     _predict(spare, P_lead, tmp, rest, proc[c], order)
                 std[i, k, c] = np.sqrt(P_lead[0, 0] + r2)
+
+
+@numba.njit(cache=True)
+def last_four_kernel(boxes, count, t, lead, mean):
+    """The last-four line (:func:`~dronecast.filters.extrapolate.last_four_forecast`) of each window's last
+    min(count, 4) boxes into ``mean`` [N,T,4] (one box: held), from float64 C arrays as :func:`filter_kernel`
+    takes them: for the streaming forecaster's few windows, without NumPy's per-call cost."""
+    n, s, _ = boxes.shape
+    for i in range(n):
+        points = min(count[i], 4)
+        first = s - points
+        t_mean = 0.0
+        for j in range(first, s):
+            t_mean += t[i, j]
+        t_mean /= points
+        t_ss = 0.0
+        for j in range(first, s):
+            t_ss += (t[i, j] - t_mean) ** 2
+        for c in range(4):
+            slope = 0.0
+            if points > 1:
+                b_mean = 0.0
+                for j in range(first, s):
+                    b_mean += boxes[i, j, c]
+                b_mean /= points
+                for j in range(first, s):
+                    slope += (t[i, j] - t_mean) * (boxes[i, j, c] - b_mean)
+                slope /= t_ss
+            for k in range(lead.shape[1]):
+                mean[i, k, c] = boxes[i, s - 1, c] + slope * (lead[i, k] - t[i, s - 1])
+
+
+@numba.njit(cache=True)
+def corners_px(mean, std, scale, xyxy, spread, no_spread):
+    """Forecasts [N,T,4] (normalized cx, cy, w, h and their std) → corners x1 y1 x2 y2 and their std in px
+    (as :func:`~dronecast.boxes.to_corners` and :func:`~dronecast.boxes.corner_std`, in one call: the
+    streaming forecaster's few windows without NumPy's per-call cost), and which tracks have no spread
+    [N] (a NaN: last-four without a calibration)."""
+    for i in range(mean.shape[0]):
+        missing = False
+        for k in range(mean.shape[1]):
+            for c in range(2):
+                centre, half = mean[i, k, c] * scale[c], 0.5 * mean[i, k, c + 2] * scale[c + 2]
+                xyxy[i, k, c], xyxy[i, k, c + 2] = centre - half, centre + half
+                s = np.sqrt(std[i, k, c] ** 2 + std[i, k, c + 2] ** 2 / 4)
+                spread[i, k, c], spread[i, k, c + 2] = s * scale[c], s * scale[c + 2]
+                missing = missing or np.isnan(s)
+        no_spread[i] = missing
+
+
+@numba.njit(cache=True)
+def box_forecast_px(last_four, boxes, count, t_s, last_s, now_s, horizons_s, init, proc, meas, scale, times_s,
+                    xyxy, spread, no_spread):
+    """A box method's whole forecast of N tracks in one call (a filter's, or last-four's with
+    ``last_four``): their boxes [N,S,4] (normalized, newest last; the last ``count`` [N] theirs) at
+    ``t_s`` [N,S], forecast for ``horizons_s`` [T] after ``now_s`` (NaN: each track's last box,
+    ``last_s`` [N]) into ``times_s`` [N,T] and corners and their std in px (as :func:`corners_px`).
+    Returns the smallest lead (s); at or below 0 nothing but ``times_s`` was written."""
+    n, s, _ = boxes.shape
+    t_rel, lead = np.empty((n, s)), np.empty((n, horizons_s.shape[0]))
+    smallest = np.inf
+    for i in range(n):
+        for j in range(s):
+            t_rel[i, j] = t_s[i, j] - last_s[i]
+        base = last_s[i] if np.isnan(now_s) else now_s
+        for k in range(horizons_s.shape[0]):
+            times_s[i, k] = base + horizons_s[k]
+            lead[i, k] = times_s[i, k] - last_s[i]
+            smallest = min(smallest, lead[i, k])
+    if smallest <= 0:
+        return smallest
+    mean, std = np.empty((*lead.shape, 4)), np.empty((*lead.shape, 4))
+    if last_four:
+        last_four_kernel(boxes, count, t_rel, lead, mean)
+        std[:] = np.nan  # no spread without a calibration
+    else:
+        filter_kernel(boxes, count, t_rel, lead, init, proc, meas, LABEL_PERIOD_S, mean, std,
+                      np.empty((n, 4, init.shape[1])))
+    corners_px(mean, std, scale, xyxy, spread, no_spread)
+    return smallest

@@ -182,7 +182,7 @@ class FusedSpread:
 
 
 @numba.njit(cache=True, inline="always")
-def dense_layer(x, w_t, bias, out, relu):
+def _dense_layer(x, w_t, bias, out, relu):
     """out = bias + x @ w_t (ReLU'd when asked); x [n], w_t [n, m] → out [m]."""
     out[:] = bias
     for i in range(w_t.shape[0]):
@@ -247,14 +247,14 @@ def _rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale
         if two_layers:
             for f in range(5 * steps):
                 phi[f] = (phi[f] - h_shift[f]) / h_scale[f]
-            dense_layer(phi, hw1, hb1, history_hidden, True)
-            dense_layer(history_hidden, hw2, hb2, history, True)
+            _dense_layer(phi, hw1, hb1, history_hidden, True)
+            _dense_layer(history_hidden, hw2, hb2, history, True)
             context[: history.shape[0]] = history
             context[history.shape[0] : history.shape[0] + 8] = fs
             context[history.shape[0] + 8 :] = image_code[i]  # a CNN row's image encoding, else nothing
         else:
             context[0], context[1], context[2], context[3] = fs[0], fs[1], fs[4], fs[5]
-        dense_layer(context, w_ctx, b_head, pre, False)
+        _dense_layer(context, w_ctx, b_head, pre, False)
         previous = 0.0
         for k in range(n_future):
             dt = future[k] - previous
@@ -268,7 +268,7 @@ def _rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale
             if two_layers:
                 for j in range(hidden.shape[0]):
                     hidden[j] = max(hidden[j], 0.0)
-                dense_layer(hidden, w_out, b_out, acc, False)
+                _dense_layer(hidden, w_out, b_out, acc, False)
             else:
                 acc[:] = hidden
             for c in range(4):
@@ -298,9 +298,9 @@ def _spread_kernel(boxes, t, mean, cv_std, scale_steps, sc_shift, sc_scale, sw1,
                 features[width + 4 * n_future + 4 * k + c] = np.log(cv_std[i, k, c])
         for f in range(features.shape[0]):
             features[f] = (features[f] - sc_shift[f]) / sc_scale[f]
-        dense_layer(features, sw1, sb1, layer1, True)
-        dense_layer(layer1, sw2, sb2, layer2, True)
-        dense_layer(layer2, sw3, sb3, factors, False)
+        _dense_layer(features, sw1, sb1, layer1, True)
+        _dense_layer(layer1, sw2, sb2, layer2, True)
+        _dense_layer(layer2, sw3, sb3, factors, False)
         for k in range(n_future):
             for c in range(4):
                 spread = cv_std[i, k, c] * np.exp(bound * np.tanh(factors[4 * k + c] / bound))

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from dronecast.errors import DronecastError
-from dronecast.residual.fused import FusedSpread, dense_layer
+from dronecast.residual.fused import FusedSpread
 from dronecast.residual.run import TrainedRow
 from dronecast.residual.sequence import SequenceForecaster
 
@@ -154,6 +154,18 @@ def _tokens_kernel(boxes, t, shift, scale):
     return tokens
 
 
+@numba.njit(cache=True, inline="always")
+def _dense(x, w_t, bias, out):
+    """out = bias + x @ w_t; x [n], w_t [n, m] → out [m]. fused.py's ``_dense_layer`` without its ReLU,
+    written here again because numba's cache of these kernels would not see a change to fused.py."""
+    out[:] = bias
+    for i in range(w_t.shape[0]):
+        xi = x[i]
+        if xi != 0.0:
+            for j in range(w_t.shape[1]):
+                out[j] += xi * w_t[i, j]
+
+
 @numba.njit(cache=True)
 def _boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
     """[B,T,4] float64 boxes: the final box (float32) plus the future head on [summary, tokens] scaled,
@@ -166,7 +178,7 @@ def _boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
     for i in range(n):
         features[:width] = summary[i]
         features[width:] = tokens[i].reshape(flat)
-        dense_layer(features, head_t, bias, offsets, False)
+        _dense(features, head_t, bias, offsets)
         for k in range(steps):
             for c in range(4):
                 box = np.float32(boxes[i, boxes.shape[1] - 1, c]) + offsets[4 * k + c] * future_scale[k, c]
@@ -193,7 +205,7 @@ def _lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
             h[:] = 0
             c[:] = 0
             for s in range(steps):
-                dense_layer(h, w_hh, pre[s], gates, False)
+                _dense(h, w_hh, pre[s], gates)
                 _cell(gates, h, c)
                 seq[s] = h
             if layer == 0:
