@@ -67,94 +67,141 @@ def _window_period(t, first, default_s):
 
 
 @numba.njit(cache=True)
-def _predict(x, P, tmp, dt, q, order):
-    """x ← F x, P ← F P Fᵀ + Q for one channel (position noise per second: × Δt), in place."""
-    half = 0.5 * dt * dt
-    if order == 2:
-        x[0] += x[1] * dt
-    else:
-        x[0] += x[1] * dt + half * x[2]
-        x[1] += x[2] * dt
-    for c in range(order):  # tmp = F P
-        tmp[0, c] = P[0, c] + dt * P[1, c] + (half * P[2, c] if order == 3 else 0.0)
-        tmp[1, c] = P[1, c] + (dt * P[2, c] if order == 3 else 0.0)
-        if order == 3:
-            tmp[2, c] = P[2, c]
-    for r in range(order):  # P = tmp Fᵀ
-        P[r, 0] = tmp[r, 0] + dt * tmp[r, 1] + (half * tmp[r, 2] if order == 3 else 0.0)
-        P[r, 1] = tmp[r, 1] + (dt * tmp[r, 2] if order == 3 else 0.0)
-        if order == 3:
-            P[r, 2] = tmp[r, 2]
-    P[0, 0] += (q[0] * dt) ** 2
-    for k in range(1, order):
-        P[k, k] += q[k] ** 2
+def _cv_predict(p00, p01, p10, p11, dt, q0, q1):
+    """P ← F P Fᵀ + Q for one CV channel (order 2; P as four numbers, row-major), position noise per second
+    (× Δt): F = [[1, Δt], [0, 1]], Q = diag((q0 Δt)², q1²)."""
+    a00, a01 = p00 + dt * p10, p01 + dt * p11
+    return a00 + dt * a01 + (q0 * dt) ** 2, a01, p10 + dt * p11, p11 + q1**2
 
 
 @numba.njit(cache=True)
-def _update(x, P, tmp, K, z, r2, order):
-    """Measure the position z: gain, state, Joseph-form covariance (I − K h) P (I − K h)ᵀ + r² K Kᵀ."""
-    s = P[0, 0] + r2
-    for r in range(order):
-        K[r] = P[r, 0] / s
-    innovation = z - x[0]
-    for r in range(order):
-        x[r] += K[r] * innovation
-    for r in range(order):  # tmp = (I − K h) P
-        for c in range(order):
-            tmp[r, c] = P[r, c] - K[r] * P[0, c]
-    for r in range(order):  # P = tmp (I − K h)ᵀ + r² K Kᵀ
-        for c in range(order):
-            P[r, c] = tmp[r, c] - tmp[r, 0] * K[c] + r2 * K[r] * K[c]
-    x[0] = min(max(x[0], 0.0), 1.0)
+def _cv_channel(boxes, t, lead, init, proc, meas, period, first, i, c, mean, std, state):
+    """:func:`filter_kernel`'s work for one channel ``c`` of window ``i`` of the CV filter, on scalars:
+    filter the history (the Joseph-form update of the measured position, then the clamp of the position
+    to [0, 1]), roll the state straight to each lead for the mean and the covariance on the window's
+    label grid (then the rest of the way) for the std."""
+    s = boxes.shape[1]
+    q0, q1, r2 = proc[c, 0], proc[c, 1], meas[c] ** 2
+    x0, x1 = boxes[i, first, c], 0.0
+    p00, p01, p10, p11 = init[c, 0] ** 2, 0.0, 0.0, init[c, 1] ** 2
+    for j in range(first, s):
+        if j > first:
+            dt = t[i, j] - t[i, j - 1]
+            x0 += x1 * dt
+            p00, p01, p10, p11 = _cv_predict(p00, p01, p10, p11, dt, q0, q1)
+        # the measured position: gain, state, Joseph-form covariance (I − K h) P (I − K h)ᵀ + r² K Kᵀ
+        total = p00 + r2
+        k0, k1 = p00 / total, p10 / total
+        innovation = boxes[i, j, c] - x0
+        x0 += k0 * innovation
+        x1 += k1 * innovation
+        t00, t01, t10, t11 = p00 - k0 * p00, p01 - k0 * p01, p10 - k1 * p00, p11 - k1 * p01
+        p00, p01 = t00 - t00 * k0 + r2 * k0 * k0, t01 - t00 * k1 + r2 * k0 * k1
+        p10, p11 = t10 - t10 * k0 + r2 * k1 * k0, t11 - t10 * k1 + r2 * k1 * k1
+        x0 = min(max(x0, 0.0), 1.0)
+    state[i, c, 0], state[i, c, 1] = x0, x1
+    prev = 0.0
+    for k in range(lead.shape[1]):  # the mean: straight to each asked time
+        x0 += x1 * (lead[i, k] - prev)
+        prev = lead[i, k]
+        x0 = min(max(x0, 0.0), 1.0)
+        mean[i, k, c] = x0
+    grid = 0  # the spread: on the label grid up to each lead, then the rest
+    g00, g01, g10, g11 = p00, p01, p10, p11
+    for k in range(lead.shape[1]):
+        whole = max(int(np.floor(lead[i, k] / period + GRID_TOLERANCE)), 0)
+        if whole < grid:
+            grid = 0
+            g00, g01, g10, g11 = p00, p01, p10, p11
+        while grid < whole:
+            g00, g01, g10, g11 = _cv_predict(g00, g01, g10, g11, period, q0, q1)
+            grid += 1
+        l00 = g00
+        rest = lead[i, k] - whole * period
+        if rest > GRID_TOLERANCE * period:
+            l00 = _cv_predict(g00, g01, g10, g11, rest, q0, q1)[0]
+        std[i, k, c] = np.sqrt(l00 + r2)
+
+
+@numba.njit(cache=True)
+def _ca_predict(p, dt, q0, q1, q2):
+    """:func:`_cv_predict` for a CA channel (order 3; P a 9-tuple, row-major): F = [[1, Δt, Δt²/2], [0, 1, Δt],
+    [0, 0, 1]], Q = diag((q0 Δt)², q1², q2²)."""
+    half = 0.5 * dt * dt
+    p00, p01, p02, p10, p11, p12, p20, p21, p22 = p
+    a00, a01, a02 = p00 + dt * p10 + half * p20, p01 + dt * p11 + half * p21, p02 + dt * p12 + half * p22
+    a10, a11, a12 = p10 + dt * p20, p11 + dt * p21, p12 + dt * p22
+    a20, a21, a22 = p20, p21, p22
+    return (a00 + dt * a01 + half * a02 + (q0 * dt) ** 2, a01 + dt * a02, a02,
+            a10 + dt * a11 + half * a12, a11 + dt * a12 + q1**2, a12,
+            a20 + dt * a21 + half * a22, a21 + dt * a22, a22 + q2**2)
+
+
+@numba.njit(cache=True)
+def _ca_channel(boxes, t, lead, init, proc, meas, period, first, i, c, mean, std, state):
+    """:func:`_cv_channel` for the CA filter: the covariance as nine numbers."""
+    s = boxes.shape[1]
+    q0, q1, q2, r2 = proc[c, 0], proc[c, 1], proc[c, 2], meas[c] ** 2
+    x0, x1, x2 = boxes[i, first, c], 0.0, 0.0
+    p = (init[c, 0] ** 2, 0.0, 0.0, 0.0, init[c, 1] ** 2, 0.0, 0.0, 0.0, init[c, 2] ** 2)
+    for j in range(first, s):
+        if j > first:
+            dt = t[i, j] - t[i, j - 1]
+            x0 += x1 * dt + 0.5 * dt * dt * x2
+            x1 += x2 * dt
+            p = _ca_predict(p, dt, q0, q1, q2)
+        p00, p01, p02, p10, p11, p12, p20, p21, p22 = p
+        total = p00 + r2
+        k0, k1, k2 = p00 / total, p10 / total, p20 / total
+        innovation = boxes[i, j, c] - x0
+        x0 += k0 * innovation
+        x1 += k1 * innovation
+        x2 += k2 * innovation
+        t00, t01, t02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
+        t10, t11, t12 = p10 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+        t20, t21, t22 = p20 - k2 * p00, p21 - k2 * p01, p22 - k2 * p02
+        p = (t00 - t00 * k0 + r2 * k0 * k0, t01 - t00 * k1 + r2 * k0 * k1, t02 - t00 * k2 + r2 * k0 * k2,
+             t10 - t10 * k0 + r2 * k1 * k0, t11 - t10 * k1 + r2 * k1 * k1, t12 - t10 * k2 + r2 * k1 * k2,
+             t20 - t20 * k0 + r2 * k2 * k0, t21 - t20 * k1 + r2 * k2 * k1, t22 - t20 * k2 + r2 * k2 * k2)
+        x0 = min(max(x0, 0.0), 1.0)
+    state[i, c, 0], state[i, c, 1], state[i, c, 2] = x0, x1, x2
+    prev = 0.0
+    for k in range(lead.shape[1]):  # the mean: straight to each asked time (exact for CA)
+        dt = lead[i, k] - prev
+        x0 += x1 * dt + 0.5 * dt * dt * x2
+        x1 += x2 * dt
+        prev = lead[i, k]
+        x0 = min(max(x0, 0.0), 1.0)
+        mean[i, k, c] = x0
+    grid, g = 0, p  # the spread: on the label grid up to each lead, then the rest
+    for k in range(lead.shape[1]):
+        whole = max(int(np.floor(lead[i, k] / period + GRID_TOLERANCE)), 0)
+        if whole < grid:
+            grid, g = 0, p
+        while grid < whole:
+            g = _ca_predict(g, period, q0, q1, q2)
+            grid += 1
+        l00 = g[0]
+        rest = lead[i, k] - whole * period
+        if rest > GRID_TOLERANCE * period:
+            l00 = _ca_predict(g, rest, q0, q1, q2)[0]
+        std[i, k, c] = np.sqrt(l00 + r2)
 
 
 @numba.njit(cache=True)
 def filter_kernel(boxes, count, t, lead, init, proc, meas, default_period_s, mean, std, state):
     """:func:`filter_windows` into ``mean``, ``std`` [N,T,4] and ``state`` [N,4,n] from float64 C arrays
-    (``t``: the history's times relative to each window's last box; ``lead`` [N,T]): for other kernels."""
+    (``t``: the history's times relative to each window's last box; ``lead`` [N,T]): for other kernels.
+    Each channel of each window runs on scalars (the covariance as 4 or 9 numbers)."""
     n, s, _ = boxes.shape
-    order = init.shape[1]
-    x, K, spare = np.zeros(order), np.zeros(order), np.zeros(order)
-    P, tmp = np.zeros((order, order)), np.zeros((order, order))
-    P_filtered, P_grid, P_lead = np.zeros((order, order)), np.zeros((order, order)), np.zeros((order, order))
     for i in range(n):
         first = s - count[i]
         period = _window_period(t[i], first, default_period_s)
         for c in range(4):
-            x[:] = 0.0
-            x[0] = boxes[i, first, c]
-            P[:, :] = 0.0
-            for k in range(order):
-                P[k, k] = init[c, k] ** 2
-            r2 = meas[c] ** 2
-            for j in range(first, s):
-                if j > first:
-                    _predict(x, P, tmp, t[i, j] - t[i, j - 1], proc[c], order)
-                _update(x, P, tmp, K, boxes[i, j, c], r2, order)
-            P_filtered[:, :] = P
-            state[i, c, :] = x
-            prev = 0.0
-            for k in range(lead.shape[1]):  # the mean: straight to each asked time (exact for CV and CA)
-                _predict(x, P, tmp, lead[i, k] - prev, proc[c], order)
-                prev = lead[i, k]
-                x[0] = min(max(x[0], 0.0), 1.0)
-                mean[i, k, c] = x[0]
-            # the spread: on the label grid up to each lead, then the rest (independent of the other leads)
-            grid = 0
-            P_grid[:, :] = P_filtered
-            for k in range(lead.shape[1]):
-                whole = max(int(np.floor(lead[i, k] / period + GRID_TOLERANCE)), 0)
-                if whole < grid:
-                    grid = 0
-                    P_grid[:, :] = P_filtered
-                while grid < whole:
-                    _predict(spare, P_grid, tmp, period, proc[c], order)
-                    grid += 1
-                P_lead[:, :] = P_grid
-                rest = lead[i, k] - whole * period
-                if rest > GRID_TOLERANCE * period:
-                    _predict(spare, P_lead, tmp, rest, proc[c], order)
-                std[i, k, c] = np.sqrt(P_lead[0, 0] + r2)
+            if init.shape[1] == 2:
+                _cv_channel(boxes, t, lead, init, proc, meas, period, first, i, c, mean, std, state)
+            else:
+                _ca_channel(boxes, t, lead, init, proc, meas, period, first, i, c, mean, std, state)
 
 
 @numba.njit(cache=True)
