@@ -70,7 +70,7 @@ class FilterpyStream:
     def __init__(self):
         self.history: dict[int, list] = {}
 
-    def add_events(self, *events) -> None:
+    def add_events(self, events) -> None:
         pass
 
     def update(self, track, t_s, xyxy) -> None:
@@ -100,7 +100,7 @@ class OnnxStream:
         self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         self.history: dict[int, list] = {}
 
-    def add_events(self, *events) -> None:
+    def add_events(self, events) -> None:
         pass
 
     def update(self, track, t_s, xyxy) -> None:
@@ -119,10 +119,11 @@ class OnnxStream:
 
 def exported(name: str, folder: Path) -> Path:
     """The ONNX file of a random-weight ``name`` row, as ``dronecast export`` writes it."""
-    from dronecast.deploy.export import ExportableRow, _onnx
+    from dronecast.deploy.export import ExportableRow, onnx_program
 
     path = folder / f"{name}.onnx"
-    _onnx(ExportableRow(trained_row(name, "cpu")).eval(), (torch.full((2, 13, 4), 0.5),), ["history_boxes"], path)
+    row = ExportableRow(trained_row(name, "cpu")).eval()
+    onnx_program(row, (torch.full((2, 13, 4), 0.5),), ["history_boxes"]).save(str(path))
     return path
 
 
@@ -156,7 +157,7 @@ def run(make, tracks: int, steps: int, events: RecordingEvents | Frames | None) 
         elif events is not None:
             end_us = round(t_s * 1e6) + 1
             ev = events.window(fed_us, end_us)
-            f.add_events(ev.x, ev.y, ev.p, ev.t_us)
+            f.add_events(ev)
             fed_us = end_us
         for i in range(tracks):
             x, y = x0[i] + 60 * np.sin(k / 15), y0[i] + np.sin(k / 10)  # swings, stays in the frame

@@ -63,7 +63,7 @@ def main() -> None:
             results = evaluate({**baselines, **predictions}, test.windows, [horizon])
             print(f"train: recording {source} ({len(train)} + {len(held)} windows), test: recording {target}, "
                   f"{horizon:g} s; chosen epochs {epochs} (0 = the untrained filter)\n")
-            print(table1_markdown(results))
+            print(table1_markdown(results, test.windows.frame.sensor_px))
             print(uncertainty_markdown(results))
             by = results[f"{horizon:g}"]
             spread.append((source, target, horizon, {m: (r["cover90_center"], r["nll_center"])

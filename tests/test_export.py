@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from dronecast.cli import main
-from dronecast.deploy.export import ExportableRow, _onnx
+from dronecast.deploy.export import ExportableRow, onnx_program
 from dronecast.filters.params import FRED_PAPER_CV
 from dronecast.metrics.uncertainty import Calibration
 from dronecast.residual.model import ResidualConfig
@@ -77,8 +77,8 @@ def test_every_kind_of_row_exports(name, tmp_path):
     hb, ht, ft = _grid_windows(6, 1, 12)
     image = torch.rand(6, 3, 64, 64, generator=torch.Generator().manual_seed(0)) if row.image else None
     example = (hb[:2],) + ((image[:2],) if row.image else ())
-    _onnx(ExportableRow(row).eval(), example, ["history_boxes"] + (["image"] if row.image else []),
-          tmp_path / "m.onnx")
+    onnx_program(ExportableRow(row).eval(), example, ["history_boxes"] + (["image"] if row.image else [])).save(
+        str(tmp_path / "m.onnx"))
     feeds = {"history_boxes": hb.numpy()} | ({"image": image.numpy()} if row.image else {})
     got = onnxruntime.InferenceSession(str(tmp_path / "m.onnx")).run(["boxes", "std"], feeds)
     _compare(got, row, hb, ht, ft, image)

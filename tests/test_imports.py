@@ -384,3 +384,18 @@ def test_show_draws_full_histories_at_10_hz_on_a_sensor_wider_than_freds(tmp_pat
                  "--replay", "--speed", "0"]) == 0
     final = capsys.readouterr().out.strip().splitlines()[-1]
     assert final.startswith("final: CV Kalman:") and "–" not in final
+
+
+def test_a_fit_with_no_horizon_given_uses_the_roots_0_8_s(anti_uav_root):
+    """A FitConfig without ``horizon_steps`` (as ``reproduce`` fits its filters) fits J over the windows'
+    own future, 0.8 s: 20 label steps at 25 Hz (FRED's 24 steps would not fit these windows)."""
+    from dronecast.configs import FitConfig
+    from dronecast.filters.fit import fit_kalman_noise
+    from dronecast.filters.params import FRED_PAPER_CV
+
+    windows = split_windows(anti_uav_root, "train", SplitConfig(train_cap=400))[0]
+    assert windows.future_steps == 20
+    result = fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(max_steps=2), progress=False)
+    assert np.isfinite(result.best_validation_j) and result.fit_windows + result.validation_windows == 400
+    with pytest.raises(DronecastError, match="horizon of 24 steps"):
+        fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(horizon_steps=24, max_steps=2), progress=False)

@@ -71,3 +71,19 @@ def test_a_folder_of_recordings_without_split_lists(sample, tmp_path):
     assert len(train) == by_recording[int(train.recording[0])] and len(held) == by_recording[int(held.recording[0])]
     with pytest.raises(DronecastError, match="no test part"):
         split_windows(root, "test", none)
+
+
+def test_the_root_knows_its_recordings_and_split_lists(tmp_path, sample):
+    """``Root.recordings`` and ``Root.split`` give the folders the layout functions find, on a root with a
+    train-eval list and one without."""
+    from dronecast.datasets.root import Root
+
+    path = make_root(tmp_path / "fred", sample, train=[0], test=[132])
+    root = Root.open(path)
+    assert root.recordings() == find_recordings(path) and set(root.recordings()) == {0, 132}
+    assert list(root.split("train")) == [0] and list(root.split("test")) == [132]
+    assert root.split("train-eval") is None  # no list: the train-eval part is a folder holdout
+    assert list(root.split("train", "none")) == [0, 132]
+    (path / "dataset_splits" / "canonical" / "train_eval_split.txt").write_text("132\n")
+    with pytest.raises(DronecastError, match="132"):  # a train-eval recording that is also a test one
+        root.split("train-eval")

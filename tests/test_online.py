@@ -37,7 +37,7 @@ def _stream(f, ann, windows, horizons_of, events=None, frames=None):
         t_us, track = int(ann.t_us[k]), int(ann.track_id[k])
         if events is not None and t_us + 1 > fed_us:
             ev = events.window(fed_us, t_us + 1)
-            f.add_events(ev.x, ev.y, ev.p, ev.t_us)
+            f.add_events(ev)
             fed_us = t_us + 1
         while frames is not None and next_frame < len(frames[0]) and frames[0][next_frame] <= t_us:
             f.add_frame(int(frames[0][next_frame]), frames[1][next_frame])

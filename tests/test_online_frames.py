@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from dronecast.datasets.fred.events import Events
 from dronecast.deploy.online import ROWS_CHECKED_AS_ARRAYS, Forecaster, StreamConfig, event_time_s
 from dronecast.errors import DronecastError
 from dronecast.filters.params import FRED_PAPER_CV
@@ -256,7 +257,7 @@ def _stream(f: Forecaster, t0_s: float, frames: int) -> Forecaster:
     """Frames of events, an event frame and boxes of two tracks, from ``t0_s`` (a whole number of s) on."""
     t0_us = round(t0_s * 1e6)
     for k in range(frames):
-        f.add_events(*_events(t0_us, k))
+        f.add_events(Events(*_events(t0_us, k)))
         f.add_frame(t0_us + round(k * STEP_S * 1e6), np.full((2, 720, 1280), k % 2, np.uint8))
         f.update_frame(t0_s + k * STEP_S, [7, 9], [[300 + 2 * k, 300, 330 + 2 * k, 320], [900, 200 + k, 940, 230 + k]])
     return f
@@ -283,7 +284,7 @@ def test_one_time_unit_seconds_and_the_event_converter():
     assert event_time_s(1_500_000) == 1.5
     np.testing.assert_array_equal(event_time_s(np.array([0, 33_333, 2_000_000])), [0.0, 0.033333, 2.0])
     f = Forecaster("cv")
-    f.add_events(np.array([10]), np.array([10]), np.array([1]), np.array([2_000_000]))
+    f.add_events(Events(np.array([10]), np.array([10]), np.array([1]), np.array([2_000_000])))
     assert f.now_s == event_time_s(2_000_000) == 2.0  # the clock, in s, moved by an event time in µs
     f.add_frame(2_033_333, np.zeros((2, 720, 1280)))
     assert f.now_s == event_time_s(2_033_333)

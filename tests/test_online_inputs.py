@@ -14,6 +14,7 @@ import torch
 
 from dronecast import forecast_boxes
 from dronecast.datasets.fred.annotations import read_coordinates, segment_tracks
+from dronecast.datasets.fred.events import Events
 from dronecast.deploy.online import Forecaster, StreamConfig
 from dronecast.errors import DronecastError
 from dronecast.filters.params import FRED_PAPER_CV
@@ -52,7 +53,7 @@ def _frame(k: int) -> np.ndarray:
 def _feed(f: Forecaster, steps: range, tracks: tuple[str, ...] = ("a", "b")) -> Forecaster:
     """Each step: its events, its frame, then a box of each track (b 10 ms after a)."""
     for k in steps:
-        f.add_events(*_events(k))
+        f.add_events(Events(*_events(k)))
         f.add_frame(round(k * STEP_S * 1e6), _frame(k))
         for i, track in enumerate(tracks):
             f.update(track, k * STEP_S + 0.01 * i, _box(track, k))
@@ -94,19 +95,20 @@ BAD_CALLS = {  # each reviewer's reproduction, and its neighbours
     "box of 3 numbers": lambda f: f.update("a", NOW_S + 0.01, (500, 300, 540)),
     "box of words": lambda f: f.update("a", NOW_S + 0.01, ("left", 300, 540, 324)),
     "unhashable track id": lambda f: f.update(["a"], NOW_S + 0.01, _box("a", 15)),
-    "event at 1e15 µs": lambda f: f.add_events(*_ev(t_us=(10**15,))),
-    "events of unequal lengths": lambda f: f.add_events(*_ev(x=(640, 641))),
-    "event x 66146 (past uint16)": lambda f: f.add_events(*_ev(x=(66146,))),
-    "event x -1": lambda f: f.add_events(*_ev(x=(-1,))),
-    "event x = width": lambda f: f.add_events(*_ev(x=(WIDTH_PX,))),
-    "event y = height": lambda f: f.add_events(*_ev(y=(HEIGHT_PX,))),
-    "event x not an integer": lambda f: f.add_events(*_ev(x=(640.5,))),
-    "event polarity 2": lambda f: f.add_events(*_ev(p=(2,))),
-    "event times decreasing": lambda f: f.add_events(*_ev((640, 640), (360, 360), (1, 1),
-                                                          (EVENT_NOW_US + 9, EVENT_NOW_US + 8))),
-    "event before the stored ones": lambda f: f.add_events(*_ev(t_us=(0,))),
-    "event time past int64": lambda f: f.add_events(*_ev(t_us=np.array([2**63], np.uint64))),
-    "events as a 2-D array": lambda f: f.add_events(*_ev(x=[[640]])),
+    "event at 1e15 µs": lambda f: f.add_events(Events(*_ev(t_us=(10**15,)))),
+    "events of unequal lengths": lambda f: f.add_events(Events(*_ev(x=(640, 641)))),
+    "event x 66146 (past uint16)": lambda f: f.add_events(Events(*_ev(x=(66146,)))),
+    "event x -1": lambda f: f.add_events(Events(*_ev(x=(-1,)))),
+    "event x = width": lambda f: f.add_events(Events(*_ev(x=(WIDTH_PX,)))),
+    "event y = height": lambda f: f.add_events(Events(*_ev(y=(HEIGHT_PX,)))),
+    "event x not an integer": lambda f: f.add_events(Events(*_ev(x=(640.5,)))),
+    "event polarity 2": lambda f: f.add_events(Events(*_ev(p=(2,)))),
+    "event times decreasing": lambda f: f.add_events(Events(*_ev((640, 640), (360, 360), (1, 1),
+                                                          (EVENT_NOW_US + 9, EVENT_NOW_US + 8)))),
+    "event before the stored ones": lambda f: f.add_events(Events(*_ev(t_us=(0,)))),
+    "event time past int64": lambda f: f.add_events(Events(*_ev(t_us=np.array([2**63], np.uint64)))),
+    "events as a 2-D array": lambda f: f.add_events(Events(*_ev(x=[[640]]))),
+    "events as a tuple": lambda f: f.add_events(_ev()),
     "frame of [5, 5]": lambda f: f.add_frame(EVENT_NOW_US + 33_333, np.zeros((5, 5))),
     "frame of the wrong size": lambda f: f.add_frame(EVENT_NOW_US + 33_333, np.zeros((2, 360, 640))),
     "NaN frame": lambda f: f.add_frame(EVENT_NOW_US + 33_333, np.full((2, HEIGHT_PX, WIDTH_PX), np.nan)),

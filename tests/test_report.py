@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dronecast.datasets.fred.layout import dataset_label
+from dronecast.datasets.root import Root
 from dronecast.pipeline.reproduce import distinct_examples
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.tables import relative_change, relative_markdown
@@ -98,12 +98,12 @@ def test_figure_examples_on_one_track_do_not_overlap():
     assert min(np.diff(times)) > 1.2
 
 
-def test_dataset_label(tmp_path):
+def test_a_root_says_what_it_holds(tmp_path):
     from helpers import synthetic_fred
 
-    assert dataset_label(tmp_path) == "FRED"
+    assert Root.open(tmp_path).name == "FRED"
     root = synthetic_fred(tmp_path / "s", recordings=2, duration_s=3.0, events=False)
-    assert dataset_label(root) == "synthetic FRED"
+    assert Root.open(root).name == "synthetic FRED"
 
 
 def test_progress_estimates_training_left_per_row():

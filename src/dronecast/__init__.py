@@ -25,6 +25,7 @@ _SOURCES = {
     "dronecast.filters.fit": ("fit_kalman_noise",),
     "dronecast.deploy.forecast": ("forecast_boxes",),
     "dronecast.datasets.fred.annotations": ("Annotations", "read_coordinates", "segment_tracks"),
+    "dronecast.datasets.fred.events": ("Events",),
     "dronecast.inputs.rpm": ("RPMConfig", "estimate_rpm"),
     "dronecast.datasets.fred.layout": ("find_recordings", "read_split_list", "split_recordings", "validation_holdout"),
     "dronecast.filters.kalman": ("filter_history", "forecast_states", "kalman_forecast"),

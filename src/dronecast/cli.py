@@ -16,7 +16,10 @@ from dronecast.constants import (
     DEMO_RECORDINGS,
     DEMO_SECONDS,
     EVENT_INPUTS,
+    HISTORY_BOXES,
     HORIZONS_S,
+    J_TEXT,
+    RUN_FILE,
     SYNTH_MAX_SECONDS,
     SYNTH_MIN_SECONDS,
     SYNTH_RECORDINGS,
@@ -100,7 +103,7 @@ def check_inputs(args: argparse.Namespace) -> None:
         load_subset(args.subset)
     runs = getattr(args, "run", None)
     for run in runs if isinstance(runs, list) else [runs] if runs is not None else []:
-        if not (resolve_run(run) / "run.json").is_file():
+        if not (resolve_run(run) / RUN_FILE).is_file():
             raise DronecastError(NOT_A_RUN, run)
     if args.command == "show" and args.out is not None and args.out.suffix.lower() not in VIDEO_SUFFIXES:
         raise DronecastError(f"the video must be {' or '.join(VIDEO_SUFFIXES)}", args.out)
@@ -207,11 +210,6 @@ def _print_results(results: dict, json_out: Path | None, sensor_px: tuple[int, i
         print(f"results written to {json_out}")
 
 
-def _file_inputs(kalman_params: str) -> tuple[Path, ...]:
-    """The parameter file a command reads (none for a preset): never one of its outputs without --force."""
-    return () if kalman_params in PRESETS else (Path(kalman_params),)
-
-
 def _add_baselines_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast baselines`` and its options."""
     p = sub.add_parser("baselines", help="evaluate last-four, CV, CA and centre Kalman on a split (Table 1 rows)",
@@ -242,49 +240,20 @@ def _horizon_steps(data: Path, horizon_s: float) -> int:
 def cmd_baselines(args: argparse.Namespace) -> None:
     for h in args.horizons:  # horizons become steps at the root's label rate
         _horizon_steps(args.data, h)
-    from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, results_files, score
-    from dronecast.outputs import check_output_files
+    from dronecast.pipeline.stages import score_baselines
 
-    inputs = _file_inputs(args.kalman_params)
-    if args.json:  # refused now, not after the scoring (the calibration is written for the test part only)
-        check_output_files(results_files(args.json)[:3 if calibration_part(args.split) else 2], "baselines",
-                           args.force, inputs)
-    windows, report = _windows(args)
-    kalman = load_kalman_params(args.kalman_params)
-    if args.rpm and "rpm" not in kalman:
-        raise DronecastError(f"{args.kalman_params} has no \"rpm\" parameter set; fit one with "
-                             "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
-    forecasters = baseline_forecasters(kalman, args.data if args.rpm else None, progress=True)
-    held_out, note = _calibration_windows(args)
-    from dronecast.report.figures import reliability_writers
-
-    calibrated_on = calibration_part(args.split) if held_out is not None else None
-    results = score(forecasters, windows, tuple(args.horizons), args.json, held_out, "baselines", args.force, inputs,
-                    figures=lambda r, path: reliability_writers(r, path, args.split, calibrated_on))
-    _print_results(results, args.json, windows.frame.sensor_px, calibrated_on)
+    results, calibrated_on, note, report = score_baselines(args.data, args.split, _split_config(args),
+                                                           tuple(args.horizons), args.kalman_params, args.rpm,
+                                                           args.json, args.force)
+    _print_results(results, args.json, Root.open(args.data).frame.sensor_px, calibrated_on)
     if note:
         print(f"dronecast: {note}", file=sys.stderr)
     _print_report(report)
 
 
-def _calibration_windows(args: argparse.Namespace):
-    """(the windows that calibrate the uncertainty when scoring ``args.split``, or None; a note saying
-    why there are none)."""
-    from dronecast.evaluation.protocol import calibration_part
-
-    part = calibration_part(args.split)
-    if part is None:
-        return None, (f"scoring {args.split}: the uncertainty is the filters' own, not calibrated (calibration uses "
-                      "train-eval and applies to test)")
-    try:
-        return _windows(args, part)[0], None
-    except DronecastError as exc:
-        return None, f"the uncertainty is the filters' own, not calibrated: {exc}"
-
-
 def _add_fit_kalman_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast fit-kalman`` and its options."""
-    p = sub.add_parser("fit-kalman", help="tune Kalman noise by backpropagation on J = FDE_C + 0.25 ADE_C - 100 mIoU",
+    p = sub.add_parser("fit-kalman", help=f"tune Kalman noise by backpropagation on J = {J_TEXT}",
                        description="Optimize the log standard deviations of the CV, CA and/or centre filters (plain "
                                    "and RPM-modulated) with Adam on the train part, early-stopping on held-out "
                                    "(recording, track) pairs; writes JSON. 'rpm' reads the events of the root.")
@@ -354,6 +323,8 @@ def cmd_synth(args: argparse.Namespace) -> None:
 
 def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast import`` and its options."""
+    from dronecast.datasets.imports import ANTI_UAV_FPS
+
     p = sub.add_parser("import", help="a real box-track dataset (Anti-UAV410, MOT-style gt.txt) as a root",
                        description="Write a dataset of box tracks as a root every command reads: <id>/coordinates.txt "
                                    "at the labels' true times, dataset_splits/canonical/ (train, test, and the "
@@ -368,7 +339,7 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
         q.add_argument("src", type=Path, help="the dataset's annotation folder")
         q.add_argument("out", type=Path, help="root folder to write (new, empty, or an earlier import of it)")
         _ranged(q, NumberRange(0, low_open=True, high=10_000, what="a frame rate (Hz)"), "--fps", type=float,
-                default=25.0 if name == "anti-uav" else None, required=name == "mot",
+                default=ANTI_UAV_FPS if name == "anti-uav" else None, required=name == "mot",
                 help="label (video frame) rate" + (" (default 25, the Anti-UAV rig's)" if name == "anti-uav" else ""))
         if name == "mot":
             _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2, required=True,
@@ -392,7 +363,8 @@ def cmd_import(args: argparse.Namespace) -> None:
 def _add_windows_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast windows`` and its options."""
     p = sub.add_parser("windows", help="count (and optionally save) the forecast windows of a split",
-                       description="Build the 13+24-box windows of a split and report their number.")
+                       description=f"Build the windows of a split ({HISTORY_BOXES} history boxes and 0.8 s of future "
+                                   "ones at the root's label rate: 24 at FRED's 30 Hz) and report their number.")
     _add_data_args(p, "train")
     p.add_argument("--out", type=Path, help="save the window arrays as .npz")
     _add_file_force_arg(p)
@@ -406,14 +378,9 @@ def cmd_windows(args: argparse.Namespace) -> None:
     recs = np.unique(windows.recording)
     print(f"{len(windows)} windows from {len(recs)} recordings ({args.split_list} {args.split})")
     if args.out:
-        from dronecast.outputs import write_output_files
+        from dronecast.windows import save_windows
 
-        def write_arrays(tmp: Path) -> None:
-            with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
-                np.savez(f, **windows.arrays(), sensor_px=np.array(windows.frame.sensor_px),
-                         label_period_s=np.array(windows.frame.label_period_s))
-
-        write_output_files({args.out: write_arrays}, "windows", args.force)
+        save_windows(windows, args.out, args.force)
         print(f"windows written to {args.out}")
     _print_report(report)
 
@@ -460,7 +427,6 @@ def _train_source(args: argparse.Namespace):
     """--data or --prepared: a prepared store fixes its windows, so no cap may be given with it."""
     from dataclasses import replace
 
-    from dronecast.inputs.store import open_prepared
     from dronecast.pipeline.stages import DataSource
 
     if args.prepared is None:
@@ -473,8 +439,7 @@ def _train_source(args: argparse.Namespace):
     if given:
         raise DronecastError(f"{' and '.join(given)} cannot be used with --prepared: the prepared windows were capped "
                              "by 'dronecast prepare'", args.prepared)
-    manifest = open_prepared(args.prepared / "train").manifest
-    return DataSource(args.data, args.prepared, SplitConfig(**manifest["config"]["split"]))
+    return DataSource.from_prepared(args.data, args.prepared)
 
 
 def _add_train_parser(sub: argparse._SubParsersAction) -> None:
@@ -533,9 +498,9 @@ def _has_test_part(source) -> bool:
     """Whether the training data has test recordings to score a finished run on."""
     if source.data is None:  # prepared parts: their test part was prepared with them
         return True
-    from dronecast.datasets.fred.layout import NO_SPLIT_LISTS, read_split_list
+    from dronecast.datasets.fred.layout import NO_SPLIT_LISTS
 
-    return source.split.split != NO_SPLIT_LISTS and bool(read_split_list(source.data, source.split.split, "test"))
+    return source.split.split != NO_SPLIT_LISTS and bool(Root.open(source.data).split("test", source.split.split))
 
 
 def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
@@ -565,9 +530,9 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     if is_pretrained(args.run) and args.data is None:
         raise DronecastError("a pretrained forecaster has no data of its own: give --data ROOT to score it on")
     from dronecast.pipeline.stages import run_horizon_s, score_run
-    from dronecast.residual.run import load_model, run_frame
+    from dronecast.residual.run import read_run_description, run_frame
 
-    desc = load_model(args.run)[1]
+    desc = read_run_description(args.run)
     horizon = run_horizon_s(desc)
     results, calibrated_on = score_run(args.run, args.split, args.subset, args.json, force=args.force,
                                        data_root=args.data)
@@ -594,8 +559,8 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast export`` and its options."""
     p = sub.add_parser("export", help="a trained run as one ONNX or TorchScript graph, to run without dronecast",
                        description="Export a run's row, its calibrated spread included, for its own label grid: "
-                                   "history_boxes [B,13,4] (and image [B,3,64,64] for CNN rows) -> boxes, std "
-                                   "[B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
+                                   f"history_boxes [B,{HISTORY_BOXES},4] (and image [B,3,64,64] for CNN rows) -> "
+                                   "boxes, std [B,T,4], normalized. ONNX needs pip install 'dronecast[export]'; see "
                                    "examples/run_onnx.py for running it with ONNX Runtime alone.")
     p.add_argument("run", type=Path, help="run folder written by 'dronecast train', or a pretrained forecaster's name "
                    "('dronecast pretrained' lists them)")
@@ -655,10 +620,9 @@ def _add_show_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_show(args: argparse.Namespace) -> None:
-    from dronecast.datasets.fred.layout import find_recordings
     from dronecast.deploy.pretrained import resolve_run
 
-    folders = find_recordings(args.data)
+    folders = Root.open(args.data).recordings()
     if args.recording not in folders:
         raise DronecastError(f"no recording {args.recording} (it has {len(folders)}: "
                              f"{', '.join(map(str, sorted(folders)[:8]))}{'…' if len(folders) > 8 else ''})", args.data)
@@ -717,7 +681,7 @@ def cmd_table1(args: argparse.Namespace) -> None:
                     split=split, kalman_params=args.kalman_params, device=args.device, seed=args.seed,
                     clock=_clock(args))
     results = run_table1(args.data, args.out, config, workers=args.workers, force=args.force)
-    print(table1_markdown(results))
+    print(table1_markdown(results, Root.open(args.data).frame.sensor_px))
     print(f"tables written to {args.out}/table1.md and table1.tex")
 
 
@@ -739,20 +703,17 @@ def _add_decorrelate_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_decorrelate(args: argparse.Namespace) -> None:
-    from dronecast.outputs import output_folder
-    from dronecast.pipeline.stages import decorrelate
+    from dronecast.pipeline.stages import decorrelate_command
 
     config = DecorrelationConfig(keep_fraction=args.keep, candidates=args.candidates, seed=args.seed)
     windows, report = _windows(args)
-    owned = ("decorrelated.json*", "random.json*", "stats.json*")
-    with output_folder(args.out, "decorrelate", owned, args.force, signature="decorrelated.json"):
-        print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
-        meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split}
-        stats = decorrelate(windows, args.out, config, meta)
-        for name in ("pool", "decorrelated", "random"):
-            print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
-        print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
-        _print_report(report)
+    print(f"decorrelating {len(windows)} {args.split} windows to {args.keep:g} of them …")
+    meta = {"root": str(args.data.resolve()), "split": args.split_list, "part": args.split}
+    stats = decorrelate_command(windows, args.out, config, meta, args.force)
+    for name in ("pool", "decorrelated", "random"):
+        print(f"  {name:12s} mean |rho| {stats[name]['mean_abs_rho']:.3f}  R2 {stats[name]['mean_r2']:.3f}")
+    print(f"subsets written to {args.out} (decorrelated.json, random.json, stats.json)")
+    _print_report(report)
 
 
 def _add_analyze_parser(sub: argparse._SubParsersAction) -> None:
@@ -771,9 +732,7 @@ def _add_analyze_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_analyze(args: argparse.Namespace) -> None:
-    from dronecast.datasets.fred.layout import dataset_label
-    from dronecast.outputs import output_folder
-    from dronecast.pipeline.stages import analyze
+    from dronecast.pipeline.stages import analyze_command
     from dronecast.report.tables import table2_markdown
     from dronecast.subsets import part_masks
 
@@ -786,11 +745,9 @@ def cmd_analyze(args: argparse.Namespace) -> None:
                                  f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
     by_part = {part: _windows(args, part)[0] for part in args.parts}  # bad input fails before the folder is made
     masks = part_masks(subsets, by_part, args.data.resolve(), args.split_list)
-    owned = ("motion_prior.json*", "table2.*", "acceleration_by_*.png")
-    with output_folder(args.out, "analyze", owned, args.force, signature="motion_prior.json"):
-        stats = analyze(by_part, masks, args.out, args.out, dataset_label(args.data))
-        print(table2_markdown(stats))
-        print(f"figures and tables written to {args.out}")
+    stats = analyze_command(by_part, masks, args.out, Root.open(args.data).name, args.force)
+    print(table2_markdown(stats))
+    print(f"figures and tables written to {args.out}")
 
 
 def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
@@ -813,8 +770,6 @@ def _add_compare_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> None:
-    from dronecast.datasets.fred.layout import find_recordings
-
     roots = {}
     for text in args.roots:
         name, _, path = text.partition("=") if "=" in text else (None, "", text)  # a path may hold "="
@@ -823,14 +778,11 @@ def cmd_compare(args: argparse.Namespace) -> None:
     if len(roots) < 2:
         raise DronecastError("give two or more roots with distinct names (NAME=PATH)")
     for root in roots.values():  # a wrong root fails before the output folder is claimed (and torch loads)
-        find_recordings(root)
+        Root.open(root).recordings()
     from dronecast.diagnostics.realism import compare_markdown
-    from dronecast.outputs import output_folder
     from dronecast.pipeline.stages import compare
 
-    owned = ("compare.json*", "compare.md", "compare.png")
-    with output_folder(args.out, "compare", owned, args.force, signature="compare.json"):
-        stats = compare(roots, args.out, args.kalman_params, args.cap, args.seed, args.skip_bad_lines)
+    stats = compare(roots, args.out, args.kalman_params, args.cap, args.seed, args.skip_bad_lines, args.force)
     print(compare_markdown(stats))
     print(f"table and figure written to {args.out} (compare.md, compare.json, compare.png)")
 
@@ -883,19 +835,9 @@ def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
-    from dronecast.datasets.root import SYNTHETIC_MARKER
-    from dronecast.outputs import output_folder
-    from dronecast.pipeline.reproduce import reproduce
-    from dronecast.synth.write import SynthConfig, write_synthetic_fred
+    from dronecast.pipeline.reproduce import demo
 
-    with output_folder(args.out, "demo", ("synthetic-fred", "reproduction"), args.force,
-                       signature="reproduction/reproduce.json") as out:  # held until the report is written
-        data = out / "synthetic-fred"
-        if not (data / SYNTHETIC_MARKER).is_file():  # written last: an interrupted synth is redone
-            print(f"writing a small synthetic FRED to {data} …")
-            write_synthetic_fred(data, SynthConfig(recordings=args.recordings, duration_s=args.seconds,
-                                                   seed=args.seed), workers=args.workers, progress=True, force=True)
-        report = reproduce(data, out / "reproduction", "demo", workers=args.workers)
+    report = demo(args.out, args.recordings, args.seconds, args.seed, args.workers, args.force)
     print(f"\nthe whole paper on synthetic FRED: open {report}")
 
 

@@ -11,9 +11,10 @@ from dronecast.errors import DronecastError
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Optimizer settings; ``horizon_steps`` future boxes enter J (24 = 800 ms)."""
+    """Optimizer settings; ``horizon_steps`` future boxes enter J (None: every future box of the windows,
+    0.8 s at the root's rate as :func:`~dronecast.windows.split_windows` builds them: 24 at FRED's 30 Hz)."""
 
-    horizon_steps: int = FUTURE_BOXES
+    horizon_steps: int | None = None
     max_steps: int = 400
     learning_rate: float = 0.05
     patience: int = 40

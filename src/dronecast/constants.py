@@ -26,6 +26,11 @@ VIDEO_SUFFIXES = (".mp4", ".gif")  # the videos dronecast show writes: H.264 MP4
 COMPARE_CAP = 50_000  # windows per root that dronecast compare measures (whole recordings, a seeded order)
 FUTURE_BOXES = round(max(HORIZONS_S) / LABEL_PERIOD_S)  # 24: the longer horizon at FRED's label rate
 CSTR_WINDOW_S = 0.4  # trailing event window of the CSTR input
+RUN_FILE = "run.json"  # a run folder's description (dronecast.residual.run names the others): what makes it one
+# the paper's tuning objective J = FDE_C + 0.25·ADE_C − 100·mIoU (px): the filters are fitted on it, and a
+# trained row's checkpoint is chosen on it (dronecast.metrics.accuracy.objective_j)
+J_ADE_WEIGHT, J_IOU_WEIGHT = 0.25, 100.0
+J_TEXT = f"FDE_C + {J_ADE_WEIGHT:g}*ADE_C - {J_IOU_WEIGHT:g}*mIoU (px)"  # as fit files and --help write it
 
 
 def horizon_label(horizon_s: float) -> str:

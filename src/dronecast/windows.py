@@ -20,7 +20,7 @@ import numpy as np
 
 from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES
 from dronecast.datasets.fred.annotations import Annotations, Segments, read_coordinates, segment_tracks
-from dronecast.datasets.fred.layout import split_recordings, train_eval_recordings, validation_holdout
+from dronecast.datasets.fred.layout import validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.errors import DronecastError
 
@@ -429,6 +429,19 @@ def cap_windows(windows: Windows, cap: int | None, seed: int = 0) -> Windows:
     return windows if keep is None else windows.take(keep)
 
 
+
+def save_windows(windows: Windows, path: Path, force: bool = False) -> None:
+    """Write the windows' arrays, their sensor (``sensor_px``) and label period (``label_period_s``) as one
+    ``.npz`` (plain arrays: ``np.load`` reads it without pickle), as the ``windows`` command's output."""
+    from dronecast.outputs import write_output_files
+
+    def write_arrays(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
+            np.savez(f, **windows.arrays(), sensor_px=np.array(windows.frame.sensor_px),
+                     label_period_s=np.array(windows.frame.label_period_s))
+
+    write_output_files({Path(path): write_arrays}, "windows", force)
+
 @dataclass(frozen=True)
 class SplitConfig:
     """Which windows a stage uses (docs/protocol.md, Splits): split list, validation holdout, caps, seed."""
@@ -452,11 +465,11 @@ def split_windows(
         raise DronecastError(f"unknown part {part!r}; expected train, train-eval, test or train-all")
     root = root if isinstance(root, Root) else Root.open(root)
     windows = WindowConfig.for_frame(root.frame) if windows is None else windows
-    listed_eval = train_eval_recordings(root.path, config.split)
+    listed_eval = root.split("train-eval", config.split)
     if part == "train-eval" and listed_eval is not None:
         folders = listed_eval
     else:
-        folders = split_recordings(root.path, config.split, "test" if part == "test" else "train")
+        folders = root.split("test" if part == "test" else "train", config.split)
     cap = None
     if part in ("train", "train-eval"):
         if listed_eval is None:

@@ -185,9 +185,12 @@ def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, se
     return description
 
 
-def import_anti_uav(src: str | Path, out: str | Path, fps: float = 25.0, force: bool = False) -> dict:
+ANTI_UAV_FPS, ANTI_UAV_SENSOR_PX = 25.0, (640, 512)  # Anti-UAV410's thermal camera
+
+
+def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS, force: bool = False) -> dict:
     """Anti-UAV410's ``annos`` folders → a root (thermal 640×512 px, ``fps`` labels per second)."""
-    return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, (640, 512), force)
+    return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, ANTI_UAV_SENSOR_PX, force)
 
 
 def import_mot(src: str | Path, out: str | Path, fps: float, size_px: tuple[int, int], force: bool = False) -> dict:

@@ -55,11 +55,6 @@ class Frame:
                                  f"{self.label_period_s:.6g} s ({self.label_rate_hz:g} Hz; e.g. 0.4 or 0.8)")
         return steps
 
-    def pixel_scale(self) -> tuple[int, int, int, int]:
-        """(width, height, width, height): normalized (cx, cy, w, h) → px."""
-        w, h = self.sensor_px
-        return (w, h, w, h)
-
 
 FRED_FRAME = Frame()
 
@@ -100,6 +95,22 @@ class Root:
             raise DronecastError(f"invalid root description ({what}): written by 'dronecast import'?",
                                  described) from None
         return cls(path, name, frame, d)
+
+    def recordings(self) -> dict[int, Path]:
+        """Every recording: id → folder (either of FRED's layouts)."""
+        from dronecast.datasets.fred.layout import find_recordings
+
+        return find_recordings(self.path)
+
+    def split(self, part: str, split: str = "canonical") -> dict[int, Path] | None:
+        """The recordings of a split list's ``part``, in list order: ``train`` or ``test`` (``split``
+        ``none``: every recording trains and there is no test part) or ``train-eval`` (None when the root
+        has no train-eval list: the train-eval part is then a folder holdout of the train list)."""
+        from dronecast.datasets.fred.layout import split_recordings, train_eval_recordings
+
+        if part == "train-eval":
+            return train_eval_recordings(self.path, split)
+        return split_recordings(self.path, split, part)
 
     def __str__(self) -> str:
         return str(self.path)

@@ -98,7 +98,7 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
               flush=True)
     with torch.no_grad():
         if fmt == "onnx":
-            graph = _onnx_program(module, example, names)
+            graph = onnx_program(module, example, names)
         else:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # torch.jit is deprecated upstream; the format still loads
@@ -117,11 +117,9 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     return path
 
 
-def _onnx(module: nn.Module, example: tuple, names: list[str], path: Path) -> None:
-    _onnx_program(module, example, names).save(str(path))
-
-
-def _onnx_program(module: nn.Module, example: tuple, names: list[str]):
+def onnx_program(module: nn.Module, example: tuple, names: list[str]):
+    """``module`` as an ONNX program (its ``save(path)`` writes the graph) with inputs ``names`` and a batch
+    dimension of any size."""
     batch = torch.export.Dim("batch", min=1)
     shapes = {"history_boxes": {0: batch}} | ({"image": {0: batch}} if len(example) > 1 else {})
     logger = logging.getLogger("torch.onnx")

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.boxes import corner_std, to_corners
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.boxes import corner_std, in_pixels, normalized, to_centre_size, to_corners
+from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
@@ -38,7 +38,7 @@ def forecast_boxes(
     future_t_s: np.ndarray,
     method: str = "cv",
     params: KalmanParams | str = DEFAULT_PRESET,
-    frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX),
+    frame_size_px: tuple[int, int] = FRED_SENSOR_PX,
     return_std: bool = False,
     calibration: Calibration | str | Path | None = None,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
@@ -72,10 +72,7 @@ def forecast_boxes(
         raise DronecastError("history boxes and times must be finite")
     if (np.diff(ht, axis=1) <= 0).any():
         raise DronecastError("history times must increase strictly")
-    width, height = frame_size_px
-    scale = np.array([width, height, width, height], dtype=np.float64)
-    x1, y1, x2, y2 = np.moveaxis(boxes, -1, 0)
-    norm = np.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1) / scale
+    norm = normalized(to_centre_size(boxes), frame_size_px)
     t_last = ht[:, -1:]
     args = [torch.from_numpy(np.ascontiguousarray(a)) for a in (norm, ht - t_last, ft - t_last)]
     chosen = None
@@ -90,10 +87,10 @@ def forecast_boxes(
                 raise DronecastError(f"no {method} Kalman parameters in {params}")
             pred = kalman_forecast(*args, chosen)
         std = _box_std(method, chosen, calibration, args[1], args[2]) if return_std else None
-    out = to_corners(pred.numpy() * scale)
+    out = to_corners(in_pixels(pred.numpy(), frame_size_px))
     if not return_std:
         return out[0] if single else out
-    corner = corner_std(std) * scale
+    corner = in_pixels(corner_std(std), frame_size_px)
     return (out[0], corner[0]) if single else (out, corner)
 
 

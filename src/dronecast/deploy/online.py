@@ -72,11 +72,12 @@ from collections import deque
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.incremental import (
     box_forecast_px,
@@ -88,6 +89,9 @@ from dronecast.filters.incremental import (
 from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
 from dronecast.residual.gate import TrackOutcomes
+
+if TYPE_CHECKING:  # loaded when events arrive: the readers stay out of a filter's import
+    from dronecast.datasets.fred.events import Events
 
 BOX_METHODS = ("cv", "ca", "last_four")  # what a Forecaster runs without a trained row
 NOT_AHEAD = "not ahead of the filter on this track segment"  # why the outcome gate gave a track the filter
@@ -301,7 +305,7 @@ class Forecaster:
         one: numba loads a kernel at its first call in a process (0.3 to 1 s from its cache, seconds when it
         compiles after an install), and that is now, not at the first forecast."""
         boxes, t_rel = np.full((1, self.config.history_boxes, 4), 0.5), np.zeros((1, self.config.history_boxes))
-        t_rel[0] = np.arange(-self.config.history_boxes + 1, 1) / 30
+        t_rel[0] = np.arange(-self.config.history_boxes + 1, 1) * LABEL_PERIOD_S
         mean, std = np.full((1, 1, 4), 0.5), np.ones((1, 1, 4))
         corners_px(mean, std, self.scale, np.empty_like(mean), np.empty_like(std), np.empty(1, np.bool_))
         if self.row is None:
@@ -426,7 +430,7 @@ class Forecaster:
         width, height = self.frame_size_px
         boxes = self.config.history_boxes if self.row is None or self.row.image is None else 2
         # one label period of the row (any rate the stream accepts for a filter) between boxes and ahead
-        step_s = min(self.row.frame.label_period_s if self.row else 1 / 30, self.config.max_period_s)
+        step_s = min(self.row.frame.label_period_s if self.row else LABEL_PERIOD_S, self.config.max_period_s)
         box = (0.45 * width, 0.45 * height, 0.55 * width, 0.55 * height)
         try:
             for k in range(boxes):
@@ -464,16 +468,21 @@ class Forecaster:
             self._warn_if_most_start_segments(track_id, track)
         return True
 
-    def add_events(self, x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray) -> None:
-        """Append events: [E] pixel x, y, polarity 0/1 and time ``t_us`` (int µs on the stream clock, as
-        event cameras count; :func:`event_time_s` gives seconds), in time order. Those older than any
-        cutout still needs are let go."""
+    def add_events(self, events: Events) -> None:
+        """Append :class:`~dronecast.datasets.fred.events.Events` (``dronecast.Events(x, y, p, t_us)``: [E]
+        pixel x, y, polarity 0/1 and time ``t_us``, int µs on the stream clock, as event cameras count;
+        :func:`event_time_s` gives seconds), in time order. Those older than any cutout still needs are
+        let go."""
+        from dronecast.datasets.fred.events import Events
         from dronecast.inputs.cstr import CutoutConfig
 
+        if not isinstance(events, Events):
+            raise DronecastError(f"add_events takes an Events (dronecast.Events(x, y, p, t_us)), got "
+                                 f"{type(events).__name__}")
         width, height = self.frame_size_px
-        x, y = _integers("event x", x, 0, width - 1), _integers("event y", y, 0, height - 1)
-        p = _integers("event polarity", p, 0, 1, kinds="iub")
-        t_us = _integers("event t_us", t_us, _INT64.min, _INT64.max)
+        x, y = _integers("event x", events.x, 0, width - 1), _integers("event y", events.y, 0, height - 1)
+        p = _integers("event polarity", events.p, 0, 1, kinds="iub")
+        t_us = _integers("event t_us", events.t_us, _INT64.min, _INT64.max)
         if not len(x) == len(y) == len(p) == len(t_us):
             raise DronecastError(f"events' x, y, p and t_us must have equal lengths, got {len(x)}, {len(y)}, "
                                  f"{len(p)} and {len(t_us)}")

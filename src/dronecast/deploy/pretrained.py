@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from dronecast.constants import RUN_FILE
 from dronecast.errors import DronecastError
 
 PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "pretrained"
@@ -47,7 +48,7 @@ def pretrained_run(name: str) -> Path:
         raise DronecastError(f"no pretrained forecaster {name!r}; 'dronecast pretrained' lists "
                              f"{', '.join(sorted(CATALOGUE))}")
     run = CATALOGUE[name].run
-    if not (run / "run.json").is_file():
+    if not (run / RUN_FILE).is_file():
         raise DronecastError(f"pretrained forecaster {name!r} is missing from this installation", run)
     return run
 

@@ -92,7 +92,7 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
         for name, f in forecasters.items():
             t0 = time.perf_counter()
             if reads.get(name) == "cstr":
-                f.add_events(ev.x, ev.y, ev.p, ev.t_us)
+                f.add_events(ev)
             while reads.get(name) == "ef" and next_frame[name] < len(frames[0]) and frames[0][next_frame[name]] <= t_us:
                 f.add_frame(int(frames[0][next_frame[name]]), frames[1][next_frame[name]])
                 next_frame[name] += 1

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from dronecast.configs import FitConfig
+from dronecast.constants import J_TEXT
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import filter_history, kalman_forecast
 from dronecast.filters.objective import cv_forecast_objective
@@ -41,14 +42,16 @@ class FitResult:
     trace: list[dict] = field(default_factory=list)
 
     def meta(self) -> dict:
-        return {
-            "objective": "FDE_C + 0.25*ADE_C - 100*mIoU (px)",
-            "initial_validation_j": self.initial_validation_j,
-            "best_validation_j": self.best_validation_j,
-            "steps": self.steps,
-            "fit_windows": self.fit_windows,
-            "validation_windows": self.validation_windows,
-        }
+        return fit_meta(self.initial_validation_j, self.best_validation_j, self.steps, self.fit_windows,
+                        self.validation_windows)
+
+
+def fit_meta(initial_validation_j: float, best_validation_j: float, steps: int, fit_windows: int,
+             validation_windows: int) -> dict:
+    """What a fit file says of its fit (the objective, the held-out J before and after, the sizes)."""
+    return {"objective": J_TEXT, "initial_validation_j": initial_validation_j,
+            "best_validation_j": best_validation_j, "steps": steps, "fit_windows": fit_windows,
+            "validation_windows": validation_windows}
 
 
 def track_holdout(windows: Windows, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +68,8 @@ def track_holdout(windows: Windows, fraction: float, seed: int) -> tuple[np.ndar
     return ~val, val
 
 
-def _tensors(windows: Windows, steps: int) -> tuple[torch.Tensor, ...]:
+def fit_tensors(windows: Windows, steps: int) -> tuple[torch.Tensor, ...]:
+    """(history boxes, history times, future times, future boxes) of ``windows`` at ``steps`` future steps."""
     w = windows.horizon(steps)
     return tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in
                  (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
@@ -78,8 +82,9 @@ def fit_kalman_noise(
     if len(windows) == 0:
         raise DronecastError("no windows to fit the Kalman filter on")
     fit_mask, val_mask = track_holdout(windows, config.validation_fraction, config.seed)
-    fit = _tensors(windows.take(fit_mask), config.horizon_steps)
-    val = _tensors(windows.take(val_mask), config.horizon_steps)
+    steps = config.horizon_steps or windows.future_steps
+    fit = fit_tensors(windows.take(fit_mask), steps)
+    val = fit_tensors(windows.take(val_mask), steps)
     log_std = init.log_std(torch.float64)
     sensor = windows.frame.sensor_px  # J in px of the windows' own sensor
 

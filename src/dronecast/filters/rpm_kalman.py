@@ -125,7 +125,7 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
     Adam on J over the windows, early stopping on held-out tracks). ``rpm`` [N,S]: history RPM of
     the windows for the modulated filter, None for the plain one. Returns (params, fit metadata)."""
     from dronecast.configs import FitConfig
-    from dronecast.filters.fit import minimize_objective, track_holdout
+    from dronecast.filters.fit import fit_meta, fit_tensors, minimize_objective, track_holdout
     from dronecast.metrics.accuracy import kalman_objective
 
     config = config or FitConfig()
@@ -135,10 +135,8 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
     alpha = None if rpm is None else rpm_modulation(rpm, windows.history_t_s)
 
     def part(mask):
-        w = windows.take(mask).horizon(config.horizon_steps)
         a = None if alpha is None else alpha[torch.from_numpy(mask)]
-        return tuple(torch.from_numpy(np.ascontiguousarray(v)) for v in
-                     (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes)) + (a,)
+        return fit_tensors(windows.take(mask), config.horizon_steps or windows.future_steps) + (a,)
 
     def objective(data, log_std):
         hb, ht, ft, fb, a = data
@@ -147,7 +145,5 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
     name = "plain" if rpm is None else "RPM-modulated"
     best, best_val, initial_val, steps, _ = minimize_objective(
         init.log_std(), objective, part(fit_mask), part(val_mask), config, f"fit {name} centre Kalman", progress)
-    meta = {"objective": "FDE_C + 0.25*ADE_C - 100*mIoU (px)", "initial_validation_j": initial_val,
-            "best_validation_j": best_val, "steps": steps, "fit_windows": int(fit_mask.sum()),
-            "validation_windows": int(val_mask.sum())}
+    meta = fit_meta(initial_val, best_val, steps, int(fit_mask.sum()), int(val_mask.sum()))
     return CentreKalmanParams.from_log_std(best), meta

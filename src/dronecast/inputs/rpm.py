@@ -26,8 +26,9 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.boxes import in_pixels, to_corners
 from dronecast.datasets.fred.events import Events
+from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.errors import DronecastError
 from dronecast.progress import progress_bar
 
@@ -146,8 +147,7 @@ def label_rpm(folder: str | Path, anchor_t_us: np.ndarray, boxes: np.ndarray, co
     from dronecast.inputs.prepare import EVENT_BLOCK_US, anchor_blocks
 
     events = RecordingEvents(folder, clock)
-    b = np.asarray(boxes, dtype=np.float64) * [SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX]
-    corners = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2], 1)
+    corners = to_corners(in_pixels(np.asarray(boxes, dtype=np.float64), FRED_SENSOR_PX))
     t_us = np.asarray(anchor_t_us, dtype=np.int64)
     out = np.full(len(t_us), np.nan)
     for rows in anchor_blocks(t_us, EVENT_BLOCK_US):

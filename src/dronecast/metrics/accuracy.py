@@ -11,16 +11,11 @@ from __future__ import annotations
 
 import torch
 
+from dronecast.boxes import in_pixels
+from dronecast.constants import J_ADE_WEIGHT, J_IOU_WEIGHT
 from dronecast.datasets.root import FRED_SENSOR_PX
 
-ADE_WEIGHT = 0.25  # J = FDE_C + 0.25·ADE_C − 100·mIoU (the paper's weights)
-IOU_WEIGHT = 100.0
-
-
-def to_pixels(boxes: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
-    """Normalized (cx, cy, w, h) [...,4] → pixels of a ``sensor_px`` (width, height) frame."""
-    w, h = sensor_px
-    return boxes * torch.tensor([w, h, w, h], dtype=boxes.dtype, device=boxes.device)
+ADE_WEIGHT, IOU_WEIGHT = J_ADE_WEIGHT, J_IOU_WEIGHT  # J's weights (dronecast.constants.J_TEXT)
 
 
 def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -42,7 +37,7 @@ def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
 def step_errors(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
                 ) -> dict[str, torch.Tensor]:
     """Per window and step [N,T]: center error, box (4-vector) error in px, and IoU."""
-    p, t = to_pixels(pred, sensor_px), to_pixels(true, sensor_px)
+    p, t = in_pixels(pred, sensor_px), in_pixels(true, sensor_px)
     return {
         "center_px": torch.linalg.vector_norm(p[..., :2] - t[..., :2], dim=-1),
         "bb_px": torch.linalg.vector_norm(p - t, dim=-1),

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dronecast.boxes import corner_std, to_corners
+from dronecast.boxes import corner_std, in_pixels, to_corners
 from dronecast.datasets.root import FRED_FRAME, FRED_SENSOR_PX, Frame
 from dronecast.errors import DronecastError
 
@@ -60,11 +60,6 @@ def std_floor(like: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX) -
     return STD_FLOOR_PX / like.new_tensor([w, h, w, h])
 
 
-def _pixels(x: torch.Tensor, sensor_px: tuple[int, int]) -> torch.Tensor:
-    w, h = sensor_px
-    return x * x.new_tensor([w, h, w, h])
-
-
 def corners(mean: torch.Tensor, std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Means and std [...,4] of the corners (x1, y1, x2, y2) of independent Gaussian (cx, cy, w, h) boxes."""
     return to_corners(mean), corner_std(std)
@@ -85,7 +80,7 @@ def gaussian_crps(error: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
 def interval_scores(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor,
                     sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> dict[str, torch.Tensor]:
     """The scores of the module docstring per window and step [N,T] for normalized boxes [N,T,4]."""
-    m, s, t = (_pixels(x, sensor_px) for x in (mean, std, true))
+    m, s, t = (in_pixels(x, sensor_px) for x in (mean, std, true))
     d2 = center_d2(m, s, t)
     log_area = torch.log(s[..., 0]) + torch.log(s[..., 1])
     cm, cs = corners(m, s)
@@ -107,7 +102,7 @@ def interval_scores(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor,
 def reliability_counts(mean: torch.Tensor, std: torch.Tensor, true: torch.Tensor,
                        sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> torch.Tensor:
     """[T, len(LEVELS)]: how many windows have their true centre inside each level's ellipse, per step."""
-    d2 = center_d2(*(_pixels(x, sensor_px) for x in (mean, std, true)))
+    d2 = center_d2(*(in_pixels(x, sensor_px) for x in (mean, std, true)))
     bounds = d2.new_tensor([chi2_2d(p) for p in LEVELS])
     return (d2[..., None] <= bounds).sum(0).to(torch.float64)
 
@@ -239,7 +234,7 @@ def fit_calibration(mean: torch.Tensor, true: torch.Tensor, std: torch.Tensor | 
     rms = torch.maximum(error.pow(2).mean(0).sqrt(), std_floor(error, sensor))
     empirical = torch.where(missing, rms, torch.full_like(rms, float("nan")))
     base = torch.maximum(torch.where(torch.isnan(std), rms.expand_as(std), std), std_floor(error, sensor))
-    d = torch.sqrt(center_d2(*(_pixels(x, sensor) for x in (mean, base, true))))  # [N,T]
+    d = torch.sqrt(center_d2(*(in_pixels(x, sensor) for x in (mean, base, true))))  # [N,T]
     size_z = (error[..., 2:] / base[..., 2:]).abs()  # [N,T,2]
     q = lambda x: torch.from_numpy(np.quantile(x.numpy(), level, axis=0))  # noqa: E731
     centre = q(d) / math.sqrt(chi2_2d(level))

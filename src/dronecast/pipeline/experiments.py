@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from dronecast.configs import TrainConfig
-from dronecast.constants import HORIZONS_S
+from dronecast.constants import HORIZONS_S, RUN_FILE
 from dronecast.errors import DronecastError
 from dronecast.evaluation.protocol import baseline_forecasters, calibration_part, score
 from dronecast.filters.params import DEFAULT_PRESET, load_kalman_params
@@ -102,7 +102,7 @@ class Experiment:
             if model.image is not None:  # the CNN rows' encoder width; the other rows have none
                 model = replace(model, image_channels=self.config.image_channels)
             train_row(run, model, horizon, self.source(row), self.config.kalman_params, config, train_subset,
-                      device=self.config.device, resume=(run / "run.json").is_file(), progress=self.progress)
+                      device=self.config.device, resume=(run / RUN_FILE).is_file(), progress=self.progress)
         return load_model(run)[0]
 
     def predictions(self, row: str, horizon: float, training: str = "canonical",

@@ -20,17 +20,18 @@ import numpy as np
 import torch
 from PIL import Image
 
+from dronecast.boxes import in_pixels
 from dronecast.configs import DecorrelationConfig, FitConfig
-from dronecast.constants import horizon_label
+from dronecast.constants import DEMO_RECORDINGS, DEMO_SECONDS, horizon_label
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import frame_at, frames_on_label_clock
-from dronecast.datasets.fred.layout import dataset_label, find_recordings
+from dronecast.datasets.fred.layout import find_recordings
+from dronecast.datasets.root import SYNTHETIC_MARKER, Root
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import DEFAULT_PRESET, load_kalman_params
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
-from dronecast.metrics.accuracy import to_pixels
 from dronecast.outputs import output_folder, read_json, write_json, write_text
 from dronecast.pipeline.experiments import ROWS, Experiment, ExperimentConfig
 from dronecast.pipeline.stages import analyze, decorrelate, fit_filters
@@ -50,6 +51,7 @@ from dronecast.report.tables import (
 from dronecast.residual.model import ResidualConfig
 from dronecast.residual.run import run_finished
 from dronecast.subsets import part_masks, subset_mask
+from dronecast.synth.write import SynthConfig, write_synthetic_fred
 from dronecast.windows import Windows, split_windows
 
 FIT_STEPS = {"demo": 100, "small": 200, "paper": 400}
@@ -105,6 +107,23 @@ OWNED = ("kalman_params*.json", "runs", "prepared", "subsets", "figures", "table
          "claims.md", "results.json", "reproduce.json", "motion_prior.json")  # what reproduce writes
 
 
+DEMO_OWNED = ("synthetic-fred", "reproduction")  # what demo writes
+
+
+def demo(out: str | Path, recordings: int = DEMO_RECORDINGS, seconds: float = DEMO_SECONDS, seed: int = 0,
+         workers: int | None = None, force: bool = False) -> Path:
+    """The main job on the embedded default: a small synthetic FRED written to ``out/synthetic-fred``
+    (``recordings`` × ``seconds``, ``seed``), then :func:`reproduce` at the demo scale into
+    ``out/reproduction``; returns the report's path. ``out`` is held until the report is written;
+    rerunning resumes (an interrupted synthetic root is written again)."""
+    with output_folder(out, "demo", DEMO_OWNED, force, signature="reproduction/reproduce.json") as folder:
+        data = folder / "synthetic-fred"
+        if not (data / SYNTHETIC_MARKER).is_file():  # written last: an interrupted synth is redone
+            print(f"writing a small synthetic FRED to {data} …")
+            write_synthetic_fred(data, SynthConfig(recordings=recordings, duration_s=seconds, seed=seed),
+                                 workers=workers, progress=True, force=True)
+        return reproduce(data, folder / "reproduction", "demo", workers=workers)
+
 def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: str = "cpu",
               workers: int | None = None, progress: bool = True, rows: tuple[str, ...] | None = None,
               clock: str | int = "auto", force: bool = False) -> Path:
@@ -122,7 +141,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     base = replace(SCALES[scale], device=device, rows=tuple(rows or SCALES[scale].rows), clock=clock)
     _check_config(out, {"root": str(root), "scale": scale, "rows": list(base.rows),
                         "image_channels": base.image_channels})  # a folder of 64-wide CNN runs is another one
-    dataset = dataset_label(root)
+    dataset = Root.open(root).name  # what every report names it: FRED, synthetic FRED or an import's source
     paper_rows = tuple(r for r in base.rows if r in ROWS)  # Tables 3 and 4 are about the paper's rows
     bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS
                                if t == "canonical" or r in paper_rows])
@@ -142,7 +161,8 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
 
     bar.begin(2, "Table 1")
     table1 = table1_results(exp, train)
-    diagrams = write_table1(out, table1)
+    sensor_px = Root.open(root).frame.sensor_px
+    diagrams = write_table1(out, table1, sensor_px)
     bar.begin(3, "decorrelation")
     subsets = {part: _subsets(root, out, config, part) for part in ("train", "test")}
     bar.begin(4, "motion priors (Table 2, Figure 3)")
@@ -176,7 +196,7 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
     figures = _figures(root, out, exp, config, dataset)
     claims = table1_claims(table1) + table2_claims(table2) + table3_claims(table3) + table4_claims(table4)
     write_text(out / "claims.md", claims_markdown(claims, dataset))
-    return _report(out, scale, dataset, table1, table2, figures, diagrams)
+    return _report(out, scale, dataset, table1, table2, figures, diagrams, sensor_px)
 
 
 def _run_label(row: str, h: float, training: str) -> str:
@@ -279,7 +299,8 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(a)) for a in
                       (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
     cv = kalman_forecast(hb, ht, ft, exp.kalman["cv"])
-    err = lambda p: torch.linalg.vector_norm(to_pixels(p - fb)[..., :2], dim=-1).mean(1)  # noqa: E731
+    sensor = w.frame.sensor_px
+    err = lambda p: torch.linalg.vector_norm(in_pixels(p - fb, sensor)[..., :2], dim=-1).mean(1)  # noqa: E731
     gain = (err(cv) - err(residual)).numpy()
     folders = find_recordings(root)
     frames = {}  # recording → (frame times on the label clock, paths), found as prepare finds them
@@ -294,7 +315,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
         times, paths = frames[rec]
         k = int(frame_at(times, np.array([t0]))[0])
         backdrop = np.asarray(Image.open(paths[k]).convert("RGB")) if k >= 0 else None
-        boxes = {key: to_pixels(t[i]).numpy() for key, t in
+        boxes = {key: in_pixels(t[i], sensor).numpy() for key, t in
                  (("history", hb), ("truth", fb), ("kalman", cv), ("residual", residual))}
         title = f"recording {rec}, track {int(w.track[i])}, t0 = {t0 / 1e6:.2f} s"
         examples.append({"backdrop": backdrop, **boxes, "title": title})
@@ -305,7 +326,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
     k = int(frame_at(times, np.array([t0]))[0])
     if find_event_file(folders[rec]) is not None and k >= 0:
         cut = CutoutConfig()
-        centre = to_pixels(hb[i, -1]).numpy()[None, :2]
+        centre = in_pixels(hb[i, -1], sensor).numpy()[None, :2]
         ev = RecordingEvents(folders[rec], config.clock).window(t0 - cut.window_us, t0 + 1)  # 0.4 s, not the file
         cstr = cstr_cutouts(ev, np.array([t0]), centre, cut)[0]
         ef = event_frame_cutouts(times, paths, np.array([t0]), centre, cut)[0][0]
@@ -319,7 +340,7 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
 
 
 def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, figures: dict,
-            diagrams: dict[str, Path]) -> Path:
+            diagrams: dict[str, Path], sensor_px: tuple[int, int]) -> Path:
     synthetic = dataset != "FRED"
     parts = [
         f"# Residual Kalman Dynamics on {dataset} — reproduction report", "",
@@ -328,8 +349,8 @@ def _report(out: Path, scale: str, dataset: str, table1: dict, table2: dict, fig
         f"Scale: `{scale}`. Every figure below was computed by `dronecast reproduce`; LaTeX versions of the "
         "tables are beside this file (`table*.tex`).", "",
         "## The paper's claims on these measurements", "", (out / "claims.md").read_text(),
-        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1), checkpoints_markdown(table1),
-        quoted_markdown(),
+        f"## Table 1 — {dataset}, canonical split", "", table1_markdown(table1, sensor_px),
+        checkpoints_markdown(table1), quoted_markdown(),
         f"## Table 1's companion — {dataset}: how sure each row is", "",
         "Every row's predictive spread (the filters' own covariance, the learned rows' scale head, last-four's "
         "train-eval errors), calibrated on train-eval and scored on the same test windows (docs/uncertainty.md). "

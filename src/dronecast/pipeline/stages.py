@@ -4,7 +4,7 @@
     windows      :func:`dronecast.windows.split_windows`
     fit          :func:`fit_filters`           CV/CA/centre/RPM noise on the train part → kalman_params.json
     baselines    :func:`dronecast.evaluation.protocol.score`   any methods on the same windows → results JSON
-                 :func:`rpm_method`            the RPM-modulated centre filter as a method (reads events)
+                 (:func:`dronecast.evaluation.protocol.rpm_method`: the RPM-modulated centre filter, reads events)
     prepare      :func:`dronecast.inputs.prepare.prepare`
     train        :func:`train_row`             one residual row → run folder
     evaluate     :func:`score_run`             a run beside the baselines → results JSON
@@ -46,8 +46,10 @@ from dronecast.filters.params import (
 )
 from dronecast.filters.rpm_kalman import fit_centre_kalman
 from dronecast.inputs.rpm import window_rpm
+from dronecast.inputs.store import open_prepared
 from dronecast.outputs import (
     check_output_files,
+    output_folder,
     output_set_intact,
     write_json,
     write_output_files,
@@ -70,7 +72,7 @@ from dronecast.residual.run import (
 )
 from dronecast.residual.train import fit_run_uncertainty, rank_device, train_model
 from dronecast.subsets import save_subset
-from dronecast.windows import SplitConfig, WindowConfig, Windows, recording_windows
+from dronecast.windows import SplitConfig, WindowConfig, WindowReport, Windows, recording_windows, split_windows
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,11 @@ class DataSource:
     data: Path | None = None
     prepared: Path | None = None
     split: SplitConfig = field(default_factory=SplitConfig)
+
+    @classmethod
+    def from_prepared(cls, data: Path | None, prepared: Path) -> DataSource:
+        """Prepared parts, cut by the split they were prepared with (their manifest's)."""
+        return cls(data, prepared, SplitConfig(**open_prepared(prepared / "train").manifest["config"]["split"]))
 
     @property
     def frame(self) -> Frame:
@@ -121,7 +128,7 @@ def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("c
     and write them to ``out`` as ``command``'s output (:func:`dronecast.outputs.write_output_files`:
     a file it did not write, or ``init`` itself, only with ``force``); "rpm" reads the events of
     ``root``. Returns {model: fit metadata}, with a "note" where a fit kept its start and why."""
-    inputs = [] if str(init) in PRESETS else [Path(init)]
+    inputs = parameter_inputs(init)
     check_output_files([out], command, force, inputs)  # before minutes of fitting
     start = load_kalman_params(init)
     fitted, record = {}, dict(meta or {}) | {"init": init, "windows": len(train_windows)}
@@ -186,6 +193,47 @@ def train_row(run: Path, row: str | ResidualConfig, horizon_s: float, source: Da
     best = train_model(run, model, kalman["cv"], train, held, config, described, resume=resume, device=device,
                        progress=progress, force=force, then=finish)
     return best, tested.get("results")
+
+
+def parameter_inputs(kalman_params: str | Path) -> tuple[Path, ...]:
+    """The parameter file a command reads (none for a preset): never one of its outputs without --force."""
+    return () if str(kalman_params) in PRESETS else (Path(kalman_params),)
+
+
+def calibration_windows(root: Path, part: str, split: SplitConfig) -> tuple[Windows | None, str | None]:
+    """The windows that calibrate the baselines' spread when scoring ``part`` (train-eval for test), or
+    None with a note saying why there are none (another part is scored, or the root has no such windows)."""
+    held_part = calibration_part(part)
+    if held_part is None:
+        return None, (f"scoring {part}: the uncertainty is the filters' own, not calibrated (calibration uses "
+                      "train-eval and applies to test)")
+    try:
+        return split_windows(root, held_part, split)[0], None
+    except DronecastError as exc:
+        return None, f"the uncertainty is the filters' own, not calibrated: {exc}"
+
+
+def score_baselines(root: Path, part: str, split: SplitConfig, horizons_s: tuple[float, ...],
+                    kalman_params: str = DEFAULT_PRESET, rpm: bool = False, json_out: Path | None = None,
+                    force: bool = False, progress: bool = True) -> tuple[dict, str | None, str | None, WindowReport]:
+    """The baselines (last-four, CV, CA, centre Kalman; with ``rpm`` the RPM-modulated one, which reads the
+    events) on ``part`` of ``root``'s split, their spread calibrated on the part that calibrates it, written
+    to ``json_out`` as :func:`score` writes it. Returns (metrics per horizon and method, the part the spread
+    was calibrated on or None, a note on why it was not, the windows' report)."""
+    inputs = parameter_inputs(kalman_params)
+    if json_out:  # refused now, not after the scoring (the calibration is written for the test part only)
+        check_output_files(results_files(json_out)[:3 if calibration_part(part) else 2], "baselines", force, inputs)
+    windows, report = split_windows(root, part, split)
+    kalman = load_kalman_params(kalman_params)
+    if rpm and "rpm" not in kalman:
+        raise DronecastError(f"{kalman_params} has no \"rpm\" parameter set; fit one with "
+                             "'dronecast fit-kalman --model rpm' or use the fred-paper preset")
+    forecasters = baseline_forecasters(kalman, root if rpm else None, progress=progress)
+    held_out, note = calibration_windows(root, part, split)
+    calibrated_on = calibration_part(part) if held_out is not None else None
+    results = score(forecasters, windows, horizons_s, json_out, held_out, "baselines", force, inputs,
+                    figures=lambda r, path: reliability_writers(r, path, part, calibrated_on))
+    return results, calibrated_on, note, report
 
 
 def run_horizon_s(desc: dict) -> float:
@@ -267,6 +315,22 @@ def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = Decor
     return stats
 
 
+def analyze_command(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path, dataset: str = "FRED",
+                    force: bool = False) -> dict:
+    """:func:`analyze` as the ``analyze`` command writes it: tables and figures together in ``out`` (new,
+    empty or analyze's own; ``force``: replace what analyze writes in another folder)."""
+    with output_folder(out, "analyze", ANALYZE_OWNED, force, signature="motion_prior.json"):
+        return analyze(by_part, masks, out, out, dataset)
+
+
+def decorrelate_command(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),
+                        meta: dict | None = None, force: bool = False) -> dict:
+    """:func:`decorrelate` as the ``decorrelate`` command writes it: ``out`` new, empty or decorrelate's
+    own (``force``: replace what decorrelate writes in another folder)."""
+    with output_folder(out, "decorrelate", DECORRELATE_OWNED, force, signature="decorrelated.json"):
+        return decorrelate(windows, out, config, meta)
+
+
 def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path, figures: Path,
             dataset: str = "FRED") -> dict:
     """Motion-prior predictability (mean |ρ|, ridge R²) of each part before and, where a part has a
@@ -289,15 +353,28 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
     return stats
 
 
+COMPARE_OWNED = ("compare.json*", "compare.md", "compare.png")
+DECORRELATE_OWNED = ("decorrelated.json*", "random.json*", "stats.json*")
+ANALYZE_OWNED = ("motion_prior.json*", "table2.*", "acceleration_by_*.png")
+
+
 def compare(roots: dict[str, Path], out: Path, kalman_params: str = DEFAULT_PRESET, cap: int | None = COMPARE_CAP,
-            seed: int = 0, skip_bad_lines: bool = False) -> dict[str, dict]:
+            seed: int = 0, skip_bad_lines: bool = False, force: bool = False) -> dict[str, dict]:
     """The motion statistics of the windows of each root (``{name: root}``; whole recordings in a
     seeded order until ``cap`` windows), side by side: writes ``out/compare.json``, ``compare.md``
-    and ``compare.png``; returns ``{name: statistics}``."""
+    and ``compare.png`` (``out``: new, empty or compare's own; ``force``: replace what compare writes
+    in another folder); returns ``{name: statistics}``."""
+    with output_folder(out, "compare", COMPARE_OWNED, force, signature="compare.json"):
+        return _compare(roots, out, kalman_params, cap, seed, skip_bad_lines)
+
+
+def _compare(roots: dict[str, Path], out: Path, kalman_params: str, cap: int | None, seed: int,
+             skip_bad_lines: bool) -> dict[str, dict]:
     kalman = load_kalman_params(kalman_params)
     stats, samples, periods_s = {}, {}, {}
     for name, root in roots.items():
-        folders, frame = find_recordings(root), Root.open(root).frame
+        opened = Root.open(root)
+        folders, frame = opened.recordings(), opened.frame
         # whole recordings in a seeded order until the cap: lagged pairs need a track's consecutive windows
         parts, count = [], 0
         for rec in np.random.default_rng(seed).permutation(sorted(folders)):

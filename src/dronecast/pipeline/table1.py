@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from dronecast.datasets.root import Root
 from dronecast.outputs import output_folder, write_json, write_text
 from dronecast.pipeline.experiments import BASELINES, PEER_BASELINES, PEER_ROWS, ROWS, Experiment, ExperimentConfig
 from dronecast.report.figures import reliability_diagram, reliability_methods, reliability_title
@@ -51,7 +52,7 @@ def _run_table1(root: Path, out: Path, config: ExperimentConfig, workers: int | 
     exp = Experiment(root, out, config, workers, progress)
     exp.prepare_inputs()
     results = table1_results(exp)
-    write_table1(exp.out, results)
+    write_table1(exp.out, results, Root.open(exp.root).frame.sensor_px)
     return results
 
 
@@ -74,12 +75,12 @@ def table1_results(exp: Experiment, train: Callable[[str, float], str] | None = 
     return results
 
 
-def write_table1(out: Path, results: dict) -> dict[str, Path]:
+def write_table1(out: Path, results: dict, sensor_px: tuple[int, int]) -> dict[str, Path]:
     """results.json, table1.md (with its uncertainty companion and the quoted rows), table1.tex and a
     reliability diagram per method under figures/; returns {method: diagram path}."""
     write_json(out / "results.json", results)
     diagrams = reliability_diagrams(out / "figures", results)
-    write_text(out / "table1.md", table1_markdown(results) + "\n" + checkpoints_markdown(results) + "\n"
+    write_text(out / "table1.md", table1_markdown(results, sensor_px) + "\n" + checkpoints_markdown(results) + "\n"
                + uncertainty_markdown(results) + "\n" + quoted_markdown() + "\n" + diagrams_markdown(diagrams, out))
     write_text(out / "table1.tex", table1_latex(results))
     return diagrams

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 from dronecast.outputs import replacing
 from dronecast.report.tables import METHOD_ROWS
 
@@ -106,7 +106,7 @@ def forecast_examples(path: str | Path, examples: list[dict], residual_name: str
     Lines trace the box centres, rectangles are the last box of each; ``residual_name`` names the model."""
     path = Path(path)
     fig, axes = plt.subplots(1, len(examples), figsize=(4 * len(examples), 3.6), dpi=120, squeeze=False)
-    labels = {"history": "history (13 boxes)", "truth": "ground truth", "kalman": "CV Kalman",
+    labels = {"history": f"history ({HISTORY_BOXES} boxes)", "truth": "ground truth", "kalman": "CV Kalman",
               "residual": residual_name}
     for ax, ex in zip(axes[0], examples, strict=True):
         pts = np.concatenate([ex["history"], ex["truth"], ex["kalman"], ex["residual"]])[:, :2]

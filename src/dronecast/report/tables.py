@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
-
 METHOD_ROWS = {
     "cv_kalman": ("CV Opt. Kalman", "Boxes"),
     "ca_kalman": ("CA Opt. Kalman", "Boxes"),
@@ -57,8 +55,7 @@ def _metric_cells(m: dict) -> list[str]:
             f"{m['miou']:.3f}"]
 
 
-def table1_markdown(results: dict[str, dict[str, dict]],
-                    sensor_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)) -> str:
+def table1_markdown(results: dict[str, dict[str, dict]], sensor_px: tuple[int, int]) -> str:
     """One row per method: (ADE/FDE)_BB, (ADE/FDE)_C and mIoU per horizon, in px of ``sensor_px``."""
     horizons = sorted(results, key=float)
     head = ["Method", "Inputs"]

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from dronecast.constants import EVENT_INPUTS
+from dronecast.constants import EVENT_INPUTS, HISTORY_BOXES
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import filter_history
 from dronecast.filters.params import KalmanParams
@@ -54,7 +54,7 @@ class ResidualConfig:
 
     variant: str = "mlp"
     image: str | None = None
-    history_steps: int = 12
+    history_steps: int = HISTORY_BOXES - 1  # φ_h: the boxes before the last, relative to it (the paper's N_h = 12)
     hidden: int = 256
     history_dim: int = 128
     image_dim: int = 128

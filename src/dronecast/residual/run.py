@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from dronecast.configs import TrainConfig
+from dronecast.constants import RUN_FILE
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import NOT_A_RUN, DronecastError
 from dronecast.filters.params import PRESETS, KalmanParams, load_kalman_params
@@ -32,11 +33,16 @@ from dronecast.residual.scale import ScaleConfig, ScaleHead
 from dronecast.residual.sequence import SequenceForecaster
 
 RUN_VERSION = 2  # 2: input standardization buffers in the checkpoints (the frame in run.json is optional)
-OWNED = ("run.json", "metrics.jsonl", "last.pt*", "best.pt*", "finished.json*", "test_metrics*.json", "scale.pt*",
-         "uncertainty.json*")
+# a run folder's files (train.py writes them by these names; RUN_FILE, run.json, is in constants.py for the
+# torch-free checks of the CLI and the pretrained catalogue)
+BEST_CHECKPOINT = "best.pt"  # the kept epoch's weights
+LAST_CHECKPOINT = "last.pt"  # the newest epoch's state, to resume from; removed when the run finishes
+METRICS_LOG = "metrics.jsonl"  # one line an epoch
 FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
 SCALE_FILE = "scale.pt"
 UNCERTAINTY_FILE = "uncertainty.json"  # written last: a run with it has its uncertainty
+OWNED = (RUN_FILE, METRICS_LOG, f"{LAST_CHECKPOINT}*", f"{BEST_CHECKPOINT}*", f"{FINISHED}*", "test_metrics*.json",
+         f"{SCALE_FILE}*", f"{UNCERTAINTY_FILE}*")
 
 
 def atomic_save(obj, path: Path) -> None:
@@ -92,7 +98,7 @@ def run_frame(desc: dict) -> Frame:
 def read_run_description(run_dir: str | Path) -> dict:
     """A run folder's ``run.json``, checked: every field this dronecast reads is there and valid (a
     hand-edited or foreign file is a one-line error naming it)."""
-    desc_path = Path(run_dir) / "run.json"
+    desc_path = Path(run_dir) / RUN_FILE
     if not desc_path.is_file():
         raise DronecastError(NOT_A_RUN, run_dir)
     desc = read_json(desc_path)
@@ -116,7 +122,7 @@ def read_run_description(run_dir: str | Path) -> dict:
     return desc
 
 
-def load_model(run_dir: str | Path, checkpoint: str = "best.pt") -> tuple[ResidualForecaster, dict]:
+def load_model(run_dir: str | Path, checkpoint: str = BEST_CHECKPOINT) -> tuple[ResidualForecaster, dict]:
     """The model of a run folder, with the weights of ``checkpoint``; errors say what is wrong."""
     run_dir = Path(run_dir)
     desc = read_run_description(run_dir)
@@ -150,7 +156,8 @@ def build_forecaster(config: ResidualConfig, kalman: KalmanParams, horizon_steps
 def run_finished(run_dir: str | Path) -> bool:
     """Whether a run folder holds a finished run (its best checkpoint chosen and its uncertainty
     fitted, :mod:`dronecast.residual.scale`: nothing to resume)."""
-    return (Path(run_dir) / FINISHED).is_file() and (Path(run_dir) / "best.pt").is_file() and has_uncertainty(run_dir)
+    run_dir = Path(run_dir)
+    return (run_dir / FINISHED).is_file() and (run_dir / BEST_CHECKPOINT).is_file() and has_uncertainty(run_dir)
 
 
 def kept_checkpoint(run_dir: str | Path) -> dict:
@@ -258,7 +265,7 @@ def predict_distribution(run_dir: str | Path, data: ForecastData, device: str = 
 
 def run_inputs(run: Path) -> tuple[Path, ...]:
     """The files of a run folder that evaluating or exporting it reads (never to be written over)."""
-    return tuple(Path(run) / name for name in ("run.json", "best.pt", SCALE_FILE, UNCERTAINTY_FILE))
+    return tuple(Path(run) / name for name in (RUN_FILE, BEST_CHECKPOINT, SCALE_FILE, UNCERTAINTY_FILE))
 
 
 def run_cv_filter(desc: dict) -> KalmanParams:

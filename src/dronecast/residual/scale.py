@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dronecast.constants import HISTORY_BOXES
 from dronecast.errors import DronecastError
 from dronecast.filters.params import KalmanParams
 from dronecast.filters.predictive import kalman_forecast_std
@@ -45,7 +46,7 @@ class ScaleConfig:
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
     hidden: int = 128
-    history_steps: int = 12
+    history_steps: int = HISTORY_BOXES - 1  # the boxes before the last, as the residual rows' φ_h
     seed: int = 0
 
 

@@ -29,7 +29,9 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from dronecast.boxes import in_pixels
 from dronecast.configs import TrainConfig
+from dronecast.constants import RUN_FILE
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
 from dronecast.filters.params import KalmanParams
@@ -39,7 +41,10 @@ from dronecast.progress import progress_bar
 from dronecast.residual.data import ForecastData, batches, predict
 from dronecast.residual.model import ResidualConfig, ResidualForecaster
 from dronecast.residual.run import (
+    BEST_CHECKPOINT,
     FINISHED,
+    LAST_CHECKPOINT,
+    METRICS_LOG,
     OWNED,
     SCALE_FILE,
     UNCERTAINTY_FILE,
@@ -91,9 +96,7 @@ def box_loss(pred: torch.Tensor, true: torch.Tensor, frame: Frame) -> torch.Tens
     the camera jumps (Anti-UAV410: the median centre error at 0.4 s went from 1.5 px under CV to
     5.9 px, and mIoU from 0.59 to 0.46, while the mean fell). In pixels it is the robust loss it is
     meant to be."""
-    w, h = frame.sensor_px
-    scale = pred.new_tensor([w, h, w, h])
-    return torch.nn.functional.smooth_l1_loss(pred * scale, true * scale)
+    return torch.nn.functional.smooth_l1_loss(in_pixels(pred, frame.sensor_px), in_pixels(true, frame.sensor_px))
 
 
 def train_model(
@@ -121,7 +124,7 @@ def train_model(
         return detail if detail is not None else _train(*args)
     told = False
     try:
-        with output_folder(run_dir, "train", OWNED, force, signature="run.json"):
+        with output_folder(run_dir, "train", OWNED, force, signature=RUN_FILE):
             finished = _setup_run(run_dir, desc, resume)
             _to_ranks(world, ("ok", finished))
             told = True
@@ -149,7 +152,7 @@ def _from_rank0(world: int) -> tuple:
 def _setup_run(run_dir: Path, desc: dict, resume: bool) -> dict | None:
     """Check the run folder against this run and write its ``run.json``; returns the best metrics of
     an already finished run (nothing left to train), else None."""
-    desc_path = run_dir / "run.json"
+    desc_path = run_dir / RUN_FILE
     if desc_path.is_file():
         old = read_json(desc_path)
         if isinstance(old, dict) and "frame" not in old:  # written before runs recorded their frame: FRED's
@@ -159,7 +162,7 @@ def _setup_run(run_dir: Path, desc: dict, resume: bool) -> dict | None:
         if old != desc:
             raise DronecastError("this run folder holds a run with another configuration; choose a new --out",
                                  desc_path)
-        if not resume and ((run_dir / "last.pt").is_file() or (run_dir / FINISHED).is_file()):
+        if not resume and ((run_dir / LAST_CHECKPOINT).is_file() or (run_dir / FINISHED).is_file()):
             raise DronecastError("this run folder already has checkpoints; pass --resume to continue", run_dir)
         if (run_dir / FINISHED).is_file():  # resuming a finished run: nothing left to do
             return read_json(run_dir / FINISHED)
@@ -183,8 +186,8 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
                               mirrored=config.mirror)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     start_epoch, best = 0, {"loss": float("inf"), "j": float("inf"), "epoch": -1}
-    if resume and (run_dir / "last.pt").is_file():
-        last = run_dir / "last.pt"
+    if resume and (run_dir / LAST_CHECKPOINT).is_file():
+        last = run_dir / LAST_CHECKPOINT
         state = load_checkpoint(last, device, keys=("model", "optimizer", "epoch", "best"))
         if not (isinstance(state["epoch"], int) and 0 <= state["epoch"] < config.epochs
                 and isinstance(state["best"], dict) and isinstance(state["best"].get("loss"), float)
@@ -197,7 +200,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         if "j" not in best and "miou" in best:  # resume state from before checkpoints were chosen on J
             best["j"] = objective_j(best)
         if rank == 0:
-            _truncate_metrics(run_dir / "metrics.jsonl", state["epoch"])
+            _truncate_metrics(run_dir / METRICS_LOG, state["epoch"])
     trained = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     label = f"{model_config.name} {config.horizon_steps * train_data.windows.frame.label_period_s:.1f} s"
     if start_epoch == 0 and config.untrained_candidate and rank == 0:
@@ -205,8 +208,8 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
         # so that training that only hurts on the held-out recordings falls back to the filter
         metrics = evaluate_model(model, eval_data, device)
         best = metrics | {"epoch": 0}
-        atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
-        with open(run_dir / "metrics.jsonl", "w") as f:  # a fresh start: lines of a run killed in epoch 1 go
+        atomic_save({"model": model.state_dict()}, run_dir / BEST_CHECKPOINT)
+        with open(run_dir / METRICS_LOG, "w") as f:  # a fresh start: lines of a run killed in epoch 1 go
             f.write(json.dumps({"epoch": 0} | {f"eval_{k}": v for k, v in metrics.items()}) + "\n")
     frame = train_data.windows.frame
     loss_fn = lambda p, t: box_loss(p, t, frame)  # noqa: E731
@@ -247,13 +250,13 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
                  {f"eval_{k}": v for k, v in metrics.items()}
         if metrics["j"] < best.get("j", float("inf")):  # the checkpoint with the lowest train-eval J
             best = metrics | {"epoch": epoch + 1}
-            atomic_save({"model": model.state_dict()}, run_dir / "best.pt")
+            atomic_save({"model": model.state_dict()}, run_dir / BEST_CHECKPOINT)
         # the metrics line before the checkpoint: a kill in between redoes the epoch, and resuming
         # drops the line the redone epoch writes again
-        with open(run_dir / "metrics.jsonl", "a") as f:
+        with open(run_dir / METRICS_LOG, "a") as f:
             f.write(json.dumps(record) + "\n")
         atomic_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
-                      "best": best}, run_dir / "last.pt")
+                      "best": best}, run_dir / LAST_CHECKPOINT)
         if world > 1:
             dist.barrier()
         if progress:
@@ -262,7 +265,7 @@ def _train(run_dir: Path, model_config: ResidualConfig, kalman: KalmanParams, tr
     if rank == 0:
         # finished: the marker first, then the resume state goes (an optimizer-laden last.pt is 3× best.pt)
         write_json(run_dir / FINISHED, best)
-        (run_dir / "last.pt").unlink(missing_ok=True)
+        (run_dir / LAST_CHECKPOINT).unlink(missing_ok=True)
     return best
 
 

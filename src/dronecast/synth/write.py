@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dronecast.boxes import normalized, to_centre_size
 from dronecast.configs import SensorConfig
 from dronecast.constants import (
     FRAME_PERIOD_US,
@@ -143,12 +144,11 @@ def _write_recording(folder: Path, rec: int, flight: Flight, cfg: SynthConfig, s
         if _longest_run(keep) < WindowConfig().length:
             continue  # a drone seen too briefly to give a window is left out, as FRED's labels do
         clipped = np.clip(b_px, 0, [cam.width_px, cam.height_px] * 2)
+        yolo_boxes = normalized(to_centre_size(clipped), (cam.width_px, cam.height_px))
         for k in np.flatnonzero(keep):
             x1, y1, x2, y2 = clipped[k]
             lines.append((k, drone, f"{label_t[k]:.6f}: {x1:.3f}, {y1:.3f}, {x2:.3f}, {y2:.3f}, {drone + 1}.0"))
-            box = ((x1 + x2) / 2 / cam.width_px, (y1 + y2) / 2 / cam.height_px,
-                   (x2 - x1) / cam.width_px, (y2 - y1) / cam.height_px)
-            yolo.setdefault(int(label_us[k]), []).append("0 " + " ".join(f"{v:.6f}" for v in box))
+            yolo.setdefault(int(label_us[k]), []).append("0 " + " ".join(f"{v:.6f}" for v in yolo_boxes[k]))
             step = sample[k]
             rpm = rotor_rpm(flight.acc_m_s2[drone, step, 1], flight.tilt_rad[drone, step, 0],
                             flight.tilt_rad[drone, step, 1], cfg.sensor.hover_rpm)

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 
 NO_SPLIT_LISTS = "none"  # a split name for a folder of recordings without dataset_splits/: all of them train
@@ -24,12 +23,6 @@ TRAIN_EVAL_FILES = {  # written by 'dronecast import' where the source has a val
     "canonical": "dataset_splits/canonical/train_eval_split.txt",
     "challenging": "dataset_splits/challenging/challenging_train_eval_split.txt",
 }
-
-
-def dataset_label(root: str | Path) -> str:
-    """What a root holds, as every report names it: "FRED", "synthetic FRED" (written by
-    ``dronecast synth``) or an imported dataset's source (see :class:`~dronecast.datasets.root.Root`)."""
-    return Root.open(root).name
 
 
 def _is_id(name: str) -> bool:
