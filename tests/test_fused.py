@@ -145,6 +145,16 @@ def test_the_online_forecaster_runs_residual_rows_fused_and_cnn_transformer_thro
     assert Forecaster.from_row(row("cnn-transformer"))._fused is None  # lstm, transformer: test_fused_sequence.py
 
 
+def test_a_stream_keeping_fewer_boxes_than_a_row_reads_is_refused():
+    from dronecast.deploy.online import StreamConfig
+    from dronecast.errors import DronecastError
+
+    row = row_with_random_weights("mlp")
+    assert row.history_boxes == 13  # the paper's N_h = 12 boxes before the last
+    with pytest.raises(DronecastError, match="reads 13 history boxes; the stream's config keeps 10"):
+        Forecaster.from_row(row, StreamConfig(history_boxes=10))
+
+
 COLD_PROCESS = """
 import numpy as np
 from dronecast.deploy import online

@@ -9,8 +9,10 @@ import pytest
 import torch
 
 from dronecast.datasets.fred.annotations import read_coordinates
+from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
-from dronecast.residual.gate import TrackOutcomes, outcome_gate, track_segments, window_centre_error_px
+from dronecast.metrics.accuracy import window_ade_center_px
+from dronecast.residual.gate import TrackOutcomes, outcome_gate, track_segments
 from dronecast.windows import annotation_windows
 
 
@@ -42,11 +44,11 @@ def test_segments_break_at_a_gap_between_anchors_and_between_tracks():
     period_us = 40_000  # 25 Hz
     anchor = np.array([0, 40_000, 80_000, 2_000_000, 2_040_000, 0, 40_000, 90_000])
     track = np.array([1, 1, 1, 1, 1, 2, 2, 2])
-    seg = track_segments(np.zeros(8, int), track, anchor, period_us / 1e6)
+    seg = track_segments(np.zeros(8, int), track, anchor, Frame(label_period_s=period_us / 1e6).max_step_us)
     # track 1: a 1.92 s step; track 2: 50 ms = 1.25 periods joins, its first windows start it
     assert (seg[:3] == seg[0]).all() and (seg[3:5] == seg[3]).all() and seg[3] != seg[0]
     assert (seg[5:] == seg[5]).all() and seg[5] not in seg[:5]
-    other = track_segments(np.array([0, 1]), np.array([1, 1]), np.array([0, 40_000]), 0.04)
+    other = track_segments(np.array([0, 1]), np.array([1, 1]), np.array([0, 40_000]), 60_000)
     assert other[0] != other[1]  # the same track id in another recording
 
 
@@ -75,7 +77,7 @@ def test_bad_arrays_are_errors():
 def test_window_centre_error_by_hand():
     true = torch.zeros(1, 2, 4)
     boxes = torch.tensor([[[3 / 640, 4 / 512, 0, 0], [0, 0, 0.5, 0.5]]])  # 5 px off, then on the centre
-    np.testing.assert_allclose(window_centre_error_px(boxes, true, (640, 512)), [2.5])
+    np.testing.assert_allclose(window_ade_center_px(boxes.double(), true.double(), (640, 512)), [2.5])
 
 
 def test_online_score_equals_the_batch_gate_on_real_labels(sample):
@@ -95,7 +97,7 @@ def test_online_score_equals_the_batch_gate_on_real_labels(sample):
     row_px, cv_px = true_px + row_off, true_px + cv_off
     gain = (np.linalg.norm(row_off, axis=-1) - np.linalg.norm(cv_off, axis=-1)).ravel()
     resolved = windows.anchor_t_us + np.rint(windows.future_t_s[:, -1] * 1e6).astype(np.int64)
-    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, 1 / 30)
+    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, FRED_FRAME.max_step_us)
     expected = outcome_gate(gain, segment, windows.anchor_t_us, resolved)
     assert 0.05 < expected.mean() < 0.95
 

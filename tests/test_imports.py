@@ -179,15 +179,17 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     # the gated row: per window the row's forecast or that of the CV filter the row corrects (run.json's), where
     # the gate (on these windows, in the root's 25 Hz segments) says; both occur
     from dronecast.filters.kalman import kalman_forecast
-    from dronecast.residual.gate import outcome_gate, track_segments, window_centre_error_px
+    from dronecast.metrics.accuracy import window_ade_center_px
+    from dronecast.residual.gate import outcome_gate, track_segments
 
     w, row = data.windows, TrainedRow.load(run)
     hb, ht, ft, fb = (torch.from_numpy(np.ascontiguousarray(getattr(w, n))) for n in
                       ("history_boxes", "history_t_s", "future_t_s", "future_boxes"))
     cv = kalman_forecast(hb, ht, ft, row.kalman).float()
     outside = row.model.outside_training_range(hb.float(), ht.float()).numpy()
-    gain = np.where(outside, 0.0, window_centre_error_px(mean, fb, (640, 512)) - window_centre_error_px(cv, fb, (640, 512)))
-    use = outcome_gate(gain, track_segments(w.recording, w.track, w.anchor_t_us, 0.04), w.anchor_t_us,
+    ade = lambda p: window_ade_center_px(p.double(), fb.double(), (640, 512)).numpy()
+    gain = np.where(outside, 0.0, ade(mean) - ade(cv))
+    use = outcome_gate(gain, track_segments(w.recording, w.track, w.anchor_t_us, w.frame.max_step_us), w.anchor_t_us,
                        w.anchor_t_us + np.rint(w.future_t_s[:, -1] * 1e6).astype(np.int64))
     assert 0 < use.mean() < 1 and got["linear_gated"]["row_used"] == pytest.approx(use.mean())
     gated = np.where(use[:, None, None], mean.double().numpy(), cv.double().numpy())
@@ -386,16 +388,19 @@ def test_show_draws_full_histories_at_10_hz_on_a_sensor_wider_than_freds(tmp_pat
     assert final.startswith("final: CV Kalman:") and "–" not in final
 
 
-def test_a_fit_with_no_horizon_given_uses_the_roots_0_8_s(anti_uav_root):
-    """A FitConfig without ``horizon_steps`` (as ``reproduce`` fits its filters) fits J over the windows'
-    own future, 0.8 s: 20 label steps at 25 Hz (FRED's 24 steps would not fit these windows)."""
+def test_a_fits_horizon_in_seconds_becomes_the_roots_steps(anti_uav_root):
+    """A FitConfig without a horizon (as ``reproduce`` fits its filters) fits J over the windows' own
+    future, 0.8 s: 20 label steps at 25 Hz; 0.4 s is 10 of them, and 1 s is more than the windows hold."""
     from dronecast.configs import FitConfig
-    from dronecast.filters.fit import fit_kalman_noise
+    from dronecast.filters.fit import fit_kalman_noise, objective_steps
     from dronecast.filters.params import FRED_PAPER_CV
 
     windows = split_windows(anti_uav_root, "train", SplitConfig(train_cap=400))[0]
     assert windows.future_steps == 20
     result = fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(max_steps=2), progress=False)
     assert np.isfinite(result.best_validation_j) and result.fit_windows + result.validation_windows == 400
-    with pytest.raises(DronecastError, match="horizon of 24 steps"):
-        fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(horizon_steps=24, max_steps=2), progress=False)
+    assert objective_steps(windows, FitConfig()) == 20 and objective_steps(windows, FitConfig(horizon_s=0.4)) == 10
+    short = fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(horizon_s=0.4, max_steps=2), progress=False)
+    assert np.isfinite(short.best_validation_j) and short.best_validation_j != result.best_validation_j
+    with pytest.raises(DronecastError, match="horizon of 25 steps"):
+        fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(horizon_s=1.0, max_steps=2), progress=False)

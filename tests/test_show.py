@@ -65,17 +65,17 @@ def test_a_trained_rows_legend_name_gives_its_horizon_and_tells_runs_apart():
     from pathlib import Path
     from types import SimpleNamespace
 
-    from dronecast.cli import _row_label
+    from dronecast.deploy.show import row_label
 
     def row(method, steps, period_s):
         return SimpleNamespace(method=method, row=SimpleNamespace(horizon_steps=steps,
                                                                   frame=SimpleNamespace(label_period_s=period_s)))
 
-    assert _row_label(row("mlp", 24, 1 / 30), Path("runs/mlp"), {}) == "mlp 0.8 s"
-    assert _row_label(row("mlp", 10, 0.04), Path("runs/short"), {}) == "mlp 0.4 s (short)"
+    assert row_label(row("mlp", 24, 1 / 30), Path("runs/mlp"), {}) == "mlp 0.8 s"
+    assert row_label(row("mlp", 10, 0.04), Path("runs/short"), {}) == "mlp 0.4 s (short)"
     taken = {"mlp 0.8 s": None}
-    assert _row_label(row("mlp", 24, 1 / 30), Path("seed1/mlp"), taken) == "mlp 0.8 s (seed1/mlp)"
+    assert row_label(row("mlp", 24, 1 / 30), Path("seed1/mlp"), taken) == "mlp 0.8 s (seed1/mlp)"
     taken = {"mlp 0.8 s (mlp-0.8)": None}  # two runs of one folder name: the parent tells them apart
-    assert _row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) == "mlp 0.8 s (b/mlp-0.8)"
+    assert row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) == "mlp 0.8 s (b/mlp-0.8)"
     taken["mlp 0.8 s (b/mlp-0.8)"] = None
-    assert _row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) not in taken
+    assert row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) not in taken

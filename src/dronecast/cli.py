@@ -272,7 +272,8 @@ def _add_fit_kalman_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_fit_kalman(args: argparse.Namespace) -> None:
-    config = FitConfig(horizon_steps=_horizon_steps(args.data, args.horizon), max_steps=args.steps,
+    _horizon_steps(args.data, args.horizon)  # checked before the windows load
+    config = FitConfig(horizon_s=args.horizon, max_steps=args.steps,
                        learning_rate=args.lr, seed=args.seed)
     from dronecast.pipeline.stages import fit_filters
 
@@ -280,13 +281,12 @@ def cmd_fit_kalman(args: argparse.Namespace) -> None:
     meta = {"data": str(args.data), "part": "train", "horizon_s": args.horizon}
     results = fit_filters(windows, args.out, tuple(args.model), args.init, config, meta, root=args.data,
                           force=args.force)
-    fitted = load_kalman_params(args.out)
     for model, info in results.items():
         print(f"{model}: validation J {info['initial_validation_j']:.3f} → {info['best_validation_j']:.3f} "
               f"after {info['steps']} steps on {info['fit_windows']} + {info['validation_windows']} windows")
         if "note" in info:
             print(f"  {info['note']}")
-        for name, value in fitted[model].values().items():
+        for name, value in info["parameters"].items():
             print(f"  {name:22s} {value:.8g}")
     print(f"parameters written to {args.out}")
     _print_report(report)
@@ -472,12 +472,13 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_train(args: argparse.Namespace) -> None:
     if args.data is not None:
         _horizon_steps(args.data, args.horizon)
-    from dronecast.pipeline.stages import train_row
+    from dronecast.pipeline.stages import has_test_part, train_row
+    from dronecast.residual.run import TEST_METRICS
 
     source = _train_source(args)
-    config = TrainConfig(epochs=args.epochs, seed=args.seed)  # its horizon steps: train_row, from the seconds
+    config = TrainConfig(epochs=args.epochs, seed=args.seed)  # its steps: the windows train_row cuts to args.horizon
     # a root without a test part (an imported dataset whose test annotations are kept apart) trains all the same
-    json_out = args.out / "test_metrics.json" if _has_test_part(source) else None
+    json_out = args.out / TEST_METRICS if has_test_part(source) else None
     best, results = train_row(args.out, args.model, args.horizon, source, args.kalman_params, config,
                               args.subset, device=args.device, resume=args.resume, force=args.force,
                               test_json=json_out)
@@ -492,15 +493,6 @@ def cmd_train(args: argparse.Namespace) -> None:
     print(f"\ntest split ({next(iter(results.values()))['windows']} windows), beside the baselines:\n")
     _print_results({f"{args.horizon:g}": results}, json_out, source.frame.sensor_px)
     _say_where_the_row_gave_way(results)
-
-
-def _has_test_part(source) -> bool:
-    """Whether the training data has test recordings to score a finished run on."""
-    if source.data is None:  # prepared parts: their test part was prepared with them
-        return True
-    from dronecast.datasets.fred.layout import NO_SPLIT_LISTS
-
-    return source.split.split != NO_SPLIT_LISTS and bool(Root.open(source.data).split("test", source.split.split))
 
 
 def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
@@ -581,18 +573,6 @@ def cmd_export(args: argparse.Namespace) -> None:
     print(f"{path} (inputs and outputs: {path.name}.json)")
 
 
-def _row_label(f, run: Path, taken: dict) -> str:
-    """A trained row's name in show's legend: the model and its horizon, and the run folder where that
-    tells it apart ("mlp 0.8 s", "mlp 0.4 s (runs/short)")."""
-    label = f"{f.method} {f.row.horizon_steps * f.row.frame.label_period_s:.1f} s"
-    candidates = [label if run.name == f.method else f"{label} ({run.name})",
-                  f"{label} ({run.parent.name}/{run.name})"]
-    for candidate in candidates:
-        if candidate not in taken:
-            return candidate
-    return f"{candidates[-1]} #{sum(k.startswith(candidates[-1]) for k in taken) + 1}"
-
-
 def _add_show_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast show`` and its options."""
     p = sub.add_parser("show", help="watch forecasts over a recording: a video (MP4/GIF), or a real-time replay",
@@ -628,14 +608,10 @@ def cmd_show(args: argparse.Namespace) -> None:
                              f"{', '.join(map(str, sorted(folders)[:8]))}{'…' if len(folders) > 8 else ''})", args.data)
     if args.out is None and not args.replay:
         raise DronecastError("give --out FILE.mp4 or FILE.gif, or --replay")
-    from dronecast.deploy.online import Forecaster
-    from dronecast.deploy.show import replay, replay_summary_line, show
+    from dronecast.deploy.show import replay, replay_summary_line, show, shown_forecasters
 
     frame = Root.open(args.data).frame  # its label rate and sensor: the video's pace and size
-    forecasters = {"CV Kalman": Forecaster("cv", args.kalman_params, frame_size_px=frame.sensor_px)}
-    for run in map(resolve_run, args.run):
-        f = Forecaster.from_run(run, device=args.device, frame_size_px=frame.sensor_px)
-        forecasters[_row_label(f, run, forecasters)] = f
+    forecasters = shown_forecasters(list(map(resolve_run, args.run)), args.kalman_params, frame, args.device)
     folder, clock = folders[args.recording], _clock(args)
     if args.replay:
         print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock,
@@ -734,18 +710,11 @@ def _add_analyze_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_analyze(args: argparse.Namespace) -> None:
     from dronecast.pipeline.stages import analyze_command
     from dronecast.report.tables import table2_markdown
-    from dronecast.subsets import part_masks
 
-    subsets = {}
-    if args.subsets is not None:
-        subsets = {part: args.subsets / part / "decorrelated.json" for part in args.parts}
-        missing = [str(path) for path in subsets.values() if not path.is_file()]
-        if missing:
-            raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
-                                 f"--out {args.subsets}/PART' for each of {', '.join(args.parts)}", args.subsets)
-    by_part = {part: _windows(args, part)[0] for part in args.parts}  # bad input fails before the folder is made
-    masks = part_masks(subsets, by_part, args.data.resolve(), args.split_list)
-    stats = analyze_command(by_part, masks, args.out, Root.open(args.data).name, args.force)
+    stats, reports = analyze_command(args.data, tuple(args.parts), _split_config(args), args.out, args.subsets,
+                                     args.force)
+    for report in reports:
+        _print_report(report)
     print(table2_markdown(stats))
     print(f"figures and tables written to {args.out}")
 
@@ -841,7 +810,6 @@ def cmd_demo(args: argparse.Namespace) -> None:
     print(f"\nthe whole paper on synthetic FRED: open {report}")
 
 
-# in the order --help lists them
 def _add_pretrained_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast pretrained``."""
     p = sub.add_parser("pretrained", help="list the forecasters shipped with dronecast (usable as RUN by evaluate, "
@@ -859,6 +827,7 @@ def cmd_pretrained(args: argparse.Namespace) -> None:
               f"  folder:     {p.run}")
 
 
+# in the order --help lists them
 SUBCOMMAND_PARSERS = (_add_demo_parser, _add_reproduce_parser, _add_baselines_parser, _add_fit_kalman_parser,
                       _add_prepare_parser, _add_train_parser, _add_evaluate_parser, _add_export_parser,
                       _add_pretrained_parser,

@@ -5,16 +5,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dronecast.constants import FUTURE_BOXES
 from dronecast.errors import DronecastError
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Optimizer settings; ``horizon_steps`` future boxes enter J (None: every future box of the windows,
-    0.8 s at the root's rate as :func:`~dronecast.windows.split_windows` builds them: 24 at FRED's 30 Hz)."""
+    """Optimizer settings; the future boxes of the first ``horizon_s`` enter J (None: every future box of the
+    windows, 0.8 s as :func:`~dronecast.windows.split_windows` builds them: 24 at FRED's 30 Hz, 20 at 25 Hz)."""
 
-    horizon_steps: int | None = None
+    horizon_s: float | None = None
     max_steps: int = 400
     learning_rate: float = 0.05
     patience: int = 40
@@ -24,19 +23,23 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """Training settings. ``horizon_steps`` None: every future box of the training windows (cut to the
+    horizon asked in seconds, as :func:`~dronecast.pipeline.stages.train_row` does); a run's description
+    records the steps it trained for."""
+
     epochs: int = 20
     batch_size: int = 128
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
     grad_clip: float = 10.0
-    horizon_steps: int = FUTURE_BOXES
+    horizon_steps: int | None = None
     seed: int = 0
     untrained_candidate: bool = True  # the untrained model (= the CV filter) competes as "epoch 0"
     mirror: bool = True  # each training window is mirrored left-right with probability ½ (boxes and cutouts)
     standardize_inputs: bool = True  # φ_h and FS standardized with the training windows' mean and spread
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1 or self.horizon_steps < 1:
+        if self.epochs < 1 or self.batch_size < 1 or (self.horizon_steps is not None and self.horizon_steps < 1):
             raise DronecastError(f"epochs, batch size and horizon steps must be at least 1, got {self.epochs}, "
                                  f"{self.batch_size} and {self.horizon_steps}")
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES
+from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES, HORIZONS_S
 from dronecast.datasets.fred.annotations import Annotations, Segments, read_coordinates, segment_tracks
 from dronecast.datasets.fred.layout import validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
@@ -34,7 +34,7 @@ class WindowConfig:
     future: int = FUTURE_BOXES
 
     @classmethod
-    def for_frame(cls, frame: Frame, future_s: float = 0.8) -> WindowConfig:
+    def for_frame(cls, frame: Frame, future_s: float = max(HORIZONS_S)) -> WindowConfig:
         """13 history boxes and ``future_s`` of future ones at ``frame``'s label rate (0.8 s: 20 at 25 Hz)."""
         return cls(HISTORY_BOXES, frame.horizon_steps(future_s))
 

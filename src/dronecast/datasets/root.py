@@ -55,6 +55,11 @@ class Frame:
                                  f"{self.label_period_s:.6g} s ({self.label_rate_hz:g} Hz; e.g. 0.4 or 0.8)")
         return steps
 
+    def periods_in(self, seconds: float) -> int:
+        """The label periods nearest to ``seconds`` (at least 1), for spans that need not be a multiple
+        of the period: 0.8 s → 24 at 30 Hz, 20 at 25 Hz; 0.1 s → 3 at 30 Hz."""
+        return max(1, round(seconds / self.label_period_s))
+
 
 FRED_FRAME = Frame()
 

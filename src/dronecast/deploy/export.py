@@ -22,7 +22,6 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from dronecast.constants import HISTORY_BOXES
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import channel_gains, channel_recursion
 from dronecast.filters.predictive import kalman_forecast_std
@@ -38,8 +37,9 @@ class ExportableRow(nn.Module):
     """:class:`TrainedRow` on its own label grid (the run's frame: FRED's 30 Hz, or an imported root's
     rate) with the grid's constants folded in (float32)."""
 
-    def __init__(self, row: TrainedRow, history_boxes: int = HISTORY_BOXES):
+    def __init__(self, row: TrainedRow):
         super().__init__()
+        history_boxes = row.history_boxes
         self.model, self.head, self.image = row.model.cpu().eval(), row.head.cpu().eval(), row.image
         steps = row.horizon_steps
         period_s = row.frame.label_period_s
@@ -91,7 +91,7 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
     path = out / name if out.is_dir() or not out.suffix else out
     described = path.with_name(path.name + ".json")
     check_output_files([path, described], "export", force, run_inputs(Path(run)))  # before the export's work
-    example = (torch.full((2, HISTORY_BOXES, 4), 0.5),) + ((torch.zeros(2, 3, 64, 64),) if row.image else ())
+    example = (torch.full((2, row.history_boxes, 4), 0.5),) + ((torch.zeros(2, 3, 64, 64),) if row.image else ())
     names = ["history_boxes"] + (["image"] if row.image else [])
     if progress and fmt == "onnx":  # the one slow step (torch.jit.trace takes a second)
         print(f"export: tracing {path.name} (torch.export, then the ONNX exporter: up to a minute)", file=sys.stderr,
@@ -105,7 +105,8 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
                 graph = torch.jit.trace(module, example)
     write_output_files({path: lambda tmp: graph.save(str(tmp)), described: json_file({
         "row": row.model.config.name, "format": fmt, "inputs": {
-            "history_boxes": f"[B,{HISTORY_BOXES},4] float32: normalized (cx, cy, w, h) of the last {HISTORY_BOXES} "
+            "history_boxes": f"[B,{row.history_boxes},4] float32: normalized (cx, cy, w, h) of the last "
+                             f"{row.history_boxes} "
                              f"boxes, one label period ({period_s:.6f} s) apart, oldest first",
             **({"image": f"[B,3,64,64] float32 in [0, 1]: the {row.image} cutout at the last box"}
                if row.image else {})},

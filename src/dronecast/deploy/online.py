@@ -77,7 +77,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.boxes import to_centre_size
+from dronecast.constants import HISTORY_BOXES, LABEL_PERIOD_S
+from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.errors import DronecastError
 from dronecast.filters.incremental import (
     box_forecast_px,
@@ -279,7 +281,7 @@ class Forecaster:
 
     def __init__(self, method: str = "cv", params: KalmanParams | str = DEFAULT_PRESET,
                  config: StreamConfig = StreamConfig(), calibration: Calibration | str | Path | None = None,
-                 frame_size_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)):
+                 frame_size_px: tuple[int, int] = FRED_SENSOR_PX):
         if method not in BOX_METHODS:
             raise DronecastError(f"unknown method {method!r}; expected one of {', '.join(BOX_METHODS)} "
                                  "(a trained row: Forecaster.from_run)")
@@ -366,6 +368,9 @@ class Forecaster:
         if row.image is not None and size != tuple(row.frame.sensor_px):
             raise DronecastError(f"a {row.model.config.name} row reads the events of its own "
                                  f"{row.frame.sensor_px[0]}x{row.frame.sensor_px[1]} sensor; got frame_size_px {size}")
+        if config.history_boxes != row.history_boxes:
+            raise DronecastError(f"a {row.model.config.name} row reads {row.history_boxes} history boxes; the stream's "
+                                 f"config keeps {config.history_boxes}")
         out = cls("cv", row.kalman, config, frame_size_px=size)
         out.row, out.method = row, row.model.config.name
         out.noise = filter_noise(row.kalman)
@@ -565,9 +570,8 @@ class Forecaster:
         if boxes is None or boxes.shape != (len(ids), 4):  # the rows, one by one, say what is wrong
             return self._checked_rows(ids, boxes_xyxy_px, self._checked_box)
         if len(ids) >= ROWS_CHECKED_AS_ARRAYS and self._all_taken(boxes):
-            lo, hi = boxes[:, :2], boxes[:, 2:]
             with np.errstate(over="ignore"):  # a box 1e308 px wide is inf wide, as with Python's floats
-                return np.concatenate([(lo + hi) / 2, hi - lo], axis=1) / self.scale  # _normalized's numbers
+                return to_centre_size(boxes) / self.scale  # _normalized's numbers
         return self._checked_rows(ids, boxes.tolist(), self._checked_corners)
 
     def _all_taken(self, boxes: np.ndarray) -> bool:

@@ -22,7 +22,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from dronecast.boxes import to_centre_size
-from dronecast.constants import HISTORY_BOXES, VIDEO_SUFFIXES
+from dronecast.constants import HISTORY_BOXES, HORIZONS_S, VIDEO_SUFFIXES
 from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import BACKGROUND_RGB, NEGATIVE_RGB, POSITIVE_RGB, frame_at, frames_on_label_clock
@@ -33,13 +33,30 @@ from dronecast.windows import TrackSegments
 
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
-SHOWN_S = 0.8  # drawn and scored ahead (a row: its own horizon, at most)
-SCORED_S = (0.4, SHOWN_S)  # replay's running ADE
+SHOWN_S = max(HORIZONS_S)  # drawn and scored ahead (a row: its own horizon, at most)
 
 
-def label_steps(frame: Frame, seconds: float) -> int:
-    """Label periods in ``seconds`` at ``frame``'s rate (at least 1): 0.8 s → 24 at 30 Hz, 20 at 25 Hz."""
-    return max(1, round(seconds / frame.label_period_s))
+def row_label(f, run: Path, taken: dict) -> str:
+    """A trained row's name in show's legend: the model and its horizon, and the run folder where that
+    tells it apart ("mlp 0.8 s", "mlp 0.4 s (runs/short)")."""
+    label = f"{f.method} {f.row.horizon_steps * f.row.frame.label_period_s:.1f} s"
+    candidates = [label if run.name == f.method else f"{label} ({run.name})",
+                  f"{label} ({run.parent.name}/{run.name})"]
+    for candidate in candidates:
+        if candidate not in taken:
+            return candidate
+    return f"{candidates[-1]} #{sum(k.startswith(candidates[-1]) for k in taken) + 1}"
+
+
+def shown_forecasters(runs: list[Path], kalman_params: str, frame: Frame, device: str = "cpu"
+                      ) -> dict[str, Forecaster]:
+    """What ``show`` streams, by legend name: the CV filter (``kalman_params``) and each trained run, on
+    ``frame``'s sensor."""
+    forecasters = {"CV Kalman": Forecaster("cv", kalman_params, frame_size_px=frame.sensor_px)}
+    for run in runs:
+        f = Forecaster.from_run(run, device=device, frame_size_px=frame.sensor_px)
+        forecasters[row_label(f, run, forecasters)] = f
+    return forecasters
 
 
 @dataclass
@@ -108,7 +125,7 @@ def stream_recording(folder: Path, forecasters: dict[str, Forecaster], start_s: 
 def forecast_steps(forecaster: Forecaster, frame: Frame = FRED_FRAME) -> int:
     """Label periods of ``frame`` ahead that ``forecaster`` is shown and scored over: 0.8 s, or a trained
     row's horizon where shorter (a row trained at another label rate: as far as its horizon reaches)."""
-    shown = label_steps(frame, SHOWN_S)
+    shown = frame.periods_in(SHOWN_S)
     if forecaster.row is None:
         return shown
     reach_s = forecaster.row.horizon_steps * forecaster.row.frame.label_period_s
@@ -161,7 +178,7 @@ def _centre(xyxy: np.ndarray) -> np.ndarray:
 
 
 def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,
-           scale: float = 0.5, future_steps: int = label_steps(FRED_FRAME, SHOWN_S)) -> Image.Image:
+           scale: float = 0.5, future_steps: int = FRED_FRAME.periods_in(SHOWN_S)) -> Image.Image:
     """One video frame: backdrop, per track history (13 boxes), truth (the next ``future_steps`` labels,
     0.8 s) and each method's forecast over 0.8 s or its trained horizon (centre paths, and the last box
     of each as a rectangle), legend and time."""
@@ -248,7 +265,7 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     moments = stream_recording(folder, forecasters, start_s, start_s + seconds, clock, frame)
     bar = progress_bar(moments, desc=f"rendering {out.name}", unit="frame", disable=not progress,
                        total=round(seconds / frame.label_period_s))
-    steps = label_steps(frame, SHOWN_S)
+    steps = frame.periods_in(SHOWN_S)
     return write_video(out, (render(m, labels, backdrop, colours, title, future_steps=steps) for m in bar),
                        frame.label_rate_hz)
 
@@ -266,7 +283,7 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
         f.warm_up()
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]
     errors = {name: [[] for _ in range(forecast_steps(f, frame))] for name, f in forecasters.items()}  # px, per step
-    scored_steps = tuple(label_steps(frame, s) for s in SCORED_S)
+    scored_steps = tuple(frame.periods_in(s) for s in HORIZONS_S)
     half_period_us = frame.label_period_s * 1e6 / 2
     latency = {name: [] for name in forecasters}
     wall0, first_us, printed_us = time.perf_counter(), None, None

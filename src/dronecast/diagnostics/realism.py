@@ -45,16 +45,11 @@ def lagged_pairs(windows: Windows, lag: int) -> tuple[np.ndarray, np.ndarray]:
     return i[same], j[same]
 
 
-def labels_in(windows: Windows, seconds: float) -> int:
-    """Label periods of ``windows``' rate nearest to ``seconds`` (at least 1)."""
-    return max(1, round(seconds / windows.frame.label_period_s))
-
-
 def local_acceleration(windows: Windows, points: int | None = None) -> np.ndarray:
     """[N,2] acceleration (px/s²) at each anchor from a quadratic fit to the last ``points`` history
     centres only (default: those of the last :data:`LOCAL_FIT_S`): short enough that its
     autocorrelation shows the motion, not the 1.2 s fit."""
-    points = labels_in(windows, LOCAL_FIT_S) + 1 if points is None else points
+    points = windows.frame.periods_in(LOCAL_FIT_S) + 1 if points is None else points
     if len(windows) == 0:
         return np.zeros((0, 2))
     centers = windows.history_boxes[:, -points:, :2] * np.array(windows.frame.sensor_px)
@@ -64,7 +59,7 @@ def local_acceleration(windows: Windows, points: int | None = None) -> np.ndarra
 def acceleration_autocorrelation(windows: Windows, acc: np.ndarray, max_lag: int | None = None) -> list[float]:
     """Pearson correlation of accelerations ``acc`` [N,2] (both axes pooled) of windows L labels
     apart, L = 0..max_lag (default: the labels of :data:`MAX_LAG_S`)."""
-    max_lag = labels_in(windows, MAX_LAG_S) if max_lag is None else max_lag
+    max_lag = windows.frame.periods_in(MAX_LAG_S) if max_lag is None else max_lag
     centred = acc - acc.mean(0)
     out = []
     for lag in range(max_lag + 1):
@@ -78,7 +73,7 @@ def acceleration_autocorrelation(windows: Windows, acc: np.ndarray, max_lag: int
 def motion_samples(windows: Windows, v0: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
     """Per-window (or per-pair) samples of the distributions in :data:`DISTRIBUTIONS`, from the
     windows' fitted velocities v0 [N,2] (px/s) and accelerations [N,2] (px/s²)."""
-    lag = labels_in(windows, JERK_S)
+    lag = windows.frame.periods_in(JERK_S)
     i, j = lagged_pairs(windows, lag)
     dt_s = lag * windows.frame.label_period_s
     moving = (np.linalg.norm(v0[i], axis=1) > MIN_TURN_SPEED_PX_S) & (np.linalg.norm(v0[j], axis=1)
@@ -105,7 +100,7 @@ def motion_statistics(windows: Windows, kalman: dict[str, KalmanParams]) -> tupl
     curve = acceleration_autocorrelation(windows, local_acceleration(windows))
     stats["acc_autocorrelation"] = curve
     for lag_s in AUTOCORRELATION_LAGS_S:
-        stats[f"acc_autocorrelation@{lag_s:g}"] = curve[labels_in(windows, lag_s)]
+        stats[f"acc_autocorrelation@{lag_s:g}"] = curve[windows.frame.periods_in(lag_s)]
     results = evaluate(baseline_forecasters(kalman), windows, HORIZONS_S)
     for h, by_method in results.items():
         cv = by_method["cv_kalman"]["ade_center_px"]

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from dronecast.constants import HORIZONS_S
-from dronecast.datasets.fred.layout import find_recordings
+from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 from dronecast.filters.extrapolate import last_four_forecast
 from dronecast.filters.kalman import kalman_forecast
@@ -26,7 +26,7 @@ from dronecast.filters.params import CentreKalmanParams, KalmanParams
 from dronecast.filters.predictive import kalman_forecast_std
 from dronecast.filters.rpm_kalman import centre_forecast, centre_forecast_std, rpm_modulation
 from dronecast.inputs.rpm import window_rpm
-from dronecast.metrics.accuracy import step_errors
+from dronecast.metrics.accuracy import curve_metrics, step_errors
 from dronecast.metrics.uncertainty import (
     LEVELS,
     SCORES,
@@ -87,7 +87,7 @@ def rpm_method(root: Path, params: CentreKalmanParams, progress: bool = True) ->
     windows, the RPM estimated from the events in each history box of ``root``'s recordings (boxes
     [N,T,4], std [N,T,4]: the filter's own for the centre, NaN for the held size until calibrated)."""
     def forecast(w: Windows) -> tuple[torch.Tensor, torch.Tensor]:
-        alpha = rpm_modulation(window_rpm(find_recordings(root), w, progress=progress), w.history_t_s)
+        alpha = rpm_modulation(window_rpm(Root.open(root).recordings(), w, progress=progress), w.history_t_s)
         hb, ht, ft = (torch.from_numpy(np.ascontiguousarray(a)) for a in (w.history_boxes, w.history_t_s, w.future_t_s))
         with torch.no_grad():
             return centre_forecast(hb, ht, ft, params, alpha), centre_forecast_std(hb, ht, ft, params, alpha)
@@ -200,14 +200,7 @@ def evaluate(
         results[label] = {}
         for name, s in sums.items():
             curves = {k: (v[:steps] / n).tolist() for k, v in s.items() if spread[name] or k not in SCORES}
-            results[label][name] = {
-                "ade_bb_px": float(np.mean(curves["bb_px"])),
-                "fde_bb_px": curves["bb_px"][-1],
-                "ade_center_px": float(np.mean(curves["center_px"])),
-                "fde_center_px": curves["center_px"][-1],
-                "miou": float(np.mean(curves["iou"])),
-                "windows": n,
-            }
+            results[label][name] = curve_metrics(curves) | {"windows": n}
             if spread[name]:
                 results[label][name] |= {k: float(np.mean(curves[k])) for k in SCORES}
                 results[label][name]["reliability"] = {

@@ -75,6 +75,11 @@ def fit_tensors(windows: Windows, steps: int) -> tuple[torch.Tensor, ...]:
                  (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
 
 
+def objective_steps(windows: Windows, config: FitConfig) -> int:
+    """The future boxes J reads: those of ``config.horizon_s`` at the windows' label rate, or all of them."""
+    return windows.future_steps if config.horizon_s is None else windows.frame.horizon_steps(config.horizon_s)
+
+
 def fit_kalman_noise(
     windows: Windows, init: KalmanParams, config: FitConfig = FitConfig(), progress: bool = True
 ) -> FitResult:
@@ -82,7 +87,7 @@ def fit_kalman_noise(
     if len(windows) == 0:
         raise DronecastError("no windows to fit the Kalman filter on")
     fit_mask, val_mask = track_holdout(windows, config.validation_fraction, config.seed)
-    steps = config.horizon_steps or windows.future_steps
+    steps = objective_steps(windows, config)
     fit = fit_tensors(windows.take(fit_mask), steps)
     val = fit_tensors(windows.take(val_mask), steps)
     log_std = init.log_std(torch.float64)

@@ -12,7 +12,7 @@ and gains depend only on the Δt sequence, not on the boxes. This module therefo
   might bind are re-run through the exact channel recursion;
 - :func:`kalman_forecast`: filter and roll forward; without gradients, CV windows on one time grid
   take a fused numba kernel doing the same per window in one pass;
-- :mod:`kalman_oracle`: the textbook 8×8 / 12×12 batched filter, kept as the test oracle.
+- the textbook 8×8 / 12×12 batched filter is the tests' oracle (``tests/kalman_oracle.py``), not a path here.
 
 The torch functions are batched and differentiable in the noise parameters.
 """

@@ -16,8 +16,8 @@ import numba
 import numpy as np
 import torch
 
+from dronecast.constants import J_ADE_WEIGHT, J_IOU_WEIGHT
 from dronecast.datasets.root import FRED_SENSOR_PX
-from dronecast.metrics.accuracy import ADE_WEIGHT, IOU_WEIGHT
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -40,7 +40,7 @@ def _window_objective(state, t_s, truth, grad, width_px, height_px):
             box[c] = min(max(u, 0.0), 1.0)
             gbox[c] = 0.0
         # centre error in px: weight 0.25/T for ADE, plus 1 at the last step for FDE
-        w_err = ADE_WEIGHT / n_steps + (1.0 if k == n_steps - 1 else 0.0)
+        w_err = J_ADE_WEIGHT / n_steps + (1.0 if k == n_steps - 1 else 0.0)
         dx = (box[0] - truth[k, 0]) * width_px
         dy = (box[1] - truth[k, 1]) * height_px
         err = math.sqrt(dx * dx + dy * dy)
@@ -49,7 +49,7 @@ def _window_objective(state, t_s, truth, grad, width_px, height_px):
             gbox[0] += w_err * dx * width_px / err
             gbox[1] += w_err * dy * height_px / err
         # IoU, weight −100/T
-        w_iou = -IOU_WEIGHT / n_steps
+        w_iou = -J_IOU_WEIGHT / n_steps
         pw, ph = max(box[2], 0.0), max(box[3], 0.0)
         tw, th = max(truth[k, 2], 0.0), max(truth[k, 3], 0.0)
         px1, px2 = box[0] - pw / 2, box[0] + pw / 2

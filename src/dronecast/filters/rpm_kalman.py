@@ -125,7 +125,7 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
     Adam on J over the windows, early stopping on held-out tracks). ``rpm`` [N,S]: history RPM of
     the windows for the modulated filter, None for the plain one. Returns (params, fit metadata)."""
     from dronecast.configs import FitConfig
-    from dronecast.filters.fit import fit_meta, fit_tensors, minimize_objective, track_holdout
+    from dronecast.filters.fit import fit_meta, fit_tensors, minimize_objective, objective_steps, track_holdout
     from dronecast.metrics.accuracy import kalman_objective
 
     config = config or FitConfig()
@@ -136,7 +136,7 @@ def fit_centre_kalman(windows, rpm: np.ndarray | None, init: CentreKalmanParams 
 
     def part(mask):
         a = None if alpha is None else alpha[torch.from_numpy(mask)]
-        return fit_tensors(windows.take(mask), config.horizon_steps or windows.future_steps) + (a,)
+        return fit_tensors(windows.take(mask), objective_steps(windows, config)) + (a,)
 
     def objective(data, log_std):
         hb, ht, ft, fb, a = data

@@ -29,10 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.constants import EVENT_INPUTS, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.boxes import in_pixels
+from dronecast.constants import EVENT_INPUTS
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file, fingerprint
 from dronecast.datasets.fred.frames import frames_on_label_clock
-from dronecast.datasets.fred.layout import find_recordings
+from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts
 from dronecast.inputs.event_frames import event_frame_cutouts
@@ -153,8 +154,7 @@ def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
 def _write_shard(folder: Path, windows: Windows, config: PrepareConfig, tmp: Path) -> tuple[list[str], list[str]]:
     """One recording's windows and inputs written into ``tmp``; returns (notes, warnings)."""
     n = len(windows)
-    last = windows.history_boxes[:, -1]
-    center_px = np.stack([last[:, 0] * SENSOR_WIDTH_PX, last[:, 1] * SENSOR_HEIGHT_PX], 1)
+    center_px = in_pixels(windows.history_boxes[:, -1], windows.frame.sensor_px)[:, :2]
     notes, warnings = [], []
     has_events = np.ones(n, dtype=bool)  # every requested input was available
     cut = config.cutout
@@ -223,7 +223,7 @@ def prepare(root: str | Path, out: str | Path, config: PrepareConfig = PrepareCo
     if unknown:
         raise DronecastError(f"unknown inputs {sorted(unknown)}; expected some of {', '.join(EVENT_INPUTS)}")
     windows, report = split_windows(root, config.part, config.split)
-    folders = find_recordings(root)
+    folders = Root.open(root).recordings()
     recordings = sorted(set(windows.recording.tolist()))
     if shard is not None:
         recordings = recordings[shard[0] - 1 :: shard[1]]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dronecast.datasets.fred.layout import find_recordings
+from dronecast.datasets.root import Root
 from dronecast.errors import DronecastError
 from dronecast.inputs.prepare import FORMAT_VERSION, recording_fingerprint
 from dronecast.outputs import read_json
@@ -107,7 +107,7 @@ def _open_one(out: Path) -> PreparedSplit:
                              f"{FORMAT_VERSION}; prepare again", out)
     root = Path(manifest["root"])
     if root.is_dir():  # the dataset may have moved; then the store is used as it is
-        folders = find_recordings(root)
+        folders = Root.open(root).recordings()
         stale = [rec for rec, fp in manifest["sources"].items()
                  if int(rec) not in folders or recording_fingerprint(folders[int(rec)]) != fp]
         if stale:

@@ -9,13 +9,12 @@ is chosen by. Nothing here knows a filter or a model: it sits below both.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from dronecast.boxes import in_pixels
 from dronecast.constants import J_ADE_WEIGHT, J_IOU_WEIGHT
 from dronecast.datasets.root import FRED_SENSOR_PX
-
-ADE_WEIGHT, IOU_WEIGHT = J_ADE_WEIGHT, J_IOU_WEIGHT  # J's weights (dronecast.constants.J_TEXT)
 
 
 def box_iou(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -45,17 +44,29 @@ def step_errors(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, in
     }
 
 
+def window_ade_center_px(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
+                         ) -> torch.Tensor:
+    """Each window's own ADE_C [N] (px): its mean centre error over the future steps."""
+    return torch.linalg.vector_norm(in_pixels(pred - true, sensor_px)[..., :2], dim=-1).mean(-1)
+
+
+def curve_metrics(curves: dict) -> dict:
+    """ADE/FDE (box and center, px) and mIoU from per-step mean curves [T] (:func:`metric_curves`' keys;
+    tensors or arrays): the mean over the steps, the last step."""
+    mean = (lambda v: v.mean()) if isinstance(curves["bb_px"], torch.Tensor) else (lambda v: float(np.mean(v)))
+    return {
+        "ade_bb_px": mean(curves["bb_px"]),
+        "fde_bb_px": curves["bb_px"][-1],
+        "ade_center_px": mean(curves["center_px"]),
+        "fde_center_px": curves["center_px"][-1],
+        "miou": mean(curves["iou"]),
+    }
+
+
 def forecast_metrics(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
                      ) -> dict[str, torch.Tensor]:
     """ADE/FDE (box and center, px) and mIoU over windows and future steps; tensors of shape []."""
-    e = step_errors(pred, true, sensor_px)
-    return {
-        "ade_bb_px": e["bb_px"].mean(),
-        "fde_bb_px": e["bb_px"][:, -1].mean(),
-        "ade_center_px": e["center_px"].mean(),
-        "fde_center_px": e["center_px"][:, -1].mean(),
-        "miou": e["iou"].mean(),
-    }
+    return curve_metrics(metric_curves(pred, true, sensor_px))
 
 
 def metric_curves(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int] = FRED_SENSOR_PX
@@ -81,4 +92,4 @@ def kalman_objective(pred: torch.Tensor, true: torch.Tensor, sensor_px: tuple[in
 def objective_j(metrics: dict):
     """J = FDE_C + 0.25·ADE_C − 100·mIoU of a metrics dict (floats or tensors): the filters' tuning
     objective, and what a trained row's checkpoint is chosen on."""
-    return metrics["fde_center_px"] + ADE_WEIGHT * metrics["ade_center_px"] - IOU_WEIGHT * metrics["miou"]
+    return metrics["fde_center_px"] + J_ADE_WEIGHT * metrics["ade_center_px"] - J_IOU_WEIGHT * metrics["miou"]

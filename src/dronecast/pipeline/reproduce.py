@@ -25,16 +25,16 @@ from dronecast.configs import DecorrelationConfig, FitConfig
 from dronecast.constants import DEMO_RECORDINGS, DEMO_SECONDS, horizon_label
 from dronecast.datasets.fred.events import RecordingEvents, find_event_file
 from dronecast.datasets.fred.frames import frame_at, frames_on_label_clock
-from dronecast.datasets.fred.layout import find_recordings
 from dronecast.datasets.root import SYNTHETIC_MARKER, Root
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import DEFAULT_PRESET, load_kalman_params
 from dronecast.inputs.cstr import CutoutConfig, cstr_cutouts, cutout_origin
 from dronecast.inputs.event_frames import event_frame_cutouts
+from dronecast.metrics.accuracy import window_ade_center_px
 from dronecast.outputs import output_folder, read_json, write_json, write_text
 from dronecast.pipeline.experiments import ROWS, Experiment, ExperimentConfig
-from dronecast.pipeline.stages import analyze, decorrelate, fit_filters
+from dronecast.pipeline.stages import DECORRELATED_SUBSET, RANDOM_SUBSET, analyze, decorrelate, fit_filters
 from dronecast.pipeline.table1 import SCALES, diagrams_markdown, table1_results, write_table1
 from dronecast.report.claims import claims_markdown, table1_claims, table2_claims, table3_claims, table4_claims
 from dronecast.report.figures import forecast_examples, model_inputs
@@ -249,7 +249,7 @@ def _fit_kalman(root: Path, out: Path, config: ExperimentConfig, steps: int, pro
 
 def _subsets(root: Path, out: Path, config: ExperimentConfig, part: str) -> dict[str, Path]:
     folder = out / "subsets" / part
-    paths = {"decorrelated": folder / "decorrelated.json", "random": folder / "random.json"}
+    paths = {"decorrelated": folder / DECORRELATED_SUBSET, "random": folder / RANDOM_SUBSET}
     if not all(p.is_file() for p in paths.values()):
         windows, _ = split_windows(root, part, config.split)
         meta = {"root": str(root), "split": config.split.split, "part": part}
@@ -300,9 +300,8 @@ def _figures(root: Path, out: Path, exp: Experiment, config: ExperimentConfig, d
                       (w.history_boxes, w.history_t_s, w.future_t_s, w.future_boxes))
     cv = kalman_forecast(hb, ht, ft, exp.kalman["cv"])
     sensor = w.frame.sensor_px
-    err = lambda p: torch.linalg.vector_norm(in_pixels(p - fb, sensor)[..., :2], dim=-1).mean(1)  # noqa: E731
-    gain = (err(cv) - err(residual)).numpy()
-    folders = find_recordings(root)
+    gain = (window_ade_center_px(cv, fb, sensor) - window_ade_center_px(residual, fb, sensor)).numpy()
+    folders = Root.open(root).recordings()
     frames = {}  # recording → (frame times on the label clock, paths), found as prepare finds them
     for rec in np.unique(w.recording):
         times, paths, _, _ = frames_on_label_clock(folders[int(rec)], w.anchor_t_us[w.recording == rec], config.clock)

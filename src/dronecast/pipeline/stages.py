@@ -19,7 +19,7 @@ Each takes its configuration and returns what it wrote or computed; none prints 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ import torch
 
 from dronecast.configs import DecorrelationConfig, FitConfig, TrainConfig
 from dronecast.constants import COMPARE_CAP
-from dronecast.datasets.fred.layout import find_recordings
+from dronecast.datasets.fred.layout import NO_SPLIT_LISTS
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.diagnostics.decorrelate import greedy_decorrelate, random_subset
 from dronecast.diagnostics.motion_prior import fit_constant_acceleration, predictability, prior_features
@@ -71,7 +71,7 @@ from dronecast.residual.run import (
     run_kalman_params,
 )
 from dronecast.residual.train import fit_run_uncertainty, rank_device, train_model
-from dronecast.subsets import save_subset
+from dronecast.subsets import part_masks, save_subset
 from dronecast.windows import SplitConfig, WindowConfig, WindowReport, Windows, recording_windows, split_windows
 
 
@@ -127,7 +127,8 @@ def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("c
     train-eval, which later chooses residual checkpoints), starting from ``init`` (preset or JSON),
     and write them to ``out`` as ``command``'s output (:func:`dronecast.outputs.write_output_files`:
     a file it did not write, or ``init`` itself, only with ``force``); "rpm" reads the events of
-    ``root``. Returns {model: fit metadata}, with a "note" where a fit kept its start and why."""
+    ``root``. Returns {model: fit metadata}, with a "note" where a fit kept its start and why, and its
+    fitted "parameters" (name → value)."""
     inputs = parameter_inputs(init)
     check_output_files([out], command, force, inputs)  # before minutes of fitting
     start = load_kalman_params(init)
@@ -144,13 +145,13 @@ def fit_filters(train_windows: Windows, out: Path, models: tuple[str, ...] = ("c
         note = kept_start_note(info)
         record[model] = info | {"seconds": round(time.perf_counter() - t0, 2)} | ({"note": note} if note else {})
     write_output_files({Path(out): lambda tmp: save_kalman_params(tmp, fitted, record)}, command, force, inputs)
-    return {m: record[m] for m in models}
+    return {m: record[m] | {"parameters": fitted[m].values()} for m in models}
 
 
 def _history_rpm(root: Path | None, windows: Windows, progress: bool) -> np.ndarray:
     if root is None:
         raise DronecastError("the RPM-modulated filter reads events: give the FRED root")
-    return window_rpm(find_recordings(root), windows, progress=progress)
+    return window_rpm(Root.open(root).recordings(), windows, progress=progress)
 
 
 def train_row(run: Path, row: str | ResidualConfig, horizon_s: float, source: DataSource, kalman_params: str,
@@ -165,8 +166,6 @@ def train_row(run: Path, row: str | ResidualConfig, horizon_s: float, source: Da
     kalman = load_kalman_params(kalman_params)
     if "cv" not in kalman:
         raise DronecastError(f"{kalman_params} has no CV parameters for the residual model's filter")
-    # the horizon is given once, in seconds: its steps are the source's label periods
-    config = replace(config, horizon_steps=source.frame.horizon_steps(horizon_s))
     model = row if isinstance(row, ResidualConfig) else ResidualConfig.from_name(row)
     row = model.name
     train, held = source.load(model, "train", horizon_s, subset), source.load(model, "train-eval", horizon_s)
@@ -310,24 +309,43 @@ def decorrelate(windows: Windows, out: Path, config: DecorrelationConfig = Decor
              "random": predictability(features[reference], acc[reference]),
              "score_before": float(scores[0]), "score_after": float(scores[-1])}
     write_json(out / "stats.json", stats)
-    save_subset(out / "random.json", windows, reference, meta | {"method": "random"})
-    save_subset(out / "decorrelated.json", windows, kept, meta | {"method": "greedy decorrelation"})
+    save_subset(out / RANDOM_SUBSET, windows, reference, meta | {"method": "random"})
+    save_subset(out / DECORRELATED_SUBSET, windows, kept, meta | {"method": "greedy decorrelation"})
     return stats
 
 
-def analyze_command(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path, dataset: str = "FRED",
-                    force: bool = False) -> dict:
-    """:func:`analyze` as the ``analyze`` command writes it: tables and figures together in ``out`` (new,
-    empty or analyze's own; ``force``: replace what analyze writes in another folder)."""
+def analyze_command(root: Path, parts: tuple[str, ...], split: SplitConfig, out: Path, subsets: Path | None = None,
+                    force: bool = False) -> tuple[dict, list]:
+    """:func:`analyze` as the ``analyze`` command writes it: the windows of each of ``parts`` of ``root``
+    (and, with ``subsets``, a folder of :func:`decorrelate_command` outputs ``subsets/<part>/``, their
+    decorrelated windows too), tables and figures together in ``out`` (new, empty or analyze's own;
+    ``force``: replace what analyze writes in another folder). Returns (the stats, each part's
+    windows report)."""
+    files = {} if subsets is None else {part: Path(subsets) / part / DECORRELATED_SUBSET for part in parts}
+    missing = [str(path) for path in files.values() if not path.is_file()]
+    if missing:
+        raise DronecastError(f"no subset file {', '.join(missing)}; run 'dronecast decorrelate --split PART "
+                             f"--out {subsets}/PART' for each of {', '.join(parts)}", subsets)
+    built = {part: split_windows(root, part, split) for part in parts}  # bad input fails before the folder is made
+    by_part = {part: w for part, (w, _) in built.items()}
+    masks = part_masks(files, by_part, Path(root).resolve(), split.split)
     with output_folder(out, "analyze", ANALYZE_OWNED, force, signature="motion_prior.json"):
-        return analyze(by_part, masks, out, out, dataset)
+        return analyze(by_part, masks, out, out, Root.open(root).name), [r for _, r in built.values()]
+
+
+def has_test_part(source: DataSource) -> bool:
+    """Whether ``source`` has test recordings to score a finished run on (a prepared store: its test part
+    was prepared with it; an imported root may keep its test annotations apart)."""
+    if source.data is None:
+        return True
+    return source.split.split != NO_SPLIT_LISTS and bool(Root.open(source.data).split("test", source.split.split))
 
 
 def decorrelate_command(windows: Windows, out: Path, config: DecorrelationConfig = DecorrelationConfig(),
                         meta: dict | None = None, force: bool = False) -> dict:
     """:func:`decorrelate` as the ``decorrelate`` command writes it: ``out`` new, empty or decorrelate's
     own (``force``: replace what decorrelate writes in another folder)."""
-    with output_folder(out, "decorrelate", DECORRELATE_OWNED, force, signature="decorrelated.json"):
+    with output_folder(out, "decorrelate", DECORRELATE_OWNED, force, signature=DECORRELATED_SUBSET):
         return decorrelate(windows, out, config, meta)
 
 
@@ -354,7 +372,8 @@ def analyze(by_part: dict[str, Windows], masks: dict[str, np.ndarray], out: Path
 
 
 COMPARE_OWNED = ("compare.json*", "compare.md", "compare.png")
-DECORRELATE_OWNED = ("decorrelated.json*", "random.json*", "stats.json*")
+DECORRELATED_SUBSET, RANDOM_SUBSET = "decorrelated.json", "random.json"  # decorrelate's subset files
+DECORRELATE_OWNED = (f"{DECORRELATED_SUBSET}*", f"{RANDOM_SUBSET}*", "stats.json*")
 ANALYZE_OWNED = ("motion_prior.json*", "table2.*", "acceleration_by_*.png")
 
 

@@ -10,7 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dronecast.constants import HISTORY_BOXES, SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
+from dronecast.boxes import to_corners
+from dronecast.constants import HISTORY_BOXES
+from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.outputs import replacing
 from dronecast.report.tables import METHOD_ROWS
 
@@ -68,7 +70,7 @@ def _field_plot(path: Path, edges_x, edges_y, mean, count, xlabel, ylabel, title
 
 def acceleration_fields(c0_px: np.ndarray, v0_px_s: np.ndarray, acc_px_s2: np.ndarray, out_dir: str | Path,
                         label: str = "", bins: tuple[int, int] = (16, 9), dataset: str = "",
-                        sensor_px: tuple[int, int] = (SENSOR_WIDTH_PX, SENSOR_HEIGHT_PX)) -> list[Path]:
+                        sensor_px: tuple[int, int] = FRED_SENSOR_PX) -> list[Path]:
     """Write the two acceleration fields as PNG: mean fitted acceleration per bin of anchor position
     and per bin of anchor velocity (arrows: direction and magnitude, with a length key; shading:
     sample count). ``label`` names the windows (e.g. ``train_decorrelated``), ``dataset`` the data,
@@ -96,8 +98,8 @@ HISTORY, TRUTH, KALMAN, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  #
 
 
 def _box_patch(ax, box, colour, width=1.2):
-    cx, cy, w, h = box
-    ax.add_patch(plt.Rectangle((cx - w / 2, cy - h / 2), w, h, fill=False, edgecolor=colour, linewidth=width))
+    x1, y1 = to_corners(np.asarray(box, dtype=np.float64))[:2]
+    ax.add_patch(plt.Rectangle((x1, y1), box[2], box[3], fill=False, edgecolor=colour, linewidth=width))
 
 
 def forecast_examples(path: str | Path, examples: list[dict], residual_name: str = "residual") -> Path:

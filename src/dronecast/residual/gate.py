@@ -24,27 +24,22 @@ from collections import deque
 import numpy as np
 import torch
 
-from dronecast.datasets.root import GAP_PERIODS
 from dronecast.errors import DronecastError
 from dronecast.filters.kalman import kalman_forecast
 from dronecast.filters.params import KalmanParams
+from dronecast.metrics.accuracy import window_ade_center_px
 from dronecast.windows import Windows
 
 CHUNK_WINDOWS = 32_768  # windows whose filter forecasts are held at once
 
 
-def window_centre_error_px(boxes: torch.Tensor, true: torch.Tensor, sensor_px: tuple[int, int]) -> np.ndarray:
-    """Mean centre error (px) of each window's forecast: boxes, true [N,T,4] normalized → [N] (ADE_C)."""
-    scale = torch.tensor(sensor_px, dtype=torch.float64)
-    return ((boxes[..., :2].double() - true[..., :2].double()) * scale).norm(dim=-1).mean(1).numpy()
-
-
-def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray, label_period_s: float
+def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray, max_step_us: int
                    ) -> np.ndarray:
     """A segment number per window [N] int64: windows (stride 1) of one track follow each other one
-    label apart within a segment, and a step of more than 1.5 label periods between consecutive
-    anchors is a segment break (a window needs 13 + T labels of one segment, so anchors on either
-    side of a break lie at least T + 12 labels apart)."""
+    label apart within a segment, and a step of more than ``max_step_us`` (the root's gap rule,
+    :attr:`~dronecast.datasets.root.Frame.max_step_us`) between consecutive anchors is a segment break
+    (a window needs 13 + T labels of one segment, so anchors on either side of a break lie at least
+    T + 12 labels apart)."""
     anchor = np.asarray(anchor_t_us, dtype=np.int64)
     if len(anchor) == 0:
         return np.zeros(0, np.int64)
@@ -52,7 +47,7 @@ def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.nda
     order = np.lexsort((anchor, track, recording))
     r, t, a = recording[order], track[order], anchor[order]
     new = np.ones(len(a), bool)
-    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > GAP_PERIODS * label_period_s * 1e6)
+    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > max_step_us)
     segment = np.empty(len(a), np.int64)
     segment[order] = np.cumsum(new) - 1
     return segment
@@ -107,8 +102,9 @@ def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams,
                               (part.history_boxes, part.history_t_s, part.future_t_s, part.future_boxes))
             cv_boxes = kalman_forecast(hb, ht, ft, cv).to(row_boxes.dtype)
             row = row_boxes[start : start + CHUNK_WINDOWS]
-            gain.append(window_centre_error_px(row, fb, windows.frame.sensor_px)
-                        - window_centre_error_px(cv_boxes, fb, windows.frame.sensor_px))
+            sensor = windows.frame.sensor_px
+            gain.append((window_ade_center_px(row.double(), fb.double(), sensor)
+                         - window_ade_center_px(cv_boxes.double(), fb.double(), sensor)).numpy())
             resolved.append(part.anchor_t_us + np.rint(part.future_t_s[:, -1] * 1e6).astype(np.int64))
             filtered.append(cv_boxes)
     if not gain:
@@ -116,7 +112,7 @@ def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams,
     gain = np.concatenate(gain)
     if abstained is not None:
         gain[np.asarray(abstained, bool)] = 0.0
-    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, windows.frame.label_period_s)
+    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, windows.frame.max_step_us)
     use = outcome_gate(gain, segment, windows.anchor_t_us, np.concatenate(resolved))
     return torch.where(torch.from_numpy(use)[:, None, None], row_boxes, torch.cat(filtered)), use
 

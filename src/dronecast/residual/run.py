@@ -41,6 +41,7 @@ METRICS_LOG = "metrics.jsonl"  # one line an epoch
 FINISHED = "finished.json"  # best train-eval metrics, written when the last epoch is done
 SCALE_FILE = "scale.pt"
 UNCERTAINTY_FILE = "uncertainty.json"  # written last: a run with it has its uncertainty
+TEST_METRICS = "test_metrics.json"  # ``dronecast train``'s test scores beside the baselines
 OWNED = (RUN_FILE, METRICS_LOG, f"{LAST_CHECKPOINT}*", f"{BEST_CHECKPOINT}*", f"{FINISHED}*", "test_metrics*.json",
          f"{SCALE_FILE}*", f"{UNCERTAINTY_FILE}*")
 
@@ -218,6 +219,11 @@ class TrainedRow:
         model.to(device).eval()
         return cls(model, head.to(device).eval(), calibration, run_cv_filter(desc),
                    int(desc["train"]["horizon_steps"]), device, run_frame(desc))
+
+    @property
+    def history_boxes(self) -> int:
+        """The boxes a forecast reads, the last one included (13 for the paper's rows)."""
+        return self.model.config.history_steps + 1
 
     @property
     def image(self) -> str | None:

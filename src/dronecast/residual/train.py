@@ -22,7 +22,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +114,7 @@ def train_model(
                              f"{len(train_data)} train and {len(eval_data)} train-eval windows")
     if train_data.windows.frame != eval_data.windows.frame:
         raise DronecastError("train and train-eval windows come from roots with different sensors or label rates")
+    config = _with_horizon(config, train_data, eval_data)
     rank, world, device = _distributed(device)
     desc = run_description(model_config, kalman, config, source or {}, train_data.windows.frame)
     args = (run_dir, model_config, kalman, train_data, eval_data, config, resume, device, progress, rank, world)
@@ -136,6 +137,16 @@ def train_model(
         if not told:
             _to_ranks(world, ("error", str(exc)))
         raise
+
+
+def _with_horizon(config: TrainConfig, train_data: ForecastData, eval_data: ForecastData) -> TrainConfig:
+    """``config`` with the future boxes it trains for: the windows' own (None) or those asked, which both
+    parts must hold."""
+    future = min(train_data.windows.future_steps, eval_data.windows.future_steps)
+    steps = future if config.horizon_steps is None else config.horizon_steps
+    if steps > future:
+        raise DronecastError(f"a horizon of {steps} steps is longer than the windows' {future} future boxes")
+    return replace(config, horizon_steps=steps)
 
 
 def _to_ranks(world: int, message: tuple) -> None:

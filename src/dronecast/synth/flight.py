@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dronecast.boxes import to_corners
 from dronecast.constants import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 
 GRAVITY_M_S2 = 9.81
@@ -82,14 +83,13 @@ class FlightConfig:
 @dataclass
 class Flight:
     """Sampled states of F flights over K time steps: t_s [K], pos/vel/acc [F,K,3], tilt_rad [F,K,2]
-    (about the camera's Z- and X-axes: sideways and forward lean), and each flight's style index."""
+    (about the camera's Z- and X-axes: sideways and forward lean)."""
 
     t_s: np.ndarray
     pos_m: np.ndarray
     vel_m_s: np.ndarray
     acc_m_s2: np.ndarray
     tilt_rad: np.ndarray
-    style: np.ndarray | None = None
 
 
 def _points_in_view(n: int, rng: np.random.Generator, cfg: FlightConfig, cam: Camera,
@@ -179,7 +179,7 @@ def simulate_flights(n_flights: int, duration_s: float, rng: np.random.Generator
         pos = pos + vel * dt
         pos[:, 2] = np.maximum(pos[:, 2], 1.0)  # never behind the camera
         out_pos[:, k], out_vel[:, k], out_acc[:, k], out_tilt[:, k] = pos, vel, acc, tilt
-    return Flight(np.arange(steps) * dt, out_pos, out_vel, out_acc, out_tilt, style)
+    return Flight(np.arange(steps) * dt, out_pos, out_vel, out_acc, out_tilt)
 
 
 def flight_boxes(flight: Flight, cfg: FlightConfig = FlightConfig(), cam: Camera = Camera()) -> np.ndarray:
@@ -188,5 +188,4 @@ def flight_boxes(flight: Flight, cfg: FlightConfig = FlightConfig(), cam: Camera
     z = flight.pos_m[..., 2]
     half_w = 0.5 * cam.focal_px * cfg.size_m[0] / z
     half_h = 0.5 * cam.focal_px * cfg.size_m[1] / z
-    cx, cy = center[..., 0], center[..., 1]
-    return np.stack([cx - half_w, cy - half_h, cx + half_w, cy + half_h], -1)
+    return to_corners(np.stack([center[..., 0], center[..., 1], 2 * half_w, 2 * half_h], -1))  # ×2, /2: exact

@@ -44,7 +44,6 @@ class RawHeader:
     data_offset: int
     width: int
     height: int
-    lines: tuple[str, ...]
 
 
 def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
@@ -76,7 +75,7 @@ def read_header(path: Path, raw: bytes | np.ndarray) -> RawHeader:
         if m := re.match(r"% geometry (\d+)x(\d+)", line):
             width, height = int(m.group(1)), int(m.group(2))
     check_sensor_geometry(width, height, path)
-    return RawHeader(pos, width, height, tuple(lines))
+    return RawHeader(pos, width, height)
 
 
 @numba.njit(cache=True)
