@@ -155,15 +155,30 @@ def _tokens_kernel(boxes, t, shift, scale):
 
 
 @numba.njit(cache=True, inline="always")
+def _add_rows(x, k, w_t, out):
+    """out [m] += x[k:k+8] @ w_t[k:k+8] (fewer where n ends first): eight rows of w_t per pass over out, so
+    a pass loads and stores out once for eight multiply-adds, where one row a pass is bound by those loads
+    and stores (the LSTM's recurrence, 128 × 512, took 8.4 against 4.6 µs a step; an ad hoc script,
+    2026-12-21). Float32 sums in another order than one row at a time: rounding, far below 0.01 px."""
+    if k + 8 <= w_t.shape[0]:
+        x0, x1, x2, x3, x4, x5, x6, x7 = x[k], x[k + 1], x[k + 2], x[k + 3], x[k + 4], x[k + 5], x[k + 6], x[k + 7]
+        for j in range(w_t.shape[1]):
+            out[j] += (x0 * w_t[k, j] + x1 * w_t[k + 1, j] + x2 * w_t[k + 2, j] + x3 * w_t[k + 3, j]
+                       + x4 * w_t[k + 4, j] + x5 * w_t[k + 5, j] + x6 * w_t[k + 6, j] + x7 * w_t[k + 7, j])
+    else:
+        for r in range(k, w_t.shape[0]):
+            xr = x[r]
+            for j in range(w_t.shape[1]):
+                out[j] += xr * w_t[r, j]
+
+
+@numba.njit(cache=True, inline="always")
 def _dense(x, w_t, bias, out):
     """out = bias + x @ w_t; x [n], w_t [n, m] → out [m]. fused.py's ``_dense_layer`` without its ReLU,
     written here again because numba's cache of these kernels would not see a change to fused.py."""
     out[:] = bias
-    for i in range(w_t.shape[0]):
-        xi = x[i]
-        if xi != 0.0:
-            for j in range(w_t.shape[1]):
-                out[j] += xi * w_t[i, j]
+    for k in range(0, w_t.shape[0], 8):
+        _add_rows(x, k, w_t, out)
 
 
 @numba.njit(cache=True)
@@ -198,6 +213,7 @@ def _lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
     seq = np.empty((steps, hidden), np.float32)
     h, c = np.empty(hidden, np.float32), np.empty(hidden, np.float32)
     gates = np.empty(4 * hidden, np.float32)
+    e, tanh_c = np.empty(4 * hidden), np.empty(hidden)  # the cell's scratch
     for i in range(n):
         _rows_times(tokens[i], w_in0, b0, pre)
         for layer in range(2):
@@ -206,20 +222,12 @@ def _lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
             c[:] = 0
             for s in range(steps):
                 _dense(h, w_hh, pre[s], gates)
-                _cell(gates, h, c)
+                _cell(gates, h, c, e, tanh_c)
                 seq[s] = h
             if layer == 0:
                 _rows_times(seq, w_in1, b1, pre)
         out[i] = h
     return out
-
-
-@numba.njit(cache=True, inline="always")
-def _axpy(a, x, y):
-    """y += a · x (y's loop innermost: it vectorizes)."""
-    if a != 0:
-        for j in range(y.shape[0]):
-            y[j] += a * x[j]
 
 
 FAST = {"contract", "reassoc", "afn", "arcp"}  # fastmath without its no-NaN / no-inf promises: NaN stays NaN
@@ -239,27 +247,32 @@ def _exp(x):
 
 
 @numba.njit(cache=True, fastmath=FAST)  # not inlined: its caller's flags would apply, and it would not vectorize
-def _cell(gates, h, c):
-    """One LSTM cell step in place: gates [4H] (i, f, g, o) → c = f·c + i·g, h = o·tanh(c)."""
+def _cell(gates, h, c, e, tanh_c):
+    """One LSTM cell step in place: gates [4H] (i, f, g, o) → c = f·c + i·g, h = o·tanh(c); ``e`` [4H] and
+    ``tanh_c`` [H] float64 scratch. Each exponential in a loop of its own (σ(x) = 1 / (1 + e^−x), tanh(x)
+    = 2σ(2x) − 1): a loop that also combines the gates did not vectorize, and the cell took 6.3 against
+    1.9 µs (H = 128; an ad hoc script, 2026-12-21; the same numbers)."""
     hidden = h.shape[0]
+    for j in range(4 * hidden):  # e^−x for the sigmoids, e^−2x for g's tanh
+        e[j] = _exp((-2.0 if 2 * hidden <= j < 3 * hidden else -1.0) * np.float64(gates[j]))
     for j in range(hidden):
-        i_gate = 1.0 / (1.0 + _exp(-np.float64(gates[j])))
-        f_gate = 1.0 / (1.0 + _exp(-np.float64(gates[hidden + j])))
-        g_gate = 2.0 / (1.0 + _exp(-2.0 * np.float64(gates[2 * hidden + j]))) - 1.0  # tanh
-        o_gate = 1.0 / (1.0 + _exp(-np.float64(gates[3 * hidden + j])))
-        c_j = f_gate * c[j] + i_gate * g_gate
+        c_j = c[j] / (1.0 + e[hidden + j]) + (2.0 / (1.0 + e[2 * hidden + j]) - 1.0) / (1.0 + e[j])
         c[j] = c_j
-        h[j] = o_gate * (2.0 / (1.0 + _exp(-2.0 * c_j)) - 1.0)
+        tanh_c[j] = -2.0 * c_j
+    for j in range(hidden):
+        tanh_c[j] = _exp(tanh_c[j])
+    for j in range(hidden):
+        h[j] = (2.0 / (1.0 + tanh_c[j]) - 1.0) / (1.0 + e[3 * hidden + j])
 
 
 @numba.njit(cache=True)
 def _rows_times(x, w_t, bias, out):
-    """out [S, M] = x [S, N] @ w_t [N, M] + bias [M] (each row of w_t read once, for every s)."""
+    """out [S, M] = x [S, N] @ w_t [N, M] + bias [M] (each eight rows of w_t read once, for every s)."""
     for s in range(x.shape[0]):
         out[s] = bias
-    for k in range(x.shape[1]):
+    for k in range(0, w_t.shape[0], 8):
         for s in range(x.shape[0]):
-            _axpy(x[s, k], w_t[k], out[s])
+            _add_rows(x[s], k, w_t, out[s])
 
 
 @numba.njit(cache=True)
