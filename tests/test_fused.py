@@ -160,11 +160,11 @@ import numpy as np
 from dronecast.deploy import online
 from dronecast.deploy.online import Forecaster
 from dronecast.filters import incremental
-from dronecast.residual import fused
+from dronecast.residual import fused, gate
 from helpers import row_with_random_weights
 
 kernels = (incremental.filter_kernel, fused._rollout_kernel, fused._spread_kernel, incremental.corners_px,
-           incremental.box_forecast_px)
+           incremental.box_forecast_px, gate.forecast_gain_px)
 counts = [[len(k.signatures) for k in kernels]]
 forecasters = [Forecaster.from_row(row_with_random_weights("mlp")), Forecaster("cv"), Forecaster("last_four")]
 counts.append([len(k.signatures) for k in kernels])
@@ -190,7 +190,7 @@ def test_a_new_forecaster_loads_its_kernels_with_the_types_its_forecasts_use(tmp
     out = subprocess.run([sys.executable, "-c", COLD_PROCESS], capture_output=True, text=True, cwd=tmp_path,
                          env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).parent)}, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[[0, 0, 0, 0, 0], [1, 1, 1, 1, 1], [1, 1, 1, 1, 1]]"
+    assert out.stdout.strip() == "[[0, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1], [1, 1, 1, 1, 1, 1]]"
 
 
 @pytest.mark.parametrize("name", ["linear", "mlp"])

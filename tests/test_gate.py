@@ -119,3 +119,20 @@ def test_online_score_equals_the_batch_gate_on_real_labels(sample):
             got[i] = outcomes.use_row
             outcomes.expect(t_us / 1e6 + windows.future_t_s[i], row_px[i], cv_px[i])
     np.testing.assert_array_equal(got, expected)
+
+
+def test_a_long_forecast_keeps_its_labels_past_the_buffers_first_size():
+    """Forecasts of 50 label times, one per label (more labels waiting than the first buffer holds half
+    of, so it grows and compacts): each is scored when its last label arrives, its gain by hand."""
+    period = 0.04
+    outcomes = TrackOutcomes(period)
+    times = np.arange(50) * period
+    for anchor in range(3):
+        t = times + (anchor + 1) * period
+        # the row 3 px right of each label, the filter 4 px above it: the row is 1 px better a time
+        labels_x = 10.0 * (np.arange(50) + anchor + 1)
+        outcomes.expect(t, np.stack([labels_x + 3, np.zeros(50)], 1), np.stack([labels_x, np.full(50, -4.0)], 1))
+    for k in range(1, 60):
+        outcomes.observe(k * period, 10.0 * k, 0.0)
+    assert outcomes.counted == 3 and outcomes.gain_px == pytest.approx(3 * (3.0 - 4.0))
+    assert outcomes.use_row

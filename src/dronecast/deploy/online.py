@@ -90,7 +90,7 @@ from dronecast.filters.incremental import (
 )
 from dronecast.filters.params import DEFAULT_PRESET, KalmanParams, load_kalman_params
 from dronecast.metrics.uncertainty import Calibration, load_calibration
-from dronecast.residual.gate import TrackOutcomes
+from dronecast.residual.gate import TrackOutcomes, forecast_gain_px
 
 if TYPE_CHECKING:  # loaded when events arrive: the readers stay out of a filter's import
     from dronecast.datasets.fred.events import Events
@@ -321,6 +321,9 @@ class Forecaster:
         if self._fused is not None:
             image = None if self.row.image is None else np.zeros((1, 3, 64, 64), np.float32)
             self._fused.forecast(boxes, t_rel, self._grid_s, state, cv_std, image)
+        if self.config.outcome_gate:
+            forecast_gain_px(self._grid_s, np.zeros((len(self._grid_s), 2)), np.zeros((len(self._grid_s), 2)),
+                             np.zeros((1, 3)), 0.5)
 
     def _start_stream(self) -> None:
         """Everything a stream changes, as before its first input."""

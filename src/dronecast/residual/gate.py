@@ -18,9 +18,9 @@ same windows, both decide alike.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 
+import numba
 import numpy as np
 import torch
 
@@ -125,9 +125,9 @@ class TrackOutcomes:
     period): each of its times by the first label within half a period of it; it counts if every
     time got one (a forecast whose future the track skipped is dropped, as a window with a gap is
     never built). :attr:`use_row`: the gate's decision for the next forecast. One object per track
-    segment: the online forecaster starts a new one where a segment starts. An update costs a few
-    Python operations, and scoring a forecast a loop over its T times in plain Python (a few dozen
-    floats: NumPy's cost per call would be larger).
+    segment: the online forecaster starts a new one where a segment starts. The labels wait in one
+    array, and a forecast is scored by one numba call (:func:`forecast_gain_px`): in plain Python its
+    loop over T = 24 times took some 40 µs of a learned row's step.
     """
 
     def __init__(self, period_s: float):
@@ -135,7 +135,9 @@ class TrackOutcomes:
         self.gain_px = 0.0  # summed (row − filter) window errors of the forecasts that counted
         self.counted = 0
         self._pending: deque[tuple] = deque()  # (t_s [T], row [T,2], cv [T,2] px)
-        self._labels: deque[tuple[float, float, float]] = deque()  # (t_s, centre x, y px) since the oldest pending
+        # the labels since the oldest pending forecast's first time: rows first..end of (t_s, centre x, y px)
+        self._labels = np.empty((64, 3))
+        self._first = self._end = 0
 
     @property
     def use_row(self) -> bool:
@@ -145,7 +147,8 @@ class TrackOutcomes:
         """Record one forecast: label times [T] (s, increasing, after every earlier forecast's first), the
         row's and the filter's centres [T,2] (px). Kept as the arrays given (a pending forecast is then three
         objects for the garbage collector to pass over, not a hundred lists)."""
-        t_s, row_centre_px, cv_centre_px = (np.asarray(a, np.float64) for a in (t_s, row_centre_px, cv_centre_px))
+        t_s, row_centre_px, cv_centre_px = (np.ascontiguousarray(a, np.float64) for a in (t_s, row_centre_px,
+                                                                                         cv_centre_px))
         if self._pending and abs(self._pending[-1][0][0] - t_s[0]) < self.period_s / 2:
             self._pending.pop()  # asked again at the same anchor
         self._pending.append((t_s, row_centre_px, cv_centre_px))
@@ -155,29 +158,42 @@ class TrackOutcomes:
         if not self._pending:
             return
         half = self.period_s / 2
-        self._labels.append((t_s, centre_x_px, centre_y_px))
+        if self._end == len(self._labels):  # full: keep the rows still needed at the front, or grow
+            kept = self._labels[self._first : self._end]
+            if 2 * len(kept) > len(self._labels):
+                self._labels = np.concatenate([self._labels, np.empty_like(self._labels)])
+            self._labels[: len(kept)] = kept.copy()
+            self._first, self._end = 0, len(kept)
+        self._labels[self._end] = (t_s, centre_x_px, centre_y_px)
+        self._end += 1
         while self._pending and t_s >= self._pending[0][0][-1] - half:
-            self._score(*self._pending.popleft())
+            gain = forecast_gain_px(*self._pending.popleft(), self._labels[self._first : self._end], half)
+            if gain == gain:  # NaN: a time without its label, not scored
+                self.gain_px += gain
+                self.counted += 1
         if not self._pending:
-            self._labels.clear()
+            self._first = self._end = 0
             return
         first_s = self._pending[0][0][0]  # forecasts come in anchor order: the oldest pending's first time
-        while self._labels and self._labels[0][0] < first_s - half:
-            self._labels.popleft()
+        while self._first < self._end and self._labels[self._first, 0] < first_s - half:
+            self._first += 1
 
-    def _score(self, t_s: np.ndarray, row_px: np.ndarray, cv_px: np.ndarray) -> None:
-        # a few dozen floats: plain Python beats NumPy's per-call cost here
-        t_s, row_px, cv_px = t_s.tolist(), row_px.tolist(), cv_px.tolist()
-        labels, half = self._labels, self.period_s / 2
-        error_row = error_cv = 0.0
-        j = 0
-        for k, t in enumerate(t_s):
-            while j < len(labels) and labels[j][0] <= t - half:  # labels in time order: the first after t − half
-                j += 1
-            if j == len(labels) or labels[j][0] >= t + half:
-                return  # no label for this time: not scored
-            _, x, y = labels[j]
-            error_row += math.hypot(row_px[k][0] - x, row_px[k][1] - y)
-            error_cv += math.hypot(cv_px[k][0] - x, cv_px[k][1] - y)
-        self.gain_px += (error_row - error_cv) / len(t_s)
-        self.counted += 1
+
+@numba.njit(cache=True)
+def forecast_gain_px(t_s, row_px, cv_px, labels, half_period_s):
+    """One forecast's (row − filter) mean centre error (px) against ``labels`` [L,3] (t_s, centre x, y px, in
+    time order): each of the times ``t_s`` [T] (s) scored by the first label after t − half a period, which
+    must come before t + half; NaN where one does not (the forecast is not scored). ``row_px``, ``cv_px``
+    [T,2]: the two forecasts' centres."""
+    j, n = 0, labels.shape[0]
+    error_row = error_cv = 0.0
+    for k in range(t_s.shape[0]):
+        t = t_s[k]
+        while j < n and labels[j, 0] <= t - half_period_s:
+            j += 1
+        if j == n or labels[j, 0] >= t + half_period_s:
+            return np.nan
+        x, y = labels[j, 1], labels[j, 2]
+        error_row += np.sqrt((row_px[k, 0] - x) ** 2 + (row_px[k, 1] - y) ** 2)
+        error_cv += np.sqrt((cv_px[k, 0] - x) ** 2 + (cv_px[k, 1] - y) ** 2)
+    return (error_row - error_cv) / t_s.shape[0]
