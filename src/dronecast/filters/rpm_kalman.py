@@ -38,7 +38,7 @@ def rpm_modulation(rpm: np.ndarray | torch.Tensor, history_t_s: np.ndarray | tor
     ref = torch.nanmedian(rpm, dim=1, keepdim=True).values
     r = torch.where(finite & (ref > 0), rpm / ref - 1.0, torch.zeros_like(rpm))
     dt = torch.diff(t, dim=1).clamp_min(1e-9)
-    rate = (r[:, 1:] - r[:, :-1]) * LABEL_PERIOD_S / dt
+    rate = (r[:, 1:] - r[:, :-1]) * LABEL_PERIOD_S / dt  # per 1/30 s (FRED's period) at any label rate: a unit
     rate = torch.where(finite[:, 1:] & finite[:, :-1], rate, torch.zeros_like(rate))
     rate = torch.cat([torch.zeros_like(r[:, :1]), rate], 1)
     return torch.clamp(1.0 + 2.0 * r + rate.clamp_min(0.0), min=0.5)

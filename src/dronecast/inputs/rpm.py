@@ -28,7 +28,6 @@ import numpy as np
 
 from dronecast.boxes import in_pixels, to_corners
 from dronecast.datasets.fred.events import Events
-from dronecast.datasets.root import FRED_SENSOR_PX
 from dronecast.errors import DronecastError
 from dronecast.progress import progress_bar
 
@@ -147,7 +146,7 @@ def label_rpm(folder: str | Path, anchor_t_us: np.ndarray, boxes: np.ndarray, co
     from dronecast.inputs.prepare import EVENT_BLOCK_US, anchor_blocks
 
     events = RecordingEvents(folder, clock)
-    corners = to_corners(in_pixels(np.asarray(boxes, dtype=np.float64), FRED_SENSOR_PX))
+    corners = to_corners(in_pixels(np.asarray(boxes, dtype=np.float64), (events.width, events.height)))  # its sensor
     t_us = np.asarray(anchor_t_us, dtype=np.int64)
     out = np.full(len(t_us), np.nan)
     for rows in anchor_blocks(t_us, EVENT_BLOCK_US):
