@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from dronecast.boxes import normalized, to_centre_size
+from dronecast.constants import HISTORY_BOXES
 from dronecast.datasets.fred.events import RecordingEvents
 from dronecast.datasets.fred.frames import list_event_frames, read_event_frame
 from dronecast.datasets.fred.layout import find_recordings
@@ -123,7 +124,7 @@ def exported(name: str, folder: Path) -> Path:
 
     path = folder / f"{name}.onnx"
     row = ExportableRow(trained_row(name, "cpu")).eval()
-    onnx_program(row, (torch.full((2, 13, 4), 0.5),), ["history_boxes"]).save(str(path))
+    onnx_program(row, (torch.full((2, HISTORY_BOXES, 4), 0.5),), ["history_boxes"]).save(str(path))
     return path
 
 

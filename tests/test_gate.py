@@ -121,18 +121,38 @@ def test_online_score_equals_the_batch_gate_on_real_labels(sample):
     np.testing.assert_array_equal(got, expected)
 
 
-def test_a_long_forecast_keeps_its_labels_past_the_buffers_first_size():
-    """Forecasts of 50 label times, one per label (more labels waiting than the first buffer holds half
-    of, so it grows and compacts): each is scored when its last label arrives, its gain by hand."""
+def _scored_track(horizon: int, anchors: int, labels: int) -> TrackOutcomes:
+    """A track with a forecast of ``horizon`` label times at each of its first ``anchors`` labels, the row
+    3 px right of each label and the filter 4 px above it (so each scored forecast gains −1 px), and
+    ``labels`` labels 40 ms apart along x."""
     period = 0.04
     outcomes = TrackOutcomes(period)
-    times = np.arange(50) * period
-    for anchor in range(3):
-        t = times + (anchor + 1) * period
-        # the row 3 px right of each label, the filter 4 px above it: the row is 1 px better a time
-        labels_x = 10.0 * (np.arange(50) + anchor + 1)
-        outcomes.expect(t, np.stack([labels_x + 3, np.zeros(50)], 1), np.stack([labels_x, np.full(50, -4.0)], 1))
-    for k in range(1, 60):
+    for k in range(1, labels + 1):
         outcomes.observe(k * period, 10.0 * k, 0.0)
-    assert outcomes.counted == 3 and outcomes.gain_px == pytest.approx(3 * (3.0 - 4.0))
-    assert outcomes.use_row
+        if k <= anchors:
+            steps = np.arange(k + 1, k + 1 + horizon)
+            outcomes.expect(steps * period, np.stack([10.0 * steps + 3, np.zeros(horizon)], 1),
+                            np.stack([10.0 * steps, np.full(horizon, -4.0)], 1))
+    return outcomes
+
+
+def test_the_gates_label_buffer_grows_and_compacts_as_the_labels_stream():
+    """Forecasts of 100 times (more labels waiting than half the first buffer: it grows) and many of 10
+    times over 300 labels (few waiting when it fills: it compacts): every forecast whose labels all came
+    is scored, its gain by hand."""
+    long = _scored_track(horizon=100, anchors=3, labels=110)
+    assert long.counted == 3 and long.gain_px == pytest.approx(-3.0)
+    assert len(long._labels) > 64  # white box: the buffer did grow
+    short = _scored_track(horizon=10, anchors=280, labels=300)
+    assert short.counted == 280 and short.gain_px == pytest.approx(-280.0) and short.use_row
+
+
+def test_a_nan_forecast_counts_and_keeps_the_filter():
+    """A row forecast of NaN is scored (NaN gain), as the batch gate scores it: the filter from then on."""
+    outcomes = TrackOutcomes(0.04)
+    outcomes.observe(0.04, 0.0, 0.0)
+    t = np.array([0.08, 0.12])
+    outcomes.expect(t, np.full((2, 2), np.nan), np.zeros((2, 2)))
+    outcomes.observe(0.08, 0.0, 0.0)
+    outcomes.observe(0.12, 0.0, 0.0)
+    assert outcomes.counted == 1 and not outcomes.use_row

@@ -385,3 +385,24 @@ def test_the_image_encoders_width_is_part_of_the_model_and_defaults_to_resnet18s
     assert ResidualForecaster(ResidualConfig(**old), FRED_PAPER_CV).image.project.in_features == 512
     with pytest.raises(DronecastError, match="positive integers"):
         ResidualConfig(variant="cnn", image="ef", image_channels=0)
+
+
+def test_train_row_refuses_horizon_steps_that_are_not_its_seconds(sample, tmp_path):
+    """The horizon is given once, in seconds: a config naming other steps is an error before any work."""
+    from dronecast.pipeline.stages import DataSource, train_row
+
+    with pytest.raises(DronecastError, match="12 horizon steps are not 0.8 s at 30 Hz"):
+        train_row(tmp_path / "run", "linear", 0.8, DataSource(sample), "fred-paper", TrainConfig(horizon_steps=12),
+                  progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_training_horizon_longer_than_the_windows_is_an_error(sample, tmp_path):
+    from dronecast.datasets.fred.annotations import read_coordinates
+    from dronecast.windows import annotation_windows
+
+    windows = annotation_windows(read_coordinates(sample / "recordings/132/coordinates.txt"), 132)[0].horizon(12)
+    data = ForecastData(windows)
+    with pytest.raises(DronecastError, match="horizon of 24 steps is longer than the windows' 12 future boxes"):
+        train_model(tmp_path / "run", ResidualConfig.from_name("linear"), FRED_PAPER_CV, data, data,
+                    TrainConfig(epochs=1, horizon_steps=24), progress=False)

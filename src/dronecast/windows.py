@@ -429,7 +429,6 @@ def cap_windows(windows: Windows, cap: int | None, seed: int = 0) -> Windows:
     return windows if keep is None else windows.take(keep)
 
 
-
 def save_windows(windows: Windows, path: Path, force: bool = False) -> None:
     """Write the windows' arrays, their sensor (``sensor_px``) and label period (``label_period_s``) as one
     ``.npz`` (plain arrays: ``np.load`` reads it without pickle), as the ``windows`` command's output."""
@@ -441,6 +440,7 @@ def save_windows(windows: Windows, path: Path, force: bool = False) -> None:
                      label_period_s=np.array(windows.frame.label_period_s))
 
     write_output_files({Path(path): write_arrays}, "windows", force)
+
 
 @dataclass(frozen=True)
 class SplitConfig:

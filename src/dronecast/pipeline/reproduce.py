@@ -124,6 +124,7 @@ def demo(out: str | Path, recordings: int = DEMO_RECORDINGS, seconds: float = DE
                                  workers=workers, progress=True, force=True)
         return reproduce(data, folder / "reproduction", "demo", workers=workers)
 
+
 def reproduce(root: str | Path, out: str | Path, scale: str = "small", device: str = "cpu",
               workers: int | None = None, progress: bool = True, rows: tuple[str, ...] | None = None,
               clock: str | int = "auto", force: bool = False) -> Path:

@@ -166,6 +166,9 @@ def train_row(run: Path, row: str | ResidualConfig, horizon_s: float, source: Da
     kalman = load_kalman_params(kalman_params)
     if "cv" not in kalman:
         raise DronecastError(f"{kalman_params} has no CV parameters for the residual model's filter")
+    if config.horizon_steps is not None and config.horizon_steps != source.frame.horizon_steps(horizon_s):
+        raise DronecastError(f"the training config's {config.horizon_steps} horizon steps are not {horizon_s:g} s "
+                             f"at {source.frame.label_rate_hz:.4g} Hz: leave them out (the horizon is given in s)")
     model = row if isinstance(row, ResidualConfig) else ResidualConfig.from_name(row)
     row = model.name
     train, held = source.load(model, "train", horizon_s, subset), source.load(model, "train-eval", horizon_s)

@@ -167,8 +167,8 @@ class TrackOutcomes:
         self._labels[self._end] = (t_s, centre_x_px, centre_y_px)
         self._end += 1
         while self._pending and t_s >= self._pending[0][0][-1] - half:
-            gain = forecast_gain_px(*self._pending.popleft(), self._labels[self._first : self._end], half)
-            if gain == gain:  # NaN: a time without its label, not scored
+            scored, gain = forecast_gain_px(*self._pending.popleft(), self._labels[self._first : self._end], half)
+            if scored:  # a NaN forecast counts (and keeps the filter, as the batch gate does)
                 self.gain_px += gain
                 self.counted += 1
         if not self._pending:
@@ -181,10 +181,11 @@ class TrackOutcomes:
 
 @numba.njit(cache=True)
 def forecast_gain_px(t_s, row_px, cv_px, labels, half_period_s):
-    """One forecast's (row − filter) mean centre error (px) against ``labels`` [L,3] (t_s, centre x, y px, in
-    time order): each of the times ``t_s`` [T] (s) scored by the first label after t − half a period, which
-    must come before t + half; NaN where one does not (the forecast is not scored). ``row_px``, ``cv_px``
-    [T,2]: the two forecasts' centres."""
+    """(scored, gain): one forecast's (row − filter) mean centre error (px) against ``labels`` [L,3] (t_s,
+    centre x, y px, in time order), each of the times ``t_s`` [T] (s) scored by the first label after t − half
+    a period, which must come before t + half; not scored (False, NaN) where one does not. ``row_px``,
+    ``cv_px`` [T,2]: the two forecasts' centres. Python's loop summed ``math.hypot``; this sums the square
+    roots of the squares (the gains round differently in their last bits)."""
     j, n = 0, labels.shape[0]
     error_row = error_cv = 0.0
     for k in range(t_s.shape[0]):
@@ -192,8 +193,8 @@ def forecast_gain_px(t_s, row_px, cv_px, labels, half_period_s):
         while j < n and labels[j, 0] <= t - half_period_s:
             j += 1
         if j == n or labels[j, 0] >= t + half_period_s:
-            return np.nan
+            return False, np.nan
         x, y = labels[j, 1], labels[j, 2]
         error_row += np.sqrt((row_px[k, 0] - x) ** 2 + (row_px[k, 1] - y) ** 2)
         error_cv += np.sqrt((cv_px[k, 0] - x) ** 2 + (cv_px[k, 1] - y) ** 2)
-    return (error_row - error_cv) / t_s.shape[0]
+    return True, (error_row - error_cv) / t_s.shape[0]

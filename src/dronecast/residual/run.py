@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from dronecast.configs import TrainConfig
-from dronecast.constants import RUN_FILE
+from dronecast.constants import HISTORY_BOXES, RUN_FILE
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import NOT_A_RUN, DronecastError
 from dronecast.filters.params import PRESETS, KalmanParams, load_kalman_params
@@ -222,8 +222,9 @@ class TrainedRow:
 
     @property
     def history_boxes(self) -> int:
-        """The boxes a forecast reads, the last one included (13 for the paper's rows)."""
-        return self.model.config.history_steps + 1
+        """The boxes a forecast reads, the last one included: a sequence row's tokens, a residual row's
+        training windows (its CV filter runs over all of them, whatever its φ_h reaches): 13 by default."""
+        return int(getattr(self.model, "history_len", HISTORY_BOXES))
 
     @property
     def image(self) -> str | None:
