@@ -137,11 +137,11 @@ def test_annotation_parser_memory_stays_near_the_file_size(tmp_path):
 
 
 def test_subset_keys_hold_track_ids_of_any_size():
-    from dronecast.subsets import _row_ids
+    from dronecast.subsets import row_ids
 
     here = np.array([[0, 256, 1_000_000], [1, 0, 1_000_000], [0, 0, 1_000_000], [3, 70_000, 5]])
     wanted = np.array([[0, 256, 1_000_000]])
-    ids, wanted_ids = _row_ids(here, wanted)
+    ids, wanted_ids = row_ids(here, wanted)
     assert (ids == wanted_ids[0]).tolist() == [True, False, False, False]  # bit packing made rows 0 and 1 equal
     assert len(set(ids.tolist())) == 4
 

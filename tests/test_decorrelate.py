@@ -5,9 +5,9 @@ import pytest
 
 from dronecast.configs import DecorrelationConfig
 from dronecast.diagnostics.decorrelate import (
-    _greedy,
-    _pooled_standardize,
     greedy_decorrelate,
+    greedy_removals,
+    pooled_standardize,
     random_subset,
     removal_uniforms,
 )
@@ -53,8 +53,8 @@ def test_downdates_make_the_same_choices_as_direct_recomputation(seed):
     ref_kept, ref_removed, ref_scores = direct_greedy(x, y, cfg)
     assert kept.tolist() == ref_kept
     np.testing.assert_allclose(scores, ref_scores, rtol=1e-9, atol=1e-12)
-    z = np.column_stack([_pooled_standardize(x), _pooled_standardize(y)])
-    _, removed, _ = _greedy(z, 6, removal_uniforms(60, cfg), 1.0, 1.0, 1e-3)
+    z = np.column_stack([pooled_standardize(x), pooled_standardize(y)])
+    _, removed, _ = greedy_removals(z, 6, removal_uniforms(60, cfg), 1.0, 1.0, 1e-3)
     assert removed.tolist() == ref_removed
     assert scores[-1] < scores[0]
 

@@ -136,15 +136,15 @@ def test_ranges_from_any_resume_point_equal_the_whole_decode(sample, name):
     """A range read starts at an index record inside the stream, where the row, vector base and
     clock are unknown; on real sensor data, from arbitrary word positions, it must still return
     exactly the whole decode's events of the range (the whole decode equals the reference above)."""
-    from dronecast.datasets.fred.evt3 import INDEX_RECORD, _decode_words, _open_body, decode_evt3_range
+    from dronecast.datasets.fred.evt3 import INDEX_RECORD, decode_evt3_range, decode_words, open_body
 
     path = sample / "evt3" / name
     whole = decode_evt3(path)
-    header, words = _open_body(path)
+    header, words = open_body(path)
     rng = np.random.default_rng(11)
     positions = np.sort(rng.choice(np.arange(1, len(words)), 12, replace=False))
     # a record's time: the clock of the last event before its position (what an indexer would write)
-    prefix_t = [_decode_words(path, header, words[:k], 0)[0].t_us for k in positions]
+    prefix_t = [decode_words(path, header, words[:k], 0)[0].t_us for k in positions]
     records = np.zeros(len(positions), dtype=INDEX_RECORD)
     records["t_us"] = [t[-1] if len(t) else whole.t_us[0] for t in prefix_t]
     records["offset"] = header.data_offset + 2 * positions

@@ -163,7 +163,7 @@ from dronecast.filters import incremental
 from dronecast.residual import fused, gate
 from helpers import row_with_random_weights
 
-kernels = (incremental.filter_kernel, fused._rollout_kernel, fused._spread_kernel, incremental.corners_px,
+kernels = (incremental.filter_kernel, fused.rollout_kernel, fused.spread_kernel, incremental.corners_px,
            incremental.box_forecast_px, gate.forecast_gain_px)
 counts = [[len(k.signatures) for k in kernels]]
 forecasters = [Forecaster.from_row(row_with_random_weights("mlp")), Forecaster("cv"), Forecaster("last_four")]

@@ -88,8 +88,8 @@ def test_a_forecaster_gives_the_same_forecasts_fused_as_through_pytorch(sample, 
     forecasts use (no kernel gets a new signature while streaming)."""
     hb, ht, _, fb = sample_window_tensors(sample, 0)
     row = _random_row(name, hb, ht, fb)
-    kernels = (fused._spread_kernel, fused_sequence._tokens_kernel, fused_sequence._boxes_kernel,
-               fused_sequence._lstm_kernel if name == "lstm" else fused_sequence._transformer_kernel)
+    kernels = (fused.spread_kernel, fused_sequence.tokens_kernel, fused_sequence.boxes_kernel,
+               fused_sequence.lstm_kernel if name == "lstm" else fused_sequence.transformer_kernel)
     config = StreamConfig(outcome_gate=False)
     fast, through_torch = Forecaster.from_row(row, config), Forecaster.from_row(row, config)
     through_torch._fused = None

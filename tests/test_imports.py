@@ -367,13 +367,13 @@ def test_show_draws_full_histories_at_10_hz_on_a_sensor_wider_than_freds(tmp_pat
     root's gap rule, not FRED's), and replay scores both horizons."""
     from PIL import Image
 
-    from dronecast.deploy.show import _Labels
+    from dronecast.deploy.show import RecordingLabels
 
     lines = "".join(f"{k},1,{1400 + 3 * k},{500 + k},40,30,1,1,1\n" for k in range(1, 81))  # 8 s
     import_mot(_mot(tmp_path / "mot", lines), tmp_path / "root", fps=10, size_px=(1920, 1080))
     root = Root.open(tmp_path / "root")
     folder = find_recordings(root.path)[0]
-    past, future = _Labels.read(folder, root.frame).around(1, 3_000_000, 13, 8)
+    past, future = RecordingLabels.read(folder, root.frame).around(1, 3_000_000, 13, 8)
     assert len(past) == 13 and len(future) == 8
     assert past[-1].tolist() == [1400 + 3 * 31, 500 + 31, 1440 + 3 * 31, 530 + 31]  # frame 31: t = 3.0 s
     out = tmp_path / "v.gif"

@@ -286,10 +286,10 @@ def test_ten_thousand_live_tracks_and_exactly_the_silent_ones_dropped():
 def test_the_event_buffer_keeps_what_a_plain_concatenation_keeps():
     """Appends of 0 to 3,000 events with a moving cutoff, through growth and compaction: after each, the
     buffer holds exactly the events a plain concatenate-and-trim keeps, with the buffer's dtypes."""
-    from dronecast.deploy.online import _Events
+    from dronecast.deploy.online import EventBuffer
 
     rng = np.random.default_rng(7)
-    buffer, want = _Events(), {name: np.zeros(0, dtype) for name, dtype in _Events.FIELDS}
+    buffer, want = EventBuffer(), {name: np.zeros(0, dtype) for name, dtype in EventBuffer.FIELDS}
     t_next = 0
     for _ in range(300):
         n = int(rng.integers(0, 3000))
@@ -299,8 +299,8 @@ def test_the_event_buffer_keeps_what_a_plain_concatenation_keeps():
         keep_from = t_next - int(rng.integers(0, 60_000))
         buffer.append(new, keep_from)
         start = int(np.searchsorted(want["t_us"], keep_from))
-        want = {name: np.concatenate([want[name][start:], new[name].astype(dtype)]) for name, dtype in _Events.FIELDS}
-        for name, dtype in _Events.FIELDS:
+        want = {name: np.concatenate([want[name][start:], new[name].astype(dtype)]) for name, dtype in EventBuffer.FIELDS}
+        for name, dtype in EventBuffer.FIELDS:
             got = getattr(buffer, name)
             assert got.dtype == dtype
             np.testing.assert_array_equal(got, want[name])

@@ -120,7 +120,7 @@ def test_prepare_memory_does_not_grow_with_the_recording(tmp_path):
     """One recording's shard is computed a block of anchors at a time and written as it goes: the
     peak memory of a 160 s recording is that of a 20 s one, and far below its decoded events."""
     from dronecast.datasets.fred.annotations import read_coordinates
-    from dronecast.inputs.prepare import _prepare_recording
+    from dronecast.inputs.prepare import prepare_recording
     from dronecast.windows import annotation_windows
 
     rng = np.random.default_rng(3)
@@ -138,8 +138,8 @@ def test_prepare_memory_does_not_grow_with_the_recording(tmp_path):
         windows, _ = annotation_windows(read_coordinates(folder / "coordinates.txt"), seconds)
         windows = windows.take(np.arange(0, len(windows), 25))  # every 25th: a few hundred cutouts
         job = (folder, windows, PrepareConfig(inputs=("cstr",)), tmp_path / "shards" / str(seconds))
-        _prepare_recording(job)  # numba compiled before measuring
-        peaks[seconds] = traced_peak(lambda job=job: _prepare_recording(job))
+        prepare_recording(job)  # numba compiled before measuring
+        peaks[seconds] = traced_peak(lambda job=job: prepare_recording(job))
         decoded = n * 13  # bytes of x, y, p, t
     assert peaks[160] < 1.5 * peaks[20] + 1_000_000
     assert peaks[160] < decoded / 4

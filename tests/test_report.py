@@ -107,14 +107,14 @@ def test_a_root_says_what_it_holds(tmp_path):
 
 
 def test_progress_estimates_training_left_per_row():
-    from dronecast.pipeline.reproduce import _Progress
+    from dronecast.pipeline.reproduce import ReproduceProgress
 
-    bar = _Progress(False, [("linear", "l1"), ("linear", "l2"), ("cnn-ef", "c1"), ("cnn-ef", "c2"), ("mlp", "m1")])
+    bar = ReproduceProgress(False, [("linear", "l1"), ("linear", "l2"), ("cnn-ef", "c1"), ("cnn-ef", "c2"), ("mlp", "m1")])
     bar.trained("linear", "l1", 2.0)
-    assert bar._left_s() == 4 * 2.0  # only linear seen: every other run is estimated at its time
+    assert bar.left_s() == 4 * 2.0  # only linear seen: every other run is estimated at its time
     bar.trained("cnn-ef", "c1", 30.0)
     bar.trained("cnn-ef", "c1", None)  # a cached run again: counted once, no time
-    assert bar._left_s() == 2.0 + 30.0 + 30.0  # l2 at linear's mean, c2 at cnn-ef's, m1 at the slowest
+    assert bar.left_s() == 2.0 + 30.0 + 30.0  # l2 at linear's mean, c2 at cnn-ef's, m1 at the slowest
 
 
 def test_the_checkpoint_table_names_what_epoch_0_is():

@@ -55,7 +55,7 @@ def subset_mask(path: str | Path, windows: Windows, root: str | Path, split: str
     if there != here:
         diff = ", ".join(f"{k} {there[k]!r} (here {here[k]!r})" for k in here if there[k] != here[k])
         raise DronecastError(f"subset was drawn from another dataset or split: {diff}", path)
-    keys, wanted = _row_ids(window_keys(windows), np.array(data["windows"], dtype=np.int64).reshape(-1, 3))
+    keys, wanted = row_ids(window_keys(windows), np.array(data["windows"], dtype=np.int64).reshape(-1, 3))
     order = np.argsort(keys)
     pos = np.minimum(np.searchsorted(keys[order], wanted), max(len(keys) - 1, 0))
     found = keys[order][pos] == wanted if len(keys) else np.zeros(len(wanted), bool)
@@ -67,7 +67,7 @@ def subset_mask(path: str | Path, windows: Windows, root: str | Path, split: str
     return mask
 
 
-def _row_ids(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def row_ids(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One integer per (recording, track, anchor) row of ``a`` and ``b``, equal exactly for equal
     rows whatever the size of the ids (no bit packing that could let two windows collide)."""
     _, inverse = np.unique(np.concatenate([a, b]), axis=0, return_inverse=True)

@@ -182,7 +182,7 @@ class _Track:
         bisect.insort(ordered, step_s)
 
 
-class _Events:
+class EventBuffer:
     """The newest events, enough for a CSTR cutout at any anchor still being forecast (``x``, ``y``, ``p``,
     ``t_us``: views, oldest first). New events are written in place after the stored ones and the oldest
     are let go by moving a start index; the arrays are compacted (and grown) only when full, so a step's
@@ -334,7 +334,7 @@ class Forecaster:
         self._by_last_box: list[tuple[float, int, Hashable, _Track]] = []
         self._tie_break = itertools.count()
         self._recent_steps_s: deque[float] = deque(maxlen=self.config.rate_steps)  # any track's: a young track's too
-        self.events = _Events()
+        self.events = EventBuffer()
         self.frames: list[tuple[int, np.ndarray]] = []  # (label time µs, [2,H,W] masks), newest last
         self.now_s = -np.inf
         self.stats = {"boxes": 0, "late": 0, "segments": 0, "dropped": 0}

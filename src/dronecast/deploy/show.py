@@ -133,7 +133,7 @@ def forecast_steps(forecaster: Forecaster, frame: Frame = FRED_FRAME) -> int:
 
 
 @dataclass(frozen=True)
-class _Labels:
+class RecordingLabels:
     """A recording's boxes (x1 y1 x2 y2 px) and their track segments, cut by the root's gap rule as its
     windows are."""
 
@@ -141,7 +141,7 @@ class _Labels:
     segments: TrackSegments
 
     @classmethod
-    def read(cls, folder: Path, frame: Frame) -> _Labels:
+    def read(cls, folder: Path, frame: Frame) -> RecordingLabels:
         ann = read_coordinates(folder / "coordinates.txt", sensor_px=frame.sensor_px)
         return cls(ann.boxes_px, TrackSegments.of(ann, frame))
 
@@ -177,7 +177,7 @@ def _centre(xyxy: np.ndarray) -> np.ndarray:
     return to_centre_size(xyxy)[..., :2]
 
 
-def render(moment: Moment, labels: _Labels, backdrop: _Backdrop, colours: dict[str, str], title: str,
+def render(moment: Moment, labels: RecordingLabels, backdrop: _Backdrop, colours: dict[str, str], title: str,
            scale: float = 0.5, future_steps: int = FRED_FRAME.periods_in(SHOWN_S)) -> Image.Image:
     """One video frame: backdrop, per track history (13 boxes), truth (the next ``future_steps`` labels,
     0.8 s) and each method's forecast over 0.8 s or its trained horizon (centre paths, and the last box
@@ -257,7 +257,7 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     label time at the root's rate and sensor size (``frame``); returns the frame count."""
     from dronecast.progress import progress_bar
 
-    labels = _Labels.read(folder, frame)
+    labels = RecordingLabels.read(folder, frame)
     backdrop = _Backdrop(folder, np.sort(labels.segments.t_us), clock, frame)
     colours, others = {}, iter(ROW_COLOURS)
     for name, f in forecasters.items():
@@ -278,7 +278,7 @@ def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, sec
     and p99 ms) and running ADE of the box centres over 0.4 and 0.8 s (NaN beyond a trained row's
     horizon), each forecast step scored when its label arrives (the next labels of the same track
     segment). The forecasters are warmed up first (:meth:`Forecaster.warm_up`). Returns the final figures."""
-    segments = _Labels.read(folder, frame).segments
+    segments = RecordingLabels.read(folder, frame).segments
     for f in forecasters.values():  # one-off loading and compiling stays out of the latency figures
         f.warm_up()
     pending = {name: {} for name in forecasters}  # due label time µs → [(track, step, forecast centre)]

@@ -83,7 +83,7 @@ def _score(count, total, products, w, n_feat, alpha, beta, ridge):
 
 
 @numba.njit(cache=True)
-def _greedy(z, n_feat, uniforms, alpha, beta, ridge):
+def greedy_removals(z, n_feat, uniforms, alpha, beta, ridge):
     """Remove one window per row of ``uniforms``; returns (kept, removed in order, scores)."""
     n, d = z.shape
     total = np.zeros(d)
@@ -119,7 +119,8 @@ def _greedy(z, n_feat, uniforms, alpha, beta, ridge):
     return remaining[:m].copy(), removed, scores
 
 
-def _pooled_standardize(a: np.ndarray) -> np.ndarray:
+def pooled_standardize(a: np.ndarray) -> np.ndarray:
+    """Each column of ``a`` [N, D] minus its mean over the pool, over its std (a constant column stays 0)."""
     std = a.std(0)
     return (a - a.mean(0)) / np.where(std > 0, std, 1.0)
 
@@ -147,9 +148,9 @@ def greedy_decorrelate(
     being the whole pool's)."""
     if len(features) != len(targets):
         raise DronecastError(f"{len(features)} feature rows for {len(targets)} target rows")
-    z = np.column_stack([_pooled_standardize(np.asarray(features, np.float64)),
-                         _pooled_standardize(np.asarray(targets, np.float64))])
-    kept, _, scores = _greedy(z, features.shape[1], removal_uniforms(len(z), config), config.alpha, config.beta,
+    z = np.column_stack([pooled_standardize(np.asarray(features, np.float64)),
+                         pooled_standardize(np.asarray(targets, np.float64))])
+    kept, _, scores = greedy_removals(z, features.shape[1], removal_uniforms(len(z), config), config.alpha, config.beta,
                               config.ridge)
     return np.sort(kept), scores
 

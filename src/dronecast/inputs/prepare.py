@@ -132,7 +132,7 @@ def anchor_blocks(anchor_t_us: np.ndarray, block_us: int) -> list[np.ndarray]:
     return blocks
 
 
-def _prepare_recording(job) -> tuple[int, int, str, list[str]]:
+def prepare_recording(job) -> tuple[int, int, str, list[str]]:
     """Compute and write one recording's shard; returns (recording, windows, note, warnings)."""
     folder, windows, config, shard = job
     folder, shard = Path(folder), Path(shard)
@@ -265,7 +265,7 @@ def _prepare_into(root, out, config, windows, report, folders, recordings, sourc
     workers = workers or min(os.cpu_count() or 1, 4)
     runner = worker_pool(workers) if workers > 1 and len(jobs) > 1 else None
     try:
-        results = runner.map(_prepare_recording, jobs) if runner else map(_prepare_recording, jobs)
+        results = runner.map(prepare_recording, jobs) if runner else map(prepare_recording, jobs)
         for rec, n, note, warnings in results:
             manifest["windows"][str(rec)] = n
             if note:

@@ -60,7 +60,7 @@ TRAININGS = ("canonical", "decorrelated", "random")
 STAGES = 7
 
 
-class _Progress:
+class ReproduceProgress:
     """Stage lines with the elapsed time and, once a training run has finished, an estimate of the
     training time left: each planned run not done yet costs the mean time of its row's runs so far
     (or of the slowest row seen, for a row not trained yet)."""
@@ -72,7 +72,7 @@ class _Progress:
         self.seconds: dict[str, list[float]] = {}
         self.stage = ""
 
-    def _left_s(self) -> float:
+    def left_s(self) -> float:
         means = {row: sum(v) / len(v) for row, v in self.seconds.items()}
         slowest = max(means.values())
         return sum(means.get(row, slowest) for row, _ in self.planned - self.done)
@@ -83,7 +83,7 @@ class _Progress:
         parts = [text, f"{_duration(time.perf_counter() - self.start)} elapsed"]
         if self.seconds:
             parts.append(f"training runs {len(self.done & self.planned)}/{len(self.planned)}, about "
-                         f"{_duration(self._left_s())} of training left")
+                         f"{_duration(self.left_s())} of training left")
         print(f"[reproduce] {' · '.join(parts)}", flush=True)
 
     def begin(self, number: int, name: str) -> None:
@@ -144,8 +144,9 @@ def _reproduce(root: Path, out: Path, scale: str, device: str, workers: int | No
                         "image_channels": base.image_channels})  # a folder of 64-wide CNN runs is another one
     dataset = Root.open(root).name  # what every report names it: FRED, synthetic FRED or an import's source
     paper_rows = tuple(r for r in base.rows if r in ROWS)  # Tables 3 and 4 are about the paper's rows
-    bar = _Progress(progress, [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS
-                               if t == "canonical" or r in paper_rows])
+    planned = [(r, _run_label(r, h, t)) for r in base.rows for h in base.horizons for t in TRAININGS
+               if t == "canonical" or r in paper_rows]
+    bar = ReproduceProgress(progress, planned)
     bar.begin(1, "Kalman noise")
     kalman_path = _fit_kalman(root, out, base, FIT_STEPS[scale], progress)
     config = replace(base, kalman_params=str(kalman_path))

@@ -60,7 +60,7 @@ def _transposed(layer: torch.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class FusedRow:
-    """A :class:`TrainedRow` of the linear, mlp or cnn variant as float64 arrays for :func:`_rollout_kernel`
+    """A :class:`TrainedRow` of the linear, mlp or cnn variant as float64 arrays for :func:`rollout_kernel`
     (build it with :meth:`from_row`; None there for other rows), and a CNN row's image encoder."""
 
     history_steps: int
@@ -125,7 +125,7 @@ class FusedRow:
         boxes = np.ascontiguousarray(history_boxes, dtype=np.float64)
         t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
         mean, abstained = np.empty((b, t, 4)), np.empty(b, np.bool_)
-        _rollout_kernel(boxes, t_s, np.ascontiguousarray(future_t_s, dtype=np.float64),
+        rollout_kernel(boxes, t_s, np.ascontiguousarray(future_t_s, dtype=np.float64),
                         np.ascontiguousarray(state, np.float64), image_code, self.history_steps, self.history_shift,
                         self.history_scale, self.state_shift, self.state_scale, self.range_low, self.range_high,
                         *self.history_layers, self.head_context, self.head_step, self.head_bias, self.head_out,
@@ -136,7 +136,7 @@ class FusedRow:
 @dataclass(frozen=True)
 class FusedSpread:
     """A row's scale head (:class:`~dronecast.residual.scale.ScaleHead`) and calibration as float64 arrays
-    for :func:`_spread_kernel`: the calibrated std of any row's forecast (residual or sequence)."""
+    for :func:`spread_kernel`: the calibrated std of any row's forecast (residual or sequence)."""
 
     history_steps: int  # the scale head's history steps
     shift: np.ndarray  # [W] its input standardization
@@ -175,7 +175,7 @@ class FusedSpread:
         """The calibrated std [B,T,4] of forecasts ``mean`` [B,T,4] from history [B,S,4], [B,S] (float64,
         normalized; s), the CV filter's std [B,T,4] its base."""
         std = np.empty_like(mean)
-        _spread_kernel(history_boxes, history_t_s, mean, np.ascontiguousarray(cv_std, np.float64),
+        spread_kernel(history_boxes, history_t_s, mean, np.ascontiguousarray(cv_std, np.float64),
                        self.history_steps, self.shift, self.scale, *self.layers, self.temperature,
                        self.empirical_std, self.floor, LOG_FACTOR_BOUND, std)
         return std
@@ -215,7 +215,7 @@ def _state_features(pos, vel, out):
 
 
 @numba.njit(cache=True)
-def _rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale, s_shift, s_scale, low, high,
+def rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale, s_shift, s_scale, low, high,
                     hw1, hb1, hw2, hb2, w_ctx, w_step, b_head, w_out, b_out, margin, range_floor, mean, abstained):
     """The residual rollout's boxes ``mean`` [B,T,4] and the range guard's ``abstained`` [B]."""
     n, n_future = boxes.shape[0], future.shape[0]
@@ -279,7 +279,7 @@ def _rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale
 
 
 @numba.njit(cache=True)
-def _spread_kernel(boxes, t, mean, cv_std, scale_steps, sc_shift, sc_scale, sw1, sb1, sw2, sb2, sw3, sb3,
+def spread_kernel(boxes, t, mean, cv_std, scale_steps, sc_shift, sc_scale, sw1, sb1, sw2, sb2, sw3, sb3,
                    temperature, empirical, floor, bound, std):
     """The scale head on [φ_h, the forecast's offsets from the last box, log of the CV std], then the
     calibration: ``std`` [B,T,4]."""

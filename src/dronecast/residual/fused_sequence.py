@@ -112,9 +112,9 @@ class FusedSequenceRow:
                                  f"{history_boxes.shape[1]}")
         boxes = np.ascontiguousarray(history_boxes, dtype=np.float64)
         t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
-        tokens = _tokens_kernel(boxes, t_s, self.token_shift, self.token_scale)
-        summary = (_lstm_kernel if self.variant == "lstm" else _transformer_kernel)(tokens, *self.weights)
-        mean = _boxes_kernel(summary, tokens, boxes, self.future_head, self.future_bias, self.future_scale,
+        tokens = tokens_kernel(boxes, t_s, self.token_shift, self.token_scale)
+        summary = (lstm_kernel if self.variant == "lstm" else transformer_kernel)(tokens, *self.weights)
+        mean = boxes_kernel(summary, tokens, boxes, self.future_head, self.future_bias, self.future_scale,
                              len(future_t_s))
         std = self.spread.apply(boxes, t_s, mean, cv_std)
         return mean, std, np.zeros(len(boxes), np.bool_)
@@ -139,7 +139,7 @@ def _as_built(model: SequenceForecaster) -> bool:
 
 
 @numba.njit(cache=True)
-def _tokens_kernel(boxes, t, shift, scale):
+def tokens_kernel(boxes, t, shift, scale):
     """[B,S,5] float32 standardized tokens: each box (as float32) relative to the final one, and its
     time relative to the final one, as ``SequenceForecaster._tokens``."""
     n, steps = boxes.shape[0], boxes.shape[1]
@@ -182,7 +182,7 @@ def _dense(x, w_t, bias, out):
 
 
 @numba.njit(cache=True)
-def _boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
+def boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
     """[B,T,4] float64 boxes: the final box (float32) plus the future head on [summary, tokens] scaled,
     clamped to [0, 1], for the first ``steps`` of its steps."""
     n, width = summary.shape[0], summary.shape[1]
@@ -202,7 +202,7 @@ def _boxes_kernel(summary, tokens, boxes, head_t, bias, future_scale, steps):
 
 
 @numba.njit(cache=True)
-def _lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
+def lstm_kernel(tokens, w_in0, b0, w_hh0, w_in1, w_hh1, b1):
     """The last output [B,H] of a 2-layer LSTM over ``tokens`` [B,S,5] (PyTorch's gate order i, f, g, o);
     layer 0's input weights ``w_in0`` [5, 4H] already include the embedding. Layer by layer: the input
     part of a layer's gates for every step first (its weights read once), then the recurrence."""
@@ -293,7 +293,7 @@ def _layer_norm(x, weight, bias, eps):
 
 
 @numba.njit(cache=True)
-def _transformer_kernel(tokens, embed_w, embed_b, position, in_w, in_b, out_w, out_b, norm1_w, norm1_b,
+def transformer_kernel(tokens, embed_w, embed_b, position, in_w, in_b, out_w, out_b, norm1_w, norm1_b,
                         ff1_w, ff1_b, ff2_w, ff2_b, norm2_w, norm2_b, eps, heads):
     """The mean over tokens [B,W] of a post-norm Transformer encoder (ReLU feed-forward, no dropout) over
     the embedded ``tokens`` [B,S,5] plus their position embeddings; every layer's weights stacked [L,...]."""

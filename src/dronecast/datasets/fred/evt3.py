@@ -195,7 +195,7 @@ class DecodedEVT3:
     before_first_time: int
 
 
-def _open_body(path: Path) -> tuple[RawHeader, np.ndarray]:
+def open_body(path: Path) -> tuple[RawHeader, np.ndarray]:
     """The header and the memory-mapped 16-bit words after it (checked whole)."""
     if not path.is_file():
         raise DronecastError("EVT3 file not found", path)
@@ -228,8 +228,11 @@ def _event_bound(words):
     return n
 
 
-def _decode_words(path: Path, header: RawHeader, words: np.ndarray, first_word: int, resume: bool = False,
+def decode_words(path: Path, header: RawHeader, words: np.ndarray, first_word: int, resume: bool = False,
                   t_ref: int = 0, t_stop: int = 2**62):
+    """Decode ``words`` (starting at word ``first_word`` of the body, for error offsets) into events, with
+    the first TIME_HIGH word's time and the last dropped event's time; ``resume`` starts mid-stream at
+    clock ``t_ref`` (a range read), where ``t_stop`` ends it at the first clock word at or after that time."""
     bound = _event_bound(words)
     x, y = np.empty(bound, np.uint16), np.empty(bound, np.uint16)
     p, t = np.empty(bound, np.uint8), np.empty(bound, np.int64)
@@ -252,8 +255,8 @@ def decode_evt3(path: str | Path) -> DecodedEVT3:
     TIME_HIGH word (no clock yet) are dropped and counted; truncated data or a word of a
     nonexistent type is an error naming the byte offset."""
     path = Path(path)
-    header, words = _open_body(path)
-    return _decode_words(path, header, words, 0)[0]
+    header, words = open_body(path)
+    return decode_words(path, header, words, 0)[0]
 
 
 def decode_evt3_range(path: str | Path, records: np.ndarray, t_start_us: int, t_end_us: int) -> DecodedEVT3:
@@ -263,7 +266,7 @@ def decode_evt3_range(path: str | Path, records: np.ndarray, t_start_us: int, t_
     periods before ``t_start_us`` and moves earlier until its row, vector base and clock are known
     before ``t_start_us``."""
     path = Path(path)
-    header, words = _open_body(path)
+    header, words = open_body(path)
     t_rec, offset = records["t_us"], records["offset"]  # views: checked once by read_tmp_index
     stop = int(np.searchsorted(t_rec, t_end_us + 2 * 4096, side="right"))
     last_word = (int(offset[stop]) - header.data_offset) // 2 if stop < len(offset) else len(words)
@@ -273,7 +276,7 @@ def decode_evt3_range(path: str | Path, records: np.ndarray, t_start_us: int, t_
         first_word = max((int(offset[k]) - header.data_offset) // 2, 0) if k >= 0 else 0
         ref = int(t_rec[k]) if k >= 0 else t_start_us
         part = words[first_word:max(last_word, first_word)]
-        decoded, first_high_t, last_dropped_t = _decode_words(path, header, part, first_word, resume=k >= 0,
+        decoded, first_high_t, last_dropped_t = decode_words(path, header, part, first_word, resume=k >= 0,
                                                               t_ref=ref, t_stop=t_end_us)
         complete = k < 0 or (0 <= first_high_t <= t_start_us and last_dropped_t < t_start_us)
         if complete or first_word == 0:
