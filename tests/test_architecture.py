@@ -115,6 +115,40 @@ def test_the_checks_see_an_upward_import_and_a_circle(tmp_path, monkeypatch):
     assert import_circles(graph) == ["dronecast.filters.a → dronecast.pipeline.b → dronecast.filters.a"]
 
 
+def private_names_used(path: Path) -> list[str]:
+    """``module.name`` for every private (single-underscore) name of a dronecast module that ``path``
+    imports (``from dronecast.x import _name``) or reads off an imported dronecast module (``x._name``)."""
+    tree, modules, used = ast.parse(path.read_text()), {}, []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("dronecast")):
+            for a in node.names:
+                if a.name.startswith("_") and not a.name.startswith("__"):
+                    used.append(f"{node.module}.{a.name}")
+                modules[a.asname or a.name] = f"{node.module}.{a.name}"
+        elif isinstance(node, ast.Import):
+            modules.update({a.asname: a.name for a in node.names if a.asname and a.name.startswith("dronecast")})
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in modules
+                and node.attr.startswith("_") and not node.attr.startswith("__")):
+            used.append(f"{modules[node.value.id]}.{node.attr}")
+    return used
+
+
+def test_no_private_name_is_used_outside_its_module():
+    """Neither the package, its tests nor its benchmarks use a module's private names from outside it:
+    what another module or a test needs is a public, documented name."""
+    repo = SRC.parents[1]
+    files = [*SRC.rglob("*.py"), *(repo / "tests").glob("*.py"), *(repo / "benchmarks").glob("*.py")]
+    assert [f"{p.relative_to(repo)}: {n}" for p in files for n in private_names_used(p)] == []
+
+
+def test_the_private_name_check_sees_both_forms(tmp_path):
+    path = tmp_path / "t.py"
+    path.write_text("from dronecast.residual import fused\nfrom dronecast.subsets import _row_ids, window_keys\n"
+                    "def f():\n    return fused._kernel, fused.public, window_keys.__doc__\n")
+    assert private_names_used(path) == ["dronecast.subsets._row_ids", "dronecast.residual.fused._kernel"]
+
+
 def test_the_readme_layout_names_every_module():
     """README's layout block (``src/dronecast/`` then one line per group, ``dir/a.py, b.py   what they
     do``) names every module of the package, and only modules that exist."""
