@@ -4,9 +4,8 @@ numba kernels, for the online forecaster's few tracks at a time.
 Through PyTorch a one-track step of these rows took 1.46 (lstm) and 1.75 ms (transformer) p50
 (docs/online.md, the table before this module); here the forward pass of
 :class:`~dronecast.residual.sequence.SequenceForecaster` runs as loops over each window in float32 from
-the row's own weights, as PyTorch runs it (the layer norms' and the softmax's sums in float64, the LSTM's
-gates through a float64 exponential), then the spread of :class:`~dronecast.residual.fused.FusedSpread`
-in float64. The LSTM's input layer is folded into its
+the row's own weights, as PyTorch runs it (float32 sums throughout; the LSTM's gates through a float64
+exponential), then the spread of :class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's input layer is folded into its
 first layer's input weights (two affine maps are one). tests/test_fused_sequence.py compares the boxes
 and spreads with the PyTorch row's. ``cnn-transformer`` keeps the PyTorch path (its ResNet dominates).
 """
