@@ -5,9 +5,10 @@ Through PyTorch a one-track step of these rows took 1.46 (lstm) and 1.75 ms (tra
 (docs/online.md, the table before this module); here the forward pass of
 :class:`~dronecast.residual.sequence.SequenceForecaster` runs as loops over each window in float32 from
 the row's own weights, as PyTorch runs it (float32 sums throughout; the LSTM's gates through a float64
-exponential), then the spread of :class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's input layer is folded into its
-first layer's input weights (two affine maps are one). tests/test_fused_sequence.py compares the boxes
-and spreads with the PyTorch row's. ``cnn-transformer`` keeps the PyTorch path (its ResNet dominates).
+exponential), then the spread of :class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's
+input layer is folded into its first layer's input weights (two affine maps are one).
+tests/test_fused_sequence.py compares the boxes and spreads with the PyTorch row's. ``cnn-transformer``
+keeps the PyTorch path (its ResNet dominates).
 """
 
 from __future__ import annotations
