@@ -115,38 +115,70 @@ def test_the_checks_see_an_upward_import_and_a_circle(tmp_path, monkeypatch):
     assert import_circles(graph) == ["dronecast.filters.a → dronecast.pipeline.b → dronecast.filters.a"]
 
 
-def private_names_used(path: Path) -> list[str]:
-    """``module.name`` for every private (single-underscore) name of a dronecast module that ``path``
-    imports (``from dronecast.x import _name``) or reads off an imported dronecast module (``x._name``)."""
-    tree, modules, used = ast.parse(path.read_text()), {}, []
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _dotted(node: ast.expr) -> str | None:
+    """``a.b.c`` for a chain of attributes on a name, else None."""
+    parts = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    return ".".join([node.id, *reversed(parts)]) if isinstance(node, ast.Name) else None
+
+
+def private_names_used(source: str) -> list[str]:
+    """``module.name`` for every private (single-underscore) name of a dronecast module, or of a name
+    imported from one, that ``source`` imports (``from dronecast.x import _name``) or reads off what it
+    imported (``x._name``, ``dronecast.x._name``, ``x.y._name``), in its code and in the Python scripts
+    its strings hold (a test's child process). Attributes of instances (``self._x``) are not seen."""
+    tree, bound, used = ast.parse(source), {}, []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("dronecast")):
+            module = node.module or "."
             for a in node.names:
-                if a.name.startswith("_") and not a.name.startswith("__"):
-                    used.append(f"{node.module}.{a.name}")
-                modules[a.asname or a.name] = f"{node.module}.{a.name}"
+                if _is_private(a.name):
+                    used.append(f"{module}.{a.name}")
+                bound[a.asname or a.name] = f"{module}.{a.name}"
         elif isinstance(node, ast.Import):
-            modules.update({a.asname: a.name for a in node.names if a.asname and a.name.startswith("dronecast")})
+            for a in node.names:
+                if a.name.startswith("dronecast"):
+                    bound[a.asname or "dronecast"] = a.name if a.asname else "dronecast"
     for node in ast.walk(tree):
-        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in modules
-                and node.attr.startswith("_") and not node.attr.startswith("__")):
-            used.append(f"{modules[node.value.id]}.{node.attr}")
+        if isinstance(node, ast.Attribute) and _is_private(node.attr) and (base := _dotted(node.value)):
+            head, _, rest = base.partition(".")
+            if head in bound:
+                used.append(".".join([bound[head], *([rest] if rest else []), node.attr]))
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and "import dronecast" in node.value:
+            try:
+                used += private_names_used(node.value)
+            except SyntaxError:  # text, not a script
+                pass
     return used
 
 
 def test_no_private_name_is_used_outside_its_module():
-    """Neither the package, its tests nor its benchmarks use a module's private names from outside it:
-    what another module or a test needs is a public, documented name."""
+    """Neither the package, its tests, its benchmarks nor its tools use a module's private names from
+    outside it: what another module or a test needs is a public, documented name."""
     repo = SRC.parents[1]
-    files = [*SRC.rglob("*.py"), *(repo / "tests").glob("*.py"), *(repo / "benchmarks").glob("*.py")]
-    assert [f"{p.relative_to(repo)}: {n}" for p in files for n in private_names_used(p)] == []
+    outside = ("tests", "benchmarks", "tools", "examples")
+    files = [*SRC.rglob("*.py"), *(p for folder in outside for p in (repo / folder).glob("*.py"))]
+    assert [f"{p.relative_to(repo)}: {n}" for p in files for n in private_names_used(p.read_text())] == []
 
 
-def test_the_private_name_check_sees_both_forms(tmp_path):
-    path = tmp_path / "t.py"
-    path.write_text("from dronecast.residual import fused\nfrom dronecast.subsets import _row_ids, window_keys\n"
-                    "def f():\n    return fused._kernel, fused.public, window_keys.__doc__\n")
-    assert private_names_used(path) == ["dronecast.subsets._row_ids", "dronecast.residual.fused._kernel"]
+def test_the_private_name_check_sees_every_form():
+    script = "import dronecast.deploy.online\\nprint(dronecast.deploy.online._in_script)\\n"
+    source = ("import dronecast.inputs.cstr as cstr\n"
+              "from dronecast import residual\n"
+              "from dronecast.residual import fused\n"
+              "from dronecast.subsets import _a_helper, window_keys\n"
+              "def f(self):\n"
+              "    return (fused._kernel, fused.public, window_keys.__doc__, cstr._cut, residual.gate._rule,\n"
+              f"            self._own, \"{script}\", \"import dronecast, but prose\")\n")
+    assert sorted(private_names_used(source)) == sorted([
+        "dronecast.subsets._a_helper", "dronecast.residual.fused._kernel", "dronecast.inputs.cstr._cut",
+        "dronecast.residual.gate._rule", "dronecast.deploy.online._in_script"])
 
 
 def test_the_readme_layout_names_every_module():

@@ -346,13 +346,13 @@ import os, sys
 from pathlib import Path
 import dronecast.outputs as outputs
 folder, calls = Path(sys.argv[1]), []
-real = outputs._write_sets
+real = outputs.write_sets
 def write_then_die(*args):
     real(*args)
     calls.append(1)
     if len(calls) == 2:  # the set recorded as done, the old files kept aside not yet removed
         os._exit(9)
-outputs._write_sets = write_then_die
+outputs.write_sets = write_then_die
 outputs.write_output_files({folder / n: outputs.json_file({"version": "new", "n": n}) for n in ("a.json", "b.json")},
                            "baselines")
 """

@@ -234,7 +234,7 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
             except OSError as exc:
                 raise DronecastError(f"could not keep its previous version aside ({exc.strerror or exc}; disk full?)",
                                      paths[0]) from None
-            _write_sets(folder, [*sets, pending])  # recorded before the renames: a kill among them is undone
+            write_sets(folder, [*sets, pending])  # recorded before the renames: a kill among them is undone
             for path, tmp in temps.items():
                 try:
                     os.replace(tmp, path)
@@ -247,14 +247,14 @@ def write_output_files(writers: dict[Path, Callable[[Path], object]], command: s
             for tmp in temps.values():
                 tmp.unlink(missing_ok=True)
         # the new set is in place: recorded as done before anything is removed (a kill from here on leaves it)
-        _write_sets(folder, [*sets, new])
+        write_sets(folder, [*sets, new])
         for kept in pending["pending"].values():  # the old files kept aside go
             (folder / kept).unlink(missing_ok=True)
         for old in replaced:  # what the replaced sets hold beyond the new one is stale (if still as written)
             for name, digest in old["files"].items():
                 if name not in new["files"] and _sha256(folder / name) == digest:
                     (folder / name).unlink()
-        _write_sets(folder, [s for s in sets if s not in replaced and _any_intact(folder, s)] + [new])
+        write_sets(folder, [s for s in sets if s not in replaced and _any_intact(folder, s)] + [new])
     return paths
 
 
@@ -289,7 +289,7 @@ def _roll_back(folder: Path, pending: dict, sets: list[dict]) -> bool:
                     os.replace(kept, target)
             elif name not in pending["pending"] and _sha256(folder / name) == digest:
                 (folder / name).unlink()
-        _write_sets(folder, sets)
+        write_sets(folder, sets)
     except (OSError, DronecastError):
         return False
     return True
@@ -387,7 +387,9 @@ def _read_sets(folder: Path) -> list[dict]:
             and isinstance(s.get("command"), str)]
 
 
-def _write_sets(folder: Path, sets: list[dict]) -> None:
+def write_sets(folder: Path, sets: list[dict]) -> None:
+    """Replace ``folder``'s record of its output sets (each a command and its files) with ``sets``: the
+    journal a killed write is undone from, written atomically."""
     write_json(folder / FILES, {"written_by": "dronecast", "sets": sets})
 
 

@@ -84,7 +84,10 @@ def _score(count, total, products, w, n_feat, alpha, beta, ridge):
 
 @numba.njit(cache=True)
 def greedy_removals(z, n_feat, uniforms, alpha, beta, ridge):
-    """Remove one window per row of ``uniforms``; returns (kept, removed in order, scores)."""
+    """Remove one window per row of ``uniforms`` [steps, candidates] from the pool ``z`` [N, D] (pooled-
+    standardized features, their first ``n_feat`` columns, then targets), each step the candidate whose
+    removal lowers the score most; returns (kept [N − steps] unordered, removed [steps] in order, scores
+    [steps + 1], the first the whole pool's)."""
     n, d = z.shape
     total = np.zeros(d)
     products = np.zeros((d, d))
@@ -120,7 +123,8 @@ def greedy_removals(z, n_feat, uniforms, alpha, beta, ridge):
 
 
 def pooled_standardize(a: np.ndarray) -> np.ndarray:
-    """Each column of ``a`` [N, D] minus its mean over the pool, over its std (a constant column stays 0)."""
+    """Each column of ``a`` [N, D] minus its mean over the pool, over its population std (ddof 0); a column
+    whose std is exactly 0 is only centred (a float constant's std may come out a few ulps above 0)."""
     std = a.std(0)
     return (a - a.mean(0)) / np.where(std > 0, std, 1.0)
 
@@ -150,8 +154,8 @@ def greedy_decorrelate(
         raise DronecastError(f"{len(features)} feature rows for {len(targets)} target rows")
     z = np.column_stack([pooled_standardize(np.asarray(features, np.float64)),
                          pooled_standardize(np.asarray(targets, np.float64))])
-    kept, _, scores = greedy_removals(z, features.shape[1], removal_uniforms(len(z), config), config.alpha, config.beta,
-                              config.ridge)
+    kept, _, scores = greedy_removals(z, features.shape[1], removal_uniforms(len(z), config), config.alpha,
+                                      config.beta, config.ridge)
     return np.sort(kept), scores
 
 

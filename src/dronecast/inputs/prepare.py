@@ -133,7 +133,9 @@ def anchor_blocks(anchor_t_us: np.ndarray, block_us: int) -> list[np.ndarray]:
 
 
 def prepare_recording(job) -> tuple[int, int, str, list[str]]:
-    """Compute and write one recording's shard; returns (recording, windows, note, warnings)."""
+    """Compute and write one recording's shard; ``job`` is (recording folder, its ``Windows``, the
+    ``PrepareConfig``, the shard folder), a tuple so that a process pool can send it; returns (recording,
+    windows, note, warnings)."""
     folder, windows, config, shard = job
     folder, shard = Path(folder), Path(shard)
     tmp = shard.with_name(shard.name + ".partial")

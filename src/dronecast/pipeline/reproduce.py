@@ -12,6 +12,7 @@ whose output exists is skipped, so an interrupted run redoes only what was unfin
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -73,7 +74,10 @@ class ReproduceProgress:
         self.stage = ""
 
     def left_s(self) -> float:
+        """Estimated seconds of training left (NaN before any run has trained: nothing to go by)."""
         means = {row: sum(v) / len(v) for row, v in self.seconds.items()}
+        if not means:
+            return math.nan
         slowest = max(means.values())
         return sum(means.get(row, slowest) for row, _ in self.planned - self.done)
 

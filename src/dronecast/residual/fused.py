@@ -126,10 +126,10 @@ class FusedRow:
         t_s = np.ascontiguousarray(history_t_s, dtype=np.float64)
         mean, abstained = np.empty((b, t, 4)), np.empty(b, np.bool_)
         rollout_kernel(boxes, t_s, np.ascontiguousarray(future_t_s, dtype=np.float64),
-                        np.ascontiguousarray(state, np.float64), image_code, self.history_steps, self.history_shift,
-                        self.history_scale, self.state_shift, self.state_scale, self.range_low, self.range_high,
-                        *self.history_layers, self.head_context, self.head_step, self.head_bias, self.head_out,
-                        self.head_out_bias, RANGE_MARGIN, RANGE_FLOOR, mean, abstained)
+                       np.ascontiguousarray(state, np.float64), image_code, self.history_steps, self.history_shift,
+                       self.history_scale, self.state_shift, self.state_scale, self.range_low, self.range_high,
+                       *self.history_layers, self.head_context, self.head_step, self.head_bias, self.head_out,
+                       self.head_out_bias, RANGE_MARGIN, RANGE_FLOOR, mean, abstained)
         return mean, self.spread.apply(boxes, t_s, mean, cv_std), abstained
 
 
@@ -176,8 +176,8 @@ class FusedSpread:
         normalized; s), the CV filter's std [B,T,4] its base."""
         std = np.empty_like(mean)
         spread_kernel(history_boxes, history_t_s, mean, np.ascontiguousarray(cv_std, np.float64),
-                       self.history_steps, self.shift, self.scale, *self.layers, self.temperature,
-                       self.empirical_std, self.floor, LOG_FACTOR_BOUND, std)
+                      self.history_steps, self.shift, self.scale, *self.layers, self.temperature,
+                      self.empirical_std, self.floor, LOG_FACTOR_BOUND, std)
         return std
 
 
@@ -216,8 +216,12 @@ def _state_features(pos, vel, out):
 
 @numba.njit(cache=True)
 def rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale, s_shift, s_scale, low, high,
-                    hw1, hb1, hw2, hb2, w_ctx, w_step, b_head, w_out, b_out, margin, range_floor, mean, abstained):
-    """The residual rollout's boxes ``mean`` [B,T,4] and the range guard's ``abstained`` [B]."""
+                   hw1, hb1, hw2, hb2, w_ctx, w_step, b_head, w_out, b_out, margin, range_floor, mean, abstained):
+    """Write the residual rollout's boxes ``mean`` [B,T,4] and the range guard's ``abstained`` [B] for
+    history ``boxes`` [B,S,4] and times ``t`` [B,S] (float64, normalized; s), ``future`` times [T] (s
+    after the last box), the CV filter's final ``state`` [B,4,2], a CNN row's ``image_code`` [B,C] (C = 0
+    otherwise), the row's φ_h over its last ``steps`` boxes, its standardizations, range bounds and
+    weights, as :meth:`FusedRow.forecast` passes them."""
     n, n_future = boxes.shape[0], future.shape[0]
     two_layers = w_out.shape[0] > 0  # mlp, cnn: a hidden layer; linear: none
     phi, fs, x_k = np.empty(5 * steps), np.empty(8), np.empty(8)
@@ -280,9 +284,11 @@ def rollout_kernel(boxes, t, future, state, image_code, steps, h_shift, h_scale,
 
 @numba.njit(cache=True)
 def spread_kernel(boxes, t, mean, cv_std, scale_steps, sc_shift, sc_scale, sw1, sb1, sw2, sb2, sw3, sb3,
-                   temperature, empirical, floor, bound, std):
-    """The scale head on [φ_h, the forecast's offsets from the last box, log of the CV std], then the
-    calibration: ``std`` [B,T,4]."""
+                  temperature, empirical, floor, bound, std):
+    """Write ``std`` [B,T,4]: the scale head on [φ_h, the forecast's offsets from the last box, log of the
+    CV std] for history ``boxes`` [B,S,4], ``t`` [B,S] (normalized; s), forecasts ``mean`` [B,T,4] and the
+    CV filter's ``cv_std`` [B,T,4], then the calibration (temperature, empirical std, floor), as
+    :meth:`FusedSpread.apply` passes them."""
     n, n_future = mean.shape[0], mean.shape[1]
     features = np.empty(sc_shift.shape[0])
     layer1, layer2, factors = np.empty(sw1.shape[1]), np.empty(sw2.shape[1]), np.empty(sw3.shape[1])

@@ -4,9 +4,10 @@ numba kernels, for the online forecaster's few tracks at a time.
 Through PyTorch a one-track step of these rows took 1.46 (lstm) and 1.75 ms (transformer) p50
 (docs/online.md, the table before this module); here the forward pass of
 :class:`~dronecast.residual.sequence.SequenceForecaster` runs as loops over each window in float32 from
-the row's own weights, as PyTorch runs it (float32 sums throughout; the LSTM's gates through a float64
-exponential), then the spread of :class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's
-input layer is folded into its first layer's input weights (two affine maps are one).
+the row's own weights, as PyTorch runs it (float32 products and sums; a layer norm's variance and scaling,
+the softmax's exponentials and the LSTM's gates' exponentials in float64), then the spread of
+:class:`~dronecast.residual.fused.FusedSpread` in float64. The LSTM's input layer is folded into its first
+layer's input weights (two affine maps are one).
 tests/test_fused_sequence.py compares the boxes and spreads with the PyTorch row's. ``cnn-transformer``
 keeps the PyTorch path (its ResNet dominates).
 """
@@ -115,7 +116,7 @@ class FusedSequenceRow:
         tokens = tokens_kernel(boxes, t_s, self.token_shift, self.token_scale)
         summary = (lstm_kernel if self.variant == "lstm" else transformer_kernel)(tokens, *self.weights)
         mean = boxes_kernel(summary, tokens, boxes, self.future_head, self.future_bias, self.future_scale,
-                             len(future_t_s))
+                            len(future_t_s))
         std = self.spread.apply(boxes, t_s, mean, cv_std)
         return mean, std, np.zeros(len(boxes), np.bool_)
 
@@ -294,7 +295,7 @@ def _layer_norm(x, weight, bias, eps):
 
 @numba.njit(cache=True)
 def transformer_kernel(tokens, embed_w, embed_b, position, in_w, in_b, out_w, out_b, norm1_w, norm1_b,
-                        ff1_w, ff1_b, ff2_w, ff2_b, norm2_w, norm2_b, eps, heads):
+                       ff1_w, ff1_b, ff2_w, ff2_b, norm2_w, norm2_b, eps, heads):
     """The mean over tokens [B,W] of a post-norm Transformer encoder (ReLU feed-forward, no dropout) over
     the embedded ``tokens`` [B,S,5] plus their position embeddings; every layer's weights stacked [L,...]."""
     n, steps = tokens.shape[0], tokens.shape[1]

@@ -229,10 +229,14 @@ def _event_bound(words):
 
 
 def decode_words(path: Path, header: RawHeader, words: np.ndarray, first_word: int, resume: bool = False,
-                  t_ref: int = 0, t_stop: int = 2**62):
-    """Decode ``words`` (starting at word ``first_word`` of the body, for error offsets) into events, with
-    the first TIME_HIGH word's time and the last dropped event's time; ``resume`` starts mid-stream at
-    clock ``t_ref`` (a range read), where ``t_stop`` ends it at the first clock word at or after that time."""
+                 t_ref: int = 0, t_stop: int = 2**62) -> tuple[DecodedEVT3, int, int]:
+    """(events, first TIME_HIGH time, last dropped time) of ``words``, word ``first_word`` of the body (for
+    error offsets). A whole file (``resume`` False) decodes every word. A range read (``resume`` True)
+    starts inside the stream: it drops events until it has seen a TIME_HIGH, an ADDR_Y and a VECT_BASE_X,
+    takes the wrap count that puts its first TIME_HIGH nearest ``t_ref`` (µs), and stops at the first
+    clock word at or after ``t_stop``. The two times (µs) are -1 where there is none; the dropped one is
+    that of the last event dropped for want of that context after the first TIME_HIGH, so that the caller
+    can tell whether an event it wants was lost. Bad words and backward times are errors naming the byte."""
     bound = _event_bound(words)
     x, y = np.empty(bound, np.uint16), np.empty(bound, np.uint16)
     p, t = np.empty(bound, np.uint8), np.empty(bound, np.int64)
@@ -277,7 +281,7 @@ def decode_evt3_range(path: str | Path, records: np.ndarray, t_start_us: int, t_
         ref = int(t_rec[k]) if k >= 0 else t_start_us
         part = words[first_word:max(last_word, first_word)]
         decoded, first_high_t, last_dropped_t = decode_words(path, header, part, first_word, resume=k >= 0,
-                                                              t_ref=ref, t_stop=t_end_us)
+                                                             t_ref=ref, t_stop=t_end_us)
         complete = k < 0 or (0 <= first_high_t <= t_start_us and last_dropped_t < t_start_us)
         if complete or first_word == 0:
             break
