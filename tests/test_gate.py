@@ -11,6 +11,7 @@ import torch
 from dronecast.datasets.fred.annotations import read_coordinates
 from dronecast.datasets.root import FRED_FRAME, Frame
 from dronecast.errors import DronecastError
+from dronecast.filters.kalman import kalman_forecast
 from dronecast.metrics.accuracy import window_ade_center_px
 from dronecast.residual.gate import TrackOutcomes, outcome_gate, track_segments
 from dronecast.windows import annotation_windows
@@ -50,6 +51,40 @@ def test_segments_break_at_a_gap_between_anchors_and_between_tracks():
     assert (seg[5:] == seg[5]).all() and seg[5] not in seg[:5]
     other = track_segments(np.array([0, 1]), np.array([1, 1]), np.array([0, 40_000]), 60_000)
     assert other[0] != other[1]  # the same track id in another recording
+
+
+def test_a_capped_part_keeps_its_windows_segments(sample):
+    """Real FRED recording 132 (15 segments hold windows): with each window's last future label as its
+    reach, every window gets the segments the root's gap rule gives (the same partition), every 4th
+    window the full set's partition restricted to it, and a row that is always ahead is used on a capped
+    part as on the whole (where one window per segment came first, before the fix it never was)."""
+    from dronecast.filters.params import FRED_PAPER_CV
+    from dronecast.residual.gate import gated_forecasts
+
+    windows, _ = annotation_windows(read_coordinates(sample / "recordings/132/coordinates.txt"), 132)
+    reach = np.rint(windows.future_t_s[:, -1] * 1e6).astype(np.int64)
+    by_gap = track_segments(windows.recording, windows.track, windows.anchor_t_us, windows.frame.max_step_us)
+    by_reach = track_segments(windows.recording, windows.track, windows.anchor_t_us, reach)
+
+    def same_partition(a, b):
+        return len(np.unique(a)) == len(np.unique(b)) == len(np.unique(np.stack([a, b]), axis=1).T)
+
+    assert len(np.unique(by_gap)) >= 15 and same_partition(by_gap, by_reach)
+    every_4th = np.arange(0, len(windows), 4)
+    part = windows.take(every_4th)
+    assert same_partition(track_segments(part.recording, part.track, part.anchor_t_us, reach[every_4th]),
+                          by_gap[every_4th])
+    # the gap rule on the anchors alone would cut the part at every window: 4 periods > 1.5
+    assert len(np.unique(track_segments(part.recording, part.track, part.anchor_t_us, part.frame.max_step_us))) \
+        == len(part)
+    truth = torch.from_numpy(part.future_boxes)  # a "row" that is never behind the filter
+    _, use = gated_forecasts(truth, part, FRED_PAPER_CV)
+    cv = kalman_forecast(*(torch.from_numpy(getattr(part, n)) for n in ("history_boxes", "history_t_s", "future_t_s")),
+                         FRED_PAPER_CV)
+    gain = -window_ade_center_px(cv.double(), truth.double(), (1280, 720)).numpy()  # the row's error is 0
+    resolved = part.anchor_t_us + reach[every_4th]
+    assert use.tolist() == outcome_gate(gain, by_gap[every_4th], part.anchor_t_us, resolved).tolist()
+    assert use.mean() > 0.5  # each segment's windows after its first forecast has resolved
 
 
 def test_equals_the_reference_in_any_order():

@@ -33,21 +33,26 @@ from dronecast.windows import Windows
 CHUNK_WINDOWS = 32_768  # windows whose filter forecasts are held at once
 
 
-def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray, max_step_us: int
+def track_segments(recording: np.ndarray, track: np.ndarray, anchor_t_us: np.ndarray, reach_us: np.ndarray | int
                    ) -> np.ndarray:
-    """A segment number per window [N] int64: windows (stride 1) of one track follow each other one
-    label apart within a segment, and a step of more than ``max_step_us`` (the root's gap rule,
-    :attr:`~dronecast.datasets.root.Frame.max_step_us`) between consecutive anchors is a segment break
-    (a window needs 13 + T labels of one segment, so anchors on either side of a break lie at least
-    T + 12 labels apart)."""
+    """A segment number per window [N] int64. A window continues the segment of the one before it (the
+    same recording and track, the next anchor) when its anchor lies within that window's ``reach_us``
+    (µs after its anchor; a scalar or [N]): the window's own labels run gap-free to there, so no gap
+    lies between the two. With each window's last future label as its reach (what the gate passes),
+    this is exact for every window of a segment (anchors on either side of a gap lie farther apart than
+    a window reaches) and for any part of them whose neighbours lie within a horizon of each other (a
+    capped or drawn part); farther apart, a new segment starts, as it would at a gap. With the root's
+    gap rule (:attr:`~dronecast.datasets.root.Frame.max_step_us`) as the reach, it cuts only between
+    anchors a gap apart, as the windows' labels are cut."""
     anchor = np.asarray(anchor_t_us, dtype=np.int64)
     if len(anchor) == 0:
         return np.zeros(0, np.int64)
     recording, track = np.asarray(recording, np.int64), np.asarray(track, np.int64)
+    reach = np.broadcast_to(np.asarray(reach_us, dtype=np.int64), anchor.shape)
     order = np.lexsort((anchor, track, recording))
     r, t, a = recording[order], track[order], anchor[order]
     new = np.ones(len(a), bool)
-    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > max_step_us)
+    new[1:] = (r[1:] != r[:-1]) | (t[1:] != t[:-1]) | (np.diff(a) > reach[order][:-1])
     segment = np.empty(len(a), np.int64)
     segment[order] = np.cumsum(new) - 1
     return segment
@@ -92,7 +97,8 @@ def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams,
     (boxes [N,T,4], the row where :func:`outcome_gate` uses it and the ``cv`` filter (the one the row
     corrects) elsewhere; which windows use the row [N] bool). Every window is scored over its T steps;
     ``abstained`` [N] bool: windows where the row gave the filter's forecast (scored 0, not its float
-    noise). The gate sees only these windows: on a subset or a capped part, fewer than a stream would."""
+    noise). The gate sees only these windows: on a subset or a capped part, fewer earlier forecasts than a
+    stream would, and a new segment wherever two neighbours lie farther apart than a window reaches."""
     steps = row_boxes.shape[1]
     gain, resolved, filtered = [], [], []
     with torch.no_grad():
@@ -112,8 +118,9 @@ def gated_forecasts(row_boxes: torch.Tensor, windows: Windows, cv: KalmanParams,
     gain = np.concatenate(gain)
     if abstained is not None:
         gain[np.asarray(abstained, bool)] = 0.0
-    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, windows.frame.max_step_us)
-    use = outcome_gate(gain, segment, windows.anchor_t_us, np.concatenate(resolved))
+    resolved = np.concatenate(resolved)
+    segment = track_segments(windows.recording, windows.track, windows.anchor_t_us, resolved - windows.anchor_t_us)
+    use = outcome_gate(gain, segment, windows.anchor_t_us, resolved)
     return torch.where(torch.from_numpy(use)[:, None, None], row_boxes, torch.cat(filtered)), use
 
 
