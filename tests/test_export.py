@@ -97,6 +97,17 @@ def test_example_runs_without_dronecast(trained_run, tmp_path):
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 12 and lines[-1].startswith("0.400 s: x1 y1 x2 y2 =")
+    # the sensor and label period come from the sidecar: another camera's run, as its export would say
+    described = tmp_path / "mlp-0.4.onnx.json"
+    sidecar = json.loads(described.read_text())
+    described.write_text(json.dumps(sidecar | {"sensor_px": [640, 512], "label_period_s": 0.04}))
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "mlp-0.4.onnx")], cwd=REPO, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 12 and lines[9].startswith("0.400 s:") and lines[-1].startswith("0.480 s:")
+    first = [float(v) for v in lines[0].split("=")[1].split("(")[0].split()]
+    assert 0 < first[0] < first[2] < 640 and 0 < first[1] < first[3] < 512  # around the 640×512 sensor's centre
 
 
 def test_export_errors(tmp_path):

@@ -222,6 +222,8 @@ def test_a_row_trains_and_forecasts_at_the_roots_rate_and_sensor(anti_uav_root, 
     assert main(["export", str(run), "--format", "torchscript", "--out", str(tmp_path / "x")]) == 0
     described = json.loads((tmp_path / "x" / "linear-0.4.torchscript.pt.json").read_text())
     assert "0.040000 s" in described["inputs"]["history_boxes"] and "640" in described["normalized"]
+    assert (described["sensor_px"], described["label_period_s"], described["history_boxes"],
+            described["horizon_steps"]) == ([640, 512], 0.04, 13, 10)  # what examples/run_onnx.py reads
     row = TrainedRow.load(run)
     hb = torch.from_numpy(data.windows.history_boxes[:5]).float()
     ht = torch.from_numpy(data.windows.history_t_s[:5]).float()

@@ -113,7 +113,10 @@ def export_run(run: str | Path, out: str | Path, fmt: str = "onnx", force: bool 
         "outputs": {"boxes": f"[B,{row.horizon_steps},4] float32: normalized (cx, cy, w, h) 1..{row.horizon_steps} "
                              "label periods after the last box",
                     "std": "[B,T,4] float32: calibrated standard deviation of each channel (Gaussian)"},
-        "normalized": f"x / {width}, y / {height} (the sensor the row was trained on)"})}, "export", force,
+        "normalized": f"x / {width}, y / {height} (the sensor the row was trained on)",
+        # the same facts as numbers, for a program that feeds the graph (examples/run_onnx.py)
+        "sensor_px": [width, height], "label_period_s": period_s, "history_boxes": row.history_boxes,
+        "horizon_steps": row.horizon_steps})}, "export", force,
         run_inputs(Path(run)))
     return path
 
