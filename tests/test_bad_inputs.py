@@ -153,6 +153,7 @@ def test_empty_parts_and_a_one_recording_train_list_are_errors(real_root):
     (real_root / "dataset_splits" / "canonical" / "test_split.txt").write_text("")
     out = run_cli("baselines", "--data", real_root)
     assert out.returncode == 2 and "the test part of the canonical split has no recordings" in out.stderr
+    assert "canonical/test_split.txt lists none" in out.stderr and "--split train-eval" in out.stderr
 
 
 def test_evt3_time_stepping_back_names_the_file(tmp_path):

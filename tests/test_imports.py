@@ -147,6 +147,9 @@ def test_import_refuses_a_foreign_folder_and_bad_arguments(anti_uav_src, tmp_pat
     assert len(err) == 2 and "--fps" in err[1]
     with pytest.raises(DronecastError, match="source folder not found"):
         import_anti_uav(tmp_path / "absent", tmp_path / "y")
+    assert main(["import", "anti-uav", str(anti_uav_src), str(tmp_path / "ok")]) == 0  # train and val only
+    printed = capsys.readouterr()
+    assert "6 sequences (4 train, 2 val)" in printed.out and "no test part" in printed.err
     with pytest.raises(DronecastError, match="not whole label periods"):  # 0.4 s is 9.6 frames at 24 fps
         import_mot(_mot(tmp_path / "m24", "1,1,1,1,5,5\n"), tmp_path / "z", fps=24, size_px=(64, 64))
 

@@ -134,16 +134,20 @@ def check_device(text: str) -> None:
         raise DronecastError(f"--device must be cpu, cuda, cuda:N or mps, got {text!r}")
 
 
+DATA_HELP = ("dataset root: FRED (flat <id>/ or train/<id>, test/<id>), a synthetic FRED, or one written by "
+             "'dronecast import'")
+
+
 def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
                    caps: tuple[int | None, int | None] = (SPLIT_DEFAULTS.train_cap, SPLIT_DEFAULTS.train_eval_cap),
                    caps_default: tuple[str, str] = ("", "")) -> None:
     """--data and the split options; ``default_part`` None: the command uses every part (no --split)."""
-    p.add_argument("--data", required=data_required, type=Path,
-                   help="FRED root (flat <id>/ or train/<id>, test/<id>)")
+    p.add_argument("--data", required=data_required, type=Path, help=DATA_HELP)
     if default_part is not None:
         p.add_argument("--split", default=default_part, choices=PARTS,
-                       help="which windows: train / train-eval (20%% folder holdout of the train list, capped), "
-                            f"test or train-all (whole train list); default {default_part}")
+                       help="which windows: train / train-eval (the root's train-eval list where it has one, "
+                            "else a 20%% folder holdout of the train list; capped), test or train-all (whole train "
+                            f"list); default {default_part}")
     p.add_argument("--split-list", default=SPLIT_DEFAULTS.split, choices=("canonical", "challenging", "none"),
                    help=f"split lists under dataset_splits/ (default {SPLIT_DEFAULTS.split}); none: a folder of "
                         "recordings without them (all train, train-eval a folder holdout, no test part)")
@@ -358,6 +362,10 @@ def cmd_import(args: argparse.Namespace) -> None:
     parts = ", ".join(f"{n} {part}" for part, n in d["parts"].items() if n)
     print(f"{d['source']}: {len(d['recordings'])} sequences ({parts}), {d['sensor_px'][0]}×{d['sensor_px'][1]} px at "
           f"{d['label_rate_hz']:g} Hz, written to {args.out}")
+    if not d["parts"].get("test"):
+        print(f"no test part in {args.src}: {args.out}/dataset_splits/canonical/test_split.txt is empty; train and "
+              "evaluate --split train-eval work, and a test part is the recordings you move there from "
+              "train_split.txt", file=sys.stderr)
 
 
 def _add_windows_parser(sub: argparse._SubParsersAction) -> None:
@@ -444,7 +452,8 @@ def _train_source(args: argparse.Namespace):
 
 def _add_train_parser(sub: argparse._SubParsersAction) -> None:
     """``dronecast train`` and its options."""
-    p = sub.add_parser("train", help="train a residual forecaster (linear, mlp, cnn-cstr, cnn-ef)",
+    p = sub.add_parser("train", help="train a learned row: the paper's residual forecasters (linear, mlp, cnn-ef, "
+                                     "cnn-cstr) or FRED's sequence models (lstm, transformer, cnn-transformer)",
                        description="Train a residual Kalman forecaster: AdamW, batch 128, Smooth-L1, clipping at 10; "
                                    "best checkpoint on train-eval; test metrics at the end. Box-only models read "
                                    "--data; event models need --prepared DIR with DIR/train, DIR/train-eval and "
@@ -581,7 +590,7 @@ def _add_show_parser(sub: argparse._SubParsersAction) -> None:
                                    "frame: history blue, ground truth green, CV cyan, trained rows yellow (then "
                                    "orange, pink). --replay instead streams at the recording's pace and prints the "
                                    "latency and running ADE.")
-    p.add_argument("--data", required=True, type=Path, help="FRED root (real or synthetic)")
+    p.add_argument("--data", required=True, type=Path, help=DATA_HELP)
     p.add_argument("--recording", required=True, type=int, help="recording id")
     _ranged(p, NumberRange(0, what="a finite number of seconds"), "--start", type=float, default=0.0,
             help="first label time shown, s (default 0)")
@@ -764,7 +773,7 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
                                    "and write OUT/report.md with the tables (Markdown and LaTeX) and figures. Every "
                                    "stage is cached: rerunning redoes only unfinished stages. --scale paper uses the "
                                    "paper's protocol (80k/20k caps, 20 epochs; meant for a GPU), small and demo less.")
-    p.add_argument("--data", required=True, type=Path, help="FRED root (flat <id>/ or train/<id>, test/<id>)")
+    p.add_argument("--data", required=True, type=Path, help=DATA_HELP)
     p.add_argument("--out", required=True, type=Path,
                    help="output folder; rerunning with the same one resumes, another configuration is refused")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",

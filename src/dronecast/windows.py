@@ -20,7 +20,7 @@ import numpy as np
 
 from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES, HORIZONS_S
 from dronecast.datasets.fred.annotations import Annotations, Segments, read_coordinates, segment_tracks
-from dronecast.datasets.fred.layout import validation_holdout
+from dronecast.datasets.fred.layout import NO_SPLIT_LISTS, validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.errors import DronecastError
 
@@ -478,7 +478,11 @@ def split_windows(
         cap = config.train_cap if part == "train" else config.train_eval_cap
     if not folders:
         why = (" (a 20 % folder holdout of a one-recording train list is empty: train-eval needs at least two train "
-               "recordings)" if part == "train-eval" else "")
+               "recordings)" if part == "train-eval" else
+               " (without split lists there is no test part: score --split train-eval, or give the root "
+               "dataset_splits/)" if part == "test" and config.split == NO_SPLIT_LISTS else
+               f" (its dataset_splits/{config.split}/test_split.txt lists none: list the recordings to score there, "
+               "one '<id>/' a line, or score --split train-eval)" if part == "test" else "")
         raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root.path)
     # an imported dataset's tracks end wherever the target was not visible: its short runs are routine,
     # skipped and counted; in FRED a track too short for any window is a labelling error

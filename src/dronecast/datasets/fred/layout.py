@@ -63,8 +63,9 @@ def read_split_list(root: str | Path, split: str = "canonical", part: str = "tra
     path = Path(root) / SPLIT_FILES[key]
     if not path.is_file():
         raise DronecastError(f"split list not found (expected one '<id>/' per line); for a folder of recordings "
-                             f"without split lists, pass --split-list {NO_SPLIT_LISTS} (every recording trains, "
-                             "train-eval is a folder holdout, no test part)", path)
+                             f"without split lists, write this file, or pass --split-list {NO_SPLIT_LISTS} where a "
+                             "command takes it (every recording trains, train-eval is a folder holdout, no test "
+                             "part)", path)
     return _read_ids(path)
 
 
