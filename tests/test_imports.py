@@ -301,8 +301,8 @@ def test_motion_prior_and_decorrelation_on_the_imported_root_use_its_sensor(anti
 
 
 def test_show_and_replay_run_at_the_roots_rate_and_sensor(anti_uav_root, tmp_path, capsys):
-    """On a 25 Hz, 640×512 root: one video frame per label time, at 25 fps and the sensor's size (drawn
-    at half scale), and forecasts that reach 0.8 s in 20 label steps of 0.04 s."""
+    """On a 25 Hz, 640×512 root: one video frame per label time, at 25 fps and 640 px wide (the sensor's
+    whole 640×512; FRED's 1280×720 is halved), and forecasts that reach 0.8 s in 20 label steps of 0.04 s."""
     from PIL import Image
 
     from dronecast.datasets.fred.annotations import read_coordinates
@@ -318,7 +318,7 @@ def test_show_and_replay_run_at_the_roots_rate_and_sensor(anti_uav_root, tmp_pat
                  "--out", str(out)]) == 0
     assert f"{out}: {len(shown)} frames at 25 fps" in capsys.readouterr().out
     with Image.open(out) as video:
-        assert video.size == (320, 256) and video.n_frames == len(shown) and video.info["duration"] == 40
+        assert video.size == (640, 512) and video.n_frames == len(shown) and video.info["duration"] == 40
     moments = list(stream_recording(folder, {"cv": Forecaster("cv", frame_size_px=(640, 512))}, 1.0, 1.5,
                                     frame=Root.open(anti_uav_root).frame))
     last = moments[-1]
@@ -368,7 +368,7 @@ def _image_row():
 
 def test_show_draws_full_histories_at_10_hz_on_a_sensor_wider_than_freds(tmp_path, capsys):
     """A 10 Hz, 1920×1080 MOT root (steps of 0.1 s, twice FRED's gap; boxes right of FRED's 1280 px): the
-    video has one frame per label time at the sensor's half size, each drawn history has 13 boxes (the
+    video has one frame per label time, 640 px wide (a third of the sensor), each drawn history has 13 boxes (the
     root's gap rule, not FRED's), and replay scores both horizons."""
     from PIL import Image
 
@@ -385,7 +385,7 @@ def test_show_draws_full_histories_at_10_hz_on_a_sensor_wider_than_freds(tmp_pat
     assert main(["show", "--data", str(root.path), "--recording", "0", "--start", "2", "--seconds", "2",
                  "--out", str(out)]) == 0
     with Image.open(out) as video:
-        assert video.size == (960, 540) and video.n_frames == 20 and video.info["duration"] == 100
+        assert video.size == (640, 360) and video.n_frames == 20 and video.info["duration"] == 100
     capsys.readouterr()
     assert main(["show", "--data", str(root.path), "--recording", "0", "--start", "2", "--seconds", "5",
                  "--replay", "--speed", "0"]) == 0

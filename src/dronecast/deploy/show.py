@@ -34,6 +34,7 @@ from dronecast.windows import TrackSegments
 HISTORY, TRUTH, CV, RESIDUAL = "#3b6fd8", "#2bb34b", "#1fd3e0", "#f2d21b"  # the paper's colours
 ROW_COLOURS = (RESIDUAL, "#ff7f0e", "#e377c2", "#ffffff")  # the trained rows, in the order given
 SHOWN_S = max(HORIZONS_S)  # drawn and scored ahead (a row: its own horizon, at most)
+VIDEO_WIDTH_PX = 640  # every sensor's video has this width: FRED's 1280×720 at half size, Anti-UAV410's 640×512 whole
 
 
 def row_label(f, run: Path, taken: dict) -> str:
@@ -178,11 +179,12 @@ def _centre(xyxy: np.ndarray) -> np.ndarray:
 
 
 def render(moment: Moment, labels: RecordingLabels, backdrop: _Backdrop, colours: dict[str, str], title: str,
-           scale: float = 0.5, future_steps: int = FRED_FRAME.periods_in(SHOWN_S)) -> Image.Image:
-    """One video frame: backdrop, per track history (13 boxes), truth (the next ``future_steps`` labels,
-    0.8 s) and each method's forecast over 0.8 s or its trained horizon (centre paths, and the last box
-    of each as a rectangle), legend and time."""
+           future_steps: int = FRED_FRAME.periods_in(SHOWN_S)) -> Image.Image:
+    """One video frame, :data:`VIDEO_WIDTH_PX` wide: backdrop, per track history (13 boxes), truth (the
+    next ``future_steps`` labels, 0.8 s) and each method's forecast over 0.8 s or its trained horizon
+    (centre paths, and the last box of each as a rectangle), legend and time."""
     image = backdrop.at(moment.t_us)
+    scale = VIDEO_WIDTH_PX / image.width
     size = (round(image.width * scale) // 2 * 2, round(image.height * scale) // 2 * 2)  # even: H.264
     image = image.resize(size)
     draw = ImageDraw.Draw(image)
