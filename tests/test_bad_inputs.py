@@ -150,6 +150,7 @@ def test_empty_parts_and_a_one_recording_train_list_are_errors(real_root):
     out = run_cli("train", "--model", "linear", "--data", real_root, "--out", real_root.parent / "run", "--epochs", "1")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
     assert "train-eval part of the canonical split has no recordings" in out.stderr and "two" in out.stderr
+    assert "a train list of 1 recording is empty" in out.stderr
     (real_root / "dataset_splits" / "canonical" / "test_split.txt").write_text("")
     out = run_cli("baselines", "--data", real_root)
     assert out.returncode == 2 and "the test part of the canonical split has no recordings" in out.stderr

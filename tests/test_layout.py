@@ -87,3 +87,23 @@ def test_the_root_knows_its_recordings_and_split_lists(tmp_path, sample):
     (path / "dataset_splits" / "canonical" / "train_eval_split.txt").write_text("132\n")
     with pytest.raises(DronecastError, match="132"):  # a train-eval recording that is also a test one
         root.split("train-eval")
+
+
+def test_a_root_of_linked_recordings_all_in_the_test_list(tmp_path, sample):
+    """docs/data.md's recipe: links to two real recordings, both in the test list, an empty train list.
+    The test part is both recordings' windows (each counted in a root of its own), and train-eval is
+    refused by name."""
+    from dronecast.windows import split_windows
+
+    root = tmp_path / "fred-few"
+    (root / "dataset_splits" / "canonical").mkdir(parents=True)
+    for rec in (0, 132):
+        (root / str(rec)).symlink_to(sample / "recordings" / str(rec), target_is_directory=True)
+    (root / "dataset_splits" / "canonical" / "test_split.txt").write_text("0/\n132/\n")
+    (root / "dataset_splits" / "canonical" / "train_split.txt").write_text("")
+    alone = [len(split_windows(make_root(tmp_path / str(rec), sample, train=[], test=[rec]), "test")[0])
+             for rec in (0, 132)]
+    windows, _ = split_windows(root, "test")
+    assert len(windows) == sum(alone) and min(alone) > 0
+    with pytest.raises(DronecastError, match="a train list of 0 recordings is empty"):
+        split_windows(root, "train-eval")

@@ -454,6 +454,20 @@ class SplitConfig:
     skip_bad_lines: bool = False
 
 
+def _why_empty(part: str, split: str, train_listed: int, eval_listed: bool) -> str:
+    """What an empty part's error adds: why it is empty and what to do."""
+    if part == "train-eval" and not eval_listed:
+        return (f" (a 20 % folder holdout of a train list of {train_listed} recording"
+                f"{'' if train_listed == 1 else 's'} is empty: train-eval needs at least two train recordings)")
+    if part == "test" and split == NO_SPLIT_LISTS:
+        return (" (without split lists there is no test part: score --split train-eval, or give the root "
+                "dataset_splits/)")
+    if part == "test":
+        return (f" (its dataset_splits/{split}/test_split.txt lists none: list the recordings to score there, one "
+                "'<id>/' a line, or score --split train-eval)")
+    return ""
+
+
 def split_windows(
     root: str | Path | Root, part: str, config: SplitConfig = SplitConfig(), windows: WindowConfig | None = None
 ) -> tuple[Windows, WindowReport]:
@@ -477,12 +491,7 @@ def split_windows(
             folders = {rec: folders[rec] for rec in (train_ids if part == "train" else eval_ids)}
         cap = config.train_cap if part == "train" else config.train_eval_cap
     if not folders:
-        why = (" (a 20 % folder holdout of a one-recording train list is empty: train-eval needs at least two train "
-               "recordings)" if part == "train-eval" else
-               " (without split lists there is no test part: score --split train-eval, or give the root "
-               "dataset_splits/)" if part == "test" and config.split == NO_SPLIT_LISTS else
-               f" (its dataset_splits/{config.split}/test_split.txt lists none: list the recordings to score there, "
-               "one '<id>/' a line, or score --split train-eval)" if part == "test" else "")
+        why = _why_empty(part, config.split, len(root.split("train", config.split)), listed_eval is not None)
         raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root.path)
     # an imported dataset's tracks end wherever the target was not visible: its short runs are routine,
     # skipped and counted; in FRED a track too short for any window is a labelling error
