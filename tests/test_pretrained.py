@@ -72,7 +72,8 @@ def test_a_prediction_says_when_the_row_abstained():
 
 
 @pytest.mark.parametrize("recordings", [[0, 132], [0], [132]])
-def test_the_fred_row_trained_on_synthetic_fred_is_ahead_of_the_filter_on_real_fred(sample, tmp_path, recordings):
+def test_the_fred_row_trained_on_synthetic_fred_is_ahead_of_the_filter_on_real_fred(sample, tmp_path, recordings,
+                                                                                    capsys):
     """Scored on the real FRED recordings (it never saw one), behind the outcome gate as a Forecaster runs
     it: at most 0.95× the CV filter's ADE_C on both recordings together and within +5 % on each alone, with
     an mIoU not below the filter's by more than 0.005; nowhere outside its training range."""
@@ -88,3 +89,20 @@ def test_the_fred_row_trained_on_synthetic_fred_is_ahead_of_the_filter_on_real_f
     assert gated["ade_center_px"] <= (0.95 if len(recordings) == 2 else 1.05) * cv["ade_center_px"]
     assert gated["miou"] >= cv["miou"] - 0.005
     assert got["mlp"]["outside_training_range"] == 0.0 and 0 < got["mlp_gated"]["row_used"] < 1
+    assert capsys.readouterr().err.count("the CV filter the rest\n") == 1  # no reason given: the row was used
+
+
+def test_a_row_never_used_behind_the_gate_says_why(sample, tmp_path, capsys):
+    """The Anti-UAV410 row (25 Hz) on a real FRED recording (30 Hz): it abstains on every window, so the
+    gate never uses it, and evaluate's note says that this is why."""
+    import json
+
+    from helpers import make_root
+
+    root = make_root(tmp_path / "fred", sample, train=[], test=[132])
+    out = tmp_path / "scores.json"
+    assert main(["evaluate", NAME, "--data", str(root), "--json", str(out)]) == 0
+    got = json.loads(out.read_text())["0.8"]
+    assert got["mlp"]["outside_training_range"] == 1.0 and got["mlp_gated"]["row_used"] == 0.0
+    assert "forecast 0.0% of these windows, the CV filter the rest: the row abstained on every window" in \
+        capsys.readouterr().err

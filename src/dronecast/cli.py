@@ -546,11 +546,15 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 def _say_where_the_row_gave_way(results: dict) -> None:
     """One line each on stderr: how often the outcome-gated row used the row, and where it abstained."""
     used = next((m["row_used"] for m in results.values() if "row_used" in m), None)
-    if used is not None:
-        print(f"dronecast: behind the outcome gate (per track segment, the row only once its scored forecasts there "
-              f"beat the CV filter's) the row forecast {used:.1%} of these windows, the CV filter the rest",
-              file=sys.stderr)
     outside = next((m["outside_training_range"] for m in results.values() if "outside_training_range" in m), 0.0)
+    if used is not None:
+        why = ("" if used > 0 else
+               ": the row abstained on every window (outside its training range), so it was never ahead" if outside == 1
+               else ": in no track segment had the row's scored forecasts beaten the filter's (a segment starts on the "
+               "filter, and a forecast is scored only once its horizon's labels are in)")
+        print(f"dronecast: behind the outcome gate (per track segment, the row only once its scored forecasts there "
+              f"beat the CV filter's) the row forecast {used:.1%} of these windows, the CV filter the rest{why}",
+              file=sys.stderr)
     if outside > 0:
         print(f"dronecast: on {outside:.1%} of these windows the inputs lie outside the row's training range: there "
               "it gives the CV filter's forecast", file=sys.stderr)
