@@ -237,3 +237,17 @@ def test_online_cutouts_equal_the_prepared_ones(event_root, tmp_path, image):
     assert order == list(range(len(test)))
     np.testing.assert_allclose(np.stack([got[i].boxes_xyxy_px for i in order]), _xyxy(mean.double().numpy()),
                                atol=1e-3)
+
+
+def test_a_drone_leaving_the_frame_is_forecast_stopped_on_its_edge_except_by_last_four():
+    """A 40×30 box moving right at 10 px a label (300 px/s at 30 Hz), its centre at 1240 px at the anchor:
+    CV stops the centre on the 1280 px edge; last-four's line runs on to 1240 + 300·t px."""
+    boxes = {}
+    for method in ("cv", "last_four"):
+        f = Forecaster(method, frame_size_px=(1280, 720))
+        for k in range(13):
+            f.update("d", k / 30, (1100 + 10 * k, 350, 1140 + 10 * k, 380))
+        boxes[method] = f.predict("d", [0.4, 0.8]).boxes_xyxy_px
+    np.testing.assert_allclose((boxes["cv"][:, 0] + boxes["cv"][:, 2]) / 2, [1280, 1280], atol=1e-6)
+    np.testing.assert_allclose((boxes["last_four"][:, 0] + boxes["last_four"][:, 2]) / 2, [1360, 1480], atol=1e-6)
+    np.testing.assert_allclose(boxes["last_four"][:, 1::2], [[350, 380]] * 2, atol=1e-6)

@@ -130,7 +130,9 @@ class StreamConfig:
 class Prediction:
     """One track's forecast: times ``t_s`` [T] on the stream clock (those forecast: a trained row's
     nearest label steps), boxes (x1, y1, x2, y2) [T,4]
-    and the std of each corner coordinate [T,4] in px (None: no spread), by ``method``."""
+    and the std of each corner coordinate [T,4] in px (None: no spread), by ``method``. Except for
+    last-four, a forecast centre stays inside the frame (the protocol's clamp): a drone leaving the
+    frame is forecast stopped on its edge."""
 
     t_s: np.ndarray
     boxes_xyxy_px: np.ndarray
