@@ -107,3 +107,26 @@ def test_a_root_of_linked_recordings_all_in_the_test_list(tmp_path, sample):
     assert len(windows) == sum(alone) and min(alone) > 0
     with pytest.raises(DronecastError, match="a train list of 0 recordings is empty"):
         split_windows(root, "train-eval")
+    with pytest.raises(DronecastError, match="canonical/train_split.txt lists none: training needs"):
+        split_windows(root, "train")
+    (root / "dataset_splits" / "canonical" / "train_eval_split.txt").write_text("")
+    with pytest.raises(DronecastError, match="canonical/train_eval_split.txt lists none"):
+        split_windows(root, "train-eval")
+
+
+def test_an_empty_test_list_is_named_by_its_file_and_the_train_list_is_not_read(tmp_path, sample):
+    """The challenging split's files have their own names; a root with no train list at all still gets the
+    empty test part's error, not a missing train list's."""
+    from dronecast.windows import SplitConfig, split_windows
+
+    root = make_root(tmp_path / "fred", sample, train=[0], test=[132])
+    lists = root / "dataset_splits"
+    (lists / "challenging").mkdir()
+    (lists / "challenging" / "challenging_train_split.txt").write_text("0/\n")
+    (lists / "challenging" / "challenging_test_split.txt").write_text("")
+    with pytest.raises(DronecastError, match="challenging/challenging_test_split.txt lists none"):
+        split_windows(root, "test", SplitConfig(split="challenging"))
+    (lists / "canonical" / "train_split.txt").unlink()
+    (lists / "canonical" / "test_split.txt").write_text("")
+    with pytest.raises(DronecastError, match="the test part of the canonical split has no recordings"):
+        split_windows(root, "test")

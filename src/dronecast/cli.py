@@ -136,13 +136,14 @@ def check_device(text: str) -> None:
 
 DATA_HELP = ("dataset root: FRED (flat <id>/ or train/<id>, test/<id>), a synthetic FRED, or one written by "
              "'dronecast import'")
+FRED_DATA_HELP = "FRED root (flat <id>/ or train/<id>, test/<id>) or a synthetic FRED: event files at 30 Hz, 1280×720"
 
 
 def _add_data_args(p: argparse.ArgumentParser, default_part: str | None, data_required: bool = True,
                    caps: tuple[int | None, int | None] = (SPLIT_DEFAULTS.train_cap, SPLIT_DEFAULTS.train_eval_cap),
-                   caps_default: tuple[str, str] = ("", "")) -> None:
+                   caps_default: tuple[str, str] = ("", ""), data_help: str = DATA_HELP) -> None:
     """--data and the split options; ``default_part`` None: the command uses every part (no --split)."""
-    p.add_argument("--data", required=data_required, type=Path, help=DATA_HELP)
+    p.add_argument("--data", required=data_required, type=Path, help=data_help)
     if default_part is not None:
         p.add_argument("--split", default=default_part, choices=PARTS,
                        help="which windows: train / train-eval (the root's train-eval list where it has one, "
@@ -399,7 +400,7 @@ def _add_prepare_parser(sub: argparse._SubParsersAction) -> None:
                        description="Compute the windows of a split and their event inputs (64x64 cutouts of CSTR "
                                    "and event frames), stored as memory-mapped uint8 arrays with a manifest. "
                                    "Parallel over recordings; rerunning resumes; a changed configuration is refused.")
-    _add_data_args(p, "train")
+    _add_data_args(p, "train", data_help=FRED_DATA_HELP)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--inputs", nargs="+", default=list(EVENT_INPUTS), choices=EVENT_INPUTS,
                    help="CSTR and/or event-frame cutouts (default both)")
@@ -518,7 +519,8 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subset", type=Path, help="evaluate only the windows of this subset file")
     p.add_argument("--data", type=Path,
                    help="score the run on another root's part instead (another dataset, sensor or label rate: "
-                        "the row's forecasts as points, the baselines calibrated on that root's train-eval)")
+                        "the row's forecasts as points, the baselines calibrated on that root's train-eval); "
+                        + DATA_HELP)
     p.add_argument("--json", type=Path, help="write the results as JSON here")
     _add_file_force_arg(p)
     p.set_defaults(func=cmd_evaluate)
@@ -641,7 +643,8 @@ def _add_table1_parser(sub: argparse._SubParsersAction) -> None:
                        description="Prepare inputs, train linear, mlp, cnn-ef and cnn-cstr for 0.4 s and 0.8 s, and "
                                    "evaluate them beside the baselines on the test split; every stage is cached in "
                                    "--out. --scale small caps the windows (4k train) and trains 4 epochs for CPUs.")
-    _add_data_args(p, None, caps=(None, None), caps_default=("default: the scale's", "default: the scale's"))
+    _add_data_args(p, None, caps=(None, None), caps_default=("default: the scale's", "default: the scale's"),
+                   data_help=FRED_DATA_HELP)
     p.add_argument("--out", type=Path, required=True, help="output folder (cached stages; rerun to resume)")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",
                    help="window caps and epochs: demo 2k/3, small 4k/4, paper 80k/20 (default small)")
@@ -777,7 +780,7 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
                                    "and write OUT/report.md with the tables (Markdown and LaTeX) and figures. Every "
                                    "stage is cached: rerunning redoes only unfinished stages. --scale paper uses the "
                                    "paper's protocol (80k/20k caps, 20 epochs; meant for a GPU), small and demo less.")
-    p.add_argument("--data", required=True, type=Path, help=DATA_HELP)
+    p.add_argument("--data", required=True, type=Path, help=FRED_DATA_HELP)
     p.add_argument("--out", required=True, type=Path,
                    help="output folder; rerunning with the same one resumes, another configuration is refused")
     p.add_argument("--scale", choices=("demo", "small", "paper"), default="small",

@@ -20,7 +20,7 @@ import numpy as np
 
 from dronecast.constants import FUTURE_BOXES, HISTORY_BOXES, HORIZONS_S
 from dronecast.datasets.fred.annotations import Annotations, Segments, read_coordinates, segment_tracks
-from dronecast.datasets.fred.layout import NO_SPLIT_LISTS, validation_holdout
+from dronecast.datasets.fred.layout import SPLIT_FILES, TRAIN_EVAL_FILES, validation_holdout
 from dronecast.datasets.root import FRED_FRAME, Frame, Root
 from dronecast.errors import DronecastError
 
@@ -454,18 +454,19 @@ class SplitConfig:
     skip_bad_lines: bool = False
 
 
-def _why_empty(part: str, split: str, train_listed: int, eval_listed: bool) -> str:
-    """What an empty part's error adds: why it is empty and what to do."""
-    if part == "train-eval" and not eval_listed:
-        return (f" (a 20 % folder holdout of a train list of {train_listed} recording"
-                f"{'' if train_listed == 1 else 's'} is empty: train-eval needs at least two train recordings)")
-    if part == "test" and split == NO_SPLIT_LISTS:
-        return (" (without split lists there is no test part: score --split train-eval, or give the root "
-                "dataset_splits/)")
+def _why_empty(part: str, split: str, train_listed: int | None, holdout_fraction: float) -> str:
+    """What an empty part's error adds: why it is empty and what to do. ``train_listed``: the train list's
+    length where train-eval is a holdout of it, else None (the root lists its train-eval part)."""
+    if part == "train-eval" and train_listed is None:
+        return f" (its {TRAIN_EVAL_FILES[split]} lists none)"
+    if part == "train-eval":
+        return (f" (a {holdout_fraction:.0%} folder holdout of a train list of {train_listed} recording"
+                f"{'' if train_listed == 1 else 's'} is empty: list at least two train recordings, or the "
+                f"train-eval ones in {TRAIN_EVAL_FILES.get(split, 'a train-eval list')})")
     if part == "test":
-        return (f" (its dataset_splits/{split}/test_split.txt lists none: list the recordings to score there, one "
-                "'<id>/' a line, or score --split train-eval)")
-    return ""
+        return (f" (its {SPLIT_FILES.get((split, 'test'), 'test list')} lists none: list the recordings to score "
+                "there, one '<id>/' a line, or score --split train-eval)")
+    return f" (its {SPLIT_FILES.get((split, 'train'), 'train list')} lists none: training needs train recordings)"
 
 
 def split_windows(
@@ -484,14 +485,15 @@ def split_windows(
         folders = listed_eval
     else:
         folders = root.split("test" if part == "test" else "train", config.split)
-    cap = None
+    cap, train_listed = None, None
     if part in ("train", "train-eval"):
         if listed_eval is None:
+            train_listed = len(folders)
             train_ids, eval_ids = validation_holdout(list(folders), config.holdout_fraction, config.seed)
             folders = {rec: folders[rec] for rec in (train_ids if part == "train" else eval_ids)}
         cap = config.train_cap if part == "train" else config.train_eval_cap
     if not folders:
-        why = _why_empty(part, config.split, len(root.split("train", config.split)), listed_eval is not None)
+        why = _why_empty(part, config.split, train_listed, config.holdout_fraction)
         raise DronecastError(f"the {part} part of the {config.split} split has no recordings{why}", root.path)
     # an imported dataset's tracks end wherever the target was not visible: its short runs are routine,
     # skipped and counted; in FRED a track too short for any window is a labelling error

@@ -256,7 +256,8 @@ def write_video(path: Path, images: Iterator[Image.Image], fps: float = FRED_FRA
 def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: float, seconds: float,
          clock: str | int = "auto", title: str = "", progress: bool = True, frame: Frame = FRED_FRAME) -> int:
     """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif), one video frame per
-    label time at the root's rate and sensor size (``frame``); returns the frame count."""
+    label time at the root's rate (``frame``), :data:`VIDEO_WIDTH_PX` wide at its sensor's aspect; returns
+    the frame count."""
     from dronecast.progress import progress_bar
 
     labels = RecordingLabels.read(folder, frame)
