@@ -409,3 +409,36 @@ def test_a_fits_horizon_in_seconds_becomes_the_roots_steps(anti_uav_root):
     assert np.isfinite(short.best_validation_j) and short.best_validation_j != result.best_validation_j
     with pytest.raises(DronecastError, match="horizon of 25 steps"):
         fit_kalman_noise(windows, FRED_PAPER_CV, FitConfig(horizon_s=1.0, max_steps=2), progress=False)
+
+
+def _seqinfo(folder: Path, fps: float, width: int, height: int) -> None:
+    (folder / "seqinfo.ini").write_text(f"[Sequence]\nname={folder.name}\nimDir=img1\nframeRate={fps:g}\n"
+                                        f"seqLength=100\nimWidth={width}\nimHeight={height}\nimExt=.jpg\n")
+
+
+def test_mot_rate_and_sensor_come_from_seqinfo_and_are_checked_against_it(tmp_path, capsys):
+    """MOTChallenge's seqinfo.ini gives --fps and --size where they are left out; a sequence whose file
+    differs from the others, or from what is given, is an error naming that file."""
+    src = _mot(tmp_path / "mot", "1,1,10,20,30,40,1\n2,1,12,20,30,40,1\n")
+    _mot(src, "1,2,50,60,10,10,1\n", name="seq-b")
+    _seqinfo(src / "seq-a", 25, 640, 512)
+    with pytest.raises(DronecastError, match="give --fps: sequence seq-b has no seqinfo.ini"):
+        import_mot(src, tmp_path / "r0")
+    _seqinfo(src / "seq-b", 25, 640, 512)
+    assert main(["import", "mot", str(src), str(tmp_path / "r1")]) == 0
+    assert "2 sequences (2 train), 640×512 px at 25 Hz" in capsys.readouterr().out
+    frame = Root.open(tmp_path / "r1").frame
+    assert frame.sensor_px == (640, 512) and frame.label_period_s == pytest.approx(0.04)
+    lines = (tmp_path / "r1" / "0" / "coordinates.txt").read_text().splitlines()
+    assert lines == ["0.000000: 10, 20, 40, 60, 1", "0.040000: 12, 20, 42, 60, 1"]
+    with pytest.raises(DronecastError, match="frameRate 25 against --fps 30") as err:
+        import_mot(src, tmp_path / "r2", fps=30)
+    assert str(err.value).startswith(str(src / "seq-a" / "seqinfo.ini"))
+    _seqinfo(src / "seq-b", 25, 1920, 1080)
+    with pytest.raises(DronecastError, match="imWidth, imHeight 1920 1080 against 640 512 in") as err:
+        import_mot(src, tmp_path / "r3", fps=25)
+    assert str(err.value).startswith(str(src / "seq-b" / "seqinfo.ini"))
+    (src / "seq-b" / "seqinfo.ini").write_text("[Sequence]\nframeRate=25\n")
+    assert main(["import", "mot", str(src), str(tmp_path / "r4"), "--size", "640", "512"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "seq-b/seqinfo.ini" in err[0] and "imWidth" in err[0]

@@ -339,16 +339,19 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
     for name, text in (("anti-uav", "Anti-UAV410 annos: SRC/{train,val,test}/<sequence>.txt, x,y,w,h per frame "
                                     "(0,0,0,0: not visible); thermal 640x512"),
                        ("mot", "MOT-style ground truth: one folder per sequence with gt/gt.txt or gt.txt "
-                               "(frame,id,x,y,w,h[,conf,...]), in SRC/{train,val,test}/ or SRC/")):
+                               "(frame,id,x,y,w,h[,conf,...]) and, optionally, MOTChallenge's seqinfo.ini, in "
+                               "SRC/{train,val,test}/ or SRC/")):
         q = formats.add_parser(name, help=text, description=text)
         q.add_argument("src", type=Path, help="the dataset's annotation folder")
         q.add_argument("out", type=Path, help="root folder to write (new, empty, or an earlier import of it)")
         _ranged(q, NumberRange(0, low_open=True, high=10_000, what="a frame rate (Hz)"), "--fps", type=float,
-                default=ANTI_UAV_FPS if name == "anti-uav" else None, required=name == "mot",
-                help="label (video frame) rate" + (" (default 25, the Anti-UAV rig's)" if name == "anti-uav" else ""))
+                default=ANTI_UAV_FPS if name == "anti-uav" else None,
+                help="label (video frame) rate" + (" (default 25, the Anti-UAV rig's)" if name == "anti-uav" else
+                                                   "; default: each sequence's seqinfo.ini frameRate"))
         if name == "mot":
-            _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2, required=True,
-                    metavar=("W", "H"), help="sensor width and height, px")
+            _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2,
+                    metavar=("W", "H"), help="sensor width and height, px; default: each sequence's seqinfo.ini "
+                                             "imWidth and imHeight")
         _add_force_arg(q)
         q.set_defaults(func=cmd_import)
 
@@ -359,7 +362,7 @@ def cmd_import(args: argparse.Namespace) -> None:
     if args.format == "anti-uav":
         d = import_anti_uav(args.src, args.out, args.fps, args.force)
     else:
-        d = import_mot(args.src, args.out, args.fps, tuple(args.size), args.force)
+        d = import_mot(args.src, args.out, args.fps, args.size and tuple(args.size), args.force)
     parts = ", ".join(f"{n} {part}" for part, n in d["parts"].items() if n)
     print(f"{d['source']}: {len(d['recordings'])} sequences ({parts}), {d['sensor_px'][0]}×{d['sensor_px'][1]} px at "
           f"{d['label_rate_hz']:g} Hz, written to {args.out}")

@@ -13,14 +13,16 @@ size in px, the label rate and which sequence each id is.
 - MOT-style ground truth (:func:`import_mot`): one folder per sequence holding ``gt/gt.txt`` or
   ``gt.txt``, lines ``frame,id,x,y,w,h[,conf,...]`` (frame from 1; a row with conf 0 is MOT's
   "ignore" and is skipped). Parts from ``SRC/{train,val,test}/`` when present, else every sequence
-  is train.
+  is train. A sequence's ``seqinfo.ini`` (MOTChallenge's ``frameRate``, ``imWidth``, ``imHeight``)
+  gives the rate and sensor where they are not given, and is checked against them where they are.
 """
 
 from __future__ import annotations
 
+import configparser
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +44,31 @@ class Sequence:
     frame: np.ndarray
     track: np.ndarray
     xyxy_px: np.ndarray
+    info: SequenceInfo | None = None  # MOT's seqinfo.ini, where the sequence has one
+
+
+@dataclass(frozen=True)
+class SequenceInfo:
+    """A MOT sequence's ``seqinfo.ini``: its frame rate (Hz) and image size (px)."""
+
+    path: Path
+    fps: float
+    size_px: tuple[int, int]
+
+
+def read_seqinfo(path: Path) -> SequenceInfo:
+    """MOTChallenge's ``seqinfo.ini``: ``frameRate``, ``imWidth`` and ``imHeight`` of its [Sequence]."""
+    parser = configparser.ConfigParser()
+    try:
+        parser.read_string(path.read_text(encoding="utf-8-sig"))
+        section = parser["Sequence"]
+        fps, width, height = float(section["frameRate"]), int(section["imWidth"]), int(section["imHeight"])
+    except (configparser.Error, KeyError, ValueError, UnicodeDecodeError) as exc:
+        raise DronecastError(f"expected a [Sequence] section with frameRate, imWidth and imHeight ({exc})".replace(
+            "\n", " "), path) from None
+    if not (math.isfinite(fps) and fps > 0 and width > 0 and height > 0):
+        raise DronecastError(f"frameRate, imWidth and imHeight must be positive, got {fps:g}, {width}, {height}", path)
+    return SequenceInfo(path, fps, (width, height))
 
 
 def _numbers(path: Path, line_no: int, text: str, count: int, what: str) -> list[float]:
@@ -127,7 +154,8 @@ def mot_sequences(src: Path) -> list[Sequence]:
         for seq in sorted(p for p in folder.iterdir() if p.is_dir()):
             gt = next((g for g in (seq / "gt" / "gt.txt", seq / "gt.txt") if g.is_file()), None)
             if gt is not None:
-                out.append(read_mot_sequence(gt, seq.name, part))
+                info = read_seqinfo(seq / "seqinfo.ini") if (seq / "seqinfo.ini").is_file() else None
+                out.append(replace(read_mot_sequence(gt, seq.name, part), info=info))
     if not out:
         raise DronecastError("expected one folder per sequence holding gt/gt.txt or gt.txt", src)
     return out
@@ -193,8 +221,35 @@ def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS,
     return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, ANTI_UAV_SENSOR_PX, force)
 
 
-def import_mot(src: str | Path, out: str | Path, fps: float, size_px: tuple[int, int], force: bool = False) -> dict:
-    """MOT-style ``gt.txt`` folders → a root (sensor ``size_px`` (width, height), ``fps`` labels per second)."""
-    return write_root(Path(out), mot_sequences(Path(src)), f"MOT-style ({Path(src).name})", fps,
-                      tuple(int(v) for v in size_px), force)
+def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tuple[int, int] | None
+                     ) -> tuple[float, tuple[int, int]]:
+    """The rate and sensor of a MOT import: those given, else the sequences' seqinfo.ini (one for all);
+    a seqinfo.ini that disagrees with them, or with another, is an error naming it."""
+    infos = [s.info for s in sequences if s.info is not None]
+    chosen = {}
+    for option, given, key, field in (("--fps", fps, "fps", "frameRate"),
+                                      ("--size", size_px, "size_px", "imWidth, imHeight")):
+        if given is None and len(infos) < len(sequences):
+            missing = next(s.name for s in sequences if s.info is None)
+            raise DronecastError(f"give {option}: sequence {missing} has no seqinfo.ini to read it from")
+        want = given if given is not None else getattr(infos[0], key)
+        against = f"{option} {_shown(want)}" if given is not None else f"{_shown(want)} in {infos[0].path}"
+        for info in infos:
+            if getattr(info, key) != want:
+                raise DronecastError(f"{field} {_shown(getattr(info, key))} against {against}: one root has one rate "
+                                     "and sensor (import sequences that differ separately)", info.path)
+        chosen[key] = want
+    return float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1]))
 
+
+def _shown(value) -> str:
+    return " ".join(map(str, value)) if isinstance(value, tuple) else f"{value:g}"
+
+
+def import_mot(src: str | Path, out: str | Path, fps: float | None = None, size_px: tuple[int, int] | None = None,
+               force: bool = False) -> dict:
+    """MOT-style ``gt.txt`` folders → a root (sensor ``size_px`` (width, height), ``fps`` labels per second;
+    either, where None, from the sequences' ``seqinfo.ini``)."""
+    sequences = mot_sequences(Path(src))
+    fps, size_px = _rate_and_sensor(sequences, fps, None if size_px is None else tuple(int(v) for v in size_px))
+    return write_root(Path(out), sequences, f"MOT-style ({Path(src).name})", fps, size_px, force)
