@@ -5,8 +5,9 @@ own commands: import, fit-kalman, baselines, train, evaluate.
 
 The source's train part fits (the CV filter's noise and every learned row), its val part chooses
 checkpoints and calibrates. When the source has no test part (the shared copy holds train and val
-only), a seeded 20 % of the train sequences is moved to the test list before anything is fitted:
-those sequences are scored and never trained or tuned on. Prints, per horizon, every row's ADE_C,
+only), ``dronecast import --hold-out 0.2`` moves a seeded 20 % of the train sequences to the test list
+before anything is fitted: those sequences are scored and never trained or tuned on (the same ones
+for every --seed, which seeds the training). Prints, per horizon, every row's ADE_C,
 FDE_C and mIoU beside CV's, and the ratio to CV; the JSON results stay in --work.
 """
 
@@ -18,8 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from dronecast.cli import main as dronecast
 
 ANNOS = Path(__file__).resolve().parents[2] / "shared" / "anti-uav410"
@@ -29,19 +28,6 @@ def run(*args) -> None:
     code = dronecast([str(a) for a in args])
     if code != 0:
         raise SystemExit(f"dronecast {' '.join(map(str, args))} failed ({code})")
-
-
-def hold_out_test(root: Path, fraction: float, seed: int) -> list[int]:
-    """Move a seeded ``fraction`` of the train list to the (empty) test list."""
-    lists = root / "dataset_splits" / "canonical"
-    train = [int(x.rstrip("/")) for x in (lists / "train_split.txt").read_text().split()]
-    if (lists / "test_split.txt").read_text().strip():
-        return []
-    rng = np.random.default_rng(seed)
-    test = sorted(rng.choice(train, size=round(fraction * len(train)), replace=False).tolist())
-    (lists / "train_split.txt").write_text("".join(f"{r}/\n" for r in train if r not in test))
-    (lists / "test_split.txt").write_text("".join(f"{r}/\n" for r in test))
-    return test
 
 
 def main() -> None:
@@ -57,9 +43,8 @@ def main() -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="anti-uav-"))
     root, started = work / "root", time.perf_counter()
     if not (root / "dronecast_root.json").is_file():
-        run("import", "anti-uav", args.src, root)
-        moved = hold_out_test(root, 0.2, args.seed)
-        print(f"test part: {len(moved)} train sequences held out (the source has no test part)" if moved else "")
+        has_test = (args.src / "test").is_dir()  # else hold a test part out of train, before anything is fitted
+        run("import", "anti-uav", args.src, root, *([] if has_test else ["--hold-out", 0.2]))
     params = work / "kalman.json"
     if not params.is_file():
         run("fit-kalman", "--data", root, "--model", "cv", "--out", params)  # CA: the torch path, ~1 h on 2 cores

@@ -132,8 +132,8 @@ def test_bad_mot_lines_are_errors_naming_the_file_and_line(tmp_path, lines, mess
     src = _mot(tmp_path / "mot", "1,1,1,1,5,5\n" + lines)
     with pytest.raises(DronecastError, match=message) as exc:
         import_mot(src, tmp_path / "root", fps=20, size_px=(320, 240))
-    if "outside" not in message:
-        assert str(exc.value).startswith(f"{src / 'seq-a' / 'gt' / 'gt.txt'}:2: ")
+    assert str(exc.value).startswith(f"{src / 'seq-a' / 'gt' / 'gt.txt'}:2: ")
+    assert not (tmp_path / "root").exists()  # refused before anything is written
 
 
 def test_import_refuses_a_foreign_folder_and_bad_arguments(anti_uav_src, tmp_path, capsys):
@@ -422,7 +422,7 @@ def test_mot_rate_and_sensor_come_from_seqinfo_and_are_checked_against_it(tmp_pa
     src = _mot(tmp_path / "mot", "1,1,10,20,30,40,1\n2,1,12,20,30,40,1\n")
     _mot(src, "1,2,50,60,10,10,1\n", name="seq-b")
     _seqinfo(src / "seq-a", 25, 640, 512)
-    with pytest.raises(DronecastError, match="give --fps: sequence seq-b has no seqinfo.ini"):
+    with pytest.raises(DronecastError, match="give --fps F and --size W H: sequence seq-b has no seqinfo.ini"):
         import_mot(src, tmp_path / "r0")
     _seqinfo(src / "seq-b", 25, 640, 512)
     assert main(["import", "mot", str(src), str(tmp_path / "r1")]) == 0
@@ -442,3 +442,50 @@ def test_mot_rate_and_sensor_come_from_seqinfo_and_are_checked_against_it(tmp_pa
     assert main(["import", "mot", str(src), str(tmp_path / "r4"), "--size", "640", "512"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "seq-b/seqinfo.ini" in err[0] and "imWidth" in err[0]
+
+
+def test_hold_out_moves_a_seeded_share_of_train_to_the_empty_test_list(anti_uav_src, tmp_path, capsys):
+    """--hold-out 0.25 of the 4 train sequences: one of them, the same on every import, is the test part;
+    train keeps the other three, val stays train-eval, and the description names the one held out."""
+    import json
+
+    lists = {}
+    for name in ("a", "b"):
+        assert main(["import", "anti-uav", str(anti_uav_src), str(tmp_path / name), "--hold-out", "0.25"]) == 0
+        folder = tmp_path / name / "dataset_splits" / "canonical"
+        lists[name] = {f: (folder / f"{f}_split.txt").read_text().split() for f in ("train", "test", "train_eval")}
+    assert lists["a"] == lists["b"]
+    train, test, val = (lists["a"][k] for k in ("train", "test", "train_eval"))
+    assert len(train) == 3 and len(test) == 1 and len(val) == 2 and sorted(train + test) == ["0/", "1/", "2/", "3/"]
+    described = json.loads((tmp_path / "a" / "dronecast_root.json").read_text())
+    assert described["held_out"]["recordings"] == [int(test[0].rstrip("/"))]
+    assert described["recordings"][test[0].rstrip("/")].startswith("train/")
+    assert "6 sequences (3 train, 2 val, 1 test; the test part is 1 train sequence held out)" in \
+        capsys.readouterr().out
+    assert len(split_windows(tmp_path / "a", "test")[0]) > 0
+    with pytest.raises(DronecastError, match="holds out none"):
+        import_anti_uav(anti_uav_src, tmp_path / "c", hold_out=0.1)
+    withtest = tmp_path / "withtest"
+    shutil.copytree(anti_uav_src, withtest)
+    (withtest / "val").rename(withtest / "test")
+    with pytest.raises(DronecastError, match="without a test part; this one has 2 test sequences"):
+        import_anti_uav(withtest, tmp_path / "d", hold_out=0.2)
+
+
+def test_mot_layouts_and_missing_settings_are_one_line_each(tmp_path, capsys):
+    """A sequence beside the part folders is an error naming it, not left out; a source without seqinfo.ini
+    asks for --fps and --size at once; a seqinfo.ini rate that no window fits is named; one sequence is
+    'sequence'."""
+    _mot(tmp_path / "mixed" / "train", "1,1,10,20,30,40\n")
+    _mot(tmp_path / "mixed", "1,1,10,20,30,40\n", name="stray")
+    with pytest.raises(DronecastError, match="sequence folder.s. stray beside the part folders train/"):
+        import_mot(tmp_path / "mixed", tmp_path / "r0", fps=25, size_px=(64, 64))
+    bare = _mot(tmp_path / "bare", "1,1,10,20,30,40\n")
+    with pytest.raises(DronecastError, match="give --fps F and --size W H: sequence seq-a has no seqinfo.ini"):
+        import_mot(bare, tmp_path / "r1")
+    _seqinfo(bare / "seq-a", 24, 640, 512)
+    with pytest.raises(DronecastError, match="at 24 fps .*seq-a/seqinfo.ini. the horizons"):
+        import_mot(bare, tmp_path / "r2")
+    _seqinfo(bare / "seq-a", 25, 640, 512)
+    assert main(["import", "mot", str(bare), str(tmp_path / "r3")]) == 0
+    assert "1 sequence (1 train), 640×512 px at 25 Hz" in capsys.readouterr().out

@@ -352,6 +352,10 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
             _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2,
                     metavar=("W", "H"), help="sensor width and height, px; default: each sequence's seqinfo.ini "
                                              "imWidth and imHeight")
+        _ranged(q, NumberRange(0, high=1, what="a share in [0, 1)"), "--hold-out", type=float,
+                default=0.0, metavar="SHARE",
+                help="for a source without a test part: move this share of the train sequences (seeded) to the test "
+                     "list, as docs/real.md's figures do with 0.2 (default 0: none)")
         _add_force_arg(q)
         q.set_defaults(func=cmd_import)
 
@@ -360,16 +364,19 @@ def cmd_import(args: argparse.Namespace) -> None:
     from dronecast.datasets.imports import import_anti_uav, import_mot
 
     if args.format == "anti-uav":
-        d = import_anti_uav(args.src, args.out, args.fps, args.force)
+        d = import_anti_uav(args.src, args.out, args.fps, args.force, args.hold_out)
     else:
-        d = import_mot(args.src, args.out, args.fps, args.size and tuple(args.size), args.force)
+        d = import_mot(args.src, args.out, args.fps, args.size and tuple(args.size), args.force, args.hold_out)
     parts = ", ".join(f"{n} {part}" for part, n in d["parts"].items() if n)
-    print(f"{d['source']}: {len(d['recordings'])} sequences ({parts}), {d['sensor_px'][0]}×{d['sensor_px'][1]} px at "
-          f"{d['label_rate_hz']:g} Hz, written to {args.out}")
+    n_held = len(d["held_out"]["recordings"]) if "held_out" in d else 0
+    held = f"; the test part is {n_held} train sequence{'' if n_held == 1 else 's'} held out" if n_held else ""
+    count = len(d["recordings"])
+    print(f"{d['source']}: {count} sequence{'' if count == 1 else 's'} ({parts}{held}), {d['sensor_px'][0]}×"
+          f"{d['sensor_px'][1]} px at {d['label_rate_hz']:g} Hz, written to {args.out}")
     if not d["parts"].get("test"):
         print(f"no test part in {args.src}: {args.out}/dataset_splits/canonical/test_split.txt is empty; train and "
-              "evaluate --split train-eval work, and a test part is the recordings you move there from "
-              "train_split.txt", file=sys.stderr)
+              "evaluate --split train-eval work, and --hold-out 0.2 would hold a test part out of the train "
+              "sequences", file=sys.stderr)
 
 
 def _add_windows_parser(sub: argparse._SubParsersAction) -> None:

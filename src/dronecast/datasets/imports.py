@@ -37,13 +37,16 @@ OWNED = (ROOT_FILE, "dataset_splits", "[0-9]*")
 
 @dataclass(frozen=True)
 class Sequence:
-    """One sequence's boxes: frame [M] (0-based video frame), track [M], corners [M,4] px (x1, y1, x2, y2)."""
+    """One sequence's boxes: frame [M] (0-based video frame), track [M], corners [M,4] px (x1, y1, x2, y2),
+    each read from line ``line`` [M] of ``path``."""
 
     name: str
     part: str
     frame: np.ndarray
     track: np.ndarray
     xyxy_px: np.ndarray
+    path: Path
+    line: np.ndarray
     info: SequenceInfo | None = None  # MOT's seqinfo.ini, where the sequence has one
 
 
@@ -104,12 +107,13 @@ def read_anti_uav_sequence(path: Path, part: str) -> Sequence:
         if w > 0 and h > 0:  # 0,0,0,0 (and any zero size): the drone is not visible in this frame
             frame.append(line_no - 1)
             xywh.append((x, y, w, h))
-    return _sequence(path.stem, part, np.array(frame, np.int64), np.zeros(len(frame), np.int64), xywh)
+    frame = np.array(frame, np.int64)
+    return _sequence(path.stem, part, frame, np.zeros(len(frame), np.int64), xywh, path, frame + 1)
 
 
 def read_mot_sequence(path: Path, name: str, part: str) -> Sequence:
     """One MOT ``gt.txt``: frames from 1 (stored 0-based), conf-0 rows skipped."""
-    frame, track, xywh = [], [], []
+    frame, track, xywh, lines = [], [], [], []
     for line_no, line in _lines(path):
         v = _numbers(path, line_no, line, 6, "frame,id,x,y,w,h[,conf,...]")
         if len(v) >= 7 and v[6] == 0:
@@ -122,12 +126,16 @@ def read_mot_sequence(path: Path, name: str, part: str) -> Sequence:
         frame.append(int(v[0]) - 1)
         track.append(int(v[1]))
         xywh.append(v[2:6])
-    return _sequence(name, part, np.array(frame, np.int64), np.array(track, np.int64), xywh)
+        lines.append(line_no)
+    return _sequence(name, part, np.array(frame, np.int64), np.array(track, np.int64), xywh, path,
+                     np.array(lines, np.int64))
 
 
-def _sequence(name: str, part: str, frame: np.ndarray, track: np.ndarray, xywh: list) -> Sequence:
+def _sequence(name: str, part: str, frame: np.ndarray, track: np.ndarray, xywh: list, path: Path,
+              line: np.ndarray) -> Sequence:
     b = np.asarray(xywh, np.float64).reshape(-1, 4)
-    return Sequence(name, part, frame, track, np.stack([b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]], 1))
+    return Sequence(name, part, frame, track, np.stack([b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]], 1),
+                    path, line)
 
 
 def _source_parts(src: Path) -> list[tuple[str, Path]]:
@@ -149,6 +157,13 @@ def anti_uav_sequences(src: Path) -> list[Sequence]:
 
 def mot_sequences(src: Path) -> list[Sequence]:
     parts = _source_parts(src) or [("train", src)]
+    if parts[0][1] != src:  # part folders: a sequence beside them would be left out
+        stray = sorted(p.name for p in src.iterdir() if p.is_dir() and p.name not in PARTS and
+                       any((p / g).is_file() for g in ("gt/gt.txt", "gt.txt")))
+        if stray:
+            raise DronecastError(f"sequence folder(s) {', '.join(stray[:3])} beside the part folders "
+                                 f"{', '.join(part for part, _ in parts)}/: put every sequence in a part folder, or "
+                                 "none (then all are train)", src)
     out = []
     for part, folder in parts:
         for seq in sorted(p for p in folder.iterdir() if p.is_dir()):
@@ -162,34 +177,42 @@ def mot_sequences(src: Path) -> list[Sequence]:
 
 
 def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, sensor_px: tuple[int, int],
-               force: bool = False) -> dict:
+               force: bool = False, hold_out: float = 0.0, read_from: Path | None = None) -> dict:
     """Write the sequences as a root (see the module docstring) into ``out`` (new, empty, or an
-    earlier import: ``force`` replaces it); returns the root description."""
+    earlier import: ``force`` replaces it); returns the root description. ``hold_out``: the share of
+    the train sequences moved to the test list (seeded, seed 0), for a source without a test part.
+    ``read_from``: the file the rate or sensor came from (None: the caller's arguments), for errors."""
     from dronecast.outputs import output_folder, write_json
 
+    given = "--fps" if read_from is None else str(read_from)
     if not (math.isfinite(fps) and fps > 0):
-        raise DronecastError(f"--fps must be a positive number of frames per second, got {fps}")
+        raise DronecastError(f"{given}: the frame rate must be a positive number of frames per second, got {fps}")
     if not all(isinstance(v, int) and v > 0 for v in sensor_px):
         raise DronecastError(f"the sensor size must be two positive integers (px), got {sensor_px}")
+    if not 0.0 <= hold_out < 1.0:
+        raise DronecastError(f"--hold-out must be a share in [0, 1), got {hold_out}")
     width, height = sensor_px
     frame = Frame((int(width), int(height)), 1.0 / fps)
     for horizon_s in HORIZONS_S:  # every command builds 0.4 / 0.8 s windows: they must be whole label periods
         try:
             frame.horizon_steps(horizon_s)
         except DronecastError:
-            raise DronecastError(f"at --fps {fps:g} the horizons {' and '.join(map(str, HORIZONS_S))} s are not whole "
-                                 "label periods, which every command's windows need (e.g. 20, 25, 30, 50 or 60 fps)"
-                                 ) from None
+            raise DronecastError(f"at {fps:g} fps ({given}) the horizons {' and '.join(map(str, HORIZONS_S))} s are "
+                                 "not whole label periods, which every command's windows need (e.g. 20, 25, 30, 50 or "
+                                 "60 fps)") from None
+    for seq in sequences:  # boxes wholly outside the sensor cannot be labels of it: the sensor size is wrong
+        outside = (seq.xyxy_px[:, 2] <= 0) | (seq.xyxy_px[:, 3] <= 0) | (seq.xyxy_px[:, 0] >= width) | \
+                  (seq.xyxy_px[:, 1] >= height)
+        if outside.any():
+            size_from = "--size" if read_from is None or seq.info is None else f"{seq.info.path}'s imWidth, imHeight"
+            raise DronecastError(f"this box lies outside the {width}x{height} sensor: check the sensor size "
+                                 f"({size_from})", seq.path, int(seq.line[outside][0]))
     order = sorted(sequences, key=lambda s: (list(PARTS).index(s.part), s.name))
+    lists = {part: [rec for rec, seq in enumerate(order) if seq.part == part] for part in PARTS}
+    held = _held_out(lists, hold_out)
     with output_folder(out, "import", OWNED, force, signature=ROOT_FILE):
-        names, lists = {}, {part: [] for part in PARTS}
+        names = {}
         for rec, seq in enumerate(order):
-            # boxes wholly outside the sensor cannot be labels of it: the source is not what --size says
-            outside = (seq.xyxy_px[:, 2] <= 0) | (seq.xyxy_px[:, 3] <= 0) | (seq.xyxy_px[:, 0] >= width) | \
-                      (seq.xyxy_px[:, 1] >= height)
-            if outside.any():
-                raise DronecastError(f"sequence {seq.name}: a box at frame {int(seq.frame[outside][0]) + 1} lies "
-                                     f"outside the {width}x{height} sensor; check the sensor size", out)
             folder = out / str(rec)
             folder.mkdir(exist_ok=True)
             t_s = seq.frame / fps
@@ -200,7 +223,6 @@ def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, se
             tmp.write_text(text)
             tmp.replace(folder / "coordinates.txt")
             names[str(rec)] = f"{seq.part}/{seq.name}"
-            lists[seq.part].append(rec)
         splits = out / "dataset_splits" / "canonical"
         splits.mkdir(parents=True, exist_ok=True)
         for part, file in PARTS.items():
@@ -209,29 +231,55 @@ def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, se
         description = {"format": ROOT_FORMAT, "source": source, "sensor_px": [width, height],
                        "label_rate_hz": float(fps), "recordings": names,
                        "parts": {part: len(ids) for part, ids in lists.items()}}
+        if held:
+            description["held_out"] = {"share": hold_out, "seed": HOLD_OUT_SEED, "recordings": held}
         write_json(out / ROOT_FILE, description)  # last: a root with its description is complete
     return description
+
+
+HOLD_OUT_SEED = 0
+
+
+def _held_out(lists: dict[str, list[int]], share: float) -> list[int]:
+    """Move a seeded ``share`` of ``lists["train"]`` to the (empty) test list in place; the ids moved."""
+    if share == 0:
+        return []
+    if lists["test"]:
+        raise DronecastError(f"--hold-out is for a source without a test part; this one has {len(lists['test'])} "
+                             "test sequences")
+    count = round(share * len(lists["train"]))
+    if count == 0:
+        raise DronecastError(f"--hold-out {share:g} of {len(lists['train'])} train sequences holds out none")
+    rng = np.random.default_rng(HOLD_OUT_SEED)
+    held = sorted(rng.choice(lists["train"], size=count, replace=False).tolist())
+    lists["train"] = [r for r in lists["train"] if r not in held]
+    lists["test"] = held
+    return held
 
 
 ANTI_UAV_FPS, ANTI_UAV_SENSOR_PX = 25.0, (640, 512)  # Anti-UAV410's thermal camera
 
 
-def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS, force: bool = False) -> dict:
+def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS, force: bool = False,
+                    hold_out: float = 0.0) -> dict:
     """Anti-UAV410's ``annos`` folders → a root (thermal 640×512 px, ``fps`` labels per second)."""
-    return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, ANTI_UAV_SENSOR_PX, force)
+    return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, ANTI_UAV_SENSOR_PX, force,
+                      hold_out)
 
 
 def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tuple[int, int] | None
-                     ) -> tuple[float, tuple[int, int]]:
-    """The rate and sensor of a MOT import: those given, else the sequences' seqinfo.ini (one for all);
-    a seqinfo.ini that disagrees with them, or with another, is an error naming it."""
+                     ) -> tuple[float, tuple[int, int], Path | None]:
+    """The rate and sensor of a MOT import, and the seqinfo.ini they came from (None: both given):
+    those given, else the sequences' seqinfo.ini (one for all); a seqinfo.ini that disagrees with them,
+    or with another, is an error naming it."""
     infos = [s.info for s in sequences if s.info is not None]
+    if len(infos) < len(sequences) and (fps is None or size_px is None):
+        missing = next(s.name for s in sequences if s.info is None)
+        wanted = " and ".join(o for o, v in (("--fps F", fps), ("--size W H", size_px)) if v is None)
+        raise DronecastError(f"give {wanted}: sequence {missing} has no seqinfo.ini to read them from")
     chosen = {}
     for option, given, key, field in (("--fps", fps, "fps", "frameRate"),
                                       ("--size", size_px, "size_px", "imWidth, imHeight")):
-        if given is None and len(infos) < len(sequences):
-            missing = next(s.name for s in sequences if s.info is None)
-            raise DronecastError(f"give {option}: sequence {missing} has no seqinfo.ini to read it from")
         want = given if given is not None else getattr(infos[0], key)
         against = f"{option} {_shown(want)}" if given is not None else f"{_shown(want)} in {infos[0].path}"
         for info in infos:
@@ -239,7 +287,8 @@ def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tupl
                 raise DronecastError(f"{field} {_shown(getattr(info, key))} against {against}: one root has one rate "
                                      "and sensor (import sequences that differ separately)", info.path)
         chosen[key] = want
-    return float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1]))
+    read_from = infos[0].path if (fps is None or size_px is None) else None
+    return float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1])), read_from
 
 
 def _shown(value) -> str:
@@ -247,9 +296,11 @@ def _shown(value) -> str:
 
 
 def import_mot(src: str | Path, out: str | Path, fps: float | None = None, size_px: tuple[int, int] | None = None,
-               force: bool = False) -> dict:
+               force: bool = False, hold_out: float = 0.0) -> dict:
     """MOT-style ``gt.txt`` folders → a root (sensor ``size_px`` (width, height), ``fps`` labels per second;
     either, where None, from the sequences' ``seqinfo.ini``)."""
     sequences = mot_sequences(Path(src))
-    fps, size_px = _rate_and_sensor(sequences, fps, None if size_px is None else tuple(int(v) for v in size_px))
-    return write_root(Path(out), sequences, f"MOT-style ({Path(src).name})", fps, size_px, force)
+    fps, size_px, read_from = _rate_and_sensor(sequences, fps, None if size_px is None else
+                                               tuple(int(v) for v in size_px))
+    return write_root(Path(out), sequences, f"MOT-style ({Path(src).name})", fps, size_px, force, hold_out,
+                      read_from)
