@@ -79,3 +79,22 @@ def test_a_trained_rows_legend_name_gives_its_horizon_and_tells_runs_apart():
     assert row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) == "mlp 0.8 s (b/mlp-0.8)"
     taken["mlp 0.8 s (b/mlp-0.8)"] = None
     assert row_label(row("mlp", 24, 1 / 30), Path("b/mlp-0.8"), taken) not in taken
+
+
+def test_a_range_with_missing_labels_says_how_long_its_video_is(sample, tmp_path, capsys):
+    """Real FRED recording 0 from 20 to 23 s: one frame per label time there (counted from the file
+    itself), and the message says how many of the range's 90 label periods had no label."""
+    from helpers import make_root
+
+    root = make_root(tmp_path / "fred", sample, train=[0], test=[132])
+    t_us = np.unique(read_coordinates(sample / "recordings" / "0" / "coordinates.txt").t_us)
+    expected = int(((t_us >= 20_000_000) & (t_us < 23_000_000)).sum())
+    assert 0 < expected < 90  # the range has gaps
+    out = tmp_path / "v.gif"
+    assert main(["show", "--data", str(root), "--recording", "0", "--start", "20", "--seconds", "3",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"{out}: {expected} frames at 30 fps, one per label time in [20, 23) s; {90 - expected} of the range's " \
+           f"90 label periods have no label" in printed
+    with Image.open(out) as video:
+        assert video.n_frames == expected

@@ -644,7 +644,12 @@ def cmd_show(args: argparse.Namespace) -> None:
         return
     count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}",
                  frame=frame)
-    print(f"{args.out}: {count} frames at {frame.label_rate_hz:.4g} fps")
+    periods = round(args.seconds / frame.label_period_s)
+    gaps = (f"; {periods - count} of the range's {periods} label periods have no label (gaps, or past the "
+            f"recording's end) and are not drawn, so the video lasts {count * frame.label_period_s:.1f} s"
+            if count < periods else "")
+    print(f"{args.out}: {count} frames at {frame.label_rate_hz:.4g} fps, one per label time in [{args.start:g}, "
+          f"{args.start + args.seconds:g}) s{gaps}")
 
 
 def _add_table1_parser(sub: argparse._SubParsersAction) -> None:

@@ -266,8 +266,9 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     for name, f in forecasters.items():
         colours[name] = CV if f.row is None and f.method == "cv" else next(others, "#ffffff")
     moments = stream_recording(folder, forecasters, start_s, start_s + seconds, clock, frame)
-    bar = progress_bar(moments, desc=f"rendering {out.name}", unit="frame", disable=not progress,
-                       total=round(seconds / frame.label_period_s))
+    t_us = np.unique(labels.segments.t_us)
+    shown = int(((t_us >= start_s * 1e6) & (t_us < (start_s + seconds) * 1e6)).sum())  # one frame per label time
+    bar = progress_bar(moments, desc=f"rendering {out.name}", unit="frame", disable=not progress, total=shown)
     steps = frame.periods_in(SHOWN_S)
     return write_video(out, (render(m, labels, backdrop, colours, title, future_steps=steps) for m in bar),
                        frame.label_rate_hz)
