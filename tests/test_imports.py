@@ -489,3 +489,63 @@ def test_mot_layouts_and_missing_settings_are_one_line_each(tmp_path, capsys):
     _seqinfo(bare / "seq-a", 25, 640, 512)
     assert main(["import", "mot", str(bare), str(tmp_path / "r3")]) == 0
     assert "1 sequence (1 train), 640×512 px at 25 Hz" in capsys.readouterr().out
+
+
+def _as_release(txt: Path, folder: Path, quirks: bool = False) -> None:
+    """The Anti-UAV release's layout of one annos file: <sequence>/IR_label.json with exist and gt_rect
+    ([] where the drone is not visible); ``quirks``: also the release's exist = 1 with [] and with a
+    zero-size box on two invisible frames."""
+    import json
+
+    rects = [[float(v) for v in line.split(",")] for line in txt.read_text().split()]
+    exist = [int(r[2] > 0 and r[3] > 0) for r in rects]
+    gt_rect = [r if e else [] for r, e in zip(rects, exist, strict=True)]
+    if quirks:
+        hidden = [k for k, e in enumerate(exist) if not e][:2]
+        assert len(hidden) == 2
+        exist[hidden[0]], exist[hidden[1]] = 1, 1
+        gt_rect[hidden[1]] = [5.0, 5.0, 0.0, 0.0]
+    (folder / txt.stem).mkdir(parents=True)
+    (folder / txt.stem / "IR_label.json").write_text(json.dumps({"exist": exist, "gt_rect": gt_rect}))
+
+
+def test_the_release_layout_imports_as_the_annos_layout_does(anti_uav_src, tmp_path):
+    """<part>/<sequence>/IR_label.json (the release) and <part>/<sequence>.txt (annos) of the same real
+    sequences give byte-identical roots; the release's exist = 1 frames without a box are left out."""
+    release = tmp_path / "release"
+    files = [(part, txt) for part in ("train", "val") for txt in sorted((anti_uav_src / part).glob("*.txt"))]
+    hidden = [sum(line.split(",")[2] == "0" for line in txt.read_text().split()) for _, txt in files]
+    quirky = next(k for k, n in enumerate(hidden) if n >= 2)  # the first sequence with two invisible frames
+    for k, (part, txt) in enumerate(files):
+        _as_release(txt, release / part, quirks=k == quirky)
+    import_anti_uav(anti_uav_src, tmp_path / "from-txt")
+    import_anti_uav(release, tmp_path / "from-json")
+    for rec in range(6):
+        a = (tmp_path / "from-txt" / str(rec) / "coordinates.txt").read_bytes()
+        assert a == (tmp_path / "from-json" / str(rec) / "coordinates.txt").read_bytes()
+    for name in ("train_split.txt", "train_eval_split.txt"):
+        assert (tmp_path / "from-txt" / "dataset_splits" / "canonical" / name).read_text() == \
+            (tmp_path / "from-json" / "dataset_splits" / "canonical" / name).read_text()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{not json", "not JSON"),
+    ('{"exist": [1]}', "with a gt_rect list"),
+    ('{"exist": [1, 1], "gt_rect": [[1, 2, 3, 4]]}', "exist must be a list as long as gt_rect"),
+    ('{"exist": [1, 1], "gt_rect": [[1, 2, 3, 4], [1, 2, 3]]}', "gt_rect of frame 2 must be"),
+    ('{"exist": [1], "gt_rect": [[1, 2, -3, 4]]}', "negative box size in gt_rect of frame 1"),
+])
+def test_bad_release_labels_are_errors_naming_the_file(tmp_path, text, message):
+    (tmp_path / "src" / "test" / "seq").mkdir(parents=True)
+    (tmp_path / "src" / "test" / "seq" / "IR_label.json").write_text(text)
+    with pytest.raises(DronecastError, match=message) as exc:
+        import_anti_uav(tmp_path / "src", tmp_path / "root")
+    assert str(exc.value).startswith(f"{tmp_path / 'src' / 'test' / 'seq' / 'IR_label.json'}: ")
+
+
+def test_a_sequence_in_both_layouts_is_refused(anti_uav_src, tmp_path):
+    src = tmp_path / "both"
+    shutil.copytree(anti_uav_src, src)
+    _as_release(sorted((src / "train").glob("*.txt"))[0], src / "train")
+    with pytest.raises(DronecastError, match="is there twice"):
+        import_anti_uav(src, tmp_path / "root")

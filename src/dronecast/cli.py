@@ -336,8 +336,10 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
                                    "validation part as train-eval) and dronecast_root.json (sensor size, label rate, "
                                    "which sequence each id is). See docs/data.md.")
     formats = p.add_subparsers(dest="format", required=True, metavar="FORMAT", help="anti-uav or mot")
-    for name, text in (("anti-uav", "Anti-UAV410 annos: SRC/{train,val,test}/<sequence>.txt, x,y,w,h per frame "
-                                    "(0,0,0,0: not visible); thermal 640x512"),
+    for name, text in (("anti-uav", "Anti-UAV410: SRC/{train,val,test}/ holding "
+                                    "<sequence>.txt files of x,y,w,h per frame (0,0,0,0: not visible; the annos "
+                                    "layout) or <sequence>/IR_label.json folders (the release's exist, gt_rect); "
+                                    "thermal 640x512"),
                        ("mot", "MOT-style ground truth: one folder per sequence with gt/gt.txt or gt.txt "
                                "(frame,id,x,y,w,h[,conf,...]) and, optionally, MOTChallenge's seqinfo.ini, in "
                                "SRC/{train,val,test}/ or SRC/")):

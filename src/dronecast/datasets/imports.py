@@ -9,7 +9,8 @@ size in px, the label rate and which sequence each id is.
 
 - Anti-UAV410 (:func:`import_anti_uav`): ``SRC/{train,val,test}/<sequence>.txt``, one ``x,y,w,h`` line
   per video frame (top-left corner and size, px); ``0,0,0,0`` (or any zero size) is a frame where the
-  drone is not visible. One drone per sequence. Thermal 640×512, 25 fps.
+  drone is not visible. Or the release's ``SRC/{train,val,test}/<sequence>/IR_label.json`` (``exist``
+  and ``gt_rect`` per frame). One drone per sequence. Thermal 640×512, 25 fps.
 - MOT-style ground truth (:func:`import_mot`): one folder per sequence holding ``gt/gt.txt`` or
   ``gt.txt``, lines ``frame,id,x,y,w,h[,conf,...]`` (frame from 1; a row with conf 0 is MOT's
   "ignore" and is skipped). Parts from ``SRC/{train,val,test}/`` when present, else every sequence
@@ -38,7 +39,7 @@ OWNED = (ROOT_FILE, "dataset_splits", "[0-9]*")
 @dataclass(frozen=True)
 class Sequence:
     """One sequence's boxes: frame [M] (0-based video frame), track [M], corners [M,4] px (x1, y1, x2, y2),
-    each read from line ``line`` [M] of ``path``."""
+    each read from line ``line`` [M] of ``path`` (None: a file without lines, JSON)."""
 
     name: str
     part: str
@@ -46,7 +47,7 @@ class Sequence:
     track: np.ndarray
     xyxy_px: np.ndarray
     path: Path
-    line: np.ndarray
+    line: np.ndarray | None
     info: SequenceInfo | None = None  # MOT's seqinfo.ini, where the sequence has one
 
 
@@ -111,6 +112,40 @@ def read_anti_uav_sequence(path: Path, part: str) -> Sequence:
     return _sequence(path.stem, part, frame, np.zeros(len(frame), np.int64), xywh, path, frame + 1)
 
 
+def read_anti_uav_json(path: Path, part: str) -> Sequence:
+    """One sequence of the Anti-UAV release's layout, ``<sequence>/IR_label.json``: per video frame
+    ``exist`` (0 or 1) and ``gt_rect`` (``[x, y, w, h]``, px, or ``[]``; some copies call it ``gt``).
+    A frame is left out where it does not exist or its box is empty or of zero size (the release has
+    both)."""
+    import json
+
+    try:
+        label = json.loads(path.read_text(encoding="utf-8-sig"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DronecastError(f"not JSON ({exc})", path) from None
+    rects = label.get("gt_rect", label.get("gt")) if isinstance(label, dict) else None
+    if not isinstance(rects, list):
+        raise DronecastError("expected a JSON object with a gt_rect list (per frame [x, y, w, h] or [])", path)
+    exist = label.get("exist", [1] * len(rects))
+    if not isinstance(exist, list) or len(exist) != len(rects):
+        raise DronecastError(f"exist must be a list as long as gt_rect ({len(rects)} frames)", path)
+    frame, xywh = [], []
+    for k, (rect, seen) in enumerate(zip(rects, exist, strict=True)):
+        if rect == [] or not seen:
+            continue
+        if not (isinstance(rect, list) and len(rect) == 4 and all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in rect)):
+            raise DronecastError(f"gt_rect of frame {k + 1} must be [x, y, w, h] (finite numbers) or [], got "
+                                 f"{str(rect)[:80]}", path)
+        if rect[2] < 0 or rect[3] < 0:
+            raise DronecastError(f"negative box size in gt_rect of frame {k + 1}: {rect}", path)
+        if rect[2] > 0 and rect[3] > 0:
+            frame.append(k)
+            xywh.append(tuple(float(v) for v in rect))
+    return _sequence(path.parent.name, part, np.array(frame, np.int64), np.zeros(len(frame), np.int64), xywh, path,
+                     None)
+
+
 def read_mot_sequence(path: Path, name: str, part: str) -> Sequence:
     """One MOT ``gt.txt``: frames from 1 (stored 0-based), conf-0 rows skipped."""
     frame, track, xywh, lines = [], [], [], []
@@ -132,7 +167,7 @@ def read_mot_sequence(path: Path, name: str, part: str) -> Sequence:
 
 
 def _sequence(name: str, part: str, frame: np.ndarray, track: np.ndarray, xywh: list, path: Path,
-              line: np.ndarray) -> Sequence:
+              line: np.ndarray | None) -> Sequence:
     b = np.asarray(xywh, np.float64).reshape(-1, 4)
     return Sequence(name, part, frame, track, np.stack([b[:, 0], b[:, 1], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]], 1),
                     path, line)
@@ -145,13 +180,23 @@ def _source_parts(src: Path) -> list[tuple[str, Path]]:
 
 
 def anti_uav_sequences(src: Path) -> list[Sequence]:
+    """Every sequence of ``SRC/{train,val,test}/``: ``<sequence>.txt`` files (the annos layout) and
+    ``<sequence>/IR_label.json`` folders (the release's layout)."""
     parts = _source_parts(src)
     if not parts:
-        raise DronecastError("expected Anti-UAV410's annos layout: train/, val/ and/or test/ folders of "
-                             "<sequence>.txt files", src)
-    out = [read_anti_uav_sequence(p, part) for part, folder in parts for p in sorted(folder.glob("*.txt"))]
+        raise DronecastError("expected Anti-UAV410's layout: train/, val/ and/or test/ folders of <sequence>.txt "
+                             "files or of <sequence>/IR_label.json folders", src)
+    out = []
+    for part, folder in parts:
+        out += [read_anti_uav_sequence(p, part) for p in sorted(folder.glob("*.txt"))]
+        out += [read_anti_uav_json(p, part) for p in sorted(folder.glob("*/IR_label.json"))]
     if not out:
-        raise DronecastError("no <sequence>.txt annotation file in train/, val/ or test/", src)
+        raise DronecastError("no <sequence>.txt or <sequence>/IR_label.json annotation in train/, val/ or test/", src)
+    names = [(s.part, s.name) for s in out]
+    twice = next((n for n in names if names.count(n) > 1), None)
+    if twice:
+        raise DronecastError(f"sequence {twice[0]}/{twice[1]} is there twice, as a .txt file and an IR_label.json "
+                             "folder: keep one", src)
     return out
 
 
@@ -177,16 +222,16 @@ def mot_sequences(src: Path) -> list[Sequence]:
 
 
 def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, sensor_px: tuple[int, int],
-               force: bool = False, hold_out: float = 0.0, read_from: Path | None = None) -> dict:
+               force: bool = False, hold_out: float = 0.0, rate_from: str = "--fps", sensor_from: str = "--size"
+               ) -> dict:
     """Write the sequences as a root (see the module docstring) into ``out`` (new, empty, or an
     earlier import: ``force`` replaces it); returns the root description. ``hold_out``: the share of
     the train sequences moved to the test list (seeded, seed 0), for a source without a test part.
-    ``read_from``: the file the rate or sensor came from (None: the caller's arguments), for errors."""
+    ``rate_from``, ``sensor_from``: where the rate and the sensor size came from, for errors."""
     from dronecast.outputs import output_folder, write_json
 
-    given = "--fps" if read_from is None else str(read_from)
     if not (math.isfinite(fps) and fps > 0):
-        raise DronecastError(f"{given}: the frame rate must be a positive number of frames per second, got {fps}")
+        raise DronecastError(f"{rate_from}: the frame rate must be a positive number of frames per second, got {fps}")
     if not all(isinstance(v, int) and v > 0 for v in sensor_px):
         raise DronecastError(f"the sensor size must be two positive integers (px), got {sensor_px}")
     if not 0.0 <= hold_out < 1.0:
@@ -197,16 +242,17 @@ def write_root(out: Path, sequences: list[Sequence], source: str, fps: float, se
         try:
             frame.horizon_steps(horizon_s)
         except DronecastError:
-            raise DronecastError(f"at {fps:g} fps ({given}) the horizons {' and '.join(map(str, HORIZONS_S))} s are "
-                                 "not whole label periods, which every command's windows need (e.g. 20, 25, 30, 50 or "
-                                 "60 fps)") from None
+            horizons = " and ".join(map(str, HORIZONS_S))
+            raise DronecastError(f"at {fps:g} fps ({rate_from}) the horizons {horizons} s are not whole label periods, "
+                                 "which every command's windows need (e.g. 20, 25, 30, 50 or 60 fps)") from None
     for seq in sequences:  # boxes wholly outside the sensor cannot be labels of it: the sensor size is wrong
         outside = (seq.xyxy_px[:, 2] <= 0) | (seq.xyxy_px[:, 3] <= 0) | (seq.xyxy_px[:, 0] >= width) | \
                   (seq.xyxy_px[:, 1] >= height)
         if outside.any():
-            size_from = "--size" if read_from is None or seq.info is None else f"{seq.info.path}'s imWidth, imHeight"
-            raise DronecastError(f"this box lies outside the {width}x{height} sensor: check the sensor size "
-                                 f"({size_from})", seq.path, int(seq.line[outside][0]))
+            first = int(np.flatnonzero(outside)[0])
+            raise DronecastError(f"the box of frame {int(seq.frame[first]) + 1} lies outside the {width}x{height} "
+                                 f"sensor: check the sensor size ({sensor_from})", seq.path,
+                                 None if seq.line is None else int(seq.line[first]))
     order = sorted(sequences, key=lambda s: (list(PARTS).index(s.part), s.name))
     lists = {part: [rec for rec, seq in enumerate(order) if seq.part == part] for part in PARTS}
     held = _held_out(lists, hold_out)
@@ -264,14 +310,13 @@ def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS,
                     hold_out: float = 0.0) -> dict:
     """Anti-UAV410's ``annos`` folders → a root (thermal 640×512 px, ``fps`` labels per second)."""
     return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, ANTI_UAV_SENSOR_PX, force,
-                      hold_out)
+                      hold_out, sensor_from="Anti-UAV410's thermal camera, 640x512")
 
 
 def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tuple[int, int] | None
-                     ) -> tuple[float, tuple[int, int], Path | None]:
-    """The rate and sensor of a MOT import, and the seqinfo.ini they came from (None: both given):
-    those given, else the sequences' seqinfo.ini (one for all); a seqinfo.ini that disagrees with them,
-    or with another, is an error naming it."""
+                     ) -> tuple[float, tuple[int, int]]:
+    """The rate and sensor of a MOT import: those given, else the sequences' seqinfo.ini (one for all);
+    a seqinfo.ini that disagrees with them, or with another, is an error naming it."""
     infos = [s.info for s in sequences if s.info is not None]
     if len(infos) < len(sequences) and (fps is None or size_px is None):
         missing = next(s.name for s in sequences if s.info is None)
@@ -287,8 +332,7 @@ def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tupl
                 raise DronecastError(f"{field} {_shown(getattr(info, key))} against {against}: one root has one rate "
                                      "and sensor (import sequences that differ separately)", info.path)
         chosen[key] = want
-    read_from = infos[0].path if (fps is None or size_px is None) else None
-    return float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1])), read_from
+    return float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1]))
 
 
 def _shown(value) -> str:
@@ -300,7 +344,10 @@ def import_mot(src: str | Path, out: str | Path, fps: float | None = None, size_
     """MOT-style ``gt.txt`` folders → a root (sensor ``size_px`` (width, height), ``fps`` labels per second;
     either, where None, from the sequences' ``seqinfo.ini``)."""
     sequences = mot_sequences(Path(src))
-    fps, size_px, read_from = _rate_and_sensor(sequences, fps, None if size_px is None else
-                                               tuple(int(v) for v in size_px))
+    given_size = None if size_px is None else tuple(int(v) for v in size_px)
+    seqinfo = next((f"{s.info.path}" for s in sequences if s.info is not None), "seqinfo.ini")
+    rate_from = "--fps" if fps is not None else f"frameRate in {seqinfo}"
+    sensor_from = "--size" if given_size is not None else f"imWidth, imHeight in {seqinfo}"
+    fps, size_px = _rate_and_sensor(sequences, fps, given_size)
     return write_root(Path(out), sequences, f"MOT-style ({Path(src).name})", fps, size_px, force, hold_out,
-                      read_from)
+                      rate_from, sensor_from)
