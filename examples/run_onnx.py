@@ -6,7 +6,9 @@ The sensor size, the label period and the number of history boxes come from ``MO
 ``dronecast export`` writes beside the model. Without boxes it forecasts a drone moving right at
 90 px/s from the sensor's centre. Prints the forecast corners and their 90 % intervals in px at each
 label period after the last box. CNN rows also need the 64×64 cutout (``image``); this example feeds an
-empty one.
+empty one. The graph is the learned row alone, without the Forecaster's outcome gate: it forecasts what
+its training data taught it (the shipped Anti-UAV410 row, from a camera that pans to follow the drone,
+brings this right-moving box back toward the centre by 0.8 s, with a ±80 px 90 % interval in x).
 """
 
 import json
