@@ -43,7 +43,8 @@ def main() -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="anti-uav-"))
     root, started = work / "root", time.perf_counter()
     if not (root / "dronecast_root.json").is_file():
-        has_test = (args.src / "test").is_dir()  # else hold a test part out of train, before anything is fitted
+        # without test sequences, hold a test part out of train, before anything is fitted
+        has_test = any((args.src / "test").glob("*.txt")) or any((args.src / "test").glob("*/IR_label.json"))
         run("import", "anti-uav", args.src, root, *([] if has_test else ["--hold-out", 0.2]))
     params = work / "kalman.json"
     if not params.is_file():

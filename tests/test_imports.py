@@ -456,6 +456,8 @@ def test_hold_out_moves_a_seeded_share_of_train_to_the_empty_test_list(anti_uav_
         lists[name] = {f: (folder / f"{f}_split.txt").read_text().split() for f in ("train", "test", "train_eval")}
     assert lists["a"] == lists["b"]
     train, test, val = (lists["a"][k] for k in ("train", "test", "train_eval"))
+    # the draw docs/real.md's held-out part was made with: NumPy's seed-0 choice over the train ids in order
+    assert test == [f"{np.random.default_rng(0).choice([0, 1, 2, 3], size=1, replace=False)[0]}/"]
     assert len(train) == 3 and len(test) == 1 and len(val) == 2 and sorted(train + test) == ["0/", "1/", "2/", "3/"]
     described = json.loads((tmp_path / "a" / "dronecast_root.json").read_text())
     assert described["held_out"]["recordings"] == [int(test[0].rstrip("/"))]
@@ -465,6 +467,10 @@ def test_hold_out_moves_a_seeded_share_of_train_to_the_empty_test_list(anti_uav_
     assert len(split_windows(tmp_path / "a", "test")[0]) > 0
     with pytest.raises(DronecastError, match="holds out none"):
         import_anti_uav(anti_uav_src, tmp_path / "c", hold_out=0.1)
+    with pytest.raises(DronecastError, match="holds out all of them"):
+        import_anti_uav(anti_uav_src, tmp_path / "c", hold_out=0.9)
+    assert main(["import", "anti-uav", str(anti_uav_src), str(tmp_path / "c"), "--hold-out", "1"]) == 2
+    assert "--hold-out must be a share ≥ 0 and ≤ 0.99" in capsys.readouterr().err
     withtest = tmp_path / "withtest"
     shutil.copytree(anti_uav_src, withtest)
     (withtest / "val").rename(withtest / "test")
@@ -534,6 +540,7 @@ def test_the_release_layout_imports_as_the_annos_layout_does(anti_uav_src, tmp_p
     ('{"exist": [1, 1], "gt_rect": [[1, 2, 3, 4]]}', "exist must be a list as long as gt_rect"),
     ('{"exist": [1, 1], "gt_rect": [[1, 2, 3, 4], [1, 2, 3]]}', "gt_rect of frame 2 must be"),
     ('{"exist": [1], "gt_rect": [[1, 2, -3, 4]]}', "negative box size in gt_rect of frame 1"),
+    ('{"exist": [1, "0"], "gt_rect": [[1, 2, 3, 4], []]}', "exist of frame 2 must be 0 or 1"),
 ])
 def test_bad_release_labels_are_errors_naming_the_file(tmp_path, text, message):
     (tmp_path / "src" / "test" / "seq").mkdir(parents=True)
@@ -549,3 +556,17 @@ def test_a_sequence_in_both_layouts_is_refused(anti_uav_src, tmp_path):
     _as_release(sorted((src / "train").glob("*.txt"))[0], src / "train")
     with pytest.raises(DronecastError, match="is there twice"):
         import_anti_uav(src, tmp_path / "root")
+
+
+def test_release_labels_as_booleans_and_integers_read_as_numbers(tmp_path):
+    """exist as true/false and integer corners give what 1/0 and floats give (hand-written: frames 1 and 3
+    visible, frame 2 not)."""
+    for name, text in (("ints", '{"exist": [true, false, true], "gt_rect": [[10, 20, 30, 40], [], [12, 20, 30, 40]]}'),
+                       ("floats", '{"exist": [1, 0, 1], "gt_rect": [[10.0, 20.0, 30.0, 40.0], [], [12.0, 20.0, '
+                                  '30.0, 40.0]]}')):
+        (tmp_path / name / "test" / "seq").mkdir(parents=True)
+        (tmp_path / name / "test" / "seq" / "IR_label.json").write_text(text)
+        import_anti_uav(tmp_path / name, tmp_path / f"root-{name}")
+    lines = (tmp_path / "root-ints" / "0" / "coordinates.txt").read_text()
+    assert lines == "0.000000: 10, 20, 40, 60, 0\n0.080000: 12, 20, 42, 60, 0\n"
+    assert lines == (tmp_path / "root-floats" / "0" / "coordinates.txt").read_text()

@@ -354,7 +354,7 @@ def _add_import_parser(sub: argparse._SubParsersAction) -> None:
             _ranged(q, NumberRange(1, high=100_000, what="a size in px"), "--size", type=int, nargs=2,
                     metavar=("W", "H"), help="sensor width and height, px; default: each sequence's seqinfo.ini "
                                              "imWidth and imHeight")
-        _ranged(q, NumberRange(0, high=1, what="a share in [0, 1)"), "--hold-out", type=float,
+        _ranged(q, NumberRange(0, high=0.99, what="a share"), "--hold-out", type=float,
                 default=0.0, metavar="SHARE",
                 help="for a source without a test part: move this share of the train sequences (seeded) to the test "
                      "list, as docs/real.md's figures do with 0.2 (default 0: none)")
@@ -644,12 +644,12 @@ def cmd_show(args: argparse.Namespace) -> None:
         print(replay_summary_line(replay(folder, forecasters, args.start, args.seconds, args.speed, clock,
                                          frame=frame)))
         return
-    count = show(folder, forecasters, args.out, args.start, args.seconds, clock, title=f"recording {args.recording}",
-                 frame=frame)
+    count, last_s = show(folder, forecasters, args.out, args.start, args.seconds, clock,
+                         title=f"recording {args.recording}", frame=frame)
     periods = round(args.seconds / frame.label_period_s)
-    gaps = (f"; {periods - count} of the range's {periods} label periods have no label (gaps, or past the "
-            f"recording's end) and are not drawn, so the video lasts {count * frame.label_period_s:.1f} s"
-            if count < periods else "")
+    end = f"; its labels end at {last_s:.2f} s" if args.start + args.seconds > last_s + frame.label_period_s else ""
+    gaps = (f"; {periods - count} of the range's {periods} label periods have no label{end}, so the video lasts "
+            f"{count * frame.label_period_s:.1f} s" if count < periods else "")
     print(f"{args.out}: {count} frames at {frame.label_rate_hz:.4g} fps, one per label time in [{args.start:g}, "
           f"{args.start + args.seconds:g}) s{gaps}")
 

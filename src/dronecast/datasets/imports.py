@@ -131,6 +131,8 @@ def read_anti_uav_json(path: Path, part: str) -> Sequence:
         raise DronecastError(f"exist must be a list as long as gt_rect ({len(rects)} frames)", path)
     frame, xywh = [], []
     for k, (rect, seen) in enumerate(zip(rects, exist, strict=True)):
+        if seen not in (0, 1):  # True and False are 1 and 0
+            raise DronecastError(f"exist of frame {k + 1} must be 0 or 1, got {str(seen)[:20]}", path)
         if rect == [] or not seen:
             continue
         if not (isinstance(rect, list) and len(rect) == 4 and all(
@@ -294,8 +296,9 @@ def _held_out(lists: dict[str, list[int]], share: float) -> list[int]:
         raise DronecastError(f"--hold-out is for a source without a test part; this one has {len(lists['test'])} "
                              "test sequences")
     count = round(share * len(lists["train"]))
-    if count == 0:
-        raise DronecastError(f"--hold-out {share:g} of {len(lists['train'])} train sequences holds out none")
+    if not 0 < count < len(lists["train"]):
+        raise DronecastError(f"--hold-out {share:g} of {len(lists['train'])} train sequences holds out "
+                             f"{'none' if count == 0 else 'all of them'}")
     rng = np.random.default_rng(HOLD_OUT_SEED)
     held = sorted(rng.choice(lists["train"], size=count, replace=False).tolist())
     lists["train"] = [r for r in lists["train"] if r not in held]
@@ -308,7 +311,8 @@ ANTI_UAV_FPS, ANTI_UAV_SENSOR_PX = 25.0, (640, 512)  # Anti-UAV410's thermal cam
 
 def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS, force: bool = False,
                     hold_out: float = 0.0) -> dict:
-    """Anti-UAV410's ``annos`` folders → a root (thermal 640×512 px, ``fps`` labels per second)."""
+    """Anti-UAV410's ``annos`` folders (``<sequence>.txt``) or release folders (``<sequence>/IR_label.json``)
+    → a root (thermal 640×512 px, ``fps`` labels per second; ``hold_out``: see :func:`write_root`)."""
     return write_root(Path(out), anti_uav_sequences(Path(src)), "Anti-UAV410", fps, ANTI_UAV_SENSOR_PX, force,
                       hold_out, sensor_from="Anti-UAV410's thermal camera, 640x512")
 
@@ -319,9 +323,11 @@ def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tupl
     a seqinfo.ini that disagrees with them, or with another, is an error naming it."""
     infos = [s.info for s in sequences if s.info is not None]
     if len(infos) < len(sequences) and (fps is None or size_px is None):
-        missing = next(s.name for s in sequences if s.info is None)
+        missing = next(s for s in sequences if s.info is None)
+        folder = missing.path.parent.parent if missing.path.parent.name == "gt" else missing.path.parent
         wanted = " and ".join(o for o, v in (("--fps F", fps), ("--size W H", size_px)) if v is None)
-        raise DronecastError(f"give {wanted}: sequence {missing} has no seqinfo.ini to read them from")
+        raise DronecastError(f"give {wanted}: sequence {missing.name} has no seqinfo.ini to read them from",
+                             folder / "seqinfo.ini")
     chosen = {}
     for option, given, key, field in (("--fps", fps, "fps", "frameRate"),
                                       ("--size", size_px, "size_px", "imWidth, imHeight")):

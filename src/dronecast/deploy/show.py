@@ -254,10 +254,11 @@ def write_video(path: Path, images: Iterator[Image.Image], fps: float = FRED_FRA
 
 
 def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: float, seconds: float,
-         clock: str | int = "auto", title: str = "", progress: bool = True, frame: Frame = FRED_FRAME) -> int:
+         clock: str | int = "auto", title: str = "", progress: bool = True, frame: Frame = FRED_FRAME
+         ) -> tuple[int, float]:
     """Render ``seconds`` of a recording from ``start_s`` into ``out`` (.mp4 or .gif), one video frame per
     label time at the root's rate (``frame``), :data:`VIDEO_WIDTH_PX` wide at its sensor's aspect; returns
-    the frame count."""
+    the frame count and the recording's last label time (s)."""
     from dronecast.progress import progress_bar
 
     labels = RecordingLabels.read(folder, frame)
@@ -270,8 +271,9 @@ def show(folder: Path, forecasters: dict[str, Forecaster], out: Path, start_s: f
     shown = int(((t_us >= start_s * 1e6) & (t_us < (start_s + seconds) * 1e6)).sum())  # one frame per label time
     bar = progress_bar(moments, desc=f"rendering {out.name}", unit="frame", disable=not progress, total=shown)
     steps = frame.periods_in(SHOWN_S)
-    return write_video(out, (render(m, labels, backdrop, colours, title, future_steps=steps) for m in bar),
-                       frame.label_rate_hz)
+    count = write_video(out, (render(m, labels, backdrop, colours, title, future_steps=steps) for m in bar),
+                        frame.label_rate_hz)
+    return count, float(t_us[-1]) / 1e6
 
 
 def replay(folder: Path, forecasters: dict[str, Forecaster], start_s: float, seconds: float, speed: float = 1.0,
