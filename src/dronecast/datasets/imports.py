@@ -21,6 +21,7 @@ size in px, the label rate and which sequence each id is.
 from __future__ import annotations
 
 import configparser
+import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -117,8 +118,6 @@ def read_anti_uav_json(path: Path, part: str) -> Sequence:
     ``exist`` (0 or 1) and ``gt_rect`` (``[x, y, w, h]``, px, or ``[]``; some copies call it ``gt``).
     A frame is left out where it does not exist or its box is empty or of zero size (the release has
     both)."""
-    import json
-
     try:
         label = json.loads(path.read_text(encoding="utf-8-sig"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
