@@ -124,7 +124,8 @@ def test_mot_import_writes_each_id_as_a_track_at_its_frame_time(tmp_path):
 @pytest.mark.parametrize("lines, message", [
     ("1,7,10,20,30\n", "expected frame,id,x,y,w,h"),
     ("1,7,10,20,abc,40\n", "expected numbers"),
-    ("0,7,10,20,30,40\n", "frame must be an integer >= 1"),
+    ("-1,7,10,20,30,40\n", "frame and id must be non-negative integers"),
+    ("1.5,7,10,20,30,40\n", "frame and id must be non-negative integers"),
     ("1,7,10,20,0,40\n", "width and height must be positive"),
     ("1,7,1000,20,30,40\n", "outside the 320x240 sensor"),
 ])
@@ -570,3 +571,16 @@ def test_release_labels_as_booleans_and_integers_read_as_numbers(tmp_path):
     lines = (tmp_path / "root-ints" / "0" / "coordinates.txt").read_text()
     assert lines == "0.000000: 10, 20, 40, 60, 0\n0.080000: 12, 20, 42, 60, 0\n"
     assert lines == (tmp_path / "root-floats" / "0" / "coordinates.txt").read_text()
+
+
+def test_mot_lines_from_other_exporters_read_alike(tmp_path):
+    """Whitespace instead of commas, a trailing comma, and frames counted from 0 give the root that
+    MOT's own form (commas, frames from 1) gives: the same boxes at the same times (hand-written)."""
+    forms = {"mot": "1,1,10,20,30,40,1\n2,1,12,20,30,40,1\n",
+             "spaces": "1 1 10 20 30 40 1\n2 1 12 20 30 40 1\n",
+             "trailing": "1,1,10,20,30,40,1,\n2,1,12,20,30,40,1,\n",
+             "from-zero": "0,1,10,20,30,40,1\n1,1,12,20,30,40,1\n"}
+    for name, lines in forms.items():
+        import_mot(_mot(tmp_path / name, lines), tmp_path / f"root-{name}", fps=25, size_px=(64, 64))
+        text = (tmp_path / f"root-{name}" / "0" / "coordinates.txt").read_text()
+        assert text == "0.000000: 10, 20, 40, 60, 1\n0.040000: 12, 20, 42, 60, 1\n", name

@@ -12,10 +12,11 @@ size in px, the label rate and which sequence each id is.
   drone is not visible. Or the release's ``SRC/{train,val,test}/<sequence>/IR_label.json`` (``exist``
   and ``gt_rect`` per frame). One drone per sequence. Thermal 640×512, 25 fps.
 - MOT-style ground truth (:func:`import_mot`): one folder per sequence holding ``gt/gt.txt`` or
-  ``gt.txt``, lines ``frame,id,x,y,w,h[,conf,...]`` (frame from 1; a row with conf 0 is MOT's
-  "ignore" and is skipped). Parts from ``SRC/{train,val,test}/`` when present, else every sequence
-  is train. A sequence's ``seqinfo.ini`` (MOTChallenge's ``frameRate``, ``imWidth``, ``imHeight``)
-  gives the rate and sensor where they are not given, and is checked against them where they are.
+  ``gt.txt``, lines ``frame,id,x,y,w,h[,conf,...]`` (frame from 1, or from 0 in a file with a frame 0;
+  a row with conf 0 is MOT's "ignore" and is skipped; whitespace instead of commas is read too). Parts
+  from ``SRC/{train,val,test}/`` when present, else every sequence is train. A sequence's
+  ``seqinfo.ini`` (MOTChallenge's ``frameRate``, ``imWidth``, ``imHeight``) gives the rate and sensor
+  where they are not given, and is checked against them where they are.
 """
 
 from __future__ import annotations
@@ -77,7 +78,10 @@ def read_seqinfo(path: Path) -> SequenceInfo:
 
 
 def _numbers(path: Path, line_no: int, text: str, count: int, what: str) -> list[float]:
-    fields = text.split(",")
+    """The numbers of one line, separated by commas (a trailing one allowed) or, without commas, by
+    whitespace, as exporters write them."""
+    text = text.strip()
+    fields = text.rstrip(",").split(",") if "," in text else text.split()
     if len(fields) < count:
         raise DronecastError(f"expected {what}, got {text.strip()[:80]!r}", path, line_no)
     try:
@@ -148,23 +152,25 @@ def read_anti_uav_json(path: Path, part: str) -> Sequence:
 
 
 def read_mot_sequence(path: Path, name: str, part: str) -> Sequence:
-    """One MOT ``gt.txt``: frames from 1 (stored 0-based), conf-0 rows skipped."""
+    """One MOT ``gt.txt``: frames from 1 (stored 0-based; a file with a frame 0 counts from 0), conf-0 rows
+    skipped."""
     frame, track, xywh, lines = [], [], [], []
     for line_no, line in _lines(path):
         v = _numbers(path, line_no, line, 6, "frame,id,x,y,w,h[,conf,...]")
         if len(v) >= 7 and v[6] == 0:
             continue
-        if v[0] < 1 or v[0] != int(v[0]) or v[1] < 0 or v[1] != int(v[1]):
-            raise DronecastError(f"frame must be an integer >= 1 and id a non-negative integer, got "
-                                 f"{line.strip()[:80]!r}", path, line_no)
+        if v[0] < 0 or v[0] != int(v[0]) or v[1] < 0 or v[1] != int(v[1]):
+            raise DronecastError(f"frame and id must be non-negative integers, got {line.strip()[:80]!r}", path,
+                                 line_no)
         if v[4] <= 0 or v[5] <= 0:
             raise DronecastError(f"box width and height must be positive, got {line.strip()[:80]!r}", path, line_no)
-        frame.append(int(v[0]) - 1)
+        frame.append(int(v[0]))
         track.append(int(v[1]))
         xywh.append(v[2:6])
         lines.append(line_no)
-    return _sequence(name, part, np.array(frame, np.int64), np.array(track, np.int64), xywh, path,
-                     np.array(lines, np.int64))
+    frame = np.array(frame, np.int64)
+    frame -= 0 if (frame == 0).any() else 1  # MOT counts from 1; some exporters from 0
+    return _sequence(name, part, frame, np.array(track, np.int64), xywh, path, np.array(lines, np.int64))
 
 
 def _sequence(name: str, part: str, frame: np.ndarray, track: np.ndarray, xywh: list, path: Path,
