@@ -323,9 +323,10 @@ def import_anti_uav(src: str | Path, out: str | Path, fps: float = ANTI_UAV_FPS,
 
 
 def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tuple[int, int] | None
-                     ) -> tuple[float, tuple[int, int]]:
-    """The rate and sensor of a MOT import: those given, else the sequences' seqinfo.ini (one for all);
-    a seqinfo.ini that disagrees with them, or with another, is an error naming it."""
+                     ) -> tuple[float, tuple[int, int], str, str]:
+    """The rate and sensor of a MOT import, and where each came from (for errors): those given, else the
+    sequences' seqinfo.ini (one for all); a seqinfo.ini that disagrees with them, or with another, is an
+    error naming it."""
     infos = [s.info for s in sequences if s.info is not None]
     if len(infos) < len(sequences) and (fps is None or size_px is None):
         missing = next(s for s in sequences if s.info is None)
@@ -333,17 +334,19 @@ def _rate_and_sensor(sequences: list[Sequence], fps: float | None, size_px: tupl
         wanted = " and ".join(o for o, v in (("--fps F", fps), ("--size W H", size_px)) if v is None)
         raise DronecastError(f"give {wanted}: sequence {missing.name} has no seqinfo.ini to read them from",
                              folder / "seqinfo.ini")
-    chosen = {}
+    chosen, source = {}, {}
     for option, given, key, field in (("--fps", fps, "fps", "frameRate"),
                                       ("--size", size_px, "size_px", "imWidth, imHeight")):
         want = given if given is not None else getattr(infos[0], key)
+        source[key] = option if given is not None else f"{field} in {infos[0].path}"
         against = f"{option} {_shown(want)}" if given is not None else f"{_shown(want)} in {infos[0].path}"
         for info in infos:
             if getattr(info, key) != want:
                 raise DronecastError(f"{field} {_shown(getattr(info, key))} against {against}: one root has one rate "
                                      "and sensor (import sequences that differ separately)", info.path)
         chosen[key] = want
-    return float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1]))
+    return (float(chosen["fps"]), (int(chosen["size_px"][0]), int(chosen["size_px"][1])), source["fps"],
+            source["size_px"])
 
 
 def _shown(value) -> str:
@@ -356,9 +359,6 @@ def import_mot(src: str | Path, out: str | Path, fps: float | None = None, size_
     either, where None, from the sequences' ``seqinfo.ini``)."""
     sequences = mot_sequences(Path(src))
     given_size = None if size_px is None else tuple(int(v) for v in size_px)
-    seqinfo = next((f"{s.info.path}" for s in sequences if s.info is not None), "seqinfo.ini")
-    rate_from = "--fps" if fps is not None else f"frameRate in {seqinfo}"
-    sensor_from = "--size" if given_size is not None else f"imWidth, imHeight in {seqinfo}"
-    fps, size_px = _rate_and_sensor(sequences, fps, given_size)
+    fps, size_px, rate_from, sensor_from = _rate_and_sensor(sequences, fps, given_size)
     return write_root(Path(out), sequences, f"MOT-style ({Path(src).name})", fps, size_px, force, hold_out,
                       rate_from, sensor_from)
